@@ -1,0 +1,40 @@
+# The two commands of the README: `make demo` (the main job) and `make test` (the whole suite).
+# Each makes what it needs: the project-local Python environment (.venv, from PyPI) and the
+# release build. No environment variable is needed; the binaries find .venv's ONNX Runtime.
+
+VENV   := .venv
+PYTHON ?= python3
+WORLD  ?= open
+SEED   ?= 1
+
+.PHONY: demo test venv build clean bench
+
+venv: $(VENV)/.stamp
+
+$(VENV)/.stamp: requirements.txt
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt
+	touch $@
+
+build:
+	cargo build --release --workspace --bins
+
+demo: venv build
+	bash scripts/demo.sh $(WORLD) $(SEED)
+
+# Tests run in the release profile: the integration tests start the release binaries, and the
+# physics and training tests are much faster optimised.
+test: venv build
+	cargo test --release --workspace --doc --quiet
+	@if cargo nextest --version >/dev/null 2>&1; then \
+		cargo nextest run --release --workspace --no-fail-fast; \
+	else \
+		cargo test --release --workspace --no-fail-fast; \
+	fi
+
+bench: build
+	bash scripts/bench.sh
+
+clean:
+	cargo clean
+	rm -rf $(VENV)

@@ -1,0 +1,5 @@
+//! The policy runtime that could be pointed at hardware.
+//!
+//! Owns: the policy contract (observation vector, action mapping, its version and the ONNX
+//! model's metadata), loading and running an ONNX policy through ONNX Runtime, output checks,
+//! and the MAVLink policy link. Never depends on `sitl`: it must run against real hardware.

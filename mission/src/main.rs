@@ -1,0 +1,4 @@
+fn main() {
+    eprintln!("mission: not built yet");
+    std::process::exit(2);
+}

@@ -1,0 +1,1 @@
+//! The emulated flight controller: a sans-IO MAVLink state machine.

@@ -1,0 +1,216 @@
+//! Harness for the workspace integration tests.
+//!
+//! Owns: finding the project's built binaries and its Python virtual environment, picking free
+//! loopback ports, and starting processes that are killed when the test ends. The tests
+//! themselves (`tests/tests/*.rs`) start the real `sitl`, `autopilot`, `mission` and `train`
+//! binaries and talk to them with real clients (pymavlink, MAVProxy) over loopback only.
+
+use anyhow::{Context, Result, bail};
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// The repository root (the folder holding the workspace `Cargo.toml`).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
+}
+
+/// The folder the test executable was built into (`target/<profile>`), where cargo also puts
+/// the workspace binaries.
+fn profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("current_exe");
+    // target/<profile>/deps/<test>-<hash>
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("test binary lives in target/<profile>/deps")
+        .to_path_buf()
+}
+
+/// Path of a workspace binary (`sitl`, `autopilot`, `mission`, `train`) of the same profile as
+/// the running test. `make test` builds them before it runs the tests.
+pub fn bin(name: &str) -> PathBuf {
+    let p = profile_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} is not built; run `make test` (it builds the binaries first)",
+        p.display()
+    );
+    p
+}
+
+/// The project's virtual environment's Python (`.venv/bin/python`), made by `make venv`.
+pub fn python() -> PathBuf {
+    let p = repo_root().join(".venv/bin/python");
+    assert!(p.exists(), "{} is missing; run `make venv`", p.display());
+    p
+}
+
+/// A Python test client under `tests/py/`.
+pub fn py_script(name: &str) -> PathBuf {
+    repo_root().join("tests/py").join(name)
+}
+
+/// A UDP port on 127.0.0.1 that was free a moment ago.
+pub fn free_udp_port() -> u16 {
+    let s = UdpSocket::bind("127.0.0.1:0").expect("bind an ephemeral port");
+    s.local_addr().expect("local_addr").port()
+}
+
+/// `n` consecutive free UDP ports (for `--autopilot-port` bases with several vehicles).
+pub fn free_udp_port_block(n: u16) -> u16 {
+    for _ in 0..200 {
+        let base = free_udp_port();
+        if base.checked_add(n).is_none() {
+            continue;
+        }
+        let ok = (0..n).all(|i| UdpSocket::bind(("127.0.0.1", base + i)).is_ok());
+        if ok {
+            return base;
+        }
+    }
+    panic!("no block of {n} free UDP ports");
+}
+
+/// A scratch folder for one test, under `target/` (removed and made anew).
+pub fn scratch_dir(test: &str) -> PathBuf {
+    let d = profile_dir().join("it-scratch").join(test);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create scratch dir");
+    d
+}
+
+/// A child process killed (and reaped) when dropped, so that a failing test leaves nothing behind.
+pub struct Proc {
+    child: Option<Child>,
+    name: String,
+}
+
+impl Proc {
+    /// Starts `cmd` with stdout and stderr piped to files in `log_dir`.
+    pub fn spawn(name: &str, mut cmd: Command, log_dir: &Path) -> Result<Proc> {
+        let out = std::fs::File::create(log_dir.join(format!("{name}.stdout")))?;
+        let err = std::fs::File::create(log_dir.join(format!("{name}.stderr")))?;
+        cmd.stdin(Stdio::null()).stdout(out).stderr(err);
+        let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
+        Ok(Proc {
+            child: Some(child),
+            name: name.to_string(),
+        })
+    }
+
+    /// The process id.
+    pub fn id(&self) -> u32 {
+        self.child.as_ref().map(|c| c.id()).unwrap_or(0)
+    }
+
+    /// Asks the process to stop as Ctrl-C would (SIGINT), and waits up to `timeout` for it.
+    /// Returns its exit status, or an error if it had to be killed.
+    pub fn interrupt(&mut self, timeout: Duration) -> Result<std::process::ExitStatus> {
+        let child = self.child.as_mut().context("already stopped")?;
+        // SAFETY: kill(2) on our own child's pid.
+        let _ = Command::new("kill")
+            .arg("-INT")
+            .arg(child.id().to_string())
+            .status();
+        let t0 = Instant::now();
+        loop {
+            if let Some(st) = child.try_wait()? {
+                self.child = None;
+                return Ok(st);
+            }
+            if t0.elapsed() > timeout {
+                let _ = child.kill();
+                let _ = child.wait();
+                self.child = None;
+                bail!("{} did not stop within {:?} of SIGINT", self.name, timeout);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Whether the process is still running.
+    pub fn is_running(&mut self) -> bool {
+        match self.child.as_mut() {
+            Some(c) => matches!(c.try_wait(), Ok(None)),
+            None => false,
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Runs a command to completion with a time limit; returns its output (killed on timeout).
+pub fn run_with_timeout(mut cmd: Command, timeout: Duration) -> Result<Output> {
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = cmd.spawn().context("spawning command")?;
+    let t0 = Instant::now();
+    loop {
+        if child.try_wait()?.is_some() {
+            return Ok(child.wait_with_output()?);
+        }
+        if t0.elapsed() > timeout {
+            let _ = child.kill();
+            let out = child.wait_with_output()?;
+            bail!(
+                "command timed out after {:?}\nstdout:\n{}\nstderr:\n{}",
+                timeout,
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Runs a Python client from `tests/py/` with the project's venv; fails the test with the
+/// script's output when it exits non-zero. Returns its stdout.
+pub fn run_py(script: &str, args: &[&str], timeout: Duration) -> Result<String> {
+    let mut cmd = Command::new(python());
+    cmd.arg(py_script(script)).args(args);
+    let out = run_with_timeout(cmd, timeout)?;
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    if !out.status.success() {
+        bail!(
+            "{script} failed ({})\nstdout:\n{}\nstderr:\n{}",
+            out.status,
+            stdout,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    Ok(stdout)
+}
+
+/// Parses `name: value` lines (the bench and summary format) into pairs.
+pub fn parse_figures(text: &str) -> Vec<(String, String)> {
+    text.lines()
+        .filter_map(|l| {
+            let (k, v) = l.split_once(':')?;
+            let k = k.trim();
+            if k.is_empty() || k.contains(' ') {
+                return None;
+            }
+            Some((k.to_string(), v.trim().to_string()))
+        })
+        .collect()
+}
+
+/// The value of figure `name` as a number.
+pub fn figure(text: &str, name: &str) -> Option<f64> {
+    parse_figures(text)
+        .into_iter()
+        .find(|(k, _)| k == name)
+        .and_then(|(_, v)| v.split_whitespace().next()?.parse().ok())
+}

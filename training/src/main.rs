@@ -1,0 +1,4 @@
+fn main() {
+    eprintln!("train: not built yet");
+    std::process::exit(2);
+}
