@@ -111,7 +111,7 @@ impl Proc {
     /// Returns its exit status, or an error if it had to be killed.
     pub fn interrupt(&mut self, timeout: Duration) -> Result<std::process::ExitStatus> {
         let child = self.child.as_mut().context("already stopped")?;
-        // SAFETY: kill(2) on our own child's pid.
+        // SIGINT through kill(1): the process stops as it would on Ctrl-C and prints its figures.
         let _ = Command::new("kill")
             .arg("-INT")
             .arg(child.id().to_string())

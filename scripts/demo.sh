@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# `make demo`: the shipped policy flies the default 11-checkpoint mission, driven as a ground
+# station would (examples/fly_mission.py over pymavlink), then prints a summary and writes a
+# .tlog and a PNG of the flown path. Usage: scripts/demo.sh [open|urban] [SEED]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+world=${1:-open}
+seed=${2:-1}
+bin=target/release
+out=out/demo-$world-$seed
+mkdir -p "$out"
+gcs_port=${GCS_PORT:-14550}
+policy_port=${POLICY_PORT:-14540}
+speed=${SPEED:-1}
+
+"$bin/mission" generate --world "$world" --checkpoints 11 --seed "$seed" --out "$out/mission.plan"
+"$bin/mission" show "$out/mission.plan"
+
+pids=()
+cleanup() {
+  for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
+  for p in "${pids[@]}"; do wait "$p" 2>/dev/null || true; done
+}
+trap cleanup EXIT
+
+"$bin/sitl" --udp "$gcs_port" --autopilot-port "$policy_port" --world "$world" --seed "$seed" \
+  --speed "$speed" --tlog "$out/sitl.tlog" >"$out/sitl.log" 2>&1 &
+pids+=($!)
+"$bin/autopilot" --policy policies/uav.onnx --connect "udpout:127.0.0.1:$policy_port" \
+  >"$out/autopilot.log" 2>&1 &
+pids+=($!)
+
+status=0
+.venv/bin/python examples/fly_mission.py "$out/mission.plan" \
+  --connect "udpin:127.0.0.1:$gcs_port" --tlog "$out/gcs.tlog" --track "$out/track.csv" \
+  --timeout-s 300 | tee "$out/summary.txt" || status=$?
+
+cleanup
+trap - EXIT
+echo "--- autopilot"; tail -n 20 "$out/autopilot.log"
+echo "--- sitl"; tail -n 20 "$out/sitl.log"
+"$bin/mission" show "$out/mission.plan" --track "$out/track.csv" --png "$out/flight.png" >/dev/null
+echo "wrote: $out/gcs.tlog $out/sitl.tlog $out/flight.png $out/summary.txt"
+exit "$status"
