@@ -1,6 +1,30 @@
 //! Where the vehicle must go and what is in its way.
 //!
-//! Owns: checkpoints (rectangular gates) and gate passing, ordered missions, geodetic home and
-//! local NED conversions, the obstacle-free and urban worlds with collision, QGroundControl
-//! `.plan` files, and the MAVLink mission protocol as sans-IO state machines for both ends.
+//! Owns: checkpoints (rectangular gates) and gate passing ([`gate`]), ordered missions and
+//! progress along them, the paper's default missions ([`mission`]), geodetic home and local
+//! NED conversions ([`geo`]), the obstacle-free and urban worlds with collision ([`world`]),
+//! mission items and QGroundControl `.plan` files ([`items`], [`plan`]), the world file
+//! ([`world_file`]), and the MAVLink mission protocol as sans-IO state machines for both ends
+//! ([`protocol`]).
 //! Does not own: vehicle dynamics (`sitl`), the policy (`autopilot`), rewards (`training`).
+//! Nothing here does I/O except the explicit file helpers, and nothing reads a clock.
+
+pub mod gate;
+pub mod geo;
+pub mod items;
+pub mod mission;
+pub mod protocol;
+mod rng;
+pub mod world;
+
+pub use gate::{Crossing, DEFAULT_GATE_HEIGHT_M, DEFAULT_GATE_WIDTH_M, Gate};
+pub use geo::{EARTH_RADIUS_M, Geo, PX4_SITL_HOME};
+pub use items::{ItemError, items_to_mission, mission_to_items};
+pub use mission::{
+    GenerateError, GenerateLimits, Mission, PAPER_N_CHECKPOINTS, Progress, StepOutcome,
+};
+pub use protocol::{ClientEvent, MissionClient, MissionServer, ServerEvent};
+pub use world::{Building, World, WorldKind};
+
+/// The MAVLink dialect used throughout (re-exported so users name the same types).
+pub use mavlink::dialects::common as mavlink_common;
