@@ -1,0 +1,302 @@
+//! The vehicle's parameters, served by the MAVLink parameter protocol.
+//!
+//! Every parameter changes behaviour (controller gains, failsafe timeouts and actions, takeoff
+//! altitude, geofence, battery). Names and defaults are PX4's where PX4 has the parameter
+//! (PX4-Autopilot parameter reference, docs.px4.io "Parameter Reference"); the defaults that
+//! depend on the airframe (gains, hover thrust, battery) come from the preset's tuning.
+//! Integers travel C-cast into the float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+//! advertised in AUTOPILOT_VERSION).
+
+use mavlink::dialects::common::{MavParamType, PARAM_VALUE_DATA};
+
+/// Type of a parameter on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamKind {
+    Int32,
+    Real32,
+}
+
+impl ParamKind {
+    pub fn mav_type(self) -> MavParamType {
+        match self {
+            ParamKind::Int32 => MavParamType::MAV_PARAM_TYPE_INT32,
+            ParamKind::Real32 => MavParamType::MAV_PARAM_TYPE_REAL32,
+        }
+    }
+}
+
+/// One parameter's definition.
+#[derive(Debug, Clone, Copy)]
+pub struct ParamDef {
+    pub name: &'static str,
+    pub kind: ParamKind,
+    pub default: f32,
+    pub min: f32,
+    pub max: f32,
+}
+
+/// Why a PARAM_SET was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    #[error("parameter {0} does not exist")]
+    Unknown(String),
+    #[error("{name}: {value} is outside [{min}, {max}]")]
+    OutOfRange {
+        name: &'static str,
+        value: f32,
+        min: f32,
+        max: f32,
+    },
+    #[error("{name}: {value} is not a whole number")]
+    NotInteger { name: &'static str, value: f32 },
+    #[error("{name}: value is not finite")]
+    NotFinite { name: &'static str },
+}
+
+const fn real(name: &'static str, default: f32, min: f32, max: f32) -> ParamDef {
+    ParamDef {
+        name,
+        kind: ParamKind::Real32,
+        default,
+        min,
+        max,
+    }
+}
+
+const fn int(name: &'static str, default: i32, min: i32, max: i32) -> ParamDef {
+    ParamDef {
+        name,
+        kind: ParamKind::Int32,
+        default: default as f32,
+        min: min as f32,
+        max: max as f32,
+    }
+}
+
+/// The parameter table with PX4's defaults; [`ParamStore::new`] overrides the airframe ones.
+/// Sorted by name so that indices are stable and QGroundControl's list reads in order.
+pub const DEFS: &[ParamDef] = &[
+    // Battery (PX4 battery_status / battery params; SITL keeps BAT1 as the simulated pack).
+    real("BAT1_CAPACITY", 5000.0, 50.0, 100_000.0),
+    int("BAT1_N_CELLS", 4, 1, 14),
+    real("BAT1_V_CHARGED", 4.05, 3.5, 4.35),
+    real("BAT1_V_EMPTY", 3.6, 2.5, 4.0),
+    real("BAT_CRIT_THR", 0.07, 0.05, 0.5),
+    real("BAT_EMERGEN_THR", 0.05, 0.03, 0.5),
+    real("BAT_LOW_THR", 0.15, 0.12, 0.5),
+    // Commander: arming, disarming, link loss.
+    real("COM_DISARM_LAND", 2.0, -1.0, 20.0),
+    real("COM_DISARM_PRFLT", 10.0, -1.0, 20.0),
+    real("COM_DL_LOSS_T", 10.0, 5.0, 300.0),
+    // 0 warning, 2 land, 3 return at critical level then land at emergency (PX4 values).
+    int("COM_LOW_BAT_ACT", 0, 0, 3),
+    // Offboard loss action: 0 position, 1 altitude, 2 manual, 3 return, 4 land, 5 hold,
+    // 6 terminate, 7 disarm (PX4 COM_OBL_RC_ACT).
+    int("COM_OBL_RC_ACT", 0, 0, 7),
+    real("COM_OF_LOSS_T", 1.0, 0.0, 60.0),
+    // Geofence: 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land (PX4 GF_ACTION).
+    int("GF_ACTION", 2, 0, 5),
+    real("GF_MAX_HOR_DIST", 0.0, 0.0, 10_000.0),
+    real("GF_MAX_VER_DIST", 0.0, 0.0, 10_000.0),
+    // Attitude and rate control (PX4 mc_att_control, mc_rate_control); rate gains act on
+    // normalised torque as in PX4.
+    real("MC_PITCHRATE_D", 0.003, 0.0, 0.1),
+    real("MC_PITCHRATE_I", 0.2, 0.0, 1.5),
+    real("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0),
+    real("MC_PITCHRATE_P", 0.15, 0.01, 1.5),
+    real("MC_PITCH_P", 6.5, 0.0, 12.0),
+    real("MC_ROLLRATE_D", 0.003, 0.0, 0.1),
+    real("MC_ROLLRATE_I", 0.2, 0.0, 1.5),
+    real("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0),
+    real("MC_ROLLRATE_P", 0.15, 0.01, 1.5),
+    real("MC_ROLL_P", 6.5, 0.0, 12.0),
+    real("MC_YAWRATE_I", 0.1, 0.0, 1.5),
+    real("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0),
+    real("MC_YAWRATE_P", 0.2, 0.0, 1.5),
+    real("MC_YAW_P", 2.8, 0.0, 5.0),
+    // Takeoff altitude above home (PX4 navigator).
+    real("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0),
+    // Position control (PX4 mc_pos_control).
+    real("MPC_LAND_SPEED", 0.7, 0.3, 3.0),
+    real("MPC_THR_HOVER", 0.5, 0.1, 0.8),
+    real("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0),
+    real("MPC_TKO_SPEED", 1.5, 1.0, 5.0),
+    real("MPC_XY_CRUISE", 5.0, 0.5, 20.0),
+    real("MPC_XY_P", 0.95, 0.0, 2.0),
+    real("MPC_XY_VEL_D_ACC", 0.2, 0.1, 2.0),
+    real("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0),
+    real("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0),
+    real("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0),
+    real("MPC_Z_P", 1.0, 0.1, 1.5),
+    real("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0),
+    real("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0),
+    real("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0),
+    real("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0),
+    real("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0),
+    // Acceptance radius of a plain waypoint (PX4 NAV_ACC_RAD); gates pass by crossing.
+    real("NAV_ACC_RAD", 2.0, 0.05, 200.0),
+    // Data link loss action: 0 disabled, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm
+    // (PX4 NAV_DLL_ACT).
+    int("NAV_DLL_ACT", 0, 0, 6),
+    real("RTL_DESCEND_ALT", 30.0, 0.0, 500.0),
+    real("RTL_LAND_DELAY", 0.0, -1.0, 300.0),
+    real("RTL_RETURN_ALT", 60.0, 0.0, 500.0),
+    // PX4 SITL's simulated battery never drains below this (SIM_BAT_MIN_PCT, default 50 %).
+    real("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0),
+    // Failure injection (MAV_CMD_INJECT_FAILURE) is refused unless enabled (PX4).
+    int("SYS_FAILURE_EN", 0, 0, 1),
+];
+
+/// Parameter values, indexed as [`DEFS`].
+#[derive(Debug, Clone)]
+pub struct ParamStore {
+    values: Vec<f32>,
+}
+
+impl Default for ParamStore {
+    fn default() -> Self {
+        ParamStore::new(&[])
+    }
+}
+
+impl ParamStore {
+    /// Defaults, with `overrides` (name, value) replacing them (airframe tuning). An override
+    /// naming no parameter is a programming error in the preset table and is ignored in
+    /// release builds.
+    pub fn new(overrides: &[(&str, f32)]) -> Self {
+        let mut values: Vec<f32> = DEFS.iter().map(|d| d.default).collect();
+        for (name, v) in overrides {
+            match index_of(name) {
+                Some(i) => values[i] = *v,
+                None => debug_assert!(false, "override of unknown parameter {name}"),
+            }
+        }
+        ParamStore { values }
+    }
+
+    pub fn count(&self) -> usize {
+        DEFS.len()
+    }
+
+    /// Value of `name`; `None` if there is no such parameter.
+    pub fn get(&self, name: &str) -> Option<f32> {
+        index_of(name).map(|i| self.values[i])
+    }
+
+    /// Value of a parameter this crate knows exists (names used in code). Falls back to 0.0
+    /// rather than panicking if a name were misspelt; the unit tests check every name used.
+    pub fn f(&self, name: &str) -> f32 {
+        self.get(name).unwrap_or(0.0)
+    }
+
+    /// Integer value (C-cast).
+    pub fn i(&self, name: &str) -> i32 {
+        self.f(name) as i32
+    }
+
+    /// Sets `name` after checking type and range; returns the stored index.
+    pub fn set(&mut self, name: &str, value: f32) -> Result<usize, ParamError> {
+        let i = index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
+        let d = &DEFS[i];
+        if !value.is_finite() {
+            return Err(ParamError::NotFinite { name: d.name });
+        }
+        if d.kind == ParamKind::Int32 && value.fract() != 0.0 {
+            return Err(ParamError::NotInteger {
+                name: d.name,
+                value,
+            });
+        }
+        if value < d.min || value > d.max {
+            return Err(ParamError::OutOfRange {
+                name: d.name,
+                value,
+                min: d.min,
+                max: d.max,
+            });
+        }
+        self.values[i] = value;
+        Ok(i)
+    }
+
+    /// PARAM_VALUE for index `i`; `None` past the end.
+    pub fn param_value(&self, i: usize) -> Option<PARAM_VALUE_DATA> {
+        let d = DEFS.get(i)?;
+        Some(PARAM_VALUE_DATA {
+            param_value: self.values[i],
+            param_count: DEFS.len() as u16,
+            param_index: i as u16,
+            param_id: d.name.into(),
+            param_type: d.kind.mav_type(),
+        })
+    }
+}
+
+/// Index of `name` in [`DEFS`].
+pub fn index_of(name: &str) -> Option<usize> {
+    DEFS.binary_search_by(|d| d.name.cmp(name)).ok()
+}
+
+/// Decodes a PARAM_* param_id (NUL-padded, maybe not NUL-terminated when 16 long).
+pub fn id_to_str(id: &[u8; 16]) -> String {
+    let n = id.iter().position(|&b| b == 0).unwrap_or(16);
+    String::from_utf8_lossy(&id[..n]).into_owned()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_is_sorted_unique_and_fits_16_chars() {
+        for w in DEFS.windows(2) {
+            assert!(w[0].name < w[1].name, "{} !< {}", w[0].name, w[1].name);
+        }
+        for d in DEFS {
+            assert!(d.name.len() <= 16, "{}", d.name);
+            assert!(d.min <= d.default && d.default <= d.max, "{}", d.name);
+        }
+    }
+
+    #[test]
+    fn set_checks_range_type_and_existence() {
+        let mut p = ParamStore::default();
+        assert_eq!(p.get("MIS_TAKEOFF_ALT"), Some(2.5));
+        assert!(p.set("MIS_TAKEOFF_ALT", 7.0).is_ok());
+        assert_eq!(p.f("MIS_TAKEOFF_ALT"), 7.0);
+        assert!(matches!(
+            p.set("MIS_TAKEOFF_ALT", -1.0),
+            Err(ParamError::OutOfRange { .. })
+        ));
+        assert_eq!(p.f("MIS_TAKEOFF_ALT"), 7.0);
+        assert!(matches!(
+            p.set("NAV_DLL_ACT", 1.5),
+            Err(ParamError::NotInteger { .. })
+        ));
+        assert!(matches!(
+            p.set("NAV_DLL_ACT", f32::NAN),
+            Err(ParamError::NotFinite { .. })
+        ));
+        assert!(matches!(p.set("NOPE", 1.0), Err(ParamError::Unknown(_))));
+    }
+
+    #[test]
+    fn every_index_has_a_value_with_the_count() {
+        let p = ParamStore::default();
+        for i in 0..p.count() {
+            let v = p.param_value(i).unwrap();
+            assert_eq!(v.param_index as usize, i);
+            assert_eq!(v.param_count as usize, DEFS.len());
+            assert_eq!(index_of(v.param_id.to_str().unwrap()), Some(i));
+        }
+        assert!(p.param_value(p.count()).is_none());
+    }
+
+    #[test]
+    fn ids_of_16_chars_decode() {
+        let mut id = [b'A'; 16];
+        assert_eq!(id_to_str(&id).len(), 16);
+        id[3] = 0;
+        assert_eq!(id_to_str(&id), "AAA");
+    }
+}
