@@ -3,3 +3,7 @@
 //! Owns: the policy contract (observation vector, action mapping, its version and the ONNX
 //! model's metadata), loading and running an ONNX policy through ONNX Runtime, output checks,
 //! and the MAVLink policy link. Never depends on `sitl`: it must run against real hardware.
+//! Does not own: the vehicle (`sitl` or a real flight controller), missions (`mission`),
+//! training and export (`training`).
+
+pub mod contract;

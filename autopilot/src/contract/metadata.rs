@@ -1,0 +1,447 @@
+//! The ONNX model's metadata (`metadata_props` key/value strings): which contract, which
+//! vehicle, which rate, which rotor-speed limits. Written by the trainer's exporter, read and
+//! checked by the runtime before the first tick.
+//!
+//! | key                      | value                                             |
+//! |--------------------------|---------------------------------------------------|
+//! | `contract_version`       | [`CONTRACT_VERSION`], decimal                     |
+//! | `obs_layout`             | [`obs_layout()`]: slot names joined by commas     |
+//! | `obs_dim`, `act_dim`     | [`OBS_DIM`], [`ACT_DIM`], decimal                 |
+//! | `preset`                 | vehicle preset name (e.g. `crazyflie2`)           |
+//! | `control_rate_hz`        | control rate the policy was trained at, Hz        |
+//! | `rotor_speed_min_rad_s`  | rotor speed at motor command 0, rad/s             |
+//! | `rotor_speed_max_rad_s`  | rotor speed at motor command 1, rad/s             |
+//!
+//! Unknown keys are kept in [`ModelMetadata::extra`] (a producer may add its own, e.g. a
+//! training record's name), never rejected.
+
+use super::action::ActionMap;
+use super::{ACT_DIM, CONTRACT_VERSION, OBS_DIM, OBS_SLOTS, obs_layout};
+use std::collections::BTreeMap;
+
+/// Metadata key names.
+pub mod keys {
+    /// Contract version key.
+    pub const CONTRACT_VERSION: &str = "contract_version";
+    /// Observation layout key.
+    pub const OBS_LAYOUT: &str = "obs_layout";
+    /// Observation length key.
+    pub const OBS_DIM: &str = "obs_dim";
+    /// Action length key.
+    pub const ACT_DIM: &str = "act_dim";
+    /// Vehicle preset key.
+    pub const PRESET: &str = "preset";
+    /// Control rate key.
+    pub const CONTROL_RATE_HZ: &str = "control_rate_hz";
+    /// Rotor speed at command 0 key.
+    pub const ROTOR_SPEED_MIN: &str = "rotor_speed_min_rad_s";
+    /// Rotor speed at command 1 key.
+    pub const ROTOR_SPEED_MAX: &str = "rotor_speed_max_rad_s";
+    /// All keys the contract defines.
+    pub const ALL: [&str; 8] = [
+        CONTRACT_VERSION,
+        OBS_LAYOUT,
+        OBS_DIM,
+        ACT_DIM,
+        PRESET,
+        CONTROL_RATE_HZ,
+        ROTOR_SPEED_MIN,
+        ROTOR_SPEED_MAX,
+    ];
+}
+
+/// Why a model's metadata does not fit the contract. Every message says what was expected and
+/// what was found.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ContractError {
+    /// A required key is absent.
+    #[error(
+        "model metadata: key `{key}` is missing (expected {expected}); was the model exported with the policy contract?"
+    )]
+    MissingKey {
+        /// The key.
+        key: &'static str,
+        /// What its value should be.
+        expected: String,
+    },
+    /// A value does not parse or is out of its domain.
+    #[error("model metadata: `{key}`: expected {expected}, found `{found}`")]
+    BadValue {
+        /// The key.
+        key: &'static str,
+        /// What was expected.
+        expected: String,
+        /// What was found.
+        found: String,
+    },
+    /// The model was made for another contract version.
+    #[error(
+        "model metadata: `contract_version`: expected {expected}, found {found} (the model was exported for another version of the policy contract)"
+    )]
+    VersionMismatch {
+        /// This build's version.
+        expected: u32,
+        /// The model's.
+        found: u32,
+    },
+    /// The observation layout differs.
+    #[error(
+        "model metadata: `obs_layout`: expected {expected_len} slots `{expected_first_diff}` at slot {slot}, found {found_len} slots with `{found_first_diff}` there"
+    )]
+    LayoutMismatch {
+        /// First differing slot index.
+        slot: usize,
+        /// This build's name there.
+        expected_first_diff: String,
+        /// The model's name there (`<none>` when shorter).
+        found_first_diff: String,
+        /// This build's slot count.
+        expected_len: usize,
+        /// The model's slot count.
+        found_len: usize,
+    },
+}
+
+/// The policy contract's part of a model's metadata.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelMetadata {
+    /// The contract version the model was exported for.
+    pub contract_version: u32,
+    /// The observation layout string the model was trained with.
+    pub obs_layout: String,
+    /// The vehicle preset the model was trained on.
+    pub preset: String,
+    /// The control rate the model was trained at, Hz.
+    pub control_rate_hz: f64,
+    /// Rotor speed at motor command 0, rad/s.
+    pub rotor_speed_min_rad_s: f64,
+    /// Rotor speed at motor command 1, rad/s.
+    pub rotor_speed_max_rad_s: f64,
+    /// Other keys the producer wrote (kept, not checked).
+    pub extra: BTreeMap<String, String>,
+}
+
+impl ModelMetadata {
+    /// Metadata for this build's contract.
+    pub fn new(
+        preset: &str,
+        control_rate_hz: f64,
+        rotor_speed_min_rad_s: f64,
+        rotor_speed_max_rad_s: f64,
+    ) -> Self {
+        ModelMetadata {
+            contract_version: CONTRACT_VERSION,
+            obs_layout: obs_layout(),
+            preset: preset.to_string(),
+            control_rate_hz,
+            rotor_speed_min_rad_s,
+            rotor_speed_max_rad_s,
+            extra: BTreeMap::new(),
+        }
+    }
+
+    /// The action mapping these limits define.
+    pub fn action_map(&self) -> ActionMap {
+        ActionMap {
+            rotor_speed_min_rad_s: self.rotor_speed_min_rad_s,
+            rotor_speed_max_rad_s: self.rotor_speed_max_rad_s,
+        }
+    }
+
+    /// The key/value pairs to write into the ONNX model's `metadata_props` (contract keys
+    /// first, then `extra`). f64 values are written in Rust's shortest round-trip form.
+    pub fn to_props(&self) -> Vec<(String, String)> {
+        let mut v = vec![
+            (
+                keys::CONTRACT_VERSION.to_string(),
+                self.contract_version.to_string(),
+            ),
+            (keys::OBS_LAYOUT.to_string(), self.obs_layout.clone()),
+            (
+                keys::OBS_DIM.to_string(),
+                self.obs_layout.split(',').count().to_string(),
+            ),
+            (keys::ACT_DIM.to_string(), ACT_DIM.to_string()),
+            (keys::PRESET.to_string(), self.preset.clone()),
+            (
+                keys::CONTROL_RATE_HZ.to_string(),
+                self.control_rate_hz.to_string(),
+            ),
+            (
+                keys::ROTOR_SPEED_MIN.to_string(),
+                self.rotor_speed_min_rad_s.to_string(),
+            ),
+            (
+                keys::ROTOR_SPEED_MAX.to_string(),
+                self.rotor_speed_max_rad_s.to_string(),
+            ),
+        ];
+        for (k, val) in &self.extra {
+            if !keys::ALL.contains(&k.as_str()) {
+                v.push((k.clone(), val.clone()));
+            }
+        }
+        v
+    }
+
+    /// Reads and checks metadata from key/value pairs (an ONNX model's `metadata_props`).
+    /// Refuses a missing key, an unparsable value, another contract version or layout, and
+    /// values out of their domain, saying what was expected and what was found.
+    pub fn from_props<K, V, I>(props: I) -> Result<Self, ContractError>
+    where
+        K: AsRef<str>,
+        V: AsRef<str>,
+        I: IntoIterator<Item = (K, V)>,
+    {
+        let mut map: BTreeMap<String, String> = props
+            .into_iter()
+            .map(|(k, v)| (k.as_ref().to_string(), v.as_ref().to_string()))
+            .collect();
+        let mut take = |key: &'static str, expected: String| {
+            map.remove(key)
+                .ok_or(ContractError::MissingKey { key, expected })
+        };
+        let version_s = take(keys::CONTRACT_VERSION, format!("{CONTRACT_VERSION}"))?;
+        let contract_version: u32 =
+            version_s
+                .trim()
+                .parse()
+                .map_err(|_| ContractError::BadValue {
+                    key: keys::CONTRACT_VERSION,
+                    expected: "an unsigned integer".into(),
+                    found: version_s.clone(),
+                })?;
+        if contract_version != CONTRACT_VERSION {
+            return Err(ContractError::VersionMismatch {
+                expected: CONTRACT_VERSION,
+                found: contract_version,
+            });
+        }
+        let layout = take(keys::OBS_LAYOUT, "the observation slot names".into())?;
+        check_layout(&layout)?;
+        let obs_dim_s = take(keys::OBS_DIM, format!("{OBS_DIM}"))?;
+        if obs_dim_s.trim() != OBS_DIM.to_string() {
+            return Err(ContractError::BadValue {
+                key: keys::OBS_DIM,
+                expected: format!("{OBS_DIM}"),
+                found: obs_dim_s,
+            });
+        }
+        let act_dim_s = take(keys::ACT_DIM, format!("{ACT_DIM}"))?;
+        if act_dim_s.trim() != ACT_DIM.to_string() {
+            return Err(ContractError::BadValue {
+                key: keys::ACT_DIM,
+                expected: format!("{ACT_DIM}"),
+                found: act_dim_s,
+            });
+        }
+        let preset = take(keys::PRESET, "a vehicle preset name".into())?;
+        if preset.trim().is_empty() {
+            return Err(ContractError::BadValue {
+                key: keys::PRESET,
+                expected: "a vehicle preset name".into(),
+                found: preset,
+            });
+        }
+        let rate_s = take(keys::CONTROL_RATE_HZ, "a rate in Hz".into())?;
+        let control_rate_hz = parse_f64(keys::CONTROL_RATE_HZ, &rate_s)?;
+        let wmin_s = take(keys::ROTOR_SPEED_MIN, "a rotor speed in rad/s".into())?;
+        let rotor_speed_min_rad_s = parse_f64(keys::ROTOR_SPEED_MIN, &wmin_s)?;
+        let wmax_s = take(keys::ROTOR_SPEED_MAX, "a rotor speed in rad/s".into())?;
+        let rotor_speed_max_rad_s = parse_f64(keys::ROTOR_SPEED_MAX, &wmax_s)?;
+        let md = ModelMetadata {
+            contract_version,
+            obs_layout: layout,
+            preset,
+            control_rate_hz,
+            rotor_speed_min_rad_s,
+            rotor_speed_max_rad_s,
+            extra: map,
+        };
+        md.validate()?;
+        Ok(md)
+    }
+
+    /// Checks the values' domains (rate in (0, 10 kHz], 0 <= w_min < w_max, finite) and that
+    /// version and layout are this build's.
+    pub fn validate(&self) -> Result<(), ContractError> {
+        if self.contract_version != CONTRACT_VERSION {
+            return Err(ContractError::VersionMismatch {
+                expected: CONTRACT_VERSION,
+                found: self.contract_version,
+            });
+        }
+        check_layout(&self.obs_layout)?;
+        // 10 kHz: well above any flight controller's control loop (PX4's fastest rate
+        // controller runs at the gyro rate, 8 kHz at most; PX4 docs "IMU/Gyro Filtering").
+        if !(self.control_rate_hz.is_finite()
+            && self.control_rate_hz > 0.0
+            && self.control_rate_hz <= 10_000.0)
+        {
+            return Err(ContractError::BadValue {
+                key: keys::CONTROL_RATE_HZ,
+                expected: "a rate in (0, 10000] Hz".into(),
+                found: self.control_rate_hz.to_string(),
+            });
+        }
+        if !(self.rotor_speed_min_rad_s.is_finite() && self.rotor_speed_min_rad_s >= 0.0) {
+            return Err(ContractError::BadValue {
+                key: keys::ROTOR_SPEED_MIN,
+                expected: "a finite rotor speed >= 0 rad/s".into(),
+                found: self.rotor_speed_min_rad_s.to_string(),
+            });
+        }
+        if !(self.rotor_speed_max_rad_s.is_finite()
+            && self.rotor_speed_max_rad_s > self.rotor_speed_min_rad_s)
+        {
+            return Err(ContractError::BadValue {
+                key: keys::ROTOR_SPEED_MAX,
+                expected: format!(
+                    "a finite rotor speed above rotor_speed_min_rad_s = {} rad/s",
+                    self.rotor_speed_min_rad_s
+                ),
+                found: self.rotor_speed_max_rad_s.to_string(),
+            });
+        }
+        Ok(())
+    }
+}
+
+fn parse_f64(key: &'static str, s: &str) -> Result<f64, ContractError> {
+    s.trim()
+        .parse::<f64>()
+        .map_err(|_| ContractError::BadValue {
+            key,
+            expected: "a decimal number".into(),
+            found: s.to_string(),
+        })
+}
+
+fn check_layout(found: &str) -> Result<(), ContractError> {
+    let f: Vec<&str> = found.split(',').map(str::trim).collect();
+    if f.len() == OBS_SLOTS.len() && f.iter().zip(OBS_SLOTS.iter()).all(|(a, b)| a == b) {
+        return Ok(());
+    }
+    let slot = f
+        .iter()
+        .zip(OBS_SLOTS.iter())
+        .position(|(a, b)| a != b)
+        .unwrap_or(f.len().min(OBS_SLOTS.len()));
+    Err(ContractError::LayoutMismatch {
+        slot,
+        expected_first_diff: OBS_SLOTS.get(slot).unwrap_or(&"<none>").to_string(),
+        found_first_diff: f.get(slot).unwrap_or(&"<none>").to_string(),
+        expected_len: OBS_SLOTS.len(),
+        found_len: f.len(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn good() -> ModelMetadata {
+        ModelMetadata::new("crazyflie2", 100.0, 0.0, 2618.0)
+    }
+
+    #[test]
+    fn round_trip_keeps_extra() {
+        let mut md = good();
+        md.extra.insert("producer".into(), "train 0.1".into());
+        let back = ModelMetadata::from_props(md.to_props()).unwrap();
+        assert_eq!(back, md);
+        assert_eq!(back.action_map().rotor_speed_max_rad_s, 2618.0);
+    }
+
+    fn without(key: &str) -> Vec<(String, String)> {
+        good()
+            .to_props()
+            .into_iter()
+            .filter(|(k, _)| k != key)
+            .collect()
+    }
+
+    fn with(key: &str, val: &str) -> Vec<(String, String)> {
+        good()
+            .to_props()
+            .into_iter()
+            .map(|(k, v)| {
+                if k == key {
+                    (k, val.to_string())
+                } else {
+                    (k, v)
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_missing_key_is_named() {
+        for key in keys::ALL {
+            let err = ModelMetadata::from_props(without(key)).unwrap_err();
+            assert!(
+                matches!(&err, ContractError::MissingKey { key: k, .. } if *k == key),
+                "{key}: {err}"
+            );
+            assert!(err.to_string().contains(key));
+        }
+        let err = ModelMetadata::from_props(Vec::<(String, String)>::new()).unwrap_err();
+        assert!(err.to_string().contains("contract_version"), "{err}");
+    }
+
+    #[test]
+    fn other_version_says_expected_and_found() {
+        let err = ModelMetadata::from_props(with(keys::CONTRACT_VERSION, "7")).unwrap_err();
+        assert_eq!(
+            err,
+            ContractError::VersionMismatch {
+                expected: CONTRACT_VERSION,
+                found: 7
+            }
+        );
+        let msg = err.to_string();
+        assert!(
+            msg.contains("expected 1") && msg.contains("found 7"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn other_layout_names_the_first_differing_slot() {
+        let mut slots: Vec<&str> = OBS_SLOTS.to_vec();
+        slots[9] = "speed";
+        let err = ModelMetadata::from_props(with(keys::OBS_LAYOUT, &slots.join(","))).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("slot 9") && msg.contains("vel_g_x") && msg.contains("speed"));
+        let short = OBS_SLOTS[..20].join(",");
+        let err = ModelMetadata::from_props(with(keys::OBS_LAYOUT, &short)).unwrap_err();
+        assert!(matches!(
+            err,
+            ContractError::LayoutMismatch {
+                slot: 20,
+                found_len: 20,
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn bad_values_are_refused() {
+        for (key, val) in [
+            (keys::CONTROL_RATE_HZ, "fast"),
+            (keys::CONTROL_RATE_HZ, "0"),
+            (keys::CONTROL_RATE_HZ, "NaN"),
+            (keys::ROTOR_SPEED_MIN, "-1"),
+            (keys::ROTOR_SPEED_MAX, "0"),
+            (keys::OBS_DIM, "12"),
+            (keys::ACT_DIM, "6"),
+            (keys::PRESET, " "),
+            (keys::CONTRACT_VERSION, "one"),
+        ] {
+            let err = ModelMetadata::from_props(with(key, val)).unwrap_err();
+            let msg = err.to_string();
+            assert!(msg.contains(key), "{key}={val}: {msg}");
+            assert!(msg.contains("expected"), "{msg}");
+        }
+    }
+}
