@@ -1,4 +1,284 @@
+//! `train`: learn a policy (PPO/MAPPO against the sitl physics), evaluate an exported ONNX
+//! policy through ONNX Runtime, or measure the training loop's throughput.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use training::config::TrainConfig;
+use training::eval::{OrtPolicy, evaluate};
+use training::trainer::{Budget, Checkpoint, Trainer, recent};
+use training::{export, record};
+
+#[derive(Parser)]
+#[command(name = "train", version, about = "Train, evaluate and benchmark UAV policies")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Train a policy and export it to ONNX (with a CSV record and Figures 9-11 beside it).
+    Learn {
+        /// Training configuration (TOML), e.g. training/configs/shaped.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// Output model, e.g. uav.onnx.
+        #[arg(long)]
+        out: PathBuf,
+        /// Stop after this many wall-clock seconds.
+        #[arg(long)]
+        time_budget_s: Option<f64>,
+        /// Stop after this many environment steps (all agents together).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Random seed (same seed, same machine, --steps budget -> same policy).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Continue from a checkpoint (`<out>.ckpt.json` of an earlier run).
+        #[arg(long)]
+        resume: Option<PathBuf>,
+        /// Seconds between checkpoints.
+        #[arg(long, default_value_t = 60.0)]
+        checkpoint_every_s: f64,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Evaluate an exported ONNX policy through ONNX Runtime.
+    Eval {
+        /// The model.
+        #[arg(long)]
+        policy: PathBuf,
+        /// The configuration whose task is flown.
+        #[arg(long)]
+        config: PathBuf,
+        /// Episodes.
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Throughput of the whole training loop (rollouts and updates).
+    Bench {
+        /// The configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// Seconds to run.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
+}
+
 fn main() {
-    eprintln!("train: not built yet");
-    std::process::exit(2);
+    if let Err(e) = run() {
+        eprintln!("train: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    match Cli::parse().cmd {
+        Cmd::Learn {
+            config,
+            out,
+            time_budget_s,
+            steps,
+            seed,
+            resume,
+            checkpoint_every_s,
+            quiet,
+        } => learn(
+            &config,
+            &out,
+            Budget {
+                time_s: time_budget_s,
+                env_steps: steps,
+            },
+            seed,
+            resume.as_deref(),
+            checkpoint_every_s,
+            quiet,
+        ),
+        Cmd::Eval {
+            policy,
+            config,
+            episodes,
+            seed,
+        } => eval(&policy, &config, episodes, seed),
+        Cmd::Bench { config, seconds } => bench(&config, seconds),
+    }
+}
+
+fn checkpoint_path(out: &Path) -> PathBuf {
+    out.with_extension("ckpt.json")
+}
+
+fn metadata(cfg: &TrainConfig, seed: u64, t: &Trainer) -> Result<autopilot::contract::ModelMetadata> {
+    let preset = sitl::physics::Preset::load(&cfg.task.preset)?;
+    let mut m = autopilot::contract::ModelMetadata::new(
+        &preset.name,
+        cfg.task.control_rate_hz,
+        preset.rotor_speed_min_rad_s,
+        preset.rotor_speed_max_rad_s,
+    );
+    m.extra.insert("training_config".into(), cfg.name.clone());
+    m.extra.insert("training_seed".into(), seed.to_string());
+    m.extra.insert("training_env_steps".into(), t.env_steps.to_string());
+    Ok(m)
+}
+
+fn learn(
+    config: &Path,
+    out: &Path,
+    budget: Budget,
+    seed: u64,
+    resume: Option<&Path>,
+    checkpoint_every_s: f64,
+    quiet: bool,
+) -> Result<()> {
+    if budget.time_s.is_none() && budget.env_steps.is_none() {
+        bail!("give a budget: --time-budget-s S and/or --steps N");
+    }
+    if let Some(t) = budget.time_s
+        && !(t.is_finite() && t > 0.0)
+    {
+        bail!("--time-budget-s: {t} must be a positive number of seconds");
+    }
+    let cfg = TrainConfig::from_file(config)?;
+    let ck = match resume {
+        Some(p) => Some(Checkpoint::load(p)?),
+        None => None,
+    };
+    if let Some(dir) = out.parent()
+        && !dir.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut t = Trainer::new(&cfg, seed, ck)?;
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else if let Some(s) = budget.env_steps {
+        ProgressBar::new(s)
+    } else {
+        ProgressBar::new((budget.time_s.unwrap_or(0.0) * 1000.0) as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let start = Instant::now();
+    let start_steps = t.env_steps;
+    let ck_path = checkpoint_path(out);
+    let mut last_ck = Instant::now();
+    let mut ck_err: Option<String> = None;
+    t.run(budget, |tr, row| {
+        let done = tr.env_steps - start_steps;
+        if budget.env_steps.is_some() {
+            bar.set_position(done);
+        } else {
+            bar.set_position((start.elapsed().as_secs_f64() * 1000.0) as u64);
+        }
+        bar.set_message(format!(
+            "{:.0} steps/s | reward {:.3} | success {:.2} | loss {:.4}",
+            done as f64 / start.elapsed().as_secs_f64().max(1e-9),
+            recent(&tr.rows, 5, |r| r.mean_return),
+            recent(&tr.rows, 5, |r| r.success_rate),
+            row.loss
+        ));
+        if last_ck.elapsed().as_secs_f64() >= checkpoint_every_s {
+            if let Err(e) = tr.checkpoint().save(&ck_path) {
+                ck_err = Some(e.to_string());
+            }
+            last_ck = Instant::now();
+        }
+    });
+    bar.finish_and_clear();
+    if let Some(e) = ck_err {
+        eprintln!("train: warning: {e}");
+    }
+    let wall = start.elapsed().as_secs_f64();
+    t.checkpoint().save(&ck_path)?;
+    let meta = metadata(&cfg, seed, &t)?;
+    export::write_policy(
+        out,
+        &t.ppo.ac,
+        &meta,
+        autopilot::contract::OBS_DIM,
+        autopilot::contract::ACT_DIM,
+    )?;
+    let (csv, figs) = record::paths(out);
+    record::write_csv(&csv, &t.rows).with_context(|| format!("writing {}", csv.display()))?;
+    if let Err(e) = record::write_plots(&figs, &t.rows, &cfg.name) {
+        eprintln!("train: warning: plots not written: {e}");
+    }
+    let steps = t.env_steps - start_steps;
+    println!("policy: {}", out.display());
+    println!("record: {}", csv.display());
+    println!("checkpoint: {}", ck_path.display());
+    println!("env_steps: {steps}");
+    println!("updates: {}", t.rows.len());
+    println!("wall_s: {wall:.1} s");
+    println!("env_steps_per_s: {:.0}", steps as f64 / wall.max(1e-9));
+    println!("train_success_rate: {:.4}", recent(&t.rows, 5, |r| r.success_rate));
+    println!("train_mean_return: {:.4}", recent(&t.rows, 5, |r| r.mean_return));
+    Ok(())
+}
+
+fn eval(policy: &Path, config: &Path, episodes: usize, seed: u64) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let cfg = TrainConfig::from_file(config)?;
+    let mut p = OrtPolicy::load(policy)?;
+    let preset = sitl::physics::Preset::load(&cfg.task.preset)?;
+    if p.meta.preset != preset.name {
+        bail!(
+            "{}: trained for preset `{}`, but {} flies `{}`",
+            policy.display(),
+            p.meta.preset,
+            config.display(),
+            preset.name
+        );
+    }
+    if (p.meta.control_rate_hz - cfg.task.control_rate_hz).abs() > 1e-9 {
+        bail!(
+            "{}: trained at {} Hz, but {} runs at {} Hz",
+            policy.display(),
+            p.meta.control_rate_hz,
+            config.display(),
+            cfg.task.control_rate_hz
+        );
+    }
+    let s = evaluate(&cfg, episodes, seed, |obs, n, out| p.run(obs, n, out))?;
+    print!("{}", s.lines());
+    Ok(())
+}
+
+fn bench(config: &Path, seconds: f64) -> Result<()> {
+    if !(seconds.is_finite() && seconds > 0.0) {
+        bail!("--seconds: {seconds} must be a positive number");
+    }
+    let cfg = TrainConfig::from_file(config)?;
+    let mut t = Trainer::new(&cfg, 1, None)?;
+    let start = Instant::now();
+    t.run(
+        Budget {
+            time_s: Some(seconds),
+            env_steps: None,
+        },
+        |_, _| {},
+    );
+    let wall = start.elapsed().as_secs_f64();
+    println!("config: {}", cfg.name);
+    println!("agents: {}", cfg.task.n_agents);
+    println!("threads: {}", rayon::current_num_threads());
+    println!("env_steps: {}", t.env_steps);
+    println!("updates: {}", t.updates);
+    println!("env_steps_per_s: {:.0}", t.env_steps as f64 / wall.max(1e-9));
+    Ok(())
 }

@@ -1,0 +1,203 @@
+//! The `train` binary as a user runs it: learn with a tiny budget, the files it writes, the
+//! `onnx` checker on the exported model, eval through ONNX Runtime, bench, resume, and config
+//! errors that name the field and the bound.
+
+use anyhow::Result;
+use integration_tests::{bin, figure, repo_root, run_py, run_with_timeout, scratch_dir};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+/// OBS_DIM of the policy contract (autopilot::contract::OBS_DIM); the checker asserts it
+/// against the model's metadata and its input shape.
+const OBS_DIM: &str = "33";
+
+/// A copy of a shipped config with a few agents, so the test runs in seconds.
+fn small_config(dir: &Path, name: &str, agents: usize) -> PathBuf {
+    let text = std::fs::read_to_string(repo_root().join("training/configs").join(name))
+        .expect("shipped config");
+    let mut out = String::new();
+    for line in text.lines() {
+        if line.trim_start().starts_with("n_agents") {
+            out.push_str(&format!("n_agents = {agents}\n"));
+        } else if line.trim_start().starts_with("minibatch_size") {
+            out.push_str("minibatch_size = 256\n");
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    let p = dir.join(name);
+    std::fs::write(&p, out).expect("write config");
+    p
+}
+
+fn train(args: &[&str]) -> Result<std::process::Output> {
+    let mut c = Command::new(bin("train"));
+    c.args(args).current_dir(repo_root());
+    run_with_timeout(c, Duration::from_secs(120))
+}
+
+#[test]
+fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Result<()> {
+    let dir = scratch_dir("training_cli_learn");
+    let cfg = small_config(&dir, "hover.toml", 32);
+    let out = dir.join("hover.onnx");
+    let o = train(&[
+        "learn",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--steps",
+        "4096",
+        "--seed",
+        "3",
+        "--quiet",
+    ])?;
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(figure(&stdout, "env_steps"), Some(4096.0), "{stdout}");
+    for f in [
+        "hover.onnx",
+        "hover.csv",
+        "hover.ckpt.json",
+        "hover_fig9_reward.png",
+        "hover_fig10_loss.png",
+        "hover_fig11_episode_length.png",
+    ] {
+        let p = dir.join(f);
+        assert!(p.metadata().map(|m| m.len() > 0).unwrap_or(false), "{f} missing");
+    }
+    let csv = std::fs::read_to_string(dir.join("hover.csv"))?;
+    assert!(csv.starts_with("update,env_steps"));
+    assert_eq!(csv.lines().count(), 1 + 4, "4096 steps = 4 updates of 32 x 32: {csv}");
+
+    let checked = run_py(
+        "training_onnx_check.py",
+        &[out.to_str().unwrap(), OBS_DIM],
+        Duration::from_secs(60),
+    )?;
+    assert!(checked.contains("onnx_checker: ok"), "{checked}");
+    assert_eq!(figure(&checked, "opset"), Some(17.0));
+
+    let e = train(&[
+        "eval",
+        "--policy",
+        out.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+        "--episodes",
+        "20",
+        "--seed",
+        "1",
+    ])?;
+    let es = String::from_utf8_lossy(&e.stdout);
+    assert!(e.status.success(), "{es}\n{}", String::from_utf8_lossy(&e.stderr));
+    for k in ["success_rate", "checkpoints_per_episode", "crash_rate", "mean_time_s"] {
+        let v = figure(&es, k).unwrap_or(f64::NAN);
+        assert!(v.is_finite() && v >= 0.0, "{k}: {es}");
+    }
+    assert_eq!(figure(&es, "episodes"), Some(20.0));
+
+    // Resume continues the step count of the checkpoint.
+    let out2 = dir.join("hover2.onnx");
+    let r = train(&[
+        "learn",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+        "--steps",
+        "1024",
+        "--resume",
+        dir.join("hover.ckpt.json").to_str().unwrap(),
+        "--quiet",
+    ])?;
+    let rs = String::from_utf8_lossy(&r.stdout);
+    assert!(r.status.success(), "{rs}\n{}", String::from_utf8_lossy(&r.stderr));
+    let ck = std::fs::read_to_string(dir.join("hover2.ckpt.json"))?;
+    assert!(ck.contains("\"env_steps\":5120"), "resumed count: {}", &ck[..ck.len().min(200)]);
+    Ok(())
+}
+
+#[test]
+fn same_seed_same_policy_bytes() -> Result<()> {
+    let dir = scratch_dir("training_cli_determinism");
+    let cfg = small_config(&dir, "shaped.toml", 16);
+    let mut models = Vec::new();
+    for k in 0..2 {
+        let out = dir.join(format!("m{k}.onnx"));
+        let o = train(&[
+            "learn",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--steps",
+            "2048",
+            "--seed",
+            "9",
+            "--quiet",
+        ])?;
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        models.push(std::fs::read(&out)?);
+    }
+    assert_eq!(models[0], models[1], "same seed, same machine -> same policy");
+    Ok(())
+}
+
+#[test]
+fn bench_prints_env_steps_per_s() -> Result<()> {
+    let o = train(&[
+        "bench",
+        "--config",
+        "training/configs/paper.toml",
+        "--seconds",
+        "1",
+    ])?;
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{s}\n{}", String::from_utf8_lossy(&o.stderr));
+    let v = figure(&s, "env_steps_per_s").expect("env_steps_per_s line");
+    assert!(v > 0.0, "{s}");
+    Ok(())
+}
+
+#[test]
+fn config_errors_name_the_field_and_the_bound() -> Result<()> {
+    let dir = scratch_dir("training_cli_config_errors");
+    let text = std::fs::read_to_string(repo_root().join("training/configs/paper.toml"))?;
+    let cases = [
+        (
+            text.replace("alpha_pt = 0.002", "alpha_pt = 0.07"),
+            vec!["reward.alpha_pt", "[0, 0.05)", "eq. 16"],
+        ),
+        (
+            text.replace("[reward]", "[reward]\nalpha_tp = 0.001"),
+            vec!["alpha_tp"],
+        ),
+        (
+            text.replace("n_agents = 256", "n_agents = 0"),
+            vec!["task.n_agents"],
+        ),
+    ];
+    for (i, (bad, needles)) in cases.iter().enumerate() {
+        let p = dir.join(format!("bad{i}.toml"));
+        std::fs::write(&p, bad)?;
+        let o = train(&[
+            "learn",
+            "--config",
+            p.to_str().unwrap(),
+            "--out",
+            dir.join("x.onnx").to_str().unwrap(),
+            "--steps",
+            "10",
+        ])?;
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "case {i} accepted");
+        for n in needles {
+            assert!(err.contains(n), "case {i}: `{n}` not in: {err}");
+        }
+    }
+    Ok(())
+}

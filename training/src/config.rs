@@ -1,0 +1,471 @@
+//! Training configurations (TOML): the task, the reward, the vehicle and PPO's hyper-parameters.
+//! Unknown fields are rejected and every bound is checked, with the field and the bound named
+//! in the message (`reward.alpha_pt: 0.07 is outside [0, 0.05) (seed paper eq. 16)`).
+
+use crate::ppo::PpoConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// Not TOML, an unknown field, or a wrong type (the TOML parser names the field).
+    #[error("{origin}: {message}")]
+    Parse {
+        /// File or origin.
+        origin: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A value outside its bound.
+    #[error("{origin}: {field}: {value} is outside {bound}")]
+    OutOfRange {
+        /// File or origin.
+        origin: String,
+        /// `section.field`.
+        field: &'static str,
+        /// The value found.
+        value: String,
+        /// The allowed range and its source.
+        bound: &'static str,
+    },
+    /// An inconsistent combination.
+    #[error("{origin}: {message}")]
+    Invalid {
+        /// File or origin.
+        origin: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Which task the agents learn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskKind {
+    /// Fly through the mission's checkpoints in order (seed paper sec. 3.2).
+    Gates,
+    /// Recover from a random initial state and hold a point (L2F's benchmark).
+    Hover,
+}
+
+/// Which world the gates live in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WorldKind {
+    /// The obstacle-free field (seed paper sec. 2.3, option 1).
+    Open,
+    /// Random buildings (option 2).
+    Urban,
+}
+
+/// Which reward.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardKind {
+    /// Exactly Table 1 and eqs. 14-19.
+    Paper,
+    /// The paper's terms plus dense shaping (progress toward the gate, stability).
+    Shaped,
+    /// The hover reward (L2F-style quadratic cost).
+    Hover,
+}
+
+/// The task and its simulation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    /// gates or hover.
+    pub kind: TaskKind,
+    /// sitl vehicle preset (built-in name or file).
+    #[serde(default = "default_preset")]
+    pub preset: String,
+    /// World of the gates task.
+    #[serde(default = "default_world")]
+    pub world: WorldKind,
+    /// Seed of the mission/world layout (the mission crate's default mission for this seed).
+    #[serde(default = "one")]
+    pub mission_seed: u64,
+    /// Number of different missions trained on (seeds mission_seed, mission_seed + 1, ...;
+    /// agent i flies mission i mod missions). Evaluation flies mission_seed.
+    #[serde(default = "one_usize")]
+    pub missions: usize,
+    /// Policy rate, Hz.
+    #[serde(default = "default_rate")]
+    pub control_rate_hz: f64,
+    /// Physics steps per control step.
+    #[serde(default = "one_usize")]
+    pub physics_substeps: usize,
+    /// Agents sharing one network (the paper: 16).
+    #[serde(default = "default_agents")]
+    pub n_agents: usize,
+    /// Hover: episode length, s (a truncation, not a failure).
+    #[serde(default = "default_episode_s")]
+    pub episode_s: f64,
+    /// Gates: the first training episode of each agent starts at checkpoint 0, later ones at a
+    /// random checkpoint after a crash or timeout (sec. 4.2). Probability that a reset after a
+    /// success also starts at a random checkpoint.
+    #[serde(default)]
+    pub random_start_after_success: f64,
+    /// Standard deviation of Gaussian noise on position (m), velocity (m/s), rate (rad/s)
+    /// observations; 0 disables.
+    #[serde(default)]
+    pub obs_noise: [f64; 3],
+    /// Relative half-width of uniform randomisation of mass, thrust coefficient and motor time
+    /// constant per episode (0 disables), for transfer to hardware.
+    #[serde(default)]
+    pub randomize: [f64; 3],
+    /// Hover: half-widths of the initial state distribution: position m, velocity m/s, tilt
+    /// rad, body rate rad/s.
+    #[serde(default = "default_hover_init")]
+    pub hover_init: [f64; 4],
+    /// Hover: termination when the position error exceeds this, m.
+    #[serde(default = "default_hover_bound")]
+    pub hover_bound_m: f64,
+}
+
+/// The reward (seed paper Table 1, eqs. 14-19, Table 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RewardConfig {
+    /// paper, shaped or hover.
+    pub kind: RewardKind,
+    /// N_check: checkpoints per mission (Table 2: 11).
+    #[serde(default = "default_n_check")]
+    pub n_check: usize,
+    /// alpha_{p,t}: delay penalty per second (eq. 14; bound eq. 16).
+    #[serde(default = "default_alpha_pt")]
+    pub alpha_pt: f64,
+    /// alpha_{p,psi}: direction deviation scale, rad (eq. 15; bound eq. 17).
+    #[serde(default = "default_alpha_ppsi")]
+    pub alpha_ppsi: f64,
+    /// tau_max: time to reach the next checkpoint, s.
+    #[serde(default = "default_tau")]
+    pub tau_max_s: f64,
+    /// w_{p,delay} (eqs. 18-19).
+    #[serde(default = "one_f")]
+    pub w_delay: f64,
+    /// w_{p,psi} (eqs. 18-19).
+    #[serde(default)]
+    pub w_psi: f64,
+    /// Shaped: reward per metre of progress toward the current gate.
+    #[serde(default)]
+    pub progress: f64,
+    /// Shaped: penalty per (rad/s)^2 of body rate per step.
+    #[serde(default)]
+    pub rate_penalty: f64,
+    /// Shaped: penalty per squared action change per step.
+    #[serde(default)]
+    pub smooth_penalty: f64,
+    /// Shaped: crash / timeout penalty (the paper's is 1).
+    #[serde(default = "one_f")]
+    pub fail_penalty: f64,
+    /// Shaped: gate reward (the paper's is 1).
+    #[serde(default = "one_f")]
+    pub gate_reward: f64,
+}
+
+/// A whole training configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Name (written into the model's metadata and the record).
+    pub name: String,
+    /// Task.
+    pub task: TaskConfig,
+    /// Reward.
+    pub reward: RewardConfig,
+    /// PPO.
+    #[serde(default)]
+    pub ppo: PpoConfig,
+}
+
+fn default_preset() -> String {
+    "px4_quad".into()
+}
+fn default_world() -> WorldKind {
+    WorldKind::Open
+}
+fn one() -> u64 {
+    1
+}
+fn one_usize() -> usize {
+    1
+}
+fn one_f() -> f64 {
+    1.0
+}
+fn default_rate() -> f64 {
+    100.0
+}
+fn default_agents() -> usize {
+    16
+}
+fn default_episode_s() -> f64 {
+    5.0
+}
+fn default_hover_init() -> [f64; 4] {
+    [0.5, 0.5, 0.5, 1.0]
+}
+fn default_hover_bound() -> f64 {
+    1.5
+}
+fn default_n_check() -> usize {
+    11
+}
+fn default_alpha_pt() -> f64 {
+    0.002
+}
+fn default_alpha_ppsi() -> f64 {
+    std::f64::consts::FRAC_PI_2
+}
+fn default_tau() -> f64 {
+    5.0
+}
+
+impl TrainConfig {
+    /// Parses and validates a configuration; `origin` (a file name) prefixes errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: TrainConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim_end().replace('\n', " | "),
+        })?;
+        cfg.validate(origin)?;
+        Ok(cfg)
+    }
+
+    /// Reads a configuration file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Checks every bound.
+    pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        let oor = |field: &'static str, value: String, bound: &'static str| {
+            Err(ConfigError::OutOfRange {
+                origin: origin.to_string(),
+                field,
+                value,
+                bound,
+            })
+        };
+        let r = &self.reward;
+        let t = &self.task;
+        let p = &self.ppo;
+        if !(0.0..0.05).contains(&r.alpha_pt) {
+            return oor(
+                "reward.alpha_pt",
+                r.alpha_pt.to_string(),
+                "[0, 0.05) (seed paper eq. 16)",
+            );
+        }
+        // Eq. 17 bounds alpha_psi to [0, pi/2), yet Table 2 uses exactly pi/2; we accept the
+        // closed interval so that Table 2 is expressible (a contradiction of the paper).
+        if !(0.0..=std::f64::consts::FRAC_PI_2 + 1e-12).contains(&r.alpha_ppsi) {
+            return oor(
+                "reward.alpha_ppsi",
+                r.alpha_ppsi.to_string(),
+                "[0, pi/2] rad (seed paper eq. 17; closed at pi/2 for Table 2)",
+            );
+        }
+        for (f, w) in [("reward.w_delay", r.w_delay), ("reward.w_psi", r.w_psi)] {
+            if !(0.0..=1.0).contains(&w) {
+                return oor(f, w.to_string(), "[0, 1] (seed paper eq. 18)");
+            }
+        }
+        if (r.w_delay + r.w_psi - 1.0).abs() > 1e-9 {
+            return Err(ConfigError::Invalid {
+                origin: origin.to_string(),
+                message: format!(
+                    "reward.w_delay + reward.w_psi = {} must be 1 (seed paper eq. 19)",
+                    r.w_delay + r.w_psi
+                ),
+            });
+        }
+        if !(2..=1000).contains(&r.n_check) {
+            return oor("reward.n_check", r.n_check.to_string(), "[2, 1000]");
+        }
+        if !(r.tau_max_s > 0.0 && r.tau_max_s <= 600.0) {
+            return oor("reward.tau_max_s", r.tau_max_s.to_string(), "(0, 600] s");
+        }
+        for (f, v) in [
+            ("reward.progress", r.progress),
+            ("reward.rate_penalty", r.rate_penalty),
+            ("reward.smooth_penalty", r.smooth_penalty),
+            ("reward.fail_penalty", r.fail_penalty),
+            ("reward.gate_reward", r.gate_reward),
+        ] {
+            if !(0.0..=1000.0).contains(&v) {
+                return oor(f, v.to_string(), "[0, 1000]");
+            }
+        }
+        if !(t.control_rate_hz >= 10.0 && t.control_rate_hz <= 2000.0) {
+            return oor(
+                "task.control_rate_hz",
+                t.control_rate_hz.to_string(),
+                "[10, 2000] Hz",
+            );
+        }
+        if !(1..=100).contains(&t.physics_substeps) {
+            return oor(
+                "task.physics_substeps",
+                t.physics_substeps.to_string(),
+                "[1, 100]",
+            );
+        }
+        if !(1..=4096).contains(&t.missions) {
+            return oor("task.missions", t.missions.to_string(), "[1, 4096]");
+        }
+        if !(1..=65536).contains(&t.n_agents) {
+            return oor("task.n_agents", t.n_agents.to_string(), "[1, 65536]");
+        }
+        if !(t.episode_s > 0.0 && t.episode_s <= 3600.0) {
+            return oor("task.episode_s", t.episode_s.to_string(), "(0, 3600] s");
+        }
+        if !(0.0..=1.0).contains(&t.random_start_after_success) {
+            return oor(
+                "task.random_start_after_success",
+                t.random_start_after_success.to_string(),
+                "[0, 1]",
+            );
+        }
+        if t.obs_noise.iter().any(|v| !(0.0..=10.0).contains(v)) {
+            return oor("task.obs_noise", format!("{:?}", t.obs_noise), "[0, 10]");
+        }
+        if t.randomize.iter().any(|v| !(0.0..0.5).contains(v)) {
+            return oor("task.randomize", format!("{:?}", t.randomize), "[0, 0.5)");
+        }
+        if t.hover_init.iter().any(|v| !(0.0..=10.0).contains(v)) {
+            return oor("task.hover_init", format!("{:?}", t.hover_init), "[0, 10]");
+        }
+        if !(t.hover_bound_m > 0.0 && t.hover_bound_m <= 100.0) {
+            return oor(
+                "task.hover_bound_m",
+                t.hover_bound_m.to_string(),
+                "(0, 100] m",
+            );
+        }
+        match (t.kind, r.kind) {
+            (TaskKind::Hover, RewardKind::Hover)
+            | (TaskKind::Gates, RewardKind::Paper | RewardKind::Shaped) => {}
+            _ => {
+                return Err(ConfigError::Invalid {
+                    origin: origin.to_string(),
+                    message: format!(
+                        "reward.kind {:?} does not fit task.kind {:?} (hover takes hover; gates take paper or shaped)",
+                        r.kind, t.kind
+                    ),
+                });
+            }
+        }
+        if !(1..=100_000).contains(&p.n_steps) {
+            return oor("ppo.n_steps", p.n_steps.to_string(), "[1, 100000]");
+        }
+        if !(1..=100).contains(&p.epochs) {
+            return oor("ppo.epochs", p.epochs.to_string(), "[1, 100]");
+        }
+        if !(1..=1 << 22).contains(&p.minibatch_size) {
+            return oor(
+                "ppo.minibatch_size",
+                p.minibatch_size.to_string(),
+                "[1, 4194304]",
+            );
+        }
+        for (f, v, bound) in [
+            ("ppo.gamma", p.gamma, "[0, 1]"),
+            ("ppo.gae_lambda", p.gae_lambda, "[0, 1]"),
+            ("ppo.final_lr_fraction", p.final_lr_fraction, "[0, 1]"),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return oor(f, v.to_string(), bound);
+            }
+        }
+        if !(p.clip_eps > 0.0 && p.clip_eps < 1.0) {
+            return oor("ppo.clip_eps", p.clip_eps.to_string(), "(0, 1) (eq. 12)");
+        }
+        if !(p.learning_rate > 0.0 && p.learning_rate <= 1.0) {
+            return oor("ppo.learning_rate", p.learning_rate.to_string(), "(0, 1]");
+        }
+        for (f, v) in [
+            ("ppo.ent_coef", p.ent_coef),
+            ("ppo.vf_coef", p.vf_coef),
+            ("ppo.target_kl", p.target_kl),
+        ] {
+            if !(0.0..=100.0).contains(&v) {
+                return oor(f, v.to_string(), "[0, 100]");
+            }
+        }
+        if !(p.max_grad_norm > 0.0 && p.max_grad_norm <= 1000.0) {
+            return oor("ppo.max_grad_norm", p.max_grad_norm.to_string(), "(0, 1000]");
+        }
+        if !(-5.0..=1.0).contains(&p.init_log_std) {
+            return oor("ppo.init_log_std", p.init_log_std.to_string(), "[-5, 1]");
+        }
+        if p.hidden.is_empty() || p.hidden.len() > 8 || p.hidden.iter().any(|&h| !(1..=4096).contains(&h)) {
+            return oor(
+                "ppo.hidden",
+                format!("{:?}", p.hidden),
+                "1 to 8 layers of 1 to 4096 units",
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAPER: &str = include_str!("../configs/paper.toml");
+    const SHAPED: &str = include_str!("../configs/shaped.toml");
+    const HOVER: &str = include_str!("../configs/hover.toml");
+
+    #[test]
+    fn shipped_configs_parse_and_paper_is_table_2() {
+        let p = TrainConfig::from_toml_str(PAPER, "paper.toml").unwrap();
+        assert_eq!(p.reward.kind, RewardKind::Paper);
+        assert_eq!(p.reward.n_check, 11);
+        assert_eq!(p.reward.alpha_pt, 0.002);
+        assert!((p.reward.alpha_ppsi - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert_eq!(p.reward.tau_max_s, 5.0);
+        assert_eq!((p.reward.w_delay, p.reward.w_psi), (1.0, 0.0));
+        assert_eq!(p.task.n_agents % 16, 0);
+        assert_eq!(p.task.preset, "px4_quad");
+        TrainConfig::from_toml_str(SHAPED, "shaped.toml").unwrap();
+        let h = TrainConfig::from_toml_str(HOVER, "hover.toml").unwrap();
+        assert_eq!(h.task.preset, "crazyflie");
+    }
+
+    #[test]
+    fn alpha_pt_out_of_range_names_field_and_bound() {
+        let bad = PAPER.replace("alpha_pt = 0.002", "alpha_pt = 0.07");
+        let e = TrainConfig::from_toml_str(&bad, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("reward.alpha_pt") && e.contains("[0, 0.05)") && e.contains("eq. 16"), "{e}");
+    }
+
+    #[test]
+    fn unknown_field_is_named() {
+        let bad = PAPER.replace("[reward]", "[reward]\nalpha_typo = 1.0");
+        let e = TrainConfig::from_toml_str(&bad, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("alpha_typo"), "{e}");
+    }
+
+    #[test]
+    fn weights_must_sum_to_one() {
+        let bad = PAPER.replace("w_psi = 0.0", "w_psi = 0.5");
+        let e = TrainConfig::from_toml_str(&bad, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("eq. 19"), "{e}");
+    }
+}

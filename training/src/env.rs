@@ -1,0 +1,612 @@
+//! The vectorised environment: many agents, each a `sitl` quadcopter (the same `Quadcopter::step`
+//! the simulator runs), flying the paper's task (ordered checkpoints of a `mission` course,
+//! tau_max per checkpoint, crash and timeout end the attempt with the maximum penalty, restart
+//! from a random checkpoint: seed paper sec. 3.2 and 4.2) or the hover task. Observation and
+//! action are `autopilot::contract`'s, the one definition the deployed runtime uses.
+//!
+//! One step of all agents is one parallel pass (rayon over chunks of agents): action mapping,
+//! physics sub-steps, gate crossing, collision, reward, reset and the next observation, with no
+//! allocation. Every agent has its own random stream, so results do not depend on how rayon
+//! splits the work.
+
+use crate::config::{RewardKind, TaskKind, TrainConfig};
+use crate::course::Course;
+use crate::reward::{self, Attempt, Outcome};
+use crate::rng::Rng;
+use autopilot::contract::{
+    ACT_DIM, GateView, OBS_DIM, ObservationInput, VehicleView, action_to_motor_command,
+    write_observation,
+};
+use nalgebra::{UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use sitl::physics::{ModelKind, Preset, Quadcopter, State};
+
+/// Extra (privileged) inputs of the centralised critic, after the actor's observation:
+/// noise-free position error to the current target in NED (3), rotor speeds / max (4),
+/// remaining time of the attempt or episode as a fraction (1), fraction of the course still to
+/// fly (1).
+pub const CRITIC_EXTRA: usize = 9;
+/// Critic input width.
+pub const CRITIC_DIM: usize = OBS_DIM + CRITIC_EXTRA;
+/// Number of randomised vehicle variants drawn at start (parameter randomisation picks one per
+/// episode, so that resets do not allocate).
+const VARIANTS: usize = 64;
+/// Agents per rayon task.
+const CHUNK: usize = 16;
+/// Hover: altitude of the target point, m (the L2F hover target is the origin of a world
+/// without ground; ours has a ground plane, so the target is lifted clear of it).
+pub const HOVER_ALTITUDE_M: f64 = 2.0;
+/// Hover success: within this distance of the target at the end of the episode, m.
+pub const HOVER_SUCCESS_POS_M: f64 = 0.1;
+/// Hover success: slower than this at the end of the episode, m/s.
+pub const HOVER_SUCCESS_SPEED_M_S: f64 = 0.2;
+/// Gates: an agent farther than this from its current gate has left the course (a crash).
+pub const COURSE_BOUND_M: f64 = 60.0;
+
+/// Why an environment could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The vehicle preset.
+    #[error("task.preset: {0}")]
+    Preset(#[from] sitl::physics::PresetError),
+    /// The course.
+    #[error("course: {0}")]
+    Course(String),
+}
+
+/// How one episode ended (for the record and the evaluation).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EpisodeEnd {
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Control steps.
+    pub steps: u32,
+    /// Duration, s.
+    pub time_s: f64,
+    /// Checkpoints passed.
+    pub gates: u32,
+    /// Mission complete (gates) / holding the point at the end (hover).
+    pub success: bool,
+    /// Ended by a crash.
+    pub crash: bool,
+    /// Ended by tau_max (gates).
+    pub timeout: bool,
+    /// The checkpoint index the episode started before.
+    pub start_gate: u32,
+}
+
+/// How agents restart.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ResetMode {
+    /// Training: the paper's rule (first episode at the start, then a random checkpoint after a
+    /// crash or timeout), with small perturbations of the initial state.
+    Train,
+    /// Evaluation: every episode starts at the mission's start, at rest, unperturbed (hover:
+    /// the same random initial-state distribution as training).
+    Eval,
+}
+
+#[derive(Debug, Clone)]
+struct Agent {
+    state: State,
+    variant: usize,
+    last_action: [f32; ACT_DIM],
+    t_s: f64,
+    steps: u32,
+    ret: f64,
+    gate: usize,
+    start_gate: usize,
+    gates: u32,
+    attempt: Attempt,
+    prev_dist_m: f64,
+    first_episode: bool,
+    rng: Rng,
+    ended: Option<EpisodeEnd>,
+    target: Vector3<f64>,
+    course: usize,
+}
+
+/// Read-only context of a step.
+struct Ctx<'a> {
+    cfg: &'a TrainConfig,
+    quads: &'a [Quadcopter],
+    courses: &'a [Course],
+    dt_ctrl_s: f64,
+    dt_phys_s: f64,
+    mode: ResetMode,
+    hover_action: f32,
+}
+
+/// One agent's output rows.
+struct Rows<'a> {
+    obs: &'a mut [f32],
+    cobs: &'a mut [f32],
+    final_cobs: &'a mut [f32],
+}
+
+/// The vectorised environment.
+pub struct VecEnv {
+    cfg: TrainConfig,
+    quads: Vec<Quadcopter>,
+    courses: Vec<Course>,
+    agents: Vec<Agent>,
+    mode: ResetMode,
+    hover_action: f32,
+    /// Current actor observations `[n, OBS_DIM]`.
+    pub obs: Vec<f32>,
+    /// Current critic observations `[n, CRITIC_DIM]`.
+    pub cobs: Vec<f32>,
+    /// Critic observation after the last step, before any reset `[n, CRITIC_DIM]`.
+    pub final_cobs: Vec<f32>,
+    /// Rewards of the last step.
+    pub reward: Vec<f32>,
+    /// Episode ended at the last step.
+    pub done: Vec<bool>,
+    /// The end was a time limit, not a failure (bootstrap its value).
+    pub truncated: Vec<bool>,
+}
+
+/// The action that holds hover: the contract maps `a` to command `(a + 1) / 2`.
+pub fn hover_action(preset: &Preset) -> f32 {
+    (2.0 * preset.hover_command() - 1.0).clamp(-1.0, 1.0) as f32
+}
+
+impl VecEnv {
+    /// `n` agents on `cfg`'s task, seeded.
+    pub fn new(cfg: &TrainConfig, n: usize, seed: u64, mode: ResetMode) -> Result<Self, EnvError> {
+        let preset = Preset::load(&cfg.task.preset)?;
+        let courses = match cfg.task.kind {
+            TaskKind::Gates => {
+                let k = match mode {
+                    ResetMode::Train => cfg.task.missions,
+                    ResetMode::Eval => 1,
+                };
+                (0..k as u64)
+                    .map(|i| {
+                        let seed = cfg.task.mission_seed.wrapping_add(i);
+                        Course::for_world(cfg.task.world, seed, cfg.reward.n_check)
+                            .map_err(|e| EnvError::Course(format!("mission seed {seed}: {e}")))
+                    })
+                    .collect::<Result<Vec<_>, _>>()?
+            }
+            TaskKind::Hover => vec![Course::empty()],
+        };
+        let mut vr = Rng::new(seed, 7);
+        let r = cfg.task.randomize;
+        let mut quads = vec![Quadcopter::new(preset.clone(), ModelKind::RigidBody)];
+        if r.iter().any(|&x| x > 0.0) {
+            for _ in 1..VARIANTS {
+                let mut p = preset.clone();
+                p.mass_kg *= 1.0 + vr.range(-r[0], r[0]);
+                p.thrust_coef *= 1.0 + vr.range(-r[1], r[1]);
+                let k = 1.0 + vr.range(-r[2], r[2]);
+                p.motor_time_constant_s *= k;
+                p.motor_time_constant_down_s = p.motor_time_constant_down_s.map(|t| t * k);
+                quads.push(Quadcopter::new(p, ModelKind::RigidBody));
+            }
+        }
+        let courses_len = courses.len();
+        let agents = (0..n)
+            .map(|i| Agent {
+                state: State::hovering(&preset, Vector3::zeros(), 0.0),
+                variant: 0,
+                last_action: [0.0; ACT_DIM],
+                t_s: 0.0,
+                steps: 0,
+                ret: 0.0,
+                gate: 0,
+                start_gate: 0,
+                gates: 0,
+                attempt: Attempt::default(),
+                prev_dist_m: 0.0,
+                first_episode: true,
+                rng: Rng::new(seed, 1000 + i as u64),
+                ended: None,
+                target: Vector3::zeros(),
+                course: i % courses_len,
+            })
+            .collect();
+        let mut env = VecEnv {
+            hover_action: hover_action(&preset),
+            cfg: cfg.clone(),
+            quads,
+            courses,
+            agents,
+            mode,
+            obs: vec![0.0; n * OBS_DIM],
+            cobs: vec![0.0; n * CRITIC_DIM],
+            final_cobs: vec![0.0; n * CRITIC_DIM],
+            reward: vec![0.0; n],
+            done: vec![false; n],
+            truncated: vec![false; n],
+        };
+        env.reset_all();
+        Ok(env)
+    }
+
+    /// Number of agents.
+    pub fn len(&self) -> usize {
+        self.agents.len()
+    }
+
+    /// Whether there are no agents.
+    pub fn is_empty(&self) -> bool {
+        self.agents.is_empty()
+    }
+
+    /// The courses flown (one empty course for hover).
+    pub fn courses(&self) -> &[Course] {
+        &self.courses
+    }
+
+    /// The action that holds hover for the nominal vehicle.
+    pub fn hover_action(&self) -> f32 {
+        self.hover_action
+    }
+
+    /// Control period, s.
+    pub fn dt_s(&self) -> f64 {
+        1.0 / self.cfg.task.control_rate_hz
+    }
+
+    /// Restarts every agent (as at the first episode) and writes the observations.
+    pub fn reset_all(&mut self) {
+        let ctx = Ctx {
+            cfg: &self.cfg,
+            quads: &self.quads,
+            courses: &self.courses,
+            dt_ctrl_s: 1.0 / self.cfg.task.control_rate_hz,
+            dt_phys_s: 1.0 / self.cfg.task.control_rate_hz / self.cfg.task.physics_substeps as f64,
+            mode: self.mode,
+            hover_action: self.hover_action,
+        };
+        for (i, a) in self.agents.iter_mut().enumerate() {
+            a.first_episode = true;
+            reset(&ctx, a, false);
+            let mut rows = Rows {
+                obs: &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM],
+                cobs: &mut self.cobs[i * CRITIC_DIM..(i + 1) * CRITIC_DIM],
+                final_cobs: &mut [],
+            };
+            observe(&ctx, a, &mut rows.obs, &mut rows.cobs);
+        }
+    }
+
+    /// Applies one action per agent (`[n, ACT_DIM]`, checked and mapped by the contract) and
+    /// advances every agent by one control period; ended episodes restart at once.
+    pub fn step(&mut self, actions: &[f32]) {
+        // Built from disjoint field borrows (not `self.ctx()`) so the buffers below can be
+        // borrowed mutably at the same time.
+        let dt_ctrl_s = 1.0 / self.cfg.task.control_rate_hz;
+        let ctx = Ctx {
+            cfg: &self.cfg,
+            quads: &self.quads,
+            courses: &self.courses,
+            dt_ctrl_s,
+            dt_phys_s: dt_ctrl_s / self.cfg.task.physics_substeps as f64,
+            mode: self.mode,
+            hover_action: self.hover_action,
+        };
+        let n = self.agents.len();
+        assert!(actions.len() >= n * ACT_DIM);
+        self.agents
+            .par_chunks_mut(CHUNK)
+            .zip(actions[..n * ACT_DIM].par_chunks(CHUNK * ACT_DIM))
+            .zip(self.obs.par_chunks_mut(CHUNK * OBS_DIM))
+            .zip(self.cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
+            .zip(self.final_cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
+            .zip(self.reward.par_chunks_mut(CHUNK))
+            .zip(self.done.par_chunks_mut(CHUNK))
+            .zip(self.truncated.par_chunks_mut(CHUNK))
+            .for_each(|(((((((ag, act), obs), cobs), fcobs), rew), done), trunc)| {
+                for k in 0..ag.len() {
+                    let a: [f32; ACT_DIM] = [
+                        act[k * ACT_DIM],
+                        act[k * ACT_DIM + 1],
+                        act[k * ACT_DIM + 2],
+                        act[k * ACT_DIM + 3],
+                    ];
+                    let mut rows = Rows {
+                        obs: &mut obs[k * OBS_DIM..(k + 1) * OBS_DIM],
+                        cobs: &mut cobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
+                        final_cobs: &mut fcobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
+                    };
+                    let (r, d, t) = step_agent(&ctx, &mut ag[k], &a, &mut rows);
+                    rew[k] = r;
+                    done[k] = d;
+                    trunc[k] = t;
+                }
+            });
+    }
+
+    /// Moves the records of episodes that ended since the last call into `out`.
+    pub fn drain_ended(&mut self, out: &mut Vec<EpisodeEnd>) {
+        for a in &mut self.agents {
+            if let Some(e) = a.ended.take() {
+                out.push(e);
+            }
+        }
+    }
+
+    /// Like [`VecEnv::drain_ended`], with the agent index.
+    pub fn drain_ended_indexed(&mut self, out: &mut Vec<(usize, EpisodeEnd)>) {
+        for (i, a) in self.agents.iter_mut().enumerate() {
+            if let Some(e) = a.ended.take() {
+                out.push((i, e));
+            }
+        }
+    }
+
+    /// Vehicle states (for tests and figures).
+    pub fn states(&self) -> impl Iterator<Item = &State> {
+        self.agents.iter().map(|a| &a.state)
+    }
+}
+
+fn wrap_pi(x: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let y = (x + std::f64::consts::PI).rem_euclid(t) - std::f64::consts::PI;
+    if y.is_finite() { y } else { 0.0 }
+}
+
+fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
+    q.euler_angles().2
+}
+
+/// Heading deviation Delta_psi of eq. 15: vehicle yaw minus the bearing of the gate centre.
+fn heading_deviation(state: &State, target: &Vector3<f64>) -> f64 {
+    let d = target - state.pos_ned_m;
+    if d.x.abs() + d.y.abs() < 1e-9 {
+        return 0.0;
+    }
+    wrap_pi(yaw_of(&state.att) - d.y.atan2(d.x))
+}
+
+/// Restarts one agent. `failed`: the episode that just ended was a crash or a timeout.
+fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
+    a.variant = if ctx.quads.len() > 1 {
+        a.rng.below(ctx.quads.len())
+    } else {
+        0
+    };
+    let preset = ctx.quads[a.variant].preset();
+    a.t_s = 0.0;
+    a.steps = 0;
+    a.ret = 0.0;
+    a.gates = 0;
+    a.attempt = Attempt::default();
+    let h = ctx.hover_action;
+    a.last_action = [h; ACT_DIM];
+    match ctx.cfg.task.kind {
+        TaskKind::Hover => {
+            let [p, v, tilt, w] = ctx.cfg.task.hover_init;
+            a.target = Vector3::new(0.0, 0.0, -HOVER_ALTITUDE_M);
+            let r = &mut a.rng;
+            let pos = a.target + Vector3::new(r.range(-p, p), r.range(-p, p), r.range(-p, p));
+            let yaw = r.range(-std::f64::consts::PI, std::f64::consts::PI);
+            let mut s = State::hovering(preset, pos, yaw);
+            s.vel_ned_m_s = Vector3::new(r.range(-v, v), r.range(-v, v), r.range(-v, v));
+            // A random tilt axis in the horizontal plane, angle uniform in [0, tilt].
+            let axis_angle = r.range(0.0, std::f64::consts::TAU);
+            let angle = r.range(0.0, tilt);
+            let axis = nalgebra::Unit::new_normalize(Vector3::new(axis_angle.cos(), axis_angle.sin(), 0.0));
+            s.att = UnitQuaternion::from_axis_angle(&axis, angle) * s.att;
+            s.omega_frd_rad_s = Vector3::new(r.range(-w, w), r.range(-w, w), r.range(-w, w));
+            a.state = s;
+            a.gate = 0;
+            a.start_gate = 0;
+        }
+        TaskKind::Gates => {
+            let n = ctx.courses[a.course].len();
+            let start = match ctx.mode {
+                ResetMode::Eval => 0,
+                ResetMode::Train => {
+                    if a.first_episode {
+                        0
+                    } else if failed || a.rng.uniform() < ctx.cfg.task.random_start_after_success {
+                        a.rng.below(n)
+                    } else {
+                        0
+                    }
+                }
+            };
+            a.first_episode = false;
+            let (pos, yaw) = ctx.courses[a.course].start_pose(start);
+            let mut s = State::hovering(preset, pos, yaw);
+            if ctx.mode == ResetMode::Train {
+                let r = &mut a.rng;
+                s.pos_ned_m += Vector3::new(r.range(-0.3, 0.3), r.range(-0.3, 0.3), r.range(-0.3, 0.3));
+                s.vel_ned_m_s = Vector3::new(r.range(-0.3, 0.3), r.range(-0.3, 0.3), r.range(-0.3, 0.3));
+            }
+            a.state = s;
+            a.gate = start;
+            a.start_gate = start;
+            a.target = ctx.courses[a.course].centre(start);
+        }
+    }
+    a.prev_dist_m = (a.target - a.state.pos_ned_m).norm();
+}
+
+fn noisy(v: Vector3<f64>, sd: f64, r: &mut Rng) -> [f64; 3] {
+    if sd > 0.0 {
+        [v.x + sd * r.normal(), v.y + sd * r.normal(), v.z + sd * r.normal()]
+    } else {
+        [v.x, v.y, v.z]
+    }
+}
+
+/// Writes the actor's (contract) and the critic's observation of agent `a`.
+fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
+    let s = &a.state;
+    let [sp, sv, sw] = ctx.cfg.task.obs_noise;
+    let q = s.att.quaternion();
+    let vehicle = VehicleView {
+        pos_ned_m: noisy(s.pos_ned_m, sp, &mut a.rng),
+        vel_ned_m_s: noisy(s.vel_ned_m_s, sv, &mut a.rng),
+        q_wxyz: [q.w, q.i, q.j, q.k],
+        omega_frd_rad_s: noisy(s.omega_frd_rad_s, sw, &mut a.rng),
+    };
+    let (current, next) = match ctx.cfg.task.kind {
+        TaskKind::Hover => {
+            let t = GateView::point([a.target.x, a.target.y, a.target.z], 0.0);
+            (t, t)
+        }
+        TaskKind::Gates => {
+            let n = ctx.courses[a.course].len();
+            let g = a.gate.min(n - 1);
+            (ctx.courses[a.course].view(g), ctx.courses[a.course].view((g + 1).min(n - 1)))
+        }
+    };
+    let input = ObservationInput {
+        vehicle,
+        current,
+        next,
+        last_action: a.last_action,
+    };
+    let mut o = [0.0f32; OBS_DIM];
+    write_observation(&input, &mut o);
+    obs.copy_from_slice(&o);
+    write_critic(ctx, a, &o, cobs);
+}
+
+fn write_critic(ctx: &Ctx, a: &Agent, o: &[f32; OBS_DIM], cobs: &mut [f32]) {
+    cobs[..OBS_DIM].copy_from_slice(o);
+    let e = a.target - a.state.pos_ned_m;
+    let wmax = ctx.quads[a.variant].preset().rotor_speed_max_rad_s;
+    let mut i = OBS_DIM;
+    for c in [e.x, e.y, e.z] {
+        cobs[i] = if c.is_finite() { c.clamp(-20.0, 20.0) as f32 } else { 0.0 };
+        i += 1;
+    }
+    for w in a.state.rotor_speed_rad_s {
+        cobs[i] = if w.is_finite() { (w / wmax).clamp(0.0, 2.0) as f32 } else { 0.0 };
+        i += 1;
+    }
+    let (left, course_left) = match ctx.cfg.task.kind {
+        TaskKind::Hover => (1.0 - a.t_s / ctx.cfg.task.episode_s, 0.0),
+        TaskKind::Gates => {
+            let n = ctx.courses[a.course].len().max(1);
+            (
+                1.0 - a.attempt.elapsed_s / ctx.cfg.reward.tau_max_s,
+                (n - a.gate.min(n)) as f64 / n as f64,
+            )
+        }
+    };
+    cobs[i] = left.clamp(0.0, 1.0) as f32;
+    cobs[i + 1] = course_left as f32;
+}
+
+/// One control step of one agent: returns (reward, done, truncated).
+fn step_agent(ctx: &Ctx, a: &mut Agent, raw: &[f32; ACT_DIM], rows: &mut Rows) -> (f32, bool, bool) {
+    let checked = action_to_motor_command(raw, &a.last_action);
+    let cmd = checked.motor_command.map(f64::from);
+    let quad = &ctx.quads[a.variant];
+    let p0 = a.state.pos_ned_m;
+    for _ in 0..ctx.cfg.task.physics_substeps {
+        quad.step(&mut a.state, &cmd, ctx.dt_phys_s);
+    }
+    let p1 = a.state.pos_ned_m;
+    a.t_s += ctx.dt_ctrl_s;
+    a.steps += 1;
+    let da: f64 = checked
+        .action
+        .iter()
+        .zip(&a.last_action)
+        .map(|(x, y)| ((x - y) as f64).powi(2))
+        .sum();
+    a.last_action = checked.action;
+    let s = &a.state;
+    let finite = s.is_finite();
+    let rate = s.omega_frd_rad_s.norm();
+    let rcfg = &ctx.cfg.reward;
+
+    let mut r = 0.0;
+    let mut done = false;
+    let mut truncated = false;
+    let mut success = false;
+    let crash;
+    let mut timeout = false;
+    match ctx.cfg.task.kind {
+        TaskKind::Hover => {
+            let err = (p1 - a.target).norm();
+            crash = !finite || s.on_ground || err > ctx.cfg.task.hover_bound_m;
+            if crash {
+                r = reward::HOVER_CRASH;
+                done = true;
+            } else {
+                let r_zz = s.att.transform_vector(&Vector3::z()).z;
+                r = reward::hover_step(err, s.vel_ned_m_s.norm(), r_zz, rate, da);
+                if a.t_s >= ctx.cfg.task.episode_s - 1e-9 {
+                    done = true;
+                    truncated = true;
+                    success = err < HOVER_SUCCESS_POS_M
+                        && s.vel_ned_m_s.norm() < HOVER_SUCCESS_SPEED_M_S;
+                }
+            }
+        }
+        TaskKind::Gates => {
+            let n = ctx.courses[a.course].len();
+            let dpsi = heading_deviation(s, &a.target);
+            a.attempt.advance(ctx.dt_ctrl_s, rcfg.alpha_ppsi, dpsi);
+            let shaped = rcfg.kind == RewardKind::Shaped;
+            let dist = (a.target - p1).norm();
+            if shaped {
+                r += reward::shaped_step(rcfg, a.prev_dist_m - dist, rate * rate, da);
+            }
+            a.prev_dist_m = dist;
+            let crossed = finite && ctx.courses[a.course].crossed(a.gate, &p0, &p1);
+            crash = !finite
+                || s.on_ground
+                || dist > COURSE_BOUND_M
+                || ctx.courses[a.course].collides(&p1, quad.preset().collision_radius_m);
+            if crossed {
+                let pass = reward::attempt_reward(
+                    rcfg,
+                    Outcome::Reached,
+                    a.attempt.elapsed_s,
+                    a.attempt.mean_dir_penalty(rcfg.alpha_ppsi, dpsi),
+                );
+                r += if shaped { rcfg.gate_reward * pass } else { pass };
+                a.gates += 1;
+                a.gate += 1;
+                a.attempt = Attempt::default();
+                if a.gate >= n {
+                    done = true;
+                    success = true;
+                } else {
+                    a.target = ctx.courses[a.course].centre(a.gate);
+                    a.prev_dist_m = (a.target - p1).norm();
+                }
+            } else if crash {
+                done = true;
+            } else if a.attempt.elapsed_s > rcfg.tau_max_s {
+                timeout = true;
+                done = true;
+            }
+            if done && !success {
+                let outcome = if crash { Outcome::Crash } else { Outcome::Timeout };
+                let fail = reward::attempt_reward(rcfg, outcome, a.attempt.elapsed_s, 0.0);
+                r += if shaped { rcfg.fail_penalty * fail } else { fail };
+            }
+        }
+    }
+    a.ret += r;
+    // The critic's view of the state the step reached (before any reset), for bootstrapping.
+    if done {
+        let mut o = [0.0f32; OBS_DIM];
+        observe(ctx, a, &mut o, rows.final_cobs);
+        a.ended = Some(EpisodeEnd {
+            ret: a.ret,
+            steps: a.steps,
+            time_s: a.t_s,
+            gates: a.gates,
+            success,
+            crash,
+            timeout,
+            start_gate: a.start_gate as u32,
+        });
+        reset(ctx, a, crash || timeout);
+    }
+    observe(ctx, a, rows.obs, rows.cobs);
+    (r as f32, done, truncated)
+}

@@ -1,0 +1,391 @@
+//! A multilayer perceptron over f32 slices: tanh hidden layers, linear output, batched forward
+//! and backward passes on `matrixmultiply`'s SGEMM.
+//!
+//! Why hand-written: the networks are 2 x 64 wide; at this size a tensor library's dispatch and
+//! allocation dominate, and candle/burn are heavy to build on 2 cores. The figures that decided it
+//! are in `training/docs/tensor.md` (`cargo bench -p training --bench mlp`).
+//!
+//! Layout: layer `l` has weights `W_l` of shape `[in, out]` row-major and bias `b_l` `[out]`, all
+//! in one flat parameter vector (so Adam, gradient clipping and checkpoints see one slice).
+//! Forward: `Z_l = A_{l-1} W_l + b_l`, `A_l = tanh(Z_l)` for hidden layers, `A_L = Z_L`.
+
+use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
+
+/// `C (m x n) = alpha * A (m x k) * B (k x n) + beta * C`, with explicit strides (row, column).
+#[allow(clippy::too_many_arguments)]
+fn sgemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    (rsb, csb): (usize, usize),
+    beta: f32,
+    c: &mut [f32],
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    // The extents the strides reach must lie inside the slices: this is what makes the unsafe
+    // call below sound. A failure here is a bug in this module, never outside input.
+    assert!(k == 0 || (m - 1) * rsa + (k - 1) * csa < a.len());
+    assert!(k == 0 || (k - 1) * rsb + (n - 1) * csb < b.len());
+    assert!(m * n <= c.len());
+    // SAFETY: bounds checked above; `c` is exclusively borrowed and does not alias `a` or `b`.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// The naive triple loop, kept for the benchmark that chose SGEMM and as the test oracle.
+pub fn matmul_naive(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
+    for i in 0..m {
+        let row = &mut c[i * n..(i + 1) * n];
+        row.fill(0.0);
+        for p in 0..k {
+            let aip = a[i * k + p];
+            let brow = &b[p * n..(p + 1) * n];
+            for (cj, bj) in row.iter_mut().zip(brow) {
+                *cj += aip * bj;
+            }
+        }
+    }
+}
+
+/// Row-major `C = A B` through SGEMM (public for the benchmark).
+pub fn matmul(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
+    sgemm(m, k, n, a, (k, 1), b, (n, 1), 0.0, c);
+}
+
+/// Where one layer's weights and biases sit in the flat parameter vector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+struct LayerAt {
+    fan_in: usize,
+    fan_out: usize,
+    w: usize,
+    b: usize,
+}
+
+/// The network: layer sizes and one flat parameter vector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Mlp {
+    sizes: Vec<usize>,
+    layers: Vec<LayerAt>,
+    /// All weights and biases, layer after layer (`W_0, b_0, W_1, b_1, ...`).
+    pub params: Vec<f32>,
+}
+
+/// Per-batch scratch for forward and backward: allocated once for a maximum batch, reused.
+#[derive(Debug, Clone)]
+pub struct MlpCache {
+    batch_cap: usize,
+    /// `acts[0]` is the input, `acts[l + 1]` the output of layer `l` (after tanh if hidden).
+    acts: Vec<Vec<f32>>,
+    /// Gradient with respect to a layer's pre-activation, two ping-pong buffers.
+    delta: [Vec<f32>; 2],
+}
+
+impl Mlp {
+    /// A network with layer sizes `[in, hidden.., out]`, initialised orthogonally as in
+    /// Stable-Baselines3's PPO (gain sqrt(2) on hidden layers, `out_gain` on the last layer, zero
+    /// biases; Saxe et al. 2014 "Exact solutions to the nonlinear dynamics of learning").
+    pub fn new(sizes: &[usize], out_gain: f32, rng: &mut Rng) -> Self {
+        assert!(sizes.len() >= 2 && sizes.iter().all(|&s| s > 0), "bad sizes {sizes:?}");
+        let mut layers = Vec::new();
+        let mut at = 0;
+        for w in sizes.windows(2) {
+            let (fan_in, fan_out) = (w[0], w[1]);
+            layers.push(LayerAt {
+                fan_in,
+                fan_out,
+                w: at,
+                b: at + fan_in * fan_out,
+            });
+            at += fan_in * fan_out + fan_out;
+        }
+        let mut params = vec![0.0; at];
+        let last = layers.len() - 1;
+        for (i, l) in layers.iter().enumerate() {
+            let gain = if i == last {
+                out_gain
+            } else {
+                std::f32::consts::SQRT_2
+            };
+            let q = orthogonal(l.fan_in, l.fan_out, rng);
+            for (p, v) in params[l.w..l.b].iter_mut().zip(q) {
+                *p = gain * v;
+            }
+        }
+        Mlp {
+            sizes: sizes.to_vec(),
+            layers,
+            params,
+        }
+    }
+
+    /// Layer sizes `[in, hidden.., out]`.
+    pub fn sizes(&self) -> &[usize] {
+        &self.sizes
+    }
+
+    /// Input width.
+    pub fn input_dim(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Output width.
+    pub fn output_dim(&self) -> usize {
+        *self.sizes.last().unwrap_or(&0)
+    }
+
+    /// Number of layers (weight matrices).
+    pub fn num_layers(&self) -> usize {
+        self.layers.len()
+    }
+
+    /// Layer `l`'s weights (`[in, out]` row-major) and bias.
+    pub fn layer(&self, l: usize) -> (&[f32], &[f32]) {
+        let at = self.layers[l];
+        (
+            &self.params[at.w..at.b],
+            &self.params[at.b..at.b + at.fan_out],
+        )
+    }
+
+    /// A cache for batches of up to `batch_cap` rows.
+    pub fn cache(&self, batch_cap: usize) -> MlpCache {
+        let widest = *self.sizes.iter().max().unwrap_or(&1);
+        MlpCache {
+            batch_cap,
+            acts: self.sizes.iter().map(|&s| vec![0.0; s * batch_cap]).collect(),
+            delta: [vec![0.0; widest * batch_cap], vec![0.0; widest * batch_cap]],
+        }
+    }
+
+    /// Forward pass over `batch` rows of `x` (`[batch, in]` row-major); returns the output
+    /// `[batch, out]`, which stays in the cache for [`Mlp::backward`]. No allocation.
+    pub fn forward<'c>(&self, x: &[f32], batch: usize, cache: &'c mut MlpCache) -> &'c [f32] {
+        assert!(batch <= cache.batch_cap, "batch {batch} > cache {}", cache.batch_cap);
+        let d_in = self.sizes[0];
+        cache.acts[0][..batch * d_in].copy_from_slice(&x[..batch * d_in]);
+        let last = self.layers.len() - 1;
+        for (l, at) in self.layers.iter().enumerate() {
+            let (prev, rest) = cache.acts.split_at_mut(l + 1);
+            let a_in = &prev[l][..batch * at.fan_in];
+            let z = &mut rest[0][..batch * at.fan_out];
+            let bias = &self.params[at.b..at.b + at.fan_out];
+            for row in z.chunks_exact_mut(at.fan_out) {
+                row.copy_from_slice(bias);
+            }
+            let w = &self.params[at.w..at.b];
+            sgemm(
+                batch,
+                at.fan_in,
+                at.fan_out,
+                a_in,
+                (at.fan_in, 1),
+                w,
+                (at.fan_out, 1),
+                1.0,
+                z,
+            );
+            if l != last {
+                for v in z.iter_mut() {
+                    *v = v.tanh();
+                }
+            }
+        }
+        &cache.acts[self.layers.len()][..batch * self.output_dim()]
+    }
+
+    /// Backward pass for the batch of the last [`Mlp::forward`] with this cache: `d_out` is the
+    /// loss gradient with respect to the output (`[batch, out]`); the parameter gradient is
+    /// ADDED to `grad` (same layout as `params`). No allocation.
+    pub fn backward(&self, cache: &mut MlpCache, batch: usize, d_out: &[f32], grad: &mut [f32]) {
+        assert_eq!(grad.len(), self.params.len());
+        let out = self.output_dim();
+        let MlpCache { acts, delta, .. } = cache;
+        let [d_cur, d_prev] = delta;
+        d_cur[..batch * out].copy_from_slice(&d_out[..batch * out]);
+        for l in (0..self.layers.len()).rev() {
+            let at = self.layers[l];
+            let dz = &d_cur[..batch * at.fan_out];
+            let a_in = &acts[l][..batch * at.fan_in];
+            // dW += A_in^T dZ: A_in^T is [in, batch] = A_in with swapped strides.
+            sgemm(
+                at.fan_in,
+                batch,
+                at.fan_out,
+                a_in,
+                (1, at.fan_in),
+                dz,
+                (at.fan_out, 1),
+                1.0,
+                &mut grad[at.w..at.b],
+            );
+            let gb = &mut grad[at.b..at.b + at.fan_out];
+            for row in dz.chunks_exact(at.fan_out) {
+                for (g, d) in gb.iter_mut().zip(row) {
+                    *g += d;
+                }
+            }
+            if l == 0 {
+                break;
+            }
+            // dA_in = dZ W^T (W^T: [out, in] = W with swapped strides), then through tanh:
+            // d tanh(z) / dz = 1 - tanh(z)^2, and A_in holds tanh(z) of the layer below.
+            let w = &self.params[at.w..at.b];
+            let da = &mut d_prev[..batch * at.fan_in];
+            sgemm(
+                batch,
+                at.fan_out,
+                at.fan_in,
+                dz,
+                (at.fan_out, 1),
+                w,
+                (1, at.fan_out),
+                0.0,
+                da,
+            );
+            for (d, a) in da.iter_mut().zip(a_in) {
+                *d *= 1.0 - a * a;
+            }
+            std::mem::swap(d_cur, d_prev);
+        }
+    }
+}
+
+/// A `rows x cols` matrix (row-major) with orthonormal rows or columns (whichever are fewer),
+/// from the QR decomposition of a Gaussian matrix (sign-corrected so it is Haar distributed;
+/// Mezzadri 2007, "How to generate random matrices from the classical compact groups").
+fn orthogonal(rows: usize, cols: usize, rng: &mut Rng) -> Vec<f32> {
+    let (r, c) = if rows >= cols { (rows, cols) } else { (cols, rows) };
+    let g = nalgebra::DMatrix::<f64>::from_fn(r, c, |_, _| rng.normal());
+    let qr = g.qr();
+    let mut q = qr.q();
+    let rr = qr.r();
+    for j in 0..c {
+        if rr[(j, j)] < 0.0 {
+            q.column_mut(j).neg_mut();
+        }
+    }
+    let mut out = vec![0.0f32; rows * cols];
+    for i in 0..rows {
+        for j in 0..cols {
+            out[i * cols + j] = if rows >= cols { q[(i, j)] } else { q[(j, i)] } as f32;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn loss(net: &Mlp, x: &[f32], batch: usize, target: &[f32]) -> f64 {
+        let mut c = net.cache(batch);
+        let y = net.forward(x, batch, &mut c);
+        y.iter()
+            .zip(target)
+            .map(|(a, b)| 0.5 * ((a - b) as f64).powi(2))
+            .sum()
+    }
+
+    #[test]
+    fn sgemm_matches_naive_with_transposes() {
+        let mut rng = Rng::new(1, 0);
+        let (m, k, n) = (7, 5, 3);
+        let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
+        let mut c1 = vec![0.0; m * n];
+        let mut c2 = vec![0.0; m * n];
+        matmul(m, k, n, &a, &b, &mut c1);
+        matmul_naive(m, k, n, &a, &b, &mut c2);
+        for (x, y) in c1.iter().zip(&c2) {
+            assert!((x - y).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn orthogonal_columns() {
+        let mut rng = Rng::new(2, 0);
+        for (r, c) in [(10, 4), (4, 10), (6, 6)] {
+            let q = orthogonal(r, c, &mut rng);
+            // Q^T Q = I (cols <= rows) or Q Q^T = I (rows < cols).
+            let k = r.min(c);
+            for i in 0..k {
+                for j in 0..k {
+                    let dot: f32 = if r >= c {
+                        (0..r).map(|t| q[t * c + i] * q[t * c + j]).sum()
+                    } else {
+                        (0..c).map(|t| q[i * c + t] * q[j * c + t]).sum()
+                    };
+                    let want = if i == j { 1.0 } else { 0.0 };
+                    assert!((dot - want).abs() < 1e-5, "{r}x{c} ({i},{j}) = {dot}");
+                }
+            }
+        }
+    }
+
+    /// The analytic gradient matches central finite differences (in f64 arithmetic of the f32
+    /// network, hence the loose tolerance).
+    #[test]
+    fn backward_matches_finite_differences() {
+        let mut rng = Rng::new(3, 0);
+        let net = Mlp::new(&[5, 8, 6, 3], 1.0, &mut rng);
+        let batch = 4;
+        let x: Vec<f32> = (0..batch * 5).map(|_| rng.normal() as f32).collect();
+        let t: Vec<f32> = (0..batch * 3).map(|_| rng.normal() as f32).collect();
+        let mut c = net.cache(batch);
+        let y = net.forward(&x, batch, &mut c).to_vec();
+        let d: Vec<f32> = y.iter().zip(&t).map(|(a, b)| a - b).collect();
+        let mut g = vec![0.0; net.params.len()];
+        net.backward(&mut c, batch, &d, &mut g);
+        let h = 1e-2f32;
+        for i in (0..net.params.len()).step_by(3) {
+            let mut p = net.clone();
+            p.params[i] += h;
+            let lp = loss(&p, &x, batch, &t);
+            p.params[i] -= 2.0 * h;
+            let lm = loss(&p, &x, batch, &t);
+            let fd = (lp - lm) / (2.0 * h as f64);
+            let err = (fd - g[i] as f64).abs();
+            assert!(err < 2e-3 * (1.0 + fd.abs()), "param {i}: fd {fd} vs {}", g[i]);
+        }
+    }
+
+    #[test]
+    fn backward_accumulates() {
+        let mut rng = Rng::new(4, 0);
+        let net = Mlp::new(&[3, 4, 2], 1.0, &mut rng);
+        let x = [0.1, -0.2, 0.3, 0.5, 0.0, -1.0];
+        let d = [1.0, 0.5, -0.3, 0.2];
+        let mut c = net.cache(2);
+        net.forward(&x, 2, &mut c);
+        let mut g1 = vec![0.0; net.params.len()];
+        net.backward(&mut c, 2, &d, &mut g1);
+        let mut g2 = g1.clone();
+        net.forward(&x, 2, &mut c);
+        net.backward(&mut c, 2, &d, &mut g2);
+        for (a, b) in g1.iter().zip(&g2) {
+            assert!((2.0 * a - b).abs() < 1e-6);
+        }
+    }
+}
