@@ -98,7 +98,12 @@ impl Mixer {
     /// entries may be negative or above w_max^2 when the wrench is not reachable.
     pub fn rotor_speed_sq_for(&self, thrust_n: f64, torque_frd_n_m: &Vector3<f64>) -> [f64; 4] {
         let v = self.inverse
-            * Vector4::new(thrust_n, torque_frd_n_m.x, torque_frd_n_m.y, torque_frd_n_m.z);
+            * Vector4::new(
+                thrust_n,
+                torque_frd_n_m.x,
+                torque_frd_n_m.y,
+                torque_frd_n_m.z,
+            );
         [v[0], v[1], v[2], v[3]]
     }
 
@@ -111,7 +116,11 @@ impl Mixer {
     ) -> [f64; 4] {
         let sq = self.rotor_speed_sq_for(thrust_n, torque_frd_n_m);
         sq.map(|s| {
-            let w = if s.is_finite() { s.max(0.0).sqrt() } else { 0.0 };
+            let w = if s.is_finite() {
+                s.max(0.0).sqrt()
+            } else {
+                0.0
+            };
             w.clamp(preset.rotor_speed_min_rad_s, preset.rotor_speed_max_rad_s)
         })
     }

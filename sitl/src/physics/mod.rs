@@ -16,6 +16,7 @@ pub mod paper_model;
 pub mod preset;
 pub mod quadcopter;
 pub mod rigid_body;
+pub mod sensors;
 pub mod state;
 
 pub use batch::{step_batch, step_batch_serial};
@@ -25,4 +26,5 @@ pub use paper_model::{PaperInputs, PaperModel};
 pub use preset::{BUILTIN_PRESETS, DEFAULT_PRESET, GRAVITY_M_S2, Preset, PresetError};
 pub use quadcopter::{Dynamics, ModelKind, Quadcopter};
 pub use rigid_body::RigidBody;
+pub use sensors::{BaroSample, GpsSample, ImuSample, SensorNoise, Sensors};
 pub use state::State;

@@ -10,7 +10,11 @@ use super::preset::Preset;
 /// `SIM_GZ_EC_MIN`/`SIM_GZ_EC_MAX` (PX4 `src/modules/simulation/gz_bridge/GZMixingInterfaceESC.cpp`).
 /// The autopilot uses the same linear map with the preset's limits carried in the model metadata.
 pub fn command_to_rotor_speed(u: f64, preset: &Preset) -> f64 {
-    let u = if u.is_finite() { u.clamp(0.0, 1.0) } else { 0.0 };
+    let u = if u.is_finite() {
+        u.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     preset.rotor_speed_min_rad_s + u * (preset.rotor_speed_max_rad_s - preset.rotor_speed_min_rad_s)
 }
 
@@ -18,7 +22,11 @@ pub fn command_to_rotor_speed(u: f64, preset: &Preset) -> f64 {
 pub fn rotor_speed_to_command(w_rad_s: f64, preset: &Preset) -> f64 {
     let span = preset.rotor_speed_max_rad_s - preset.rotor_speed_min_rad_s;
     let u = (w_rad_s - preset.rotor_speed_min_rad_s) / span;
-    if u.is_finite() { u.clamp(0.0, 1.0) } else { 0.0 }
+    if u.is_finite() {
+        u.clamp(0.0, 1.0)
+    } else {
+        0.0
+    }
 }
 
 /// First-order motor lag dw/dt = (w_ref - w) / tau, with tau = `motor_time_constant_s` when

@@ -126,9 +126,9 @@ impl PaperModel {
             x[3],
             x[4],
             x[5],
-            (spsi * sphi + cpsi * sth * cphi) * a,          // (4)
-            (spsi * sth * cphi - cpsi * sphi) * a,          // (5)
-            (cth * cphi) * a - GRAVITY_M_S2,                // (6)
+            (spsi * sphi + cpsi * sth * cphi) * a, // (4)
+            (spsi * sth * cphi - cpsi * sphi) * a, // (5)
+            (cth * cphi) * a - GRAVITY_M_S2,       // (6)
             dphi,
             dtheta,
             dpsi,
@@ -167,7 +167,8 @@ impl PaperModel {
         state.vel_ned_m_s = flip_yz(&Vector3::new(z[3], z[4], z[5]));
         let rpy = euler_zup_to_ned([z[6], z[7], z[8]]);
         state.att = UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]);
-        state.omega_frd_rad_s = euler_rates_to_body_rates(rpy, euler_zup_to_ned([z[9], z[10], z[11]]));
+        state.omega_frd_rad_s =
+            euler_rates_to_body_rates(rpy, euler_zup_to_ned([z[9], z[10], z[11]]));
     }
 }
 

@@ -71,7 +71,9 @@ pub struct Preset {
 #[derive(Debug, thiserror::Error)]
 pub enum PresetError {
     /// Not a built-in name and no such file.
-    #[error("unknown preset `{name}`: not a built-in ({builtins}) and not a readable file: {source}")]
+    #[error(
+        "unknown preset `{name}`: not a built-in ({builtins}) and not a readable file: {source}"
+    )]
     Unknown {
         name: String,
         builtins: String,
@@ -210,7 +212,10 @@ impl Preset {
         {
             return bad(
                 "inertia_kg_m2",
-                format!("{:?} violates J_a + J_b >= J_c (not a rigid body)", self.inertia_kg_m2),
+                format!(
+                    "{:?} violates J_a + J_b >= J_c (not a rigid body)",
+                    self.inertia_kg_m2
+                ),
             );
         }
         positive("arm_length_m", self.arm_length_m)?;
@@ -259,7 +264,10 @@ impl Preset {
         }
         for (i, p) in self.rotor_pos_frd_m.iter().enumerate() {
             if p.iter().any(|c| !c.is_finite()) {
-                return bad("rotor_pos_frd_m", format!("motor {}: {p:?} is not finite", i + 1));
+                return bad(
+                    "rotor_pos_frd_m",
+                    format!("motor {}: {p:?} is not finite", i + 1),
+                );
             }
             let r = p[0].hypot(p[1]);
             if (r - self.arm_length_m).abs() > 0.02 * self.arm_length_m {
@@ -316,7 +324,10 @@ mod tests {
             let p = Preset::builtin(name).unwrap();
             assert_eq!(p.name, name);
             let w = p.hover_rotor_speed_rad_s();
-            assert!(w > p.rotor_speed_min_rad_s && w < p.rotor_speed_max_rad_s, "{name}: {w}");
+            assert!(
+                w > p.rotor_speed_min_rad_s && w < p.rotor_speed_max_rad_s,
+                "{name}: {w}"
+            );
             let u = p.hover_command();
             assert!(u > 0.0 && u < 1.0, "{name}: {u}");
         }
@@ -340,14 +351,19 @@ mod tests {
     #[test]
     fn unknown_name_is_an_error_naming_the_builtins() {
         let e = Preset::load("no_such_vehicle").unwrap_err().to_string();
-        assert!(e.contains("no_such_vehicle") && e.contains("px4_quad"), "{e}");
+        assert!(
+            e.contains("no_such_vehicle") && e.contains("px4_quad"),
+            "{e}"
+        );
     }
 
     #[test]
     fn bad_value_names_the_origin_and_field() {
         let text = PX4_QUAD_TOML.replace("mass_kg = 2.0643", "mass_kg = -1.0");
         assert_ne!(text, PX4_QUAD_TOML);
-        let e = Preset::from_toml_str(&text, "bad.toml").unwrap_err().to_string();
+        let e = Preset::from_toml_str(&text, "bad.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("bad.toml") && e.contains("mass_kg"), "{e}");
     }
 
@@ -358,17 +374,23 @@ mod tests {
             .filter(|l| !l.starts_with("thrust_coef"))
             .collect::<Vec<_>>()
             .join("\n");
-        let e = Preset::from_toml_str(&missing, "m.toml").unwrap_err().to_string();
+        let e = Preset::from_toml_str(&missing, "m.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("m.toml") && e.contains("thrust_coef"), "{e}");
         let extra = format!("{PX4_QUAD_TOML}\nwingspan_m = 3.0\n");
-        let e = Preset::from_toml_str(&extra, "x.toml").unwrap_err().to_string();
+        let e = Preset::from_toml_str(&extra, "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("x.toml") && e.contains("wingspan_m"), "{e}");
     }
 
     #[test]
     fn wrong_type_is_named() {
         let text = PX4_QUAD_TOML.replace("battery_cells = 4", "battery_cells = \"four\"");
-        let e = Preset::from_toml_str(&text, "t.toml").unwrap_err().to_string();
+        let e = Preset::from_toml_str(&text, "t.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("t.toml") && e.contains("battery_cells"), "{e}");
     }
 
@@ -381,10 +403,18 @@ mod tests {
         // Swap motors 1 and 3 (front right and front left).
         let old = "[0.174, 0.174, -0.06],";
         let _ = a;
-        assert!(text.contains(old), "preset layout changed; update this test");
+        assert!(
+            text.contains(old),
+            "preset layout changed; update this test"
+        );
         text = text.replacen(old, "[0.174, -0.174, -0.06], #", 1);
-        let e = Preset::from_toml_str(&text, "o.toml").unwrap_err().to_string();
-        assert!(e.contains("rotor_pos_frd_m") && e.contains("motor 1"), "{e}");
+        let e = Preset::from_toml_str(&text, "o.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("rotor_pos_frd_m") && e.contains("motor 1"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -395,7 +425,9 @@ mod tests {
         std::fs::write(&path, "name = \"x\"\nmass_kg = 1.0\n").unwrap();
         let e = Preset::from_file(&path).unwrap_err().to_string();
         assert!(e.contains("broken.toml"), "{e}");
-        let e = Preset::load(path.to_str().unwrap()).unwrap_err().to_string();
+        let e = Preset::load(path.to_str().unwrap())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("broken.toml"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }

@@ -122,7 +122,12 @@ impl Quadcopter {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return;
         }
-        self.step_with_decay(state, rotor_speed_ref_rad_s, dt_s, self.lag.half_step_decay(dt_s));
+        self.step_with_decay(
+            state,
+            rotor_speed_ref_rad_s,
+            dt_s,
+            self.lag.half_step_decay(dt_s),
+        );
     }
 
     /// The step with the motor decay factors of `dt_s` precomputed (shared by the batch).
@@ -135,7 +140,13 @@ impl Quadcopter {
         half_decay: (f64, f64),
     ) {
         let w_max = self.preset.rotor_speed_max_rad_s;
-        let w_ref = rotor_speed_ref_rad_s.map(|w| if w.is_finite() { w.clamp(0.0, w_max) } else { 0.0 });
+        let w_ref = rotor_speed_ref_rad_s.map(|w| {
+            if w.is_finite() {
+                w.clamp(0.0, w_max)
+            } else {
+                0.0
+            }
+        });
         let motors = MotorSchedule::new(&state.rotor_speed_rad_s, &w_ref, half_decay);
         state.rotor_speed_rad_s = motors.end;
         if state.on_ground {

@@ -73,9 +73,7 @@ impl RigidBody {
         let dwx = self.inv_inertia[0] * (t.x - (wy * jz * wz - wz * jy * wy));
         let dwy = self.inv_inertia[1] * (t.y - (wz * jx * wx - wx * jz * wz));
         let dwz = self.inv_inertia[2] * (t.z - (wx * jy * wy - wy * jx * wx));
-        [
-            vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz,
-        ]
+        [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz]
     }
 
     /// Advances position, velocity, attitude and body rates by one RK4 step with the rotor
@@ -137,7 +135,9 @@ mod tests {
     fn torque_free_spin_about_a_principal_axis_is_steady() {
         let p = Preset::builtin("px4_quad").unwrap();
         let rb = RigidBody::new(&p);
-        let x: RbVec = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0];
+        let x: RbVec = [
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0,
+        ];
         let wr = Wrench {
             thrust_n: 0.0,
             torque_frd_n_m: Vector3::zeros(),
@@ -154,7 +154,9 @@ mod tests {
         let mut p = Preset::builtin("px4_quad").unwrap();
         p.inertia_kg_m2 = [1.0, 2.0, 3.0];
         let rb = RigidBody::new(&p);
-        let x: RbVec = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0];
+        let x: RbVec = [
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0,
+        ];
         let wr = Wrench {
             thrust_n: 0.0,
             torque_frd_n_m: Vector3::zeros(),
@@ -167,7 +169,9 @@ mod tests {
     fn drag_opposes_velocity() {
         let p = Preset::builtin("px4_quad").unwrap();
         let rb = RigidBody::new(&p);
-        let x: RbVec = [0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let x: RbVec = [
+            0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        ];
         let wr = Wrench {
             thrust_n: 0.0,
             torque_frd_n_m: Vector3::zeros(),

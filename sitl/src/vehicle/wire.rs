@@ -48,6 +48,8 @@ pub struct Frame {
     pub header: MavHeader,
     pub version: MavlinkVersion,
     pub msg: MavMessage,
+    /// The frame's bytes as received (for telemetry logs).
+    pub raw: Vec<u8>,
 }
 
 /// Splits `bytes` into MAVLink frames, decoding each; updates `stats`. Frames before a bad
@@ -88,7 +90,8 @@ pub fn decode_datagram(bytes: &[u8], stats: &mut LinkStats) -> Vec<Frame> {
                 let mut raw = MAVLinkV2MessageRaw::new();
                 raw.as_mut_slice()[..frame_len].copy_from_slice(&rest[..frame_len]);
                 match check_v2(&raw) {
-                    Ok(f) => {
+                    Ok(mut f) => {
+                        f.raw = rest[..frame_len].to_vec();
                         stats.frames += 1;
                         out.push(f);
                     }
@@ -115,7 +118,8 @@ pub fn decode_datagram(bytes: &[u8], stats: &mut LinkStats) -> Vec<Frame> {
                 let mut raw = MAVLinkV1MessageRaw::new();
                 raw.as_mut_slice()[..frame_len].copy_from_slice(&rest[..frame_len]);
                 match check_v1(&raw) {
-                    Ok(f) => {
+                    Ok(mut f) => {
+                        f.raw = rest[..frame_len].to_vec();
                         stats.frames += 1;
                         out.push(f);
                     }
@@ -175,6 +179,7 @@ fn check_v2(raw: &MAVLinkV2MessageRaw) -> Result<Frame, FrameError> {
         },
         version: MavlinkVersion::V2,
         msg,
+        raw: Vec::new(),
     })
 }
 
@@ -196,6 +201,7 @@ fn check_v1(raw: &MAVLinkV1MessageRaw) -> Result<Frame, FrameError> {
         },
         version: MavlinkVersion::V1,
         msg,
+        raw: Vec::new(),
     })
 }
 
