@@ -6,5 +6,6 @@
 //! failsafes. Does not own: missions and worlds (`mission`), the policy (`autopilot`).
 
 pub mod bench;
+pub mod driver;
 pub mod physics;
 pub mod vehicle;

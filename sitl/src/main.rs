@@ -1,11 +1,21 @@
-use clap::{Parser, Subcommand};
+use std::path::PathBuf;
 
-/// Simulated PX4-like quadcopter over MAVLink.
+use anyhow::{Context, bail};
+use clap::{Args, Parser, Subcommand};
+use mission::{Geo, PX4_SITL_HOME, World, WorldKind};
+use nalgebra::Vector3;
+use sitl::driver::{DriverConfig, Pacing};
+use sitl::physics::{DEFAULT_PRESET, ModelKind, Preset, SensorNoise};
+use sitl::vehicle::{Config, Vehicle};
+
+/// A simulated PX4-like quadcopter that a ground station and an autopilot reach over MAVLink.
 #[derive(Debug, Parser)]
-#[command(name = "sitl", version, about)]
+#[command(name = "sitl", version, about, args_conflicts_with_subcommands = true)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
+    #[command(flatten)]
+    run: RunArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -14,15 +24,172 @@ enum Command {
     Bench(sitl::bench::BenchArgs),
 }
 
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// GCS link: send to 127.0.0.1:PORT (QGroundControl, pymavlink `udpin:0.0.0.0:PORT`).
+    #[arg(long, default_value_t = 14550)]
+    udp: u16,
+    /// Policy link: vehicle i listens on 127.0.0.1:(PORT + i) for the autopilot.
+    #[arg(long, default_value_t = 14540)]
+    autopilot_port: u16,
+    /// MAVLink system id of the first vehicle (the others follow).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=254))]
+    sysid: u8,
+    /// Number of vehicles (sysids sysid..sysid+N-1), spread 3 m apart to the east.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=64))]
+    vehicles: u8,
+    /// Vehicle preset: a built-in name (px4_quad, crazyflie) or a TOML file.
+    #[arg(long, default_value = DEFAULT_PRESET)]
+    preset: String,
+    /// Dynamics: the full rigid body (default) or the paper's Euler-angle model.
+    #[arg(long, default_value = "rigid-body", value_parser = ["rigid-body", "paper"])]
+    model: String,
+    /// World: open (obstacle-free) or urban (random buildings from --seed).
+    #[arg(long, default_value = "open")]
+    world: String,
+    /// Seed of the world and of the sensor noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Start with this QGroundControl plan loaded (a `.plan` file).
+    #[arg(long)]
+    mission: Option<PathBuf>,
+    /// Start with the world's default 11-checkpoint mission loaded.
+    #[arg(long, conflicts_with = "mission")]
+    default_mission: bool,
+    /// Simulation speed factor (1 = real time).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Advance physics only when the autopilot answered (as fast as possible without one).
+    #[arg(long)]
+    lockstep: bool,
+    /// Record the GCS link as a MAVLink telemetry log.
+    #[arg(long)]
+    tlog: Option<PathBuf>,
+    /// Home as LAT,LON,ALT (deg, deg, m AMSL); default PX4 SITL's (Zurich).
+    #[arg(long)]
+    home: Option<String>,
+    /// Physics rate (Hz).
+    #[arg(long, default_value_t = sitl::vehicle::core::DEFAULT_PHYSICS_RATE_HZ)]
+    physics_rate: u32,
+    /// Rate of the state stream on the policy link (Hz), until the autopilot asks for another.
+    #[arg(long, default_value_t = sitl::vehicle::core::DEFAULT_CONTROL_RATE_HZ)]
+    control_rate: u32,
+    /// Sensors without noise.
+    #[arg(long)]
+    no_noise: bool,
+    /// Stop after this many seconds of simulation time (and print the figures).
+    #[arg(long)]
+    duration_s: Option<f64>,
+}
+
+fn parse_home(s: &str) -> anyhow::Result<Geo> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--home {s}: expected LAT,LON,ALT in numbers"))?;
+    if v.len() != 3 {
+        bail!(
+            "--home {s}: expected three numbers LAT,LON,ALT, found {}",
+            v.len()
+        );
+    }
+    let g = Geo::new(v[0], v[1], v[2]);
+    if !g.is_valid() {
+        bail!("--home {s}: latitude must be in [-90, 90] and longitude in [-180, 180]");
+    }
+    Ok(g)
+}
+
+fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
+    let preset = Preset::load(&args.preset)?;
+    let kind: WorldKind = args
+        .world
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--world: {e}"))?;
+    let world = World::generate(kind, args.seed);
+    let home = match &args.home {
+        Some(h) => parse_home(h)?,
+        None => PX4_SITL_HOME,
+    };
+    if !(args.speed.is_finite() && args.speed > 0.0 && args.speed <= 10_000.0) {
+        bail!("--speed {}: must be in (0, 10000]", args.speed);
+    }
+    let mission = if let Some(path) = &args.mission {
+        // TODO(merge): mission::plan reader lands with the mission crate's plan module.
+        bail!(
+            "--mission {}: reading .plan files is not available yet",
+            path.display()
+        );
+    } else if args.default_mission {
+        Some(world.default_mission()?)
+    } else {
+        None
+    };
+    let model = if args.model == "paper" {
+        ModelKind::Paper
+    } else {
+        ModelKind::RigidBody
+    };
+    let mut out = Vec::new();
+    for i in 0..args.vehicles {
+        let sysid = args
+            .sysid
+            .checked_add(i)
+            .context("--sysid + --vehicles exceeds 255")?;
+        let mut c = Config::new(sysid, preset.clone(), world.clone(), home);
+        c.model = model;
+        c.start_ned_m = Vector3::new(0.0, 3.0 * f64::from(i), 0.0);
+        c.seed = args.seed.wrapping_mul(1000).wrapping_add(u64::from(i));
+        c.physics_rate_hz = args.physics_rate;
+        c.control_rate_hz = args.control_rate;
+        if args.no_noise {
+            c.noise = SensorNoise::ideal();
+        }
+        c.mission = mission.clone();
+        c.lockstep = args.lockstep;
+        out.push(Vehicle::new(c));
+    }
+    Ok(out)
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    match cli.command {
-        Some(Command::Bench(args)) => {
-            for line in sitl::bench::run(&args)? {
-                println!("{line}");
-            }
-            Ok(())
+    if let Some(Command::Bench(args)) = cli.command {
+        for line in sitl::bench::run(&args)? {
+            println!("{line}");
         }
-        None => anyhow::bail!("sitl: the flight controller is not built yet"),
+        return Ok(());
     }
+    let args = cli.run;
+    let vehicles = build(&args)?;
+    let cfg = DriverConfig {
+        gcs_port: args.udp,
+        autopilot_port: args.autopilot_port,
+        pacing: if args.lockstep {
+            Pacing::Lockstep
+        } else {
+            Pacing::Speed(args.speed)
+        },
+        tlog: args.tlog.clone(),
+        duration_s: args.duration_s,
+    };
+    eprintln!(
+        "sitl: {} vehicle(s) ({}, {} world, seed {}), GCS link -> 127.0.0.1:{}, policy link on 127.0.0.1:{}{}",
+        vehicles.len(),
+        args.preset,
+        args.world,
+        args.seed,
+        args.udp,
+        args.autopilot_port,
+        if args.vehicles > 1 { "+i" } else { "" }
+    );
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let lines = rt.block_on(sitl::driver::run(vehicles, cfg))?;
+    for l in lines {
+        println!("{l}");
+    }
+    Ok(())
 }

@@ -76,8 +76,8 @@ impl Mixer {
         let mut x = 0.0;
         let mut y = 0.0;
         let mut z = 0.0;
-        for i in 0..4 {
-            let w2 = rotor_speed_rad_s[i] * rotor_speed_rad_s[i];
+        for (i, w) in rotor_speed_rad_s.iter().enumerate() {
+            let w2 = w * w;
             t += self.thrust[i] * w2;
             x += self.tau_x[i] * w2;
             y += self.tau_y[i] * w2;

@@ -27,6 +27,7 @@
 //!    2 = front left, 3 = rear right, 4 = front right, i.e. PX4 motors 2, 3, 4, 1.
 //! 7. l is the moment arm of each rotor about the roll and pitch axes, which for an X frame
 //!    is arm_length / sqrt(2) (here the mean |x|, |y| of the rotor positions).
+//!
 //! Like the paper, this model has no aerodynamic drag; the motor lag and the ground are the
 //! same as the rigid body's (shared code in [`super::Quadcopter`]).
 

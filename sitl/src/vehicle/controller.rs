@@ -89,7 +89,10 @@ impl Gains {
 /// needs a slower attitude loop: gains found by the step-response tests below.
 pub fn preset_tuning(preset: &Preset) -> Vec<(&'static str, f32)> {
     let mut t = vec![
-        ("MPC_THR_HOVER", preset.hover_command().clamp(0.1, 0.8) as f32),
+        (
+            "MPC_THR_HOVER",
+            preset.hover_command().clamp(0.1, 0.8) as f32,
+        ),
         ("BAT1_N_CELLS", preset.battery_cells.clamp(1, 14) as f32),
         (
             "BAT1_CAPACITY",
@@ -232,7 +235,9 @@ impl Controller {
             v_sp.x *= lim_xy / h;
             v_sp.y *= lim_xy / h;
         }
-        v_sp.z = v_sp.z.clamp(-sp.speed_up_m_s.max(0.0), sp.speed_down_m_s.max(0.0));
+        v_sp.z = v_sp
+            .z
+            .clamp(-sp.speed_up_m_s.max(0.0), sp.speed_down_m_s.max(0.0));
 
         // Velocity -> acceleration (PID, D on the measurement).
         let v = s.vel_ned_m_s;
@@ -269,12 +274,13 @@ impl Controller {
         let mass_est = hover_n / GRAVITY_M_S2;
         let mut z_b_sp = -a_t / a_t.norm().max(1e-6);
         // Keep the thrust direction within the tilt limit.
-        let cos_tilt = -z_b_sp.z;
+        // Body z is FRD "down": level flight has z_b = +e_z (NED), so the tilt is acos(z_b.z).
+        let cos_tilt = z_b_sp.z;
         if cos_tilt < g.tilt_max_rad.cos() {
             let hxy = Vector3::new(z_b_sp.x, z_b_sp.y, 0.0);
             let n = hxy.norm().max(1e-9);
             let t = g.tilt_max_rad;
-            z_b_sp = hxy / n * t.sin() + Vector3::new(0.0, 0.0, -t.cos());
+            z_b_sp = hxy / n * t.sin() + Vector3::new(0.0, 0.0, t.cos());
         }
         let r = s.att.to_rotation_matrix();
         let z_b = r.matrix().column(2).into_owned();
@@ -347,7 +353,11 @@ impl Controller {
             }
         }
         sq.map(|x| {
-            let w = if x.is_finite() { x.clamp(lo, hi).sqrt() } else { 0.0 };
+            let w = if x.is_finite() {
+                x.clamp(lo, hi).sqrt()
+            } else {
+                0.0
+            };
             rotor_speed_to_command(w, &self.preset)
         })
     }
@@ -372,4 +382,86 @@ pub fn attitude_from_thrust_dir(z_b: &Vector3<f64>, yaw_rad: f64) -> UnitQuatern
 pub fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
     let x = q.transform_vector(&Vector3::x());
     x.y.atan2(x.x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::physics::{ModelKind, Quadcopter};
+
+    /// Closed loop: hover at 10 m, start from an attitude/position offset, hold.
+    fn fly(
+        preset: &str,
+        att0: UnitQuaternion<f64>,
+        offset: Vector3<f64>,
+        seconds: f64,
+    ) -> Vec<State> {
+        let p = Preset::builtin(preset).unwrap();
+        let params = ParamStore::new(&preset_tuning(&p));
+        let g = Gains::from_params(&params);
+        let quad = Quadcopter::new(p.clone(), ModelKind::RigidBody);
+        let mut s = State::hovering(&p, Vector3::new(0.0, 0.0, -10.0) + offset, 0.0);
+        s.att = att0;
+        let mut c = Controller::new(&p);
+        let sp = Setpoint::hold(Vector3::new(0.0, 0.0, -10.0), 0.0, &g);
+        let dt = 0.001;
+        let mut out = Vec::new();
+        for i in 0..(seconds / dt) as usize {
+            let o = c.update(&s, &sp, &g, dt);
+            quad.step(&mut s, &o.cmd, dt);
+            if i % 100 == 0 {
+                out.push(s);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn positive_torque_request_turns_the_body_the_positive_way() {
+        let p = Preset::builtin("px4_quad").unwrap();
+        let quad = Quadcopter::new(p.clone(), ModelKind::RigidBody);
+        let c = Controller::new(&p);
+        let w = p.hover_rotor_speed_rad_s();
+        let hover_n = 4.0 * p.thrust_coef * w * w;
+        for axis in 0..3 {
+            let mut tau = Vector3::zeros();
+            tau[axis] = 0.2;
+            let cmd = c.allocate(hover_n, &tau);
+            let mut s = State::hovering(&p, Vector3::new(0.0, 0.0, -10.0), 0.0);
+            for _ in 0..100 {
+                quad.step(&mut s, &cmd, 0.001);
+            }
+            assert!(
+                s.omega_frd_rad_s[axis] > 0.05,
+                "axis {axis}: {:?}",
+                s.omega_frd_rad_s
+            );
+        }
+    }
+
+    #[test]
+    fn attitude_offsets_settle_and_position_is_held() {
+        for preset in ["px4_quad", "crazyflie"] {
+            for q in [
+                UnitQuaternion::from_euler_angles(0.3, 0.0, 0.0),
+                UnitQuaternion::from_euler_angles(0.0, -0.3, 0.0),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5),
+            ] {
+                let tr = fly(preset, q, Vector3::new(1.0, -1.0, 0.5), 8.0);
+                let last = tr.last().unwrap();
+                let (r, p, y) = last.euler_rpy_rad();
+                assert!(
+                    r.abs() < 0.02 && p.abs() < 0.02 && y.abs() < 0.05,
+                    "{preset}: {r} {p} {y}"
+                );
+                let e = last.pos_ned_m - Vector3::new(0.0, 0.0, -10.0);
+                assert!(e.norm() < 0.1, "{preset}: position error {e:?}");
+                // Never tipped over on the way.
+                for s in &tr {
+                    let (r, p, _) = s.euler_rpy_rad();
+                    assert!(r.abs() < 0.8 && p.abs() < 0.8, "{preset}: tilt {r} {p}");
+                }
+            }
+        }
+    }
 }

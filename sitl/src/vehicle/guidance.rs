@@ -35,7 +35,9 @@ pub fn on_approach(g: &Gate, p: &Vector3<f64>) -> bool {
     let s = d.dot(&n);
     let lateral = (d - n * s).norm();
     let half = 0.5 * g.width_m.min(g.height_m);
-    s < 0.5 && s > -(pre_gate_distance(g) + 1.0) && lateral < 0.5 * half + CONE_SLOPE * (-s).max(0.0)
+    s < 0.5
+        && s > -(pre_gate_distance(g) + 1.0)
+        && lateral < 0.5 * half + CONE_SLOPE * (-s).max(0.0)
 }
 
 /// Setpoint that flies through gate `g` at `speed_m_s`.

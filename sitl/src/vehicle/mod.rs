@@ -1,9 +1,19 @@
-//! The emulated flight controller: a sans-IO MAVLink state machine.
+//! The emulated flight controller: a sans-IO MAVLink state machine ([`Vehicle`]) and its
+//! parts.
 
 pub mod battery;
+pub mod controller;
+pub mod core;
 pub mod failsafe;
+pub mod guidance;
 pub mod land_detector;
 pub mod modes;
 pub mod params;
 pub mod policy_link;
+pub mod telemetry;
 pub mod wire;
+
+pub use self::core::{Config, Link, Vehicle, VehicleStats};
+
+#[cfg(test)]
+mod core_tests;

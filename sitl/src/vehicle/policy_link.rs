@@ -201,8 +201,10 @@ mod tests {
     use super::*;
 
     fn cmd(t: u64, v: f32) -> HIL_ACTUATOR_CONTROLS_DATA {
-        let mut m = HIL_ACTUATOR_CONTROLS_DATA::default();
-        m.time_usec = t;
+        let mut m = HIL_ACTUATOR_CONTROLS_DATA {
+            time_usec: t,
+            ..Default::default()
+        };
         m.controls[..4].copy_from_slice(&[v; 4]);
         m
     }

@@ -1,0 +1,355 @@
+//! The thin tokio driver of `sitl`: sockets, clocks and the telemetry log around the sans-IO
+//! [`Vehicle`]s. It only moves bytes and time; every protocol decision is the vehicle's.
+//!
+//! Links, as PX4 SITL has them (PX4 `ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink`):
+//! vehicle `i` (0-based) has its GCS socket on 127.0.0.1:(18570 + i) (an ephemeral port when
+//! that one is taken) sending to 127.0.0.1:`--udp` and answering every peer that talks to it,
+//! and its policy socket on 127.0.0.1:(`--autopilot-port` + i), answering the autopilot that
+//! talks to it.
+
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::Context;
+use rayon::prelude::*;
+use tokio::net::UdpSocket;
+use tokio::sync::mpsc;
+
+use crate::vehicle::{Link, Vehicle, VehicleStats};
+
+/// How the simulation is paced against the wall clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pacing {
+    /// Simulation time runs `speed` times as fast as wall time (1 = real time).
+    Speed(f64),
+    /// As fast as the autopilots answer (or as fast as possible without one).
+    Lockstep,
+}
+
+/// What the driver needs besides the vehicles.
+#[derive(Debug, Clone)]
+pub struct DriverConfig {
+    pub gcs_port: u16,
+    pub autopilot_port: u16,
+    pub pacing: Pacing,
+    pub tlog: Option<PathBuf>,
+    /// Stop after this much simulation time.
+    pub duration_s: Option<f64>,
+}
+
+struct Inbound {
+    vehicle: usize,
+    link: Link,
+    from: SocketAddr,
+    bytes: Vec<u8>,
+}
+
+struct Sockets {
+    gcs: Arc<UdpSocket>,
+    policy: Arc<UdpSocket>,
+    gcs_peers: Vec<SocketAddr>,
+    policy_peer: Option<SocketAddr>,
+}
+
+/// Runs until Ctrl-C, SIGTERM or the configured duration; returns the exit report lines.
+pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Result<Vec<String>> {
+    let (tx, mut rx) = mpsc::unbounded_channel::<Inbound>();
+    let mut socks = Vec::with_capacity(vehicles.len());
+    for (i, v) in vehicles.iter().enumerate() {
+        let gcs = match UdpSocket::bind(("127.0.0.1", 18570 + i as u16)).await {
+            Ok(s) => s,
+            Err(_) => UdpSocket::bind(("127.0.0.1", 0)).await?,
+        };
+        let pport = cfg
+            .autopilot_port
+            .checked_add(i as u16)
+            .context("policy port overflow")?;
+        let policy = UdpSocket::bind(("127.0.0.1", pport))
+            .await
+            .with_context(|| {
+                format!(
+                    "vehicle {}: cannot bind the policy link 127.0.0.1:{pport}",
+                    v.sysid()
+                )
+            })?;
+        let gcs = Arc::new(gcs);
+        let policy = Arc::new(policy);
+        for (sock, link) in [(gcs.clone(), Link::Gcs), (policy.clone(), Link::Policy)] {
+            let tx = tx.clone();
+            tokio::spawn(async move {
+                let mut buf = vec![0u8; 65_536];
+                loop {
+                    match sock.recv_from(&mut buf).await {
+                        Ok((n, from)) => {
+                            let m = Inbound {
+                                vehicle: i,
+                                link,
+                                from,
+                                bytes: buf[..n].to_vec(),
+                            };
+                            if tx.send(m).is_err() {
+                                break;
+                            }
+                        }
+                        // ICMP port unreachable from a peer that went away: keep listening.
+                        Err(_) => tokio::time::sleep(Duration::from_millis(1)).await,
+                    }
+                }
+            });
+        }
+        socks.push(Sockets {
+            gcs,
+            policy,
+            gcs_peers: vec![SocketAddr::from(([127, 0, 0, 1], cfg.gcs_port))],
+            policy_peer: None,
+        });
+    }
+    drop(tx);
+
+    let mut tlog = match &cfg.tlog {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
+        )),
+        None => None,
+    };
+
+    let start = Instant::now();
+    let epoch_us = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0);
+    let step_us = vehicles.first().map(|v| v.step_us()).unwrap_or(1000);
+    let end_sim_us = cfg.duration_s.map(|s| (s * 1e6) as u64);
+    let mut stop = Box::pin(shutdown_signal());
+
+    loop {
+        let wall_us = start.elapsed().as_micros() as u64;
+
+        // Inbound.
+        while let Ok(m) = rx.try_recv() {
+            deliver(&mut vehicles, &mut socks, &mut tlog, epoch_us, wall_us, m);
+        }
+
+        // Physics.
+        let target = match cfg.pacing {
+            Pacing::Speed(s) => Some((wall_us as f64 * s) as u64),
+            Pacing::Lockstep => None,
+        };
+        // At most 20 ms of simulation per vehicle per turn, so that the links stay served.
+        let max_steps = (20_000 / step_us).max(1) as usize;
+        let step_all = |v: &mut Vehicle| {
+            for _ in 0..max_steps {
+                if let Some(t) = target
+                    && v.sim_us() + v.step_us() > t
+                {
+                    break;
+                }
+                if let Some(e) = end_sim_us
+                    && v.sim_us() >= e
+                {
+                    break;
+                }
+                if !v.can_step(wall_us) {
+                    break;
+                }
+                v.step();
+            }
+        };
+        if vehicles.len() > 1 {
+            vehicles.par_iter_mut().for_each(step_all);
+        } else {
+            vehicles.iter_mut().for_each(step_all);
+        }
+        for v in vehicles.iter_mut() {
+            v.handle_wall_time(wall_us);
+        }
+        flush(&mut vehicles, &mut socks, &mut tlog, epoch_us, wall_us);
+
+        if let Some(e) = end_sim_us
+            && vehicles.iter().all(|v| v.sim_us() >= e)
+        {
+            break;
+        }
+
+        // Wait: for a datagram, the next wall deadline or the next physics step.
+        let busy = match cfg.pacing {
+            Pacing::Lockstep => vehicles.iter_mut().any(|v| v.can_step(wall_us)),
+            Pacing::Speed(_) => false,
+        };
+        let wall_next = vehicles
+            .iter()
+            .map(|v| v.next_wall_deadline_us())
+            .min()
+            .unwrap_or(u64::MAX);
+        let phys_next = match cfg.pacing {
+            Pacing::Speed(s) => {
+                let next_sim = vehicles
+                    .iter()
+                    .map(|v| v.sim_us() + v.step_us())
+                    .min()
+                    .unwrap_or(0);
+                (next_sim as f64 / s) as u64
+            }
+            Pacing::Lockstep => wall_us + 1000,
+        };
+        let until = wall_next.min(phys_next).max(wall_us);
+        if busy {
+            tokio::task::yield_now().await;
+            continue;
+        }
+        let sleep = Duration::from_micros((until - wall_us).min(50_000));
+        tokio::select! {
+            biased;
+            _ = &mut stop => break,
+            m = rx.recv() => match m {
+                Some(m) => {
+                    let now = start.elapsed().as_micros() as u64;
+                    deliver(&mut vehicles, &mut socks, &mut tlog, epoch_us, now, m);
+                }
+                None => break,
+            },
+            _ = tokio::time::sleep(sleep) => {}
+        }
+    }
+
+    if let Some(t) = tlog.as_mut() {
+        t.flush().ok();
+    }
+    Ok(report(&vehicles, start.elapsed().as_secs_f64()))
+}
+
+fn deliver(
+    vehicles: &mut [Vehicle],
+    socks: &mut [Sockets],
+    tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
+    epoch_us: u64,
+    wall_us: u64,
+    m: Inbound,
+) {
+    let s = &mut socks[m.vehicle];
+    match m.link {
+        Link::Gcs => {
+            if !m.from.ip().is_loopback() {
+                return; // only loopback peers (the GCS socket is bound to 127.0.0.1 anyway)
+            }
+            if !s.gcs_peers.contains(&m.from) {
+                s.gcs_peers.push(m.from);
+            }
+        }
+        Link::Policy => s.policy_peer = Some(m.from),
+    }
+    let raws = vehicles[m.vehicle].handle_datagram(m.link, wall_us, &m.bytes);
+    if m.link == Link::Gcs
+        && let Some(t) = tlog.as_mut()
+    {
+        for r in raws {
+            write_tlog(t, epoch_us + wall_us, &r);
+        }
+    }
+}
+
+fn flush(
+    vehicles: &mut [Vehicle],
+    socks: &mut [Sockets],
+    tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
+    epoch_us: u64,
+    wall_us: u64,
+) {
+    for (v, s) in vehicles.iter_mut().zip(socks.iter()) {
+        while let Some((link, bytes)) = v.poll_transmit() {
+            match link {
+                Link::Gcs => {
+                    for peer in &s.gcs_peers {
+                        let _ = s.gcs.try_send_to(&bytes, *peer);
+                    }
+                    if let Some(t) = tlog.as_mut() {
+                        write_tlog(t, epoch_us + wall_us, &bytes);
+                    }
+                }
+                Link::Policy => {
+                    if let Some(p) = s.policy_peer {
+                        let _ = s.policy.try_send_to(&bytes, p);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A `.tlog` record: the 64-bit big-endian UNIX time in microseconds, then the frame (the
+/// format pymavlink's `mavlogfile`, MAVExplorer and QGroundControl's replay read).
+fn write_tlog(w: &mut impl Write, t_us: u64, frame: &[u8]) {
+    let _ = w.write_all(&t_us.to_be_bytes());
+    let _ = w.write_all(frame);
+}
+
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(t) => t,
+                Err(_) => {
+                    let _ = tokio::signal::ctrl_c().await;
+                    return;
+                }
+            };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+/// The exit report: `name: value` lines, totals over the fleet.
+pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
+    let mut tot = VehicleStats::default();
+    for v in vehicles {
+        let s = v.stats();
+        tot.gcs.datagrams += s.gcs.datagrams;
+        tot.gcs.malformed_datagrams += s.gcs.malformed_datagrams;
+        tot.gcs.crc_errors += s.gcs.crc_errors;
+        tot.gcs.sent_frames += s.gcs.sent_frames;
+        tot.policy.datagrams += s.policy.datagrams;
+        tot.policy.malformed_datagrams += s.policy.malformed_datagrams;
+        tot.policy_accepted += s.policy_accepted;
+        tot.policy_rejected += s.policy_rejected;
+        tot.steps += s.steps;
+        tot.steps_flown_by_policy += s.steps_flown_by_policy;
+        tot.gates_passed += s.gates_passed;
+        tot.gates_passed_by_policy += s.gates_passed_by_policy;
+        tot.crashes += s.crashes;
+        tot.lockstep_timeouts += s.lockstep_timeouts;
+    }
+    let sim_s = vehicles.iter().map(|v| v.sim_us()).min().unwrap_or(0) as f64 * 1e-6;
+    vec![
+        format!("vehicles: {}", vehicles.len()),
+        format!("sim_time_s: {sim_s:.3}"),
+        format!("wall_time_s: {wall_s:.3}"),
+        format!("realtime_factor: {:.1}", sim_s / wall_s.max(1e-9)),
+        format!("vehicle_steps: {}", tot.steps),
+        format!("gcs_datagrams_received: {}", tot.gcs.datagrams),
+        format!("gcs_malformed_datagrams: {}", tot.gcs.malformed_datagrams),
+        format!("gcs_crc_errors: {}", tot.gcs.crc_errors),
+        format!("gcs_frames_sent: {}", tot.gcs.sent_frames),
+        format!("policy_datagrams_received: {}", tot.policy.datagrams),
+        format!(
+            "policy_malformed_datagrams: {}",
+            tot.policy.malformed_datagrams
+        ),
+        format!("policy_commands_accepted: {}", tot.policy_accepted),
+        format!("policy_commands_rejected: {}", tot.policy_rejected),
+        format!("steps_flown_by_policy: {}", tot.steps_flown_by_policy),
+        format!("gates_passed: {}", tot.gates_passed),
+        format!("gates_passed_by_policy: {}", tot.gates_passed_by_policy),
+        format!("crashes: {}", tot.crashes),
+        format!("lockstep_timeouts: {}", tot.lockstep_timeouts),
+    ]
+}

@@ -1,0 +1,524 @@
+#![allow(deprecated)] // PROTOCOL_VERSION: deprecated in the spec, still requested by older ground stations
+
+//! What the vehicle tells a ground station: the telemetry streams with their rates, and one
+//! builder per message. Builders are pure functions of the vehicle's state.
+
+use mavlink::MessageData;
+use mavlink::dialects::common::*;
+use nalgebra::Vector3;
+
+use super::core::Vehicle;
+use super::modes::FlightMode;
+use crate::physics::{BaroSample, GpsSample, ImuSample};
+
+/// One periodic message.
+#[derive(Debug, Clone, Copy)]
+struct Stream {
+    id: u32,
+    default_interval_us: i64,
+    /// Interval in us; <= 0 = off.
+    interval_us: i64,
+    next_us: u64,
+}
+
+/// The periodic messages of the GCS link and when each is next due (wall time).
+#[derive(Debug, Clone)]
+pub struct Streams {
+    streams: Vec<Stream>,
+}
+
+impl Streams {
+    /// PX4's rates for a GCS link in "Normal" mode (PX4-Autopilot
+    /// `src/modules/mavlink/mavlink_main.cpp`, `Mavlink::configure_streams_to_default`,
+    /// MAVLINK_MODE_NORMAL), HEARTBEAT at 1 Hz as PX4 always sends it.
+    pub fn px4_normal() -> Streams {
+        let hz = |id: u32, rate: f64| Stream {
+            id,
+            default_interval_us: (1e6 / rate) as i64,
+            interval_us: (1e6 / rate) as i64,
+            next_us: 0,
+        };
+        Streams {
+            streams: vec![
+                hz(HEARTBEAT_DATA::ID, 1.0),
+                hz(SYS_STATUS_DATA::ID, 1.0),
+                hz(EXTENDED_SYS_STATE_DATA::ID, 1.0),
+                hz(ATTITUDE_DATA::ID, 15.0),
+                hz(ATTITUDE_QUATERNION_DATA::ID, 10.0),
+                hz(GLOBAL_POSITION_INT_DATA::ID, 5.0),
+                hz(LOCAL_POSITION_NED_DATA::ID, 1.0),
+                hz(GPS_RAW_INT_DATA::ID, 1.0),
+                hz(VFR_HUD_DATA::ID, 4.0),
+                hz(BATTERY_STATUS_DATA::ID, 0.5),
+                hz(HOME_POSITION_DATA::ID, 0.5),
+                hz(MISSION_CURRENT_DATA::ID, 1.0),
+                hz(CURRENT_MODE_DATA::ID, 0.5),
+                hz(AVAILABLE_MODES_MONITOR_DATA::ID, 0.2),
+            ],
+        }
+    }
+
+    /// MAV_CMD_SET_MESSAGE_INTERVAL: `interval_us` -1 disables, 0 restores the default,
+    /// otherwise the interval. Unknown messages: false (UNSUPPORTED).
+    pub fn set_interval(&mut self, id: u32, interval_us: f32) -> bool {
+        let Some(s) = self.streams.iter_mut().find(|s| s.id == id) else {
+            return false;
+        };
+        if !interval_us.is_finite() {
+            return false;
+        }
+        s.interval_us = if interval_us == 0.0 {
+            s.default_interval_us
+        } else if interval_us < 0.0 {
+            -1
+        } else {
+            (interval_us as i64).max(1000) // at most 1 kHz on a ground-station link
+        };
+        s.next_us = 0;
+        true
+    }
+
+    /// Messages due at `now_us`, rescheduled.
+    pub fn due(&mut self, now_us: u64) -> Vec<u32> {
+        let mut out = Vec::new();
+        for s in &mut self.streams {
+            if s.interval_us > 0 && now_us >= s.next_us {
+                out.push(s.id);
+                let next = s.next_us + s.interval_us as u64;
+                s.next_us = if next <= now_us {
+                    now_us + s.interval_us as u64
+                } else {
+                    next
+                };
+            }
+        }
+        out
+    }
+
+    /// The earliest due time.
+    pub fn next_due_us(&self) -> u64 {
+        self.streams
+            .iter()
+            .filter(|s| s.interval_us > 0)
+            .map(|s| s.next_us)
+            .min()
+            .unwrap_or(u64::MAX)
+    }
+}
+
+fn deg_e7(deg: f64) -> i32 {
+    (deg * 1e7).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32
+}
+
+fn sat_i16(v: f64) -> i16 {
+    if v.is_finite() {
+        v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+    } else {
+        0
+    }
+}
+
+fn boot_ms(v: &Vehicle) -> u32 {
+    (v.sim_us() / 1000) as u32
+}
+
+pub fn heartbeat(v: &Vehicle) -> MavMessage {
+    let status = if v.critical() {
+        MavState::MAV_STATE_CRITICAL
+    } else if v.armed() {
+        MavState::MAV_STATE_ACTIVE
+    } else {
+        MavState::MAV_STATE_STANDBY
+    };
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: v.mode().custom_mode(),
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: v.mode().base_mode(v.armed()),
+        system_status: status,
+        mavlink_version: 3,
+    })
+}
+
+/// SYS_STATUS with the sensor bits PX4 reports for a healthy multicopter in SITL, including
+/// MAV_SYS_STATUS_PREARM_CHECK (health set when the pre-arm checks pass), which MAVSDK's
+/// `health.is_armable` reads.
+pub fn sys_status(v: &Vehicle) -> MavMessage {
+    use MavSysStatusSensor as S;
+    let present = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+        | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        | S::MAV_SYS_STATUS_SENSOR_3D_MAG
+        | S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+        | S::MAV_SYS_STATUS_SENSOR_GPS
+        | S::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+        | S::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+        | S::MAV_SYS_STATUS_SENSOR_YAW_POSITION
+        | S::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+        | S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        | S::MAV_SYS_STATUS_AHRS
+        | S::MAV_SYS_STATUS_SENSOR_BATTERY
+        | S::MAV_SYS_STATUS_PREARM_CHECK;
+    let mut health = present;
+    if v.gps_failed() {
+        health.remove(S::MAV_SYS_STATUS_SENSOR_GPS);
+    }
+    if v.prearm_failure().is_some() {
+        health.remove(S::MAV_SYS_STATUS_PREARM_CHECK);
+    }
+    let b = v.battery_reading();
+    MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+        onboard_control_sensors_present: present,
+        onboard_control_sensors_enabled: present,
+        onboard_control_sensors_health: health,
+        load: 250,
+        voltage_battery: (b.voltage_v * 1000.0).round().clamp(0.0, 65534.0) as u16,
+        current_battery: sat_i16(b.current_a * 100.0),
+        battery_remaining: (b.remaining * 100.0).round().clamp(0.0, 100.0) as i8,
+        ..Default::default()
+    })
+}
+
+pub fn attitude(v: &Vehicle) -> MavMessage {
+    let (r, p, y) = v.attitude().euler_angles();
+    let w = v.state().omega_frd_rad_s;
+    MavMessage::ATTITUDE(ATTITUDE_DATA {
+        time_boot_ms: boot_ms(v),
+        roll: r as f32,
+        pitch: p as f32,
+        yaw: y as f32,
+        rollspeed: w.x as f32,
+        pitchspeed: w.y as f32,
+        yawspeed: w.z as f32,
+    })
+}
+
+pub fn attitude_quaternion(v: &Vehicle) -> MavMessage {
+    let q = v.attitude();
+    let w = v.state().omega_frd_rad_s;
+    MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+        time_boot_ms: boot_ms(v),
+        q1: q.w as f32,
+        q2: q.i as f32,
+        q3: q.j as f32,
+        q4: q.k as f32,
+        rollspeed: w.x as f32,
+        pitchspeed: w.y as f32,
+        yawspeed: w.z as f32,
+        repr_offset_q: [0.0; 4],
+    })
+}
+
+fn heading_cdeg(v: &Vehicle) -> u16 {
+    let (_, _, y) = v.attitude().euler_angles();
+    let d = y.to_degrees().rem_euclid(360.0);
+    ((d * 100.0).round() as u32 % 36000) as u16
+}
+
+pub fn global_position_int(v: &Vehicle) -> MavMessage {
+    let s = v.state();
+    let g = v.home().from_ned(&s.pos_ned_m);
+    MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+        time_boot_ms: boot_ms(v),
+        lat: deg_e7(g.lat_deg),
+        lon: deg_e7(g.lon_deg),
+        alt: (g.alt_m * 1000.0).round() as i32,
+        relative_alt: (-s.pos_ned_m.z * 1000.0).round() as i32,
+        vx: sat_i16(s.vel_ned_m_s.x * 100.0),
+        vy: sat_i16(s.vel_ned_m_s.y * 100.0),
+        vz: sat_i16(s.vel_ned_m_s.z * 100.0),
+        hdg: heading_cdeg(v),
+    })
+}
+
+pub fn local_position_ned(v: &Vehicle) -> MavMessage {
+    let s = v.state();
+    MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        time_boot_ms: boot_ms(v),
+        x: s.pos_ned_m.x as f32,
+        y: s.pos_ned_m.y as f32,
+        z: s.pos_ned_m.z as f32,
+        vx: s.vel_ned_m_s.x as f32,
+        vy: s.vel_ned_m_s.y as f32,
+        vz: s.vel_ned_m_s.z as f32,
+    })
+}
+
+pub fn gps_raw_int(v: &Vehicle, gps: &GpsSample) -> MavMessage {
+    let g = v.home().from_ned(&gps.pos_ned_m);
+    let vel = gps.vel_ned_m_s;
+    let ground = vel.x.hypot(vel.y);
+    let cog = vel.y.atan2(vel.x).to_degrees().rem_euclid(360.0);
+    let (fix, sats) = if v.gps_failed() {
+        (GpsFixType::GPS_FIX_TYPE_NO_FIX, 0)
+    } else {
+        (GpsFixType::GPS_FIX_TYPE_3D_FIX, 16)
+    };
+    MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+        time_usec: v.sim_us(),
+        lat: deg_e7(g.lat_deg),
+        lon: deg_e7(g.lon_deg),
+        alt: (g.alt_m * 1000.0).round() as i32,
+        eph: (gps.eph_m * 100.0).round().clamp(0.0, 65534.0) as u16,
+        epv: (gps.epv_m * 100.0).round().clamp(0.0, 65534.0) as u16,
+        vel: (ground * 100.0).round().clamp(0.0, 65534.0) as u16,
+        cog: ((cog * 100.0).round() as u32 % 36000) as u16,
+        fix_type: fix,
+        satellites_visible: sats,
+        alt_ellipsoid: (g.alt_m * 1000.0).round() as i32,
+        h_acc: (gps.eph_m * 1000.0) as u32,
+        v_acc: (gps.epv_m * 1000.0) as u32,
+        vel_acc: 100,
+        hdg_acc: 0,
+        yaw: 0,
+    })
+}
+
+pub fn vfr_hud(v: &Vehicle) -> MavMessage {
+    let s = v.state();
+    let g = v.home().from_ned(&s.pos_ned_m);
+    let ground = s.vel_ned_m_s.x.hypot(s.vel_ned_m_s.y);
+    MavMessage::VFR_HUD(VFR_HUD_DATA {
+        airspeed: s.vel_ned_m_s.norm() as f32,
+        groundspeed: ground as f32,
+        alt: g.alt_m as f32,
+        climb: -s.vel_ned_m_s.z as f32,
+        heading: (heading_cdeg(v) / 100) as i16,
+        throttle: (v.thrust_fraction() * 100.0).round().clamp(0.0, 100.0) as u16,
+    })
+}
+
+pub fn extended_sys_state(v: &Vehicle) -> MavMessage {
+    let landed = if v.landed() {
+        MavLandedState::MAV_LANDED_STATE_ON_GROUND
+    } else if v.mode() == FlightMode::Takeoff {
+        MavLandedState::MAV_LANDED_STATE_TAKEOFF
+    } else if v.mode() == FlightMode::Land {
+        MavLandedState::MAV_LANDED_STATE_LANDING
+    } else {
+        MavLandedState::MAV_LANDED_STATE_IN_AIR
+    };
+    MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+        vtol_state: MavVtolState::MAV_VTOL_STATE_MC,
+        landed_state: landed,
+    })
+}
+
+pub fn battery_status(v: &Vehicle) -> MavMessage {
+    let b = v.battery_reading();
+    let cells = v.params().i("BAT1_N_CELLS").clamp(1, 10) as usize;
+    let mut voltages = [u16::MAX; 10];
+    let per_cell = (b.voltage_v / cells as f64 * 1000.0)
+        .round()
+        .clamp(0.0, 65534.0) as u16;
+    for c in voltages.iter_mut().take(cells) {
+        *c = per_cell;
+    }
+    MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+        current_consumed: b.consumed_mah.round() as i32,
+        energy_consumed: (b.consumed_wh * 36.0).round() as i32, // hJ: 1 Wh = 36 hJ
+        temperature: i16::MAX,
+        voltages,
+        current_battery: sat_i16(b.current_a * 100.0),
+        id: 0,
+        battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+        mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+        battery_remaining: (b.remaining * 100.0).round().clamp(0.0, 100.0) as i8,
+        time_remaining: 0,
+        charge_state: MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+        ..Default::default()
+    })
+}
+
+pub fn home_position(v: &Vehicle) -> MavMessage {
+    let h = v.home();
+    MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+        latitude: deg_e7(h.lat_deg),
+        longitude: deg_e7(h.lon_deg),
+        altitude: (h.alt_m * 1000.0).round() as i32,
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+        q: [1.0, 0.0, 0.0, 0.0],
+        approach_x: 0.0,
+        approach_y: 0.0,
+        approach_z: 0.0,
+        time_usec: if v.is_home_set() { v.sim_us() } else { 0 },
+    })
+}
+
+/// AUTOPILOT_VERSION: the capabilities QGroundControl and MAVSDK look for.
+pub fn autopilot_version(uid: u64) -> MavMessage {
+    use MavProtocolCapability as C;
+    let mut uid2 = [0u8; 18];
+    uid2[..8].copy_from_slice(&uid.to_le_bytes());
+    MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+        capabilities: C::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
+        uid,
+        // PX4 encodes versions as major << 24 | minor << 16 | patch << 8 | type (255 = release).
+        flight_sw_version: (1 << 24) | (15 << 16) | 0xFF,
+        middleware_sw_version: (1 << 24) | (15 << 16) | 0xFF,
+        os_sw_version: 0,
+        board_version: 0,
+        vendor_id: 0,
+        product_id: 0,
+        flight_custom_version: *b"sitl-rs\0",
+        middleware_custom_version: [0; 8],
+        os_custom_version: [0; 8],
+        uid2,
+    })
+}
+
+pub fn protocol_version() -> MavMessage {
+    MavMessage::PROTOCOL_VERSION(PROTOCOL_VERSION_DATA {
+        version: 200,
+        min_version: 100,
+        max_version: 200,
+        spec_version_hash: [0; 8],
+        library_version_hash: [0; 8],
+    })
+}
+
+/// The modes the vehicle offers, by name (standard-modes protocol, AVAILABLE_MODES), so a
+/// ground station lists "Neural Control" beside PX4's own modes.
+pub fn available_modes() -> Vec<MavMessage> {
+    let n = FlightMode::ALL.len() as u8;
+    FlightMode::ALL
+        .iter()
+        .enumerate()
+        .map(|(i, m)| {
+            MavMessage::AVAILABLE_MODES(AVAILABLE_MODES_DATA {
+                custom_mode: m.custom_mode(),
+                properties: m.properties(),
+                number_modes: n,
+                mode_index: i as u8 + 1,
+                standard_mode: m.standard_mode(),
+                mode_name: m.name().into(),
+            })
+        })
+        .collect()
+}
+
+pub fn current_mode(mode: FlightMode) -> MavMessage {
+    MavMessage::CURRENT_MODE(CURRENT_MODE_DATA {
+        custom_mode: mode.custom_mode(),
+        intended_custom_mode: mode.custom_mode(),
+        standard_mode: mode.standard_mode(),
+    })
+}
+
+/// The set of modes never changes: sequence 0 forever.
+pub fn available_modes_monitor() -> MavMessage {
+    MavMessage::AVAILABLE_MODES_MONITOR(AVAILABLE_MODES_MONITOR_DATA { seq: 0 })
+}
+
+/// STATUSTEXT, cut to the 50 characters of one chunk.
+pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
+    let mut t: String = text.chars().take(50).collect();
+    while t.len() > 50 {
+        t.pop();
+    }
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: t.as_str().into(),
+        id: 0,
+        chunk_seq: 0,
+    })
+}
+
+/// HIL_STATE_QUATERNION of the policy link (units of the MAVLink definition: degE7, mm,
+/// cm/s, mG; attitude body FRD -> NED).
+pub fn hil_state_quaternion(v: &Vehicle, time_us: u64) -> MavMessage {
+    let s = v.state();
+    let g = v.home().from_ned(&s.pos_ned_m);
+    let q = s.att;
+    let f = v.specific_force_frd();
+    let mg = |a: f64| sat_i16(a / crate::physics::GRAVITY_M_S2 * 1000.0);
+    let speed = (s.vel_ned_m_s.norm() * 100.0).round().clamp(0.0, 65534.0) as u16;
+    MavMessage::HIL_STATE_QUATERNION(HIL_STATE_QUATERNION_DATA {
+        time_usec: time_us,
+        attitude_quaternion: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+        rollspeed: s.omega_frd_rad_s.x as f32,
+        pitchspeed: s.omega_frd_rad_s.y as f32,
+        yawspeed: s.omega_frd_rad_s.z as f32,
+        lat: deg_e7(g.lat_deg),
+        lon: deg_e7(g.lon_deg),
+        alt: (g.alt_m * 1000.0).round() as i32,
+        vx: sat_i16(s.vel_ned_m_s.x * 100.0),
+        vy: sat_i16(s.vel_ned_m_s.y * 100.0),
+        vz: sat_i16(s.vel_ned_m_s.z * 100.0),
+        ind_airspeed: speed,
+        true_airspeed: speed,
+        xacc: mg(f.x),
+        yacc: mg(f.y),
+        zacc: mg(f.z),
+    })
+}
+
+pub fn hil_sensor(time_us: u64, imu: &ImuSample, baro: &BaroSample) -> MavMessage {
+    let a: Vector3<f64> = imu.accel_frd_m_s2;
+    MavMessage::HIL_SENSOR(HIL_SENSOR_DATA {
+        time_usec: time_us,
+        xacc: a.x as f32,
+        yacc: a.y as f32,
+        zacc: a.z as f32,
+        xgyro: imu.gyro_frd_rad_s.x as f32,
+        ygyro: imu.gyro_frd_rad_s.y as f32,
+        zgyro: imu.gyro_frd_rad_s.z as f32,
+        xmag: imu.mag_frd_gauss.x as f32,
+        ymag: imu.mag_frd_gauss.y as f32,
+        zmag: imu.mag_frd_gauss.z as f32,
+        abs_pressure: (baro.abs_pressure_pa / 100.0) as f32, // hPa
+        diff_pressure: 0.0,
+        pressure_alt: baro.pressure_alt_m as f32,
+        temperature: baro.temperature_c as f32,
+        fields_updated: HilSensorUpdatedFlags::all(),
+        id: 0,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn streams_follow_their_intervals_and_can_be_changed() {
+        let mut s = Streams::px4_normal();
+        let first = s.due(0);
+        assert!(first.contains(&HEARTBEAT_DATA::ID));
+        assert!(s.due(500_000).is_empty() || !s.due(500_000).contains(&HEARTBEAT_DATA::ID));
+        assert!(s.due(1_000_000).contains(&HEARTBEAT_DATA::ID));
+        // 50 Hz attitude.
+        assert!(s.set_interval(ATTITUDE_DATA::ID, 20_000.0));
+        let mut n = 0;
+        for t in (1_000_000..2_000_000).step_by(1000) {
+            n += s
+                .due(t)
+                .iter()
+                .filter(|&&id| id == ATTITUDE_DATA::ID)
+                .count();
+        }
+        assert!((49..=51).contains(&n), "{n}");
+        // Off, then default again.
+        assert!(s.set_interval(ATTITUDE_DATA::ID, -1.0));
+        assert!(!s.due(3_000_000).contains(&ATTITUDE_DATA::ID));
+        assert!(s.set_interval(ATTITUDE_DATA::ID, 0.0));
+        assert!(s.due(4_000_000).contains(&ATTITUDE_DATA::ID));
+        assert!(!s.set_interval(12345, 1000.0));
+    }
+
+    #[test]
+    fn statustext_is_cut_to_one_chunk() {
+        let long = "x".repeat(80);
+        let MavMessage::STATUSTEXT(t) = statustext(MavSeverity::MAV_SEVERITY_INFO, &long) else {
+            unreachable!()
+        };
+        assert_eq!(t.text.to_str().map(|s| s.len()).unwrap_or(50), 50);
+    }
+}
