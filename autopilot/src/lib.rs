@@ -7,3 +7,7 @@
 //! training and export (`training`).
 
 pub mod contract;
+pub mod driver;
+pub mod latency;
+pub mod link;
+pub mod runtime;

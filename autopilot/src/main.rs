@@ -1,4 +1,110 @@
+//! `autopilot`: runs an ONNX policy against a vehicle over the MAVLink policy link, or
+//! benchmarks its control tick.
+
+use anyhow::{Context, Result, bail};
+use autopilot::driver::{self, RunOptions};
+use autopilot::link::LinkConfig;
+use autopilot::runtime::Policy;
+use clap::Parser;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Fly a trained policy (ONNX, policy contract) on a vehicle reached over MAVLink: states in
+/// (HIL_STATE_QUATERNION), rotor commands out (HIL_ACTUATOR_CONTROLS).
+#[derive(Debug, Parser)]
+#[command(name = "autopilot", version)]
+struct Cli {
+    /// The policy: an ONNX model exported with the policy contract (e.g. policies/uav.onnx).
+    #[arg(long, value_name = "FILE.onnx")]
+    policy: PathBuf,
+    /// The vehicle's policy link, in the mavlink crate's address syntax: udpout:HOST:PORT,
+    /// udpin:HOST:PORT, tcpout:HOST:PORT, serial:PATH:BAUD.
+    #[arg(long, value_name = "ADDR", default_value = "udpout:127.0.0.1:14540")]
+    connect: String,
+    /// Control rate, Hz [default: the model's control_rate_hz].
+    #[arg(long, value_name = "HZ")]
+    rate: Option<f64>,
+    /// Answer every state as it arrives (the vehicle advances only after the answer) instead
+    /// of ticking on a fixed-rate timer.
+    #[arg(long)]
+    lockstep: bool,
+    /// The vehicle's MAVLink system id (also ours; our component id is 191).
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=255))]
+    sysid: u8,
+    /// Stop after this many seconds.
+    #[arg(long, value_name = "S")]
+    duration_s: Option<f64>,
+    /// Do not log waiting states to stderr.
+    #[arg(long)]
+    quiet: bool,
+    /// Benchmark the control tick on synthetic states instead of connecting.
+    #[arg(long)]
+    bench: bool,
+    /// Ticks measured by --bench.
+    #[arg(long, value_name = "N", default_value_t = 10_000, requires = "bench")]
+    ticks: u64,
+}
+
 fn main() {
-    eprintln!("autopilot: not built yet");
-    std::process::exit(2);
+    if let Err(e) = real_main() {
+        eprintln!("autopilot: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Result<()> {
+    let cli = Cli::parse();
+    if let Some(r) = cli.rate
+        && !(r.is_finite() && r > 0.0 && r <= 10_000.0)
+    {
+        bail!("--rate {r}: expected a rate in (0, 10000] Hz");
+    }
+    let duration = match cli.duration_s {
+        Some(s) if s.is_finite() && s > 0.0 && s < 1e9 => Some(Duration::from_secs_f64(s)),
+        Some(s) => bail!("--duration-s {s}: expected a positive number of seconds"),
+        None => None,
+    };
+    if cli.bench && cli.ticks == 0 {
+        bail!("--ticks 0: expected at least 1 tick");
+    }
+    let mut policy = Policy::load(&cli.policy)?;
+    let meta = policy.metadata().clone();
+    if cli.bench {
+        let report = driver::bench(&mut policy, cli.ticks).context("bench")?;
+        print!("{}", report.bench_figures());
+        return Ok(());
+    }
+    let rate_hz = cli.rate.unwrap_or(meta.control_rate_hz);
+    let name = cli
+        .policy
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| cli.policy.display().to_string());
+    eprintln!(
+        "autopilot: policy {} (preset {}, trained at {} Hz), {} Hz {}, {}",
+        cli.policy.display(),
+        meta.preset,
+        meta.control_rate_hz,
+        rate_hz,
+        if cli.lockstep {
+            "lockstep"
+        } else {
+            "real time"
+        },
+        cli.connect
+    );
+    let opts = RunOptions {
+        connect: cli.connect.clone(),
+        link: LinkConfig {
+            sysid: cli.sysid,
+            rate_hz,
+            lockstep: cli.lockstep,
+            policy_name: name,
+        },
+        duration,
+        verbose: !cli.quiet,
+    };
+    let report = driver::run(&mut policy, &opts)?;
+    print!("{}", report.figures());
+    Ok(())
 }

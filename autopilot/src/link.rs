@@ -1,0 +1,755 @@
+//! The autopilot's end of the policy link, as a sans-IO state machine.
+//!
+//! No sockets and no clock: the driver passes every received message with the time
+//! ([`PolicyLink::handle_message`]), calls [`PolicyLink::handle_timeout`] when
+//! [`PolicyLink::poll_timeout`] says, asks [`PolicyLink::tick`] for a command when a control
+//! tick is due, and sends whatever [`PolicyLink::poll_transmit`] yields. The tests drive it
+//! with hand-made messages and a hand-advanced clock.
+//!
+//! The wire contract (DESIGN.md "Policy link", the sitl side is written against the same):
+//! - We are `(S, 191)` (`MAV_COMP_ID_ONBOARD_COMPUTER`) for the vehicle `(S, 1)`. Our
+//!   HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, ACTIVE) goes out at 1 Hz
+//!   from the start: the vehicle answers the address that last talked to it.
+//! - At start, and until acknowledged, `MAV_CMD_SET_MESSAGE_INTERVAL` asks for
+//!   HIL_STATE_QUATERNION (id 115) at the control rate.
+//! - HOME_POSITION gives the origin of local NED; positions of states and mission items are
+//!   converted around it with `mission::Geo` (PX4's map projection), exactly as missions are.
+//! - The mission is downloaded with `mission::MissionClient` at start and whenever
+//!   MISSION_CURRENT's `total` or `mission_id` changes; MISSION_CURRENT's `seq` is the current
+//!   item, hence the current gate.
+//! - Each state is answered with HIL_ACTUATOR_CONTROLS echoing its `time_usec`; no command is
+//!   sent before there is a state, a home and a mission with a gate at the current item.
+//! - Every policy output goes through the contract's action check; [`FAULT_RUN_LIMIT`]
+//!   consecutive faulty ticks stop the command stream for the rest of the run, so that the
+//!   flight controller's offboard-loss failsafe (PX4 `COM_OF_LOSS_T`) takes over, and a
+//!   STATUSTEXT says so.
+
+use crate::contract::{
+    ACT_DIM, ActionCheck, GateView, OBS_DIM, ObservationInput, VehicleView,
+    action_to_motor_command, write_observation,
+};
+use crate::runtime::RuntimeError;
+use mavlink::MavHeader;
+use mavlink::dialects::common::{
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, HIL_STATE_QUATERNION_DATA,
+    HilActuatorControlsFlags, MavAutopilot, MavCmd, MavMessage, MavMissionType, MavModeFlag,
+    MavResult, MavSeverity, MavState, MavType, STATUSTEXT_DATA,
+};
+use mission::items::CMD_NAV_WAYPOINT;
+use mission::protocol::{ClientEvent, Completed, MissionClient};
+use mission::{Geo, Mission};
+use std::collections::VecDeque;
+
+/// Our component id: `MAV_COMP_ID_ONBOARD_COMPUTER` (MAVLink common.xml `MAV_COMPONENT`).
+pub const AUTOPILOT_COMPID: u8 = 191;
+/// The vehicle's (flight controller's) component id: `MAV_COMP_ID_AUTOPILOT1`.
+pub const VEHICLE_COMPID: u8 = 1;
+/// Message id of HIL_STATE_QUATERNION (MAVLink common.xml), asked for with
+/// `MAV_CMD_SET_MESSAGE_INTERVAL`.
+pub const HIL_STATE_QUATERNION_ID: u32 = 115;
+/// Our heartbeat period, ms (MAVLink heartbeat protocol: 1 Hz).
+pub const HEARTBEAT_PERIOD_MS: u64 = 1000;
+/// The vehicle counts as gone after this long without any message from it, ms (the heartbeat
+/// protocol's usual 3 missed heartbeats at 1 Hz).
+pub const VEHICLE_TIMEOUT_MS: u64 = 3000;
+/// `MAV_CMD_SET_MESSAGE_INTERVAL` is sent again after this long without its COMMAND_ACK (or,
+/// once acknowledged, without states: the vehicle may have restarted), ms.
+pub const INTERVAL_RETRY_MS: u64 = 1000;
+/// A failed mission download is tried again after this long, ms.
+pub const MISSION_RETRY_MS: u64 = 2000;
+/// Consecutive faulty ticks (an output that had to be clamped or replaced, or a failed
+/// inference) that stop the command stream. At 100 Hz this is 0.1 s: well inside PX4's default
+/// offboard-loss timeout `COM_OF_LOSS_T` (1 s), so the flight controller takes over before a
+/// broken policy has flown far, while a single glitch does not end the flight.
+pub const FAULT_RUN_LIMIT: u32 = 10;
+/// In real-time mode a state older than this is not acted on, ms: commanding from a stale
+/// state is worse than letting the flight controller's failsafe act.
+pub const STALE_STATE_MS: u64 = 500;
+/// Fault STATUSTEXTs are sent at most this often, ms (a ground station shows each one).
+const FAULT_TEXT_PERIOD_MS: u64 = 1000;
+
+/// How the link runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkConfig {
+    /// The vehicle's system id (also ours).
+    pub sysid: u8,
+    /// Control rate asked of the vehicle, Hz.
+    pub rate_hz: f64,
+    /// Lockstep: answer every state as it arrives, with the lockstep flag set.
+    pub lockstep: bool,
+    /// Name of the policy, for the start STATUSTEXT.
+    pub policy_name: String,
+}
+
+/// What maps an observation to a raw action: the ONNX policy in the binary, anything in tests.
+pub trait Actor {
+    /// The raw (unchecked) action for one observation.
+    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError>;
+}
+
+impl Actor for crate::runtime::Policy {
+    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
+        self.run(obs)
+    }
+}
+
+/// Why no command is sent now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Waiting {
+    /// No HIL_STATE_QUATERNION yet (or, in real time, none newer than the last answered).
+    State,
+    /// No HOME_POSITION yet.
+    Home,
+    /// The mission is not downloaded yet (or could not be converted to gates).
+    Mission,
+    /// The current mission item is past the last gate (or the mission has none).
+    NoGate,
+    /// The newest state is older than [`STALE_STATE_MS`] (real-time mode).
+    StaleState,
+    /// The command stream was stopped after a run of faults.
+    Stopped,
+}
+
+impl std::fmt::Display for Waiting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Waiting::State => "waiting for HIL_STATE_QUATERNION",
+            Waiting::Home => "waiting for HOME_POSITION",
+            Waiting::Mission => "waiting for the mission",
+            Waiting::NoGate => "no gate at the current mission item",
+            Waiting::StaleState => "newest state is stale",
+            Waiting::Stopped => "command stream stopped after a run of faults",
+        })
+    }
+}
+
+/// Counters of a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LinkCounters {
+    /// Control ticks that produced a command.
+    pub ticks: u64,
+    /// Ticks whose policy output had to be corrected (or whose inference failed).
+    pub faults: u64,
+    /// Non-finite output components replaced.
+    pub non_finite: u64,
+    /// Finite output components outside `[-1, 1]` clamped.
+    pub out_of_range: u64,
+    /// Inferences that failed.
+    pub inference_errors: u64,
+    /// Non-finite state values replaced in observations.
+    pub bad_inputs: u64,
+    /// HIL_STATE_QUATERNION received from the vehicle.
+    pub states_received: u64,
+    /// HIL_SENSOR received from the vehicle.
+    pub sensors_received: u64,
+    /// Missions downloaded and converted to gates.
+    pub missions_loaded: u64,
+    /// Messages from the vehicle ignored (other systems, or ones we have no use for).
+    pub ignored: u64,
+}
+
+/// What one control tick produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TickOutput {
+    /// The command to send.
+    pub command: HIL_ACTUATOR_CONTROLS_DATA,
+    /// What the action check found.
+    pub check: ActionCheck,
+}
+
+#[derive(Debug, Clone)]
+struct StateSample {
+    msg: HIL_STATE_QUATERNION_DATA,
+    received_ms: u64,
+}
+
+/// The mission as the policy follows it.
+#[derive(Debug, Clone)]
+struct FollowedMission {
+    gates: Vec<GateView>,
+    /// For each mission item, the gate it stands for: the first waypoint at or after it (a
+    /// take-off item leads to the first gate); `None` past the last gate.
+    gate_of_item: Vec<Option<usize>>,
+}
+
+/// The autopilot's end of the policy link.
+#[derive(Debug)]
+pub struct PolicyLink {
+    cfg: LinkConfig,
+    tx: VecDeque<MavMessage>,
+    log: VecDeque<String>,
+    started: bool,
+    next_heartbeat_ms: u64,
+    interval_acked: bool,
+    next_interval_ms: u64,
+    vehicle_last_seen_ms: Option<u64>,
+    vehicle_heartbeat: Option<HEARTBEAT_DATA>,
+    home: Option<Geo>,
+    client: MissionClient,
+    /// The (total, mission_id) of MISSION_CURRENT that the loaded or loading mission is for.
+    mission_key: Option<(u16, u32)>,
+    download_due_ms: Option<u64>,
+    raw_items: Option<Vec<mavlink::dialects::common::MISSION_ITEM_INT_DATA>>,
+    mission: Option<FollowedMission>,
+    current_item: Option<u16>,
+    newest: Option<StateSample>,
+    last_answered_time_usec: Option<u64>,
+    last_action: [f32; ACT_DIM],
+    obs: [f32; OBS_DIM],
+    fault_run: u32,
+    stopped: bool,
+    last_fault_text_ms: Option<u64>,
+    counters: LinkCounters,
+}
+
+/// STATUSTEXT with `text` cut to the field's 50 bytes at a character boundary.
+pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
+    let mut end = text.len().min(50);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: text[..end].into(),
+        id: 0,
+        chunk_seq: 0,
+    })
+}
+
+impl PolicyLink {
+    /// A link for `cfg`; nothing is sent until the first [`Self::handle_timeout`].
+    pub fn new(cfg: LinkConfig) -> Self {
+        let client = MissionClient::new(cfg.sysid, AUTOPILOT_COMPID, cfg.sysid, VEHICLE_COMPID);
+        PolicyLink {
+            cfg,
+            tx: VecDeque::new(),
+            log: VecDeque::new(),
+            started: false,
+            next_heartbeat_ms: 0,
+            interval_acked: false,
+            next_interval_ms: 0,
+            vehicle_last_seen_ms: None,
+            vehicle_heartbeat: None,
+            home: None,
+            client,
+            mission_key: None,
+            download_due_ms: None,
+            raw_items: None,
+            mission: None,
+            current_item: None,
+            newest: None,
+            last_answered_time_usec: None,
+            last_action: [0.0; ACT_DIM],
+            obs: [0.0; OBS_DIM],
+            fault_run: 0,
+            stopped: false,
+            last_fault_text_ms: None,
+            counters: LinkCounters::default(),
+        }
+    }
+
+    /// The link's configuration.
+    pub fn config(&self) -> &LinkConfig {
+        &self.cfg
+    }
+
+    /// The header of everything we send (sequence numbers are the driver's).
+    pub fn header(&self) -> MavHeader {
+        MavHeader {
+            system_id: self.cfg.sysid.into(),
+            component_id: AUTOPILOT_COMPID.into(),
+            sequence: 0,
+        }
+    }
+
+    /// Counters so far.
+    pub fn counters(&self) -> &LinkCounters {
+        &self.counters
+    }
+
+    /// Whether the command stream was stopped after a run of faults.
+    pub fn is_stopped(&self) -> bool {
+        self.stopped
+    }
+
+    /// Whether the vehicle has been heard and then went silent for [`VEHICLE_TIMEOUT_MS`].
+    pub fn vehicle_lost(&self, now_ms: u64) -> bool {
+        self.vehicle_last_seen_ms
+            .is_some_and(|t| now_ms.saturating_sub(t) >= VEHICLE_TIMEOUT_MS)
+    }
+
+    /// Whether anything has been heard from the vehicle.
+    pub fn vehicle_seen(&self) -> bool {
+        self.vehicle_last_seen_ms.is_some()
+    }
+
+    /// The vehicle's last HEARTBEAT.
+    pub fn vehicle_heartbeat(&self) -> Option<&HEARTBEAT_DATA> {
+        self.vehicle_heartbeat.as_ref()
+    }
+
+    /// The home position (origin of local NED), once known.
+    pub fn home(&self) -> Option<Geo> {
+        self.home
+    }
+
+    /// Number of gates of the followed mission, once loaded.
+    pub fn gate_count(&self) -> Option<usize> {
+        self.mission.as_ref().map(|m| m.gates.len())
+    }
+
+    /// The gate the policy flies to now (index into the mission's gates).
+    pub fn current_gate(&self) -> Option<usize> {
+        let m = self.mission.as_ref()?;
+        let seq = self.current_item?;
+        m.gate_of_item.get(seq as usize).copied().flatten()
+    }
+
+    /// Whether a state waits for its answer (lockstep mode: tick now).
+    pub fn state_pending(&self) -> bool {
+        match (&self.newest, self.last_answered_time_usec) {
+            (Some(s), Some(t)) => s.msg.time_usec != t,
+            (Some(_), None) => true,
+            _ => false,
+        }
+    }
+
+    /// Why a tick at `now_ms` would send nothing (`None`: it would send a command).
+    pub fn waiting(&self, now_ms: u64) -> Option<Waiting> {
+        if self.stopped {
+            return Some(Waiting::Stopped);
+        }
+        let Some(s) = &self.newest else {
+            return Some(Waiting::State);
+        };
+        if self.home.is_none() {
+            return Some(Waiting::Home);
+        }
+        if self.mission.is_none() {
+            return Some(Waiting::Mission);
+        }
+        if self.current_gate().is_none() {
+            return Some(Waiting::NoGate);
+        }
+        if !self.state_pending() {
+            return Some(Waiting::State);
+        }
+        if !self.cfg.lockstep && now_ms.saturating_sub(s.received_ms) > STALE_STATE_MS {
+            return Some(Waiting::StaleState);
+        }
+        None
+    }
+
+    /// Queues a STATUSTEXT (cut to 50 bytes) and keeps the full text for [`Self::poll_log`].
+    fn say(&mut self, severity: MavSeverity, text: &str) {
+        self.tx.push_back(statustext(severity, text));
+        self.log.push_back(text.to_string());
+    }
+
+    /// The next line of the link's log: every STATUSTEXT it sent, uncut.
+    pub fn poll_log(&mut self) -> Option<String> {
+        self.log.pop_front()
+    }
+
+    /// The next message to send.
+    pub fn poll_transmit(&mut self) -> Option<MavMessage> {
+        self.tx.pop_front()
+    }
+
+    /// When [`Self::handle_timeout`] must next be called, ms.
+    pub fn poll_timeout(&self) -> u64 {
+        let mut t = self.next_heartbeat_ms;
+        if !self.interval_acked || self.vehicle_seen() {
+            t = t.min(self.next_interval_ms);
+        }
+        if let Some(d) = self.download_due_ms {
+            t = t.min(d);
+        }
+        if let Some(d) = self.client.poll_timeout() {
+            t = t.min(d);
+        }
+        if let Some(seen) = self.vehicle_last_seen_ms {
+            t = t.min(seen + VEHICLE_TIMEOUT_MS);
+        }
+        t
+    }
+
+    fn heartbeat(&self) -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn set_interval(&self) -> MavMessage {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: HIL_STATE_QUATERNION_ID as f32,
+            // MAV_CMD_SET_MESSAGE_INTERVAL param2: interval in us.
+            param2: (1e6 / self.cfg.rate_hz) as f32,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            // param7 = 0: the stream goes to the address that asked (the "requestor").
+            param7: 0.0,
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            target_system: self.cfg.sysid,
+            target_component: VEHICLE_COMPID,
+            confirmation: 0,
+        })
+    }
+
+    /// Advances the timers to `now_ms`: heartbeat, the message-interval request, the mission
+    /// download and its retries. The first call also sends the start messages.
+    pub fn handle_timeout(&mut self, now_ms: u64) {
+        if !self.started {
+            self.started = true;
+            self.next_heartbeat_ms = now_ms;
+            self.next_interval_ms = now_ms;
+            self.say(
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!(
+                    "autopilot: policy {} loaded, {} Hz",
+                    self.cfg.policy_name,
+                    trim_float(self.cfg.rate_hz)
+                ),
+            );
+        }
+        if now_ms >= self.next_heartbeat_ms {
+            self.tx.push_back(self.heartbeat());
+            self.next_heartbeat_ms = now_ms + HEARTBEAT_PERIOD_MS;
+        }
+        if now_ms >= self.next_interval_ms {
+            // Before the ack: retry. After it: ask again only if states stopped while the
+            // vehicle still talks (it restarted and forgot the interval).
+            let states_stale = self
+                .newest
+                .as_ref()
+                .is_none_or(|s| now_ms.saturating_sub(s.received_ms) >= INTERVAL_RETRY_MS);
+            if !self.interval_acked || (self.vehicle_seen() && states_stale) {
+                self.tx.push_back(self.set_interval());
+            }
+            self.next_interval_ms = now_ms + INTERVAL_RETRY_MS;
+        }
+        self.client.handle_timeout(now_ms);
+        if let Some(due) = self.download_due_ms
+            && now_ms >= due
+        {
+            self.start_download(now_ms);
+        }
+        self.drain_client(now_ms);
+    }
+
+    fn start_download(&mut self, now_ms: u64) {
+        if self.client.is_busy() {
+            // An operation is running; try when it is done.
+            self.download_due_ms = Some(now_ms + MISSION_RETRY_MS);
+            return;
+        }
+        match self
+            .client
+            .start_download(now_ms, MavMissionType::MAV_MISSION_TYPE_MISSION)
+        {
+            Ok(()) => self.download_due_ms = None,
+            Err(_) => self.download_due_ms = Some(now_ms + MISSION_RETRY_MS),
+        }
+    }
+
+    fn drain_client(&mut self, now_ms: u64) {
+        while let Some(m) = self.client.poll_transmit() {
+            self.tx.push_back(m);
+        }
+        while let Some(ev) = self.client.poll_event() {
+            match ev {
+                ClientEvent::Done(Ok(Completed::Downloaded { items, .. })) => {
+                    self.raw_items = Some(items);
+                    self.rebuild_mission(true);
+                }
+                ClientEvent::Done(Ok(_)) => {}
+                ClientEvent::Done(Err(e)) => {
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        &format!("autopilot: mission download failed: {e}"),
+                    );
+                    self.download_due_ms = Some(now_ms + MISSION_RETRY_MS);
+                }
+                ClientEvent::Current { .. } | ClientEvent::ItemReached(_) => {}
+            }
+        }
+        while let Some(m) = self.client.poll_transmit() {
+            self.tx.push_back(m);
+        }
+    }
+
+    /// Converts the downloaded items to gates around home (when both are there).
+    fn rebuild_mission(&mut self, announce: bool) {
+        let (Some(home), Some(items)) = (self.home, self.raw_items.as_ref()) else {
+            return;
+        };
+        match mission::items_to_mission(home, items) {
+            Ok(m) => {
+                let followed = follow(&m, items);
+                if announce {
+                    self.counters.missions_loaded += 1;
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        &format!(
+                            "autopilot: mission of {} items, {} gates",
+                            items.len(),
+                            followed.gates.len()
+                        ),
+                    );
+                }
+                self.mission = Some(followed);
+            }
+            Err(e) => {
+                self.mission = None;
+                self.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("autopilot: mission refused: {e}"),
+                );
+            }
+        }
+    }
+
+    /// Feeds one message received at `now_ms`. Only the vehicle `(S, 1)` is listened to.
+    pub fn handle_message(&mut self, now_ms: u64, header: &MavHeader, msg: &MavMessage) {
+        if header.system_id != u32::from(self.cfg.sysid) || header.component_id != VEHICLE_COMPID {
+            self.counters.ignored += 1;
+            return;
+        }
+        self.vehicle_last_seen_ms = Some(now_ms);
+        let (sys, comp) = (self.cfg.sysid, VEHICLE_COMPID);
+        match msg {
+            MavMessage::HEARTBEAT(h) => {
+                self.vehicle_heartbeat = Some(h.clone());
+            }
+            MavMessage::HIL_STATE_QUATERNION(s) => {
+                self.counters.states_received += 1;
+                self.newest = Some(StateSample {
+                    msg: s.clone(),
+                    received_ms: now_ms,
+                });
+            }
+            MavMessage::HIL_SENSOR(_) => {
+                self.counters.sensors_received += 1;
+            }
+            MavMessage::HOME_POSITION(h) => {
+                let geo = Geo::new(
+                    f64::from(h.latitude) * 1e-7,
+                    f64::from(h.longitude) * 1e-7,
+                    f64::from(h.altitude) * 1e-3,
+                );
+                if geo.is_valid() && self.home != Some(geo) {
+                    self.home = Some(geo);
+                    self.rebuild_mission(false);
+                }
+            }
+            MavMessage::COMMAND_ACK(a)
+                if a.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+                    && a.target_system == self.cfg.sysid =>
+            {
+                if a.result == MavResult::MAV_RESULT_ACCEPTED {
+                    self.interval_acked = true;
+                } else if !self.interval_acked {
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        &format!("autopilot: message interval refused: {:?}", a.result),
+                    );
+                    // Keep asking at the retry period: the vehicle may accept later.
+                }
+            }
+            MavMessage::MISSION_CURRENT(m) => {
+                self.current_item = Some(m.seq);
+                let key = (m.total, m.mission_id);
+                if self.mission_key != Some(key) {
+                    self.mission_key = Some(key);
+                    self.mission = None;
+                    self.raw_items = None;
+                    if self.client.is_busy() {
+                        // A download of the old plan is in flight: drop it, fetch the new one.
+                        self.client.cancel();
+                        // cancel() reports Done(Err(cancelled)); not a failure to announce.
+                        while self.client.poll_event().is_some() {}
+                    }
+                    self.start_download(now_ms);
+                }
+                self.client.handle_message(now_ms, sys, comp, msg);
+            }
+            _ => {
+                if !self.client.handle_message(now_ms, sys, comp, msg) {
+                    self.counters.ignored += 1;
+                }
+            }
+        }
+        self.drain_client(now_ms);
+    }
+
+    /// One control tick at `now_ms`: observation of the newest state, inference, checks, and
+    /// the HIL_ACTUATOR_CONTROLS answering that state. `None` when nothing is to be sent (see
+    /// [`Self::waiting`]). The path allocates nothing.
+    pub fn tick<A: Actor + ?Sized>(&mut self, now_ms: u64, actor: &mut A) -> Option<TickOutput> {
+        if self.waiting(now_ms).is_some() {
+            return None;
+        }
+        let (Some(state), Some(home), Some(mission), Some(gate)) = (
+            self.newest.as_ref(),
+            self.home,
+            self.mission.as_ref(),
+            self.current_gate(),
+        ) else {
+            return None;
+        };
+        let current = mission.gates[gate];
+        // The contract: the next gate, or the current one again when it is the last.
+        let next = mission.gates.get(gate + 1).copied().unwrap_or(current);
+        let time_usec = state.msg.time_usec;
+        let input = ObservationInput {
+            vehicle: vehicle_view(&home, &state.msg),
+            current,
+            next,
+            last_action: self.last_action,
+        };
+        let bad = write_observation(&input, &mut self.obs);
+        self.counters.bad_inputs += bad as u64;
+        let checked = match actor.act(&self.obs) {
+            Ok(raw) => action_to_motor_command(&raw, &self.last_action),
+            Err(_) => {
+                // A failed inference is a fault of every component: hold the last action.
+                self.counters.inference_errors += 1;
+                let mut c = action_to_motor_command(&self.last_action, &self.last_action);
+                c.check.non_finite = ACT_DIM as u8;
+                c
+            }
+        };
+        self.last_answered_time_usec = Some(time_usec);
+        self.last_action = checked.action;
+        if checked.check.is_fault() {
+            self.counters.faults += 1;
+            self.counters.non_finite += u64::from(checked.check.non_finite);
+            self.counters.out_of_range += u64::from(checked.check.out_of_range);
+            self.fault_run += 1;
+            if self.fault_run >= FAULT_RUN_LIMIT {
+                self.stopped = true;
+                self.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("autopilot: {FAULT_RUN_LIMIT} faults in a row, commands stopped"),
+                );
+                return None;
+            }
+            let due = self
+                .last_fault_text_ms
+                .is_none_or(|t| now_ms.saturating_sub(t) >= FAULT_TEXT_PERIOD_MS);
+            if due {
+                self.last_fault_text_ms = Some(now_ms);
+                self.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!(
+                        "autopilot: fault: {} NaN/inf, {} out of range",
+                        checked.check.non_finite, checked.check.out_of_range
+                    ),
+                );
+            }
+        } else {
+            self.fault_run = 0;
+        }
+        self.counters.ticks += 1;
+        let mut controls = [0.0f32; 16];
+        controls[..ACT_DIM].copy_from_slice(&checked.motor_command);
+        let flags = if self.cfg.lockstep {
+            HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+        } else {
+            HilActuatorControlsFlags::empty()
+        };
+        Some(TickOutput {
+            command: HIL_ACTUATOR_CONTROLS_DATA {
+                time_usec,
+                flags,
+                controls,
+                mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                    | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            },
+            check: checked.check,
+        })
+    }
+}
+
+/// The vehicle's state in local NED around `home` (HIL_STATE_QUATERNION units: lat/lon
+/// degE7, alt mm AMSL, velocity cm/s NED, rates rad/s body FRD).
+pub fn vehicle_view(home: &Geo, s: &HIL_STATE_QUATERNION_DATA) -> VehicleView {
+    let here = Geo::new(
+        f64::from(s.lat) * 1e-7,
+        f64::from(s.lon) * 1e-7,
+        f64::from(s.alt) * 1e-3,
+    );
+    let p = home.to_ned(&here);
+    let q = s.attitude_quaternion;
+    VehicleView {
+        pos_ned_m: [p.x, p.y, p.z],
+        vel_ned_m_s: [
+            f64::from(s.vx) * 0.01,
+            f64::from(s.vy) * 0.01,
+            f64::from(s.vz) * 0.01,
+        ],
+        q_wxyz: [
+            f64::from(q[0]),
+            f64::from(q[1]),
+            f64::from(q[2]),
+            f64::from(q[3]),
+        ],
+        omega_frd_rad_s: [
+            f64::from(s.rollspeed),
+            f64::from(s.pitchspeed),
+            f64::from(s.yawspeed),
+        ],
+    }
+}
+
+/// Gates of a converted mission and which gate each item stands for.
+fn follow(
+    m: &Mission,
+    items: &[mavlink::dialects::common::MISSION_ITEM_INT_DATA],
+) -> FollowedMission {
+    let gates: Vec<GateView> = m
+        .gates
+        .iter()
+        .map(|g| GateView {
+            center_ned_m: [g.center_ned_m.x, g.center_ned_m.y, g.center_ned_m.z],
+            yaw_rad: g.yaw_rad,
+            pitch_rad: g.pitch_rad,
+            width_m: g.width_m,
+            height_m: g.height_m,
+        })
+        .collect();
+    // items_to_mission makes one gate per waypoint item, in order.
+    let mut gate_of_item = vec![None; items.len()];
+    let mut next_gate = gates.len();
+    for (i, it) in items.iter().enumerate().rev() {
+        if it.command as u16 == CMD_NAV_WAYPOINT {
+            next_gate = next_gate.saturating_sub(1);
+            gate_of_item[i] = Some(next_gate);
+        } else if next_gate < gates.len() {
+            gate_of_item[i] = Some(next_gate);
+        }
+    }
+    FollowedMission {
+        gates,
+        gate_of_item,
+    }
+}
+
+/// `100` rather than `100.0`, `62.5` as is.
+fn trim_float(x: f64) -> String {
+    if x.fract() == 0.0 && x.abs() < 1e15 {
+        format!("{}", x as i64)
+    } else {
+        format!("{x}")
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,631 @@
+//! The link state machine driven by hand-made messages and a hand-advanced clock; the vehicle's
+//! side of the mission protocol is the mission crate's real `MissionServer`.
+
+use super::*;
+use crate::contract::OBS_SLOTS;
+use mavlink::dialects::common::{
+    COMMAND_ACK_DATA, HOME_POSITION_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MissionState,
+};
+use mission::items::{CMD_NAV_TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT, RawItem, raw_to_mavlink};
+use mission::protocol::MissionServer;
+use nalgebra::Vector3;
+
+const S: u8 = 1;
+const HOME: Geo = mission::PX4_SITL_HOME;
+
+fn cfg(lockstep: bool) -> LinkConfig {
+    LinkConfig {
+        sysid: S,
+        rate_hz: 100.0,
+        lockstep,
+        policy_name: "test.onnx".into(),
+    }
+}
+
+fn vehicle_header() -> MavHeader {
+    MavHeader {
+        system_id: S.into(),
+        component_id: VEHICLE_COMPID.into(),
+        sequence: 0,
+    }
+}
+
+/// Returns a given action whatever it sees; keeps the observations.
+struct Fixed {
+    action: [f32; ACT_DIM],
+    seen: Vec<[f32; OBS_DIM]>,
+}
+
+impl Actor for Fixed {
+    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
+        self.seen.push(*obs);
+        Ok(self.action)
+    }
+}
+
+fn fixed(action: [f32; ACT_DIM]) -> Fixed {
+    Fixed {
+        action,
+        seen: Vec::new(),
+    }
+}
+
+/// Fails every inference.
+struct Broken;
+
+impl Actor for Broken {
+    fn act(&mut self, _: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
+        Err(RuntimeError::Ort {
+            context: "run".into(),
+            message: "test failure".into(),
+        })
+    }
+}
+
+fn raw_waypoint(north_m: f64, east_m: f64, alt_m: f64, yaw_deg: f64) -> RawItem {
+    let geo = HOME.from_ned(&Vector3::new(north_m, east_m, 0.0));
+    RawItem {
+        command: CMD_NAV_WAYPOINT,
+        frame: FRAME_GLOBAL_RELATIVE_ALT,
+        params: [0.0, 1.5, 1.0, yaw_deg, geo.lat_deg, geo.lon_deg, alt_m],
+        autocontinue: true,
+    }
+}
+
+fn items(raw: &[RawItem]) -> Vec<MISSION_ITEM_INT_DATA> {
+    raw.iter()
+        .enumerate()
+        .map(|(i, r)| raw_to_mavlink(i as u16, r))
+        .collect()
+}
+
+/// Two gates: 10 m north at 5 m facing north, then 10 m north 10 m east at 6 m facing east.
+fn two_gates() -> Vec<MISSION_ITEM_INT_DATA> {
+    items(&[
+        raw_waypoint(10.0, 0.0, 5.0, 0.0),
+        raw_waypoint(10.0, 10.0, 6.0, 90.0),
+    ])
+}
+
+fn home_msg(home: Geo) -> MavMessage {
+    MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+        latitude: (home.lat_deg * 1e7).round() as i32,
+        longitude: (home.lon_deg * 1e7).round() as i32,
+        altitude: (home.alt_m * 1e3).round() as i32,
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+        q: [1.0, 0.0, 0.0, 0.0],
+        approach_x: 0.0,
+        approach_y: 0.0,
+        approach_z: 0.0,
+        time_usec: 0,
+    })
+}
+
+/// A level, still vehicle at `ned` around HOME.
+fn state_msg(time_usec: u64, ned: [f64; 3]) -> MavMessage {
+    let geo = HOME.from_ned(&Vector3::new(ned[0], ned[1], ned[2]));
+    MavMessage::HIL_STATE_QUATERNION(HIL_STATE_QUATERNION_DATA {
+        time_usec,
+        attitude_quaternion: [1.0, 0.0, 0.0, 0.0],
+        rollspeed: 0.0,
+        pitchspeed: 0.0,
+        yawspeed: 0.0,
+        lat: (geo.lat_deg * 1e7).round() as i32,
+        lon: (geo.lon_deg * 1e7).round() as i32,
+        alt: (geo.alt_m * 1e3).round() as i32,
+        vx: 100,
+        vy: -50,
+        vz: 0,
+        ind_airspeed: 0,
+        true_airspeed: 0,
+        xacc: 0,
+        yacc: 0,
+        zacc: -1000,
+    })
+}
+
+fn vehicle_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 6 << 16,
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+/// The vehicle end: a real mission server; everything the link sends reaches it.
+struct Vehicle {
+    server: MissionServer,
+    from_link: Vec<MavMessage>,
+}
+
+impl Vehicle {
+    fn new(items: Vec<MISSION_ITEM_INT_DATA>) -> Self {
+        let mut server = MissionServer::new(S, VEHICLE_COMPID);
+        server.set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items);
+        while server.poll_transmit().is_some() {}
+        Vehicle {
+            server,
+            from_link: Vec::new(),
+        }
+    }
+
+    /// Moves messages both ways until neither side has anything to say.
+    fn pump(&mut self, now_ms: u64, link: &mut PolicyLink) {
+        loop {
+            let mut moved = false;
+            while let Some(m) = link.poll_transmit() {
+                moved = true;
+                self.server.handle_message(now_ms, S, AUTOPILOT_COMPID, &m);
+                self.from_link.push(m);
+            }
+            while let Some(m) = self.server.poll_transmit() {
+                moved = true;
+                link.handle_message(now_ms, &vehicle_header(), &m);
+            }
+            if !moved {
+                break;
+            }
+        }
+    }
+
+    fn send(&mut self, now_ms: u64, link: &mut PolicyLink, msg: MavMessage) {
+        link.handle_message(now_ms, &vehicle_header(), &msg);
+        self.pump(now_ms, link);
+    }
+
+    fn statustexts(&self) -> Vec<String> {
+        self.from_link
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+/// A link that has a home, the two-gate mission (current item 0) and is ready for states.
+fn ready(lockstep: bool) -> (PolicyLink, Vehicle) {
+    let mut link = PolicyLink::new(cfg(lockstep));
+    let mut v = Vehicle::new(two_gates());
+    link.handle_timeout(0);
+    v.pump(0, &mut link);
+    v.send(1, &mut link, home_msg(HOME));
+    let current = v.server.current_message();
+    v.send(2, &mut link, current);
+    assert_eq!(link.gate_count(), Some(2), "{:?}", v.statustexts());
+    (link, v)
+}
+
+fn slot(name: &str) -> usize {
+    OBS_SLOTS.iter().position(|s| *s == name).unwrap()
+}
+
+#[test]
+fn start_sends_statustext_heartbeat_and_interval_request() {
+    let mut link = PolicyLink::new(cfg(false));
+    assert_eq!(
+        link.poll_transmit(),
+        None,
+        "nothing before the first timeout"
+    );
+    link.handle_timeout(0);
+    let sent: Vec<MavMessage> = std::iter::from_fn(|| link.poll_transmit()).collect();
+    let MavMessage::STATUSTEXT(t) = &sent[0] else {
+        panic!("{sent:?}")
+    };
+    assert_eq!(
+        t.text.to_str().unwrap(),
+        "autopilot: policy test.onnx loaded, 100 Hz"
+    );
+    assert_eq!(t.severity, MavSeverity::MAV_SEVERITY_INFO);
+    let MavMessage::HEARTBEAT(h) = &sent[1] else {
+        panic!("{sent:?}")
+    };
+    assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);
+    assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_INVALID);
+    assert_eq!(h.system_status, MavState::MAV_STATE_ACTIVE);
+    let MavMessage::COMMAND_LONG(c) = &sent[2] else {
+        panic!("{sent:?}")
+    };
+    assert_eq!(c.command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
+    assert_eq!(c.param1, 115.0);
+    assert_eq!(c.param2, 10_000.0, "1e6 / 100 Hz us");
+    assert_eq!((c.target_system, c.target_component), (S, VEHICLE_COMPID));
+    assert_eq!(sent.len(), 3);
+    assert_eq!(link.header().component_id, 191);
+}
+
+#[test]
+fn heartbeat_at_1_hz_and_interval_retried_until_acked() {
+    let mut link = PolicyLink::new(cfg(false));
+    let mut heartbeats = 0;
+    let mut requests = 0;
+    let mut t = 0;
+    while t <= 5000 {
+        link.handle_timeout(t);
+        while let Some(m) = link.poll_transmit() {
+            match m {
+                MavMessage::HEARTBEAT(_) => heartbeats += 1,
+                MavMessage::COMMAND_LONG(_) => requests += 1,
+                _ => {}
+            }
+        }
+        if t == 2500 {
+            link.handle_message(
+                t,
+                &vehicle_header(),
+                &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                    result: MavResult::MAV_RESULT_ACCEPTED,
+                    progress: 0,
+                    result_param2: 0,
+                    target_system: S,
+                    target_component: AUTOPILOT_COMPID,
+                }),
+            );
+            // States flow from now on.
+            link.handle_message(t, &vehicle_header(), &state_msg(1, [0.0; 3]));
+        }
+        if t > 2500 && t % 100 == 0 {
+            link.handle_message(t, &vehicle_header(), &state_msg(t * 1000, [0.0; 3]));
+        }
+        t += 10;
+    }
+    assert_eq!(heartbeats, 6, "0, 1, ..., 5 s");
+    assert_eq!(requests, 3, "0, 1, 2 s; acked at 2.5 s, states flowing");
+}
+
+#[test]
+fn no_command_before_state_home_and_mission() {
+    let mut link = PolicyLink::new(cfg(true));
+    let mut v = Vehicle::new(two_gates());
+    let mut actor = fixed([0.0; 4]);
+    link.handle_timeout(0);
+    v.pump(0, &mut link);
+    assert_eq!(link.waiting(0), Some(Waiting::State));
+    v.send(1, &mut link, state_msg(1000, [0.0, 0.0, -1.0]));
+    assert_eq!(link.waiting(1), Some(Waiting::Home));
+    assert!(link.tick(1, &mut actor).is_none());
+    v.send(2, &mut link, home_msg(HOME));
+    assert_eq!(link.waiting(2), Some(Waiting::Mission));
+    assert!(link.tick(2, &mut actor).is_none());
+    assert!(actor.seen.is_empty(), "no inference while waiting");
+    // MISSION_CURRENT starts the download; the real server answers it.
+    let current = v.server.current_message();
+    v.send(3, &mut link, current);
+    assert!(
+        v.from_link
+            .iter()
+            .any(|m| matches!(m, MavMessage::MISSION_REQUEST_LIST(_)))
+    );
+    assert_eq!(link.gate_count(), Some(2));
+    assert_eq!(link.current_gate(), Some(0));
+    assert!(
+        v.statustexts()
+            .iter()
+            .any(|t| t == "autopilot: mission of 2 items, 2 gates"),
+        "{:?}",
+        v.statustexts()
+    );
+    assert_eq!(link.waiting(3), None);
+    assert!(link.tick(3, &mut actor).is_some());
+}
+
+#[test]
+fn lockstep_answers_each_state_once_echoing_its_time() {
+    let (mut link, mut v) = ready(true);
+    let mut actor = fixed([-1.0, 0.0, 0.5, 1.0]);
+    v.send(10, &mut link, state_msg(4_000, [0.0, 0.0, -5.0]));
+    let out = link.tick(10, &mut actor).expect("a command");
+    assert_eq!(out.command.time_usec, 4_000);
+    assert_eq!(&out.command.controls[..4], &[0.0, 0.5, 0.75, 1.0]);
+    assert!(out.command.controls[4..].iter().all(|c| *c == 0.0));
+    assert_eq!(
+        out.command.flags,
+        HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+    );
+    assert_eq!(
+        out.command.mode,
+        MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    );
+    assert!(!out.check.is_fault());
+    assert!(link.tick(11, &mut actor).is_none(), "one answer per state");
+    v.send(12, &mut link, state_msg(8_000, [0.0, 0.0, -5.0]));
+    assert_eq!(link.tick(12, &mut actor).unwrap().command.time_usec, 8_000);
+    assert_eq!(link.counters().ticks, 2);
+    assert_eq!(link.counters().states_received, 2);
+    // The last action goes into the next observation.
+    let last = &actor.seen[1][slot("last_action_0")..slot("last_action_0") + 4];
+    assert_eq!(last, &[-1.0, 0.0, 0.5, 1.0]);
+}
+
+#[test]
+fn observation_uses_home_relative_state_and_current_gate() {
+    let (mut link, mut v) = ready(true);
+    let mut actor = fixed([0.0; 4]);
+    // Vehicle 1 m above home; gate 0 is 10 m north at 5 m altitude, facing north.
+    v.send(10, &mut link, state_msg(1, [0.0, 0.0, -1.0]));
+    link.tick(10, &mut actor).unwrap();
+    let o = actor.seen[0];
+    assert!((o[slot("gate_rel_g_x")] - 10.0).abs() < 0.05, "{o:?}");
+    assert!(o[slot("gate_rel_g_y")].abs() < 0.05);
+    assert!((o[slot("gate_rel_g_z")] + 4.0).abs() < 0.05);
+    assert!((o[slot("vel_g_x")] - 1.0).abs() < 1e-6, "vx 100 cm/s");
+    assert!((o[slot("vel_g_y")] + 0.5).abs() < 1e-6);
+    assert_eq!(o[slot("gate_width")], 3.0, "param2 = half width");
+    assert_eq!(o[slot("gate_height")], 2.0, "param3 = half height");
+    // Next gate: 10 m north, 10 m east, 5 m higher than the vehicle.
+    assert!((o[slot("next_rel_g_x")] - 10.0).abs() < 0.05);
+    assert!((o[slot("next_rel_g_y")] - 10.0).abs() < 0.05);
+    assert!(
+        (o[slot("next_normal_g_y")] - 1.0).abs() < 1e-5,
+        "faces east"
+    );
+
+    // MISSION_CURRENT moves on: gate 1 is current and, being the last, also the next.
+    v.server.set_current(1);
+    v.pump(11, &mut link);
+    assert_eq!(link.current_gate(), Some(1));
+    v.send(12, &mut link, state_msg(2, [0.0, 0.0, -1.0]));
+    link.tick(12, &mut actor).unwrap();
+    let o = actor.seen[1];
+    // In gate 1's heading frame (facing east): 10 m east = +x, 10 m north = -y.
+    assert!((o[slot("gate_rel_g_x")] - 10.0).abs() < 0.05, "{o:?}");
+    assert!((o[slot("gate_rel_g_y")] + 10.0).abs() < 0.05);
+    assert_eq!(
+        o[slot("gate_rel_g_x")..slot("gate_rel_g_x") + 3],
+        o[slot("next_rel_g_x")..slot("next_rel_g_x") + 3]
+    );
+    assert!(!v.statustexts().is_empty());
+}
+
+#[test]
+fn non_waypoint_items_map_to_the_following_gate() {
+    let mut takeoff = raw_waypoint(0.0, 0.0, 3.0, 0.0);
+    takeoff.command = CMD_NAV_TAKEOFF;
+    let plan = items(&[takeoff, raw_waypoint(10.0, 0.0, 5.0, 0.0)]);
+    let mut link = PolicyLink::new(cfg(true));
+    let mut v = Vehicle::new(plan);
+    link.handle_timeout(0);
+    v.send(1, &mut link, home_msg(HOME));
+    let current = v.server.current_message();
+    v.send(2, &mut link, current);
+    assert_eq!(link.gate_count(), Some(1));
+    assert_eq!(
+        link.current_gate(),
+        Some(0),
+        "take-off item flies to gate 0"
+    );
+}
+
+#[test]
+fn new_mission_is_downloaded_when_total_or_id_changes() {
+    let (mut link, mut v) = ready(true);
+    let three = items(&[
+        raw_waypoint(5.0, 0.0, 5.0, 0.0),
+        raw_waypoint(10.0, 0.0, 5.0, 0.0),
+        raw_waypoint(15.0, 0.0, 5.0, 0.0),
+    ]);
+    v.server
+        .set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, three);
+    v.pump(20, &mut link);
+    let current = v.server.current_message();
+    v.send(21, &mut link, current);
+    assert_eq!(link.gate_count(), Some(3));
+    assert_eq!(link.counters().missions_loaded, 2);
+    // Same total, other items: the mission id changes, so it is downloaded again.
+    let moved = items(&[
+        raw_waypoint(6.0, 0.0, 5.0, 0.0),
+        raw_waypoint(11.0, 0.0, 5.0, 0.0),
+        raw_waypoint(16.0, 0.0, 5.0, 0.0),
+    ]);
+    v.server
+        .set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, moved);
+    let current = v.server.current_message();
+    v.send(22, &mut link, current);
+    assert_eq!(link.counters().missions_loaded, 3);
+    // An unchanged MISSION_CURRENT does not download again.
+    let current = v.server.current_message();
+    v.send(23, &mut link, current);
+    assert_eq!(link.counters().missions_loaded, 3);
+}
+
+#[test]
+fn nan_and_huge_outputs_are_clamped_counted_and_a_run_stops_the_stream() {
+    let (mut link, mut v) = ready(true);
+    let mut actor = fixed([f32::NAN, 1e9, -1e9, f32::INFINITY]);
+    for k in 0..(FAULT_RUN_LIMIT as u64 - 1) {
+        v.send(
+            10 + k,
+            &mut link,
+            state_msg(1000 * (k + 1), [0.0, 0.0, -2.0]),
+        );
+        let out = link.tick(10 + k, &mut actor).expect("clamped command");
+        for c in &out.command.controls[..4] {
+            assert!((0.0..=1.0).contains(c), "{c}");
+        }
+        assert_eq!(out.check.non_finite, 2);
+        assert_eq!(out.check.out_of_range, 2);
+    }
+    assert!(!link.is_stopped());
+    v.send(99, &mut link, state_msg(999_000, [0.0, 0.0, -2.0]));
+    assert!(link.tick(99, &mut actor).is_none(), "the 10th stops it");
+    assert!(link.is_stopped());
+    assert_eq!(link.waiting(100), Some(Waiting::Stopped));
+    assert_eq!(link.counters().faults, FAULT_RUN_LIMIT as u64);
+    assert_eq!(link.counters().ticks, FAULT_RUN_LIMIT as u64 - 1);
+    v.pump(100, &mut link);
+    let texts = v.statustexts();
+    assert!(
+        texts
+            .iter()
+            .any(|t| t == "autopilot: 10 faults in a row, commands stopped"),
+        "{texts:?}"
+    );
+    assert_eq!(
+        texts
+            .iter()
+            .filter(|t| t.contains("fault: 2 NaN/inf, 2 out of range"))
+            .count(),
+        1,
+        "fault texts are rate-limited: {texts:?}"
+    );
+    // Even a good policy does not restart the stream.
+    v.send(101, &mut link, state_msg(1_000_000, [0.0, 0.0, -2.0]));
+    assert!(link.tick(101, &mut fixed([0.0; 4])).is_none());
+}
+
+#[test]
+fn a_good_tick_resets_the_fault_run() {
+    let (mut link, mut v) = ready(true);
+    let mut t = 0;
+    for round in 0..3 {
+        for _ in 0..(FAULT_RUN_LIMIT - 1) {
+            t += 1;
+            v.send(t, &mut link, state_msg(t * 1000, [0.0; 3]));
+            assert!(
+                link.tick(t, &mut fixed([2.0; 4])).is_some(),
+                "round {round}"
+            );
+        }
+        t += 1;
+        v.send(t, &mut link, state_msg(t * 1000, [0.0; 3]));
+        assert!(link.tick(t, &mut fixed([0.1; 4])).is_some());
+    }
+    assert!(!link.is_stopped());
+    assert_eq!(link.counters().faults, 3 * (FAULT_RUN_LIMIT as u64 - 1));
+}
+
+#[test]
+fn failed_inference_holds_the_last_action_and_counts_as_fault() {
+    let (mut link, mut v) = ready(true);
+    v.send(10, &mut link, state_msg(1, [0.0; 3]));
+    link.tick(10, &mut fixed([0.5; 4])).unwrap();
+    v.send(11, &mut link, state_msg(2, [0.0; 3]));
+    let out = link.tick(11, &mut Broken).unwrap();
+    assert_eq!(&out.command.controls[..4], &[0.75; 4]);
+    assert!(out.check.is_fault());
+    assert_eq!(link.counters().inference_errors, 1);
+}
+
+#[test]
+fn real_time_mode_does_not_act_on_stale_or_answered_states() {
+    let (mut link, mut v) = ready(false);
+    let mut actor = fixed([0.0; 4]);
+    v.send(10, &mut link, state_msg(5, [0.0; 3]));
+    let out = link.tick(10, &mut actor).unwrap();
+    assert_eq!(out.command.flags, HilActuatorControlsFlags::empty());
+    assert!(link.tick(20, &mut actor).is_none(), "no new state");
+    assert_eq!(link.waiting(20), Some(Waiting::State));
+    v.send(30, &mut link, state_msg(6, [0.0; 3]));
+    assert_eq!(
+        link.waiting(30 + STALE_STATE_MS + 1),
+        Some(Waiting::StaleState)
+    );
+    assert!(link.tick(30 + STALE_STATE_MS + 1, &mut actor).is_none());
+    assert!(link.tick(31, &mut actor).is_some());
+}
+
+#[test]
+fn other_systems_are_ignored_and_a_silent_vehicle_is_lost() {
+    let mut link = PolicyLink::new(cfg(true));
+    link.handle_timeout(0);
+    let other = MavHeader {
+        system_id: 7,
+        component_id: 1,
+        sequence: 0,
+    };
+    link.handle_message(5, &other, &state_msg(1, [0.0; 3]));
+    link.handle_message(5, &other, &home_msg(HOME));
+    assert_eq!(link.counters().states_received, 0);
+    assert_eq!(link.home(), None);
+    assert_eq!(link.counters().ignored, 2);
+    assert!(!link.vehicle_lost(10_000), "never seen: not lost");
+    link.handle_message(100, &vehicle_header(), &vehicle_heartbeat());
+    assert_eq!(
+        link.vehicle_heartbeat().map(|h| h.custom_mode >> 16),
+        Some(6)
+    );
+    assert!(!link.vehicle_lost(100 + VEHICLE_TIMEOUT_MS - 1));
+    assert!(link.vehicle_lost(100 + VEHICLE_TIMEOUT_MS));
+    assert!(link.poll_timeout() <= 100 + VEHICLE_TIMEOUT_MS);
+}
+
+#[test]
+fn invalid_home_is_ignored_and_a_refused_mission_is_reported() {
+    let mut link = PolicyLink::new(cfg(true));
+    link.handle_timeout(0);
+    link.handle_message(1, &vehicle_header(), &home_msg(Geo::new(95.0, 0.0, 0.0)));
+    assert_eq!(link.home(), None);
+    // A waypoint below ground is refused by items_to_mission.
+    let mut v = Vehicle::new(items(&[raw_waypoint(10.0, 0.0, -5.0, 0.0)]));
+    v.send(2, &mut link, home_msg(HOME));
+    let current = v.server.current_message();
+    v.send(3, &mut link, current);
+    assert_eq!(link.gate_count(), None);
+    assert_eq!(link.waiting(3), Some(Waiting::State));
+    assert!(
+        v.statustexts()
+            .iter()
+            .any(|t| t.starts_with("autopilot: mission refused: item 0")),
+        "{:?}",
+        v.statustexts()
+    );
+}
+
+#[test]
+fn download_retries_after_a_timeout() {
+    let mut link = PolicyLink::new(cfg(true));
+    link.handle_timeout(0);
+    link.handle_message(
+        1,
+        &vehicle_header(),
+        &MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+            seq: 0,
+            total: 2,
+            mission_state: MissionState::MISSION_STATE_ACTIVE,
+            mission_mode: 0,
+            mission_id: 42,
+            fence_id: 0,
+            rally_points_id: 0,
+        }),
+    );
+    let mut lists = 0;
+    let mut failed = false;
+    let mut t = 1;
+    // Nobody answers: 1 + 5 retries at 1.5 s, failure, a new attempt 2 s later.
+    while t < 14_000 {
+        link.handle_timeout(t);
+        while let Some(m) = link.poll_transmit() {
+            match m {
+                MavMessage::MISSION_REQUEST_LIST(_) => lists += 1,
+                MavMessage::STATUSTEXT(s) => {
+                    failed |= s.text.to_str().unwrap().contains("mission download failed")
+                }
+                _ => {}
+            }
+        }
+        // Keep the vehicle "alive" with heartbeats so the test is about the mission only.
+        if t % 500 == 0 {
+            link.handle_message(t, &vehicle_header(), &vehicle_heartbeat());
+        }
+        t += 50;
+    }
+    assert!(failed);
+    assert!(lists >= 7, "{lists}");
+}
+
+#[test]
+fn statustext_is_cut_at_50_bytes_on_a_char_boundary() {
+    let MavMessage::STATUSTEXT(t) = statustext(MavSeverity::MAV_SEVERITY_INFO, &"é".repeat(40))
+    else {
+        unreachable!()
+    };
+    assert_eq!(t.text.to_str().unwrap(), "é".repeat(25));
+}
