@@ -552,6 +552,15 @@ pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, DriverError> 
         let t0 = Instant::now();
         let out = link.tick(0, &mut Timed { policy, hist });
         let Some(out) = out else {
+            if link.is_stopped() {
+                return Err(DriverError::Bench(format!(
+                    "the policy's output was faulty {} ticks in a row (tick {k}; {} NaN/inf and \
+                     {} out-of-range values so far): nothing to measure",
+                    crate::link::FAULT_RUN_LIMIT,
+                    link.counters().non_finite,
+                    link.counters().out_of_range
+                )));
+            }
             return Err(DriverError::Bench(format!(
                 "tick {k} produced no command ({})",
                 link.waiting(0).map(|w| w.to_string()).unwrap_or_default()
@@ -562,9 +571,6 @@ pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, DriverError> 
         let dt = t0.elapsed();
         if counted {
             report.tick.record(dt);
-        }
-        if link.is_stopped() {
-            break;
         }
     }
     std::hint::black_box(bytes);

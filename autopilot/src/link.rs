@@ -217,7 +217,9 @@ pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
 }
 
 impl PolicyLink {
-    /// A link for `cfg`; nothing is sent until the first [`Self::handle_timeout`].
+    /// A link for `cfg`; nothing is sent until the first [`Self::handle_timeout`] (heartbeat and
+    /// the message-interval request); the start STATUSTEXT goes out when the vehicle is first
+    /// heard.
     pub fn new(cfg: LinkConfig) -> Self {
         let client = MissionClient::new(cfg.sysid, AUTOPILOT_COMPID, cfg.sysid, VEHICLE_COMPID);
         PolicyLink {
@@ -410,14 +412,6 @@ impl PolicyLink {
             self.started = true;
             self.next_heartbeat_ms = now_ms;
             self.next_interval_ms = now_ms;
-            self.say(
-                MavSeverity::MAV_SEVERITY_INFO,
-                &format!(
-                    "autopilot: policy {} loaded, {} Hz",
-                    self.cfg.policy_name,
-                    trim_float(self.cfg.rate_hz)
-                ),
-            );
         }
         if now_ms >= self.next_heartbeat_ms {
             self.tx.push_back(self.heartbeat());
@@ -521,6 +515,18 @@ impl PolicyLink {
         if header.system_id != u32::from(self.cfg.sysid) || header.component_id != VEHICLE_COMPID {
             self.counters.ignored += 1;
             return;
+        }
+        if self.vehicle_last_seen_ms.is_none() {
+            // The start text goes out when the vehicle is first heard: before that nobody may
+            // be listening (a vehicle answers whoever talked to it last).
+            self.say(
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!(
+                    "autopilot: policy {} loaded, {} Hz",
+                    self.cfg.policy_name,
+                    trim_float(self.cfg.rate_hz)
+                ),
+            );
         }
         self.vehicle_last_seen_ms = Some(now_ms);
         let (sys, comp) = (self.cfg.sysid, VEHICLE_COMPID);

@@ -1,7 +1,7 @@
 //! `autopilot`: runs an ONNX policy against a vehicle over the MAVLink policy link, or
 //! benchmarks its control tick.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use autopilot::driver::{self, RunOptions};
 use autopilot::link::LinkConfig;
 use autopilot::runtime::Policy;
@@ -15,8 +15,8 @@ use std::time::Duration;
 #[command(name = "autopilot", version)]
 struct Cli {
     /// The policy: an ONNX model exported with the policy contract (e.g. policies/uav.onnx).
-    #[arg(long, value_name = "FILE.onnx")]
-    policy: PathBuf,
+    #[arg(long, value_name = "FILE.onnx", required_unless_present = "contract")]
+    policy: Option<PathBuf>,
     /// The vehicle's policy link, in the mavlink crate's address syntax: udpout:HOST:PORT,
     /// udpin:HOST:PORT, tcpout:HOST:PORT, serial:PATH:BAUD.
     #[arg(long, value_name = "ADDR", default_value = "udpout:127.0.0.1:14540")]
@@ -40,6 +40,9 @@ struct Cli {
     /// Benchmark the control tick on synthetic states instead of connecting.
     #[arg(long)]
     bench: bool,
+    /// Print the policy contract a model must follow (names, shapes, metadata keys) and exit.
+    #[arg(long, conflicts_with_all = ["bench", "lockstep", "rate", "duration_s"])]
+    contract: bool,
     /// Ticks measured by --bench.
     #[arg(long, value_name = "N", default_value_t = 10_000, requires = "bench")]
     ticks: u64,
@@ -67,22 +70,29 @@ fn real_main() -> Result<()> {
     if cli.bench && cli.ticks == 0 {
         bail!("--ticks 0: expected at least 1 tick");
     }
-    let mut policy = Policy::load(&cli.policy)?;
+    let Some(policy_path) = cli.policy.clone() else {
+        print!("{}", contract_text());
+        return Ok(());
+    };
+    if cli.contract {
+        print!("{}", contract_text());
+        return Ok(());
+    }
+    let mut policy = Policy::load(&policy_path)?;
     let meta = policy.metadata().clone();
     if cli.bench {
-        let report = driver::bench(&mut policy, cli.ticks).context("bench")?;
+        let report = driver::bench(&mut policy, cli.ticks)?;
         print!("{}", report.bench_figures());
         return Ok(());
     }
     let rate_hz = cli.rate.unwrap_or(meta.control_rate_hz);
-    let name = cli
-        .policy
+    let name = policy_path
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_else(|| cli.policy.display().to_string());
+        .unwrap_or_else(|| policy_path.display().to_string());
     eprintln!(
         "autopilot: policy {} (preset {}, trained at {} Hz), {} Hz {}, {}",
-        cli.policy.display(),
+        policy_path.display(),
         meta.preset,
         meta.control_rate_hz,
         rate_hz,
@@ -107,4 +117,22 @@ fn real_main() -> Result<()> {
     let report = driver::run(&mut policy, &opts)?;
     print!("{}", report.figures());
     Ok(())
+}
+
+/// `name: value` lines of the policy contract, for exporters outside this workspace.
+fn contract_text() -> String {
+    use autopilot::contract::{
+        ACT_DIM, CONTRACT_VERSION, INPUT_NAME, OBS_DIM, OUTPUT_NAME, metadata::keys, obs_layout,
+    };
+    format!(
+        "contract_version: {CONTRACT_VERSION}\n\
+         obs_dim: {OBS_DIM}\n\
+         act_dim: {ACT_DIM}\n\
+         input: {INPUT_NAME} float32 [N, {OBS_DIM}]\n\
+         output: {OUTPUT_NAME} float32 [N, {ACT_DIM}]\n\
+         metadata_keys: {}\n\
+         obs_layout: {}\n",
+        keys::ALL.join(","),
+        obs_layout()
+    )
 }

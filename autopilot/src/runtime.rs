@@ -53,12 +53,12 @@ pub enum RuntimeError {
         message: String,
     },
     /// The model's metadata does not fit the policy contract.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Contract {
         /// The model.
         path: String,
         /// What does not fit.
-        source: ContractError,
+        error: ContractError,
     },
     /// The model's inputs or outputs do not fit the policy contract.
     #[error("{path}: {message}")]
@@ -344,9 +344,9 @@ impl Policy {
             .filter_map(|k| md.custom(&k).map(|v| (k, v)))
             .collect();
         drop(md);
-        let meta = ModelMetadata::from_props(props).map_err(|source| RuntimeError::Contract {
+        let meta = ModelMetadata::from_props(props).map_err(|error| RuntimeError::Contract {
             path: p.clone(),
-            source,
+            error,
         })?;
 
         // The per-tick tensors: allocated and bound once.

@@ -207,7 +207,7 @@ fn slot(name: &str) -> usize {
 }
 
 #[test]
-fn start_sends_statustext_heartbeat_and_interval_request() {
+fn start_sends_heartbeat_and_interval_request_and_greets_the_vehicle() {
     let mut link = PolicyLink::new(cfg(false));
     assert_eq!(
         link.poll_transmit(),
@@ -216,6 +216,26 @@ fn start_sends_statustext_heartbeat_and_interval_request() {
     );
     link.handle_timeout(0);
     let sent: Vec<MavMessage> = std::iter::from_fn(|| link.poll_transmit()).collect();
+    let MavMessage::HEARTBEAT(h) = &sent[0] else {
+        panic!("{sent:?}")
+    };
+    assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);
+    assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_INVALID);
+    assert_eq!(h.system_status, MavState::MAV_STATE_ACTIVE);
+    let MavMessage::COMMAND_LONG(c) = &sent[1] else {
+        panic!("{sent:?}")
+    };
+    assert_eq!(c.command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
+    assert_eq!(c.param1, 115.0);
+    assert_eq!(c.param2, 10_000.0, "1e6 / 100 Hz us");
+    assert_eq!((c.target_system, c.target_component), (S, VEHICLE_COMPID));
+    assert_eq!(sent.len(), 2);
+    assert_eq!(link.header().component_id, 191);
+    // First contact: the start text, once.
+    link.handle_message(5, &vehicle_header(), &vehicle_heartbeat());
+    link.handle_message(6, &vehicle_header(), &vehicle_heartbeat());
+    let sent: Vec<MavMessage> = std::iter::from_fn(|| link.poll_transmit()).collect();
+    assert_eq!(sent.len(), 1, "{sent:?}");
     let MavMessage::STATUSTEXT(t) = &sent[0] else {
         panic!("{sent:?}")
     };
@@ -224,21 +244,10 @@ fn start_sends_statustext_heartbeat_and_interval_request() {
         "autopilot: policy test.onnx loaded, 100 Hz"
     );
     assert_eq!(t.severity, MavSeverity::MAV_SEVERITY_INFO);
-    let MavMessage::HEARTBEAT(h) = &sent[1] else {
-        panic!("{sent:?}")
-    };
-    assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);
-    assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_INVALID);
-    assert_eq!(h.system_status, MavState::MAV_STATE_ACTIVE);
-    let MavMessage::COMMAND_LONG(c) = &sent[2] else {
-        panic!("{sent:?}")
-    };
-    assert_eq!(c.command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
-    assert_eq!(c.param1, 115.0);
-    assert_eq!(c.param2, 10_000.0, "1e6 / 100 Hz us");
-    assert_eq!((c.target_system, c.target_component), (S, VEHICLE_COMPID));
-    assert_eq!(sent.len(), 3);
-    assert_eq!(link.header().component_id, 191);
+    assert_eq!(
+        link.poll_log().as_deref(),
+        Some("autopilot: policy test.onnx loaded, 100 Hz")
+    );
 }
 
 #[test]
