@@ -195,6 +195,8 @@ impl Encoder {
     }
 }
 
+// Messages are moved through the channel once each; boxing them would allocate per message.
+#[allow(clippy::large_enum_variant)]
 enum Event {
     Msg(Instant, MavHeader, MavMessage),
     Malformed,
@@ -479,7 +481,7 @@ pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, DriverError> 
     let home = mission::PX4_SITL_HOME;
     let vehicle = MavHeader {
         system_id: sysid.into(),
-        component_id: VEHICLE_COMPID.into(),
+        component_id: VEHICLE_COMPID,
         sequence: 0,
     };
     // A square of four gates 10 m from home at 3 m altitude.

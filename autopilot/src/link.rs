@@ -259,7 +259,7 @@ impl PolicyLink {
     pub fn header(&self) -> MavHeader {
         MavHeader {
             system_id: self.cfg.sysid.into(),
-            component_id: AUTOPILOT_COMPID.into(),
+            component_id: AUTOPILOT_COMPID,
             sequence: 0,
         }
     }

@@ -25,7 +25,7 @@ fn cfg(lockstep: bool) -> LinkConfig {
 fn vehicle_header() -> MavHeader {
     MavHeader {
         system_id: S.into(),
-        component_id: VEHICLE_COMPID.into(),
+        component_id: VEHICLE_COMPID,
         sequence: 0,
     }
 }
