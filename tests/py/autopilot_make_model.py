@@ -14,6 +14,8 @@ KIND:
   no_metadata   linear without any metadata_props
   old_contract  linear with contract_version 0
   wrong_output  linear whose output is named `act` instead of `action`
+  mlp           a 64-64 tanh MLP with seeded random weights and a tanh output: the size of
+                the trained policies, for `autopilot --bench`
 """
 import argparse
 import sys
@@ -31,8 +33,28 @@ ROWS = {
 }
 
 
+def mlp_graph(obs_dim: int):
+    rng = np.random.default_rng(7)
+    sizes = [obs_dim, 64, 64, 4]
+    inits, nodes, x = [], [], "obs"
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        w = (rng.normal(size=(n_in, n_out)) / np.sqrt(n_in)).astype(np.float32)
+        b = np.zeros(n_out, dtype=np.float32)
+        inits += [numpy_helper.from_array(w, f"W{i}"), numpy_helper.from_array(b, f"b{i}")]
+        y = "action" if i == len(sizes) - 2 else f"h{i}"
+        nodes += [
+            helper.make_node("Gemm", [x, f"W{i}", f"b{i}"], [f"z{i}"]),
+            helper.make_node("Tanh", [f"z{i}"], [y]),
+        ]
+        x = y
+    return nodes, inits
+
+
 def build(kind: str, slots: list, rate_hz: float) -> onnx.ModelProto:
     obs_dim = 12 if kind == "wrong_input" else len(slots)
+    if kind == "mlp":
+        nodes, inits = mlp_graph(obs_dim)
+        return finish(kind, nodes, inits, obs_dim, "action", slots, rate_hz)
     w = np.zeros((obs_dim, 4), dtype=np.float32)
     if kind != "wrong_input":
         for name, row in ROWS.items():
@@ -52,6 +74,10 @@ def build(kind: str, slots: list, rate_hz: float) -> onnx.ModelProto:
         ]
     else:
         nodes.append(helper.make_node("Add", ["xw", "b"], [out_name]))
+    return finish(kind, nodes, inits, obs_dim, out_name, slots, rate_hz)
+
+
+def finish(kind, nodes, inits, obs_dim, out_name, slots, rate_hz) -> onnx.ModelProto:
     graph = helper.make_graph(
         nodes,
         f"autopilot_test_{kind}",
@@ -89,7 +115,7 @@ def main() -> int:
         "kind",
         choices=[
             "linear", "nan", "huge", "wrong_input", "no_metadata", "old_contract",
-            "wrong_output",
+            "wrong_output", "mlp",
         ],
     )
     ap.add_argument("--layout", required=True)

@@ -321,7 +321,8 @@ fn bad_models_and_flags_are_refused_with_clear_messages() -> Result<()> {
 #[test]
 fn bench_prints_latency_figures() -> Result<()> {
     let dir = scratch_dir("autopilot_cli_bench");
-    let model = make_model(&dir, "linear")?;
+    // A 64-64 tanh MLP: the size of the trained policies.
+    let model = make_model(&dir, "mlp")?;
     let mut c = Command::new(bin("autopilot"));
     c.arg("--policy")
         .arg(&model)
