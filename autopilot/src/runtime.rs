@@ -82,13 +82,11 @@ pub enum RuntimeError {
     },
 }
 
-/// Candidate locations of `libonnxruntime.so`: `ORT_DYLIB_PATH`, then the project venv's
-/// `onnxruntime` package (made by `make venv`), searched upwards from `start`.
+/// Candidate locations of `libonnxruntime.so` in the project venv's `onnxruntime` package
+/// (made by `make venv`), searched upwards from `start`. (`ORT_DYLIB_PATH`, when set, is used
+/// instead of any of these; see [`ort_environment`].)
 pub fn onnxruntime_candidates(start: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
-        out.push(PathBuf::from(p));
-    }
     let mut dir = Some(start);
     while let Some(d) = dir {
         let lib = d.join(".venv").join("lib");
@@ -130,8 +128,9 @@ fn ort_err(context: &str) -> impl Fn(ort::Error) -> RuntimeError + '_ {
 }
 
 /// The process's ONNX Runtime environment, made from the first library found (once per
-/// process: ONNX Runtime can be loaded only once). Looks upwards from the working directory,
-/// the executable and this crate's source folder.
+/// process: ONNX Runtime can be loaded only once): `ORT_DYLIB_PATH` when set (and nothing
+/// else), otherwise the project venv's, looked for upwards from the working directory, the
+/// executable and this crate's source folder.
 pub fn ort_environment() -> Result<&'static ort::environment::Environment, RuntimeError> {
     enum Failure {
         NoRuntime(String),
@@ -140,6 +139,21 @@ pub fn ort_environment() -> Result<&'static ort::environment::Environment, Runti
     static ENV: std::sync::OnceLock<Result<ort::environment::Environment, Failure>> =
         std::sync::OnceLock::new();
     let r = ENV.get_or_init(|| {
+        if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+            // Named explicitly: use it or say why not, never fall back to another library.
+            let c = PathBuf::from(p);
+            if !c.is_file() {
+                return Err(Failure::NoRuntime(format!(
+                    "ORT_DYLIB_PATH={} (no such file)",
+                    c.display()
+                )));
+            }
+            return ort::init_from(&c)
+                .map_err(|e| Failure::Ort(format!("{}: {e}", c.display())))?
+                .with_name("autopilot")
+                .build()
+                .map_err(|e| Failure::Ort(format!("{}: {e}", c.display())));
+        }
         let mut starts = vec![std::env::current_dir().unwrap_or_default()];
         if let Ok(exe) = std::env::current_exe() {
             starts.push(exe);

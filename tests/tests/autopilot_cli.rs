@@ -319,6 +319,34 @@ fn bad_models_and_flags_are_refused_with_clear_messages() -> Result<()> {
 }
 
 #[test]
+fn a_missing_or_broken_onnx_runtime_is_one_clear_message() -> Result<()> {
+    let dir = scratch_dir("autopilot_cli_no_runtime");
+    let model = make_model(&dir, "linear")?;
+    let not_a_library = dir.join("libonnxruntime.so.1");
+    std::fs::write(&not_a_library, b"not an ELF file")?;
+    let missing = dir.join("nowhere/libonnxruntime.so");
+    for (lib, want) in [
+        (&missing, "ONNX Runtime library not found"),
+        (&not_a_library, "loading ONNX Runtime"),
+    ] {
+        let mut c = Command::new(bin("autopilot"));
+        c.arg("--policy")
+            .arg(&model)
+            .arg("--bench")
+            .env("ORT_DYLIB_PATH", lib);
+        let out = run_with_timeout(c, Duration::from_secs(20))?;
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{err}");
+        assert!(
+            err.contains(want) && err.contains(lib.to_str().unwrap()),
+            "{err}"
+        );
+        assert_eq!(err.matches("error:").count(), 1, "one message: {err}");
+    }
+    Ok(())
+}
+
+#[test]
 fn bench_prints_latency_figures() -> Result<()> {
     let dir = scratch_dir("autopilot_cli_bench");
     // A 64-64 tanh MLP: the size of the trained policies.
