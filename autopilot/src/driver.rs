@@ -85,8 +85,9 @@ pub struct RunOptions {
 pub struct RunReport {
     /// The link's counters.
     pub counters: LinkCounters,
-    /// Real-time mode: timer slots whose command was not sent before the next slot began
-    /// (including slots skipped because the loop was late). Always 0 in lockstep.
+    /// Real-time mode: timer slots with a state to answer whose command was not sent before
+    /// the slot ended (including slots skipped because the loop was late while a state was
+    /// waiting). Always 0 in lockstep.
     pub missed_deadlines: u64,
     /// Timer slots in real-time mode.
     pub timer_slots: u64,
@@ -359,7 +360,10 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             let behind = now.saturating_duration_since(next_slot);
             let skipped = (behind.as_nanos() / period.as_nanos().max(1)) as u64;
             if skipped > 0 {
-                report.missed_deadlines += skipped;
+                // Missed only if a state was there to answer (else there was nothing to do).
+                if link.waiting(ms_since(start, now)).is_none() {
+                    report.missed_deadlines += skipped;
+                }
                 report.timer_slots += skipped;
                 next_slot += period * u32::try_from(skipped).unwrap_or(u32::MAX);
             }

@@ -18,7 +18,11 @@
 //!   MISSION_CURRENT's `total` or `mission_id` changes; MISSION_CURRENT's `seq` is the current
 //!   item, hence the current gate.
 //! - Each state is answered with HIL_ACTUATOR_CONTROLS echoing its `time_usec`; no command is
-//!   sent before there is a state, a home and a mission with a gate at the current item.
+//!   sent before there is a state, a home and a mission with a gate at the current item. In
+//!   real-time mode a timer tick acts on the newest state only if it has not been answered yet
+//!   (the vehicle refuses a repeated `time_usec`) and is at most [`STALE_STATE_MS`] old.
+//! - The observation is built from HIL_STATE_QUATERNION alone (attitude, body rates, position,
+//!   velocity: what the contract's `VehicleView` holds); HIL_SENSOR is counted, not used.
 //! - Every policy output goes through the contract's action check; [`FAULT_RUN_LIMIT`]
 //!   consecutive faulty ticks stop the command stream for the rest of the run, so that the
 //!   flight controller's offboard-loss failsafe (PX4 `COM_OF_LOSS_T`) takes over, and a
