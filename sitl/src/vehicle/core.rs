@@ -518,8 +518,9 @@ impl Vehicle {
                     x: None,
                     y: None,
                 };
+                let at = self.out.len();
                 let res = self.command(link, c.command, &args);
-                self.ack(link, sys, comp, c.command, res);
+                self.ack_at(at, link, sys, comp, c.command, res);
             }
             MavMessage::COMMAND_INT(c) if self.for_us(c.target_system, c.target_component) => {
                 let args = CmdArgs {
@@ -529,8 +530,9 @@ impl Vehicle {
                     x: Some(c.x),
                     y: Some(c.y),
                 };
+                let at = self.out.len();
                 let res = self.command(link, c.command, &args);
-                self.ack(link, sys, comp, c.command, res);
+                self.ack_at(at, link, sys, comp, c.command, res);
             }
             MavMessage::SET_MODE(m) if m.target_system == self.sysid => {
                 if let Some(mode) = FlightMode::from_custom_mode(m.custom_mode) {
@@ -545,7 +547,17 @@ impl Vehicle {
         (sys == self.sysid || sys == 0) && (comp == COMP_ID || comp == 0)
     }
 
-    fn ack(&mut self, link: Link, sys: u8, comp: u8, command: MavCmd, result: MavResult) {
+    /// COMMAND_ACK, queued before whatever the command itself sent (PX4 acknowledges first,
+    /// then sends the requested message; clients wait for the ACK before reading on).
+    fn ack_at(
+        &mut self,
+        at: usize,
+        link: Link,
+        sys: u8,
+        comp: u8,
+        command: MavCmd,
+        result: MavResult,
+    ) {
         self.send(
             link,
             MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
@@ -557,6 +569,9 @@ impl Vehicle {
                 target_component: comp,
             }),
         );
+        if let Some(ack) = self.out.pop_back() {
+            self.out.insert(at.min(self.out.len()), ack);
+        }
     }
 
     /// A parameter changed: re-read what depends on parameters.

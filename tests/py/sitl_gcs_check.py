@@ -1,0 +1,332 @@
+"""A ground station's checks of a running `sitl`, with pymavlink over loopback UDP.
+
+Usage: sitl_gcs_check.py PORT CHECK [CHECK...]
+
+Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle's heartbeat,
+then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
+expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
+prearm, takeoff_land, rtl, gcs_loss, malformed.
+"""
+
+import math
+import os
+import socket
+import sys
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+m = mavutil.mavlink
+
+PORT = int(sys.argv[1])
+conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{PORT}", source_system=255, source_component=190)
+TEXTS = []
+
+
+def recv(types, timeout=5.0, cond=None):
+    end = time.time() + timeout
+    while time.time() < end:
+        msg = conn.recv_match(type=types, blocking=True, timeout=0.2)
+        if msg is None:
+            continue
+        if msg.get_type() == "STATUSTEXT":
+            TEXTS.append(msg.text)
+        if cond is None or cond(msg):
+            return msg
+    return None
+
+
+def gcs_heartbeat():
+    conn.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE)
+
+
+def pump(seconds):
+    """Keeps the link alive (GCS heartbeat at 1 Hz) while time passes; returns messages."""
+    out = []
+    end = time.time() + seconds
+    last = 0.0
+    while time.time() < end:
+        if time.time() - last > 1.0:
+            gcs_heartbeat()
+            last = time.time()
+        msg = conn.recv_match(blocking=True, timeout=0.1)
+        if msg is not None:
+            if msg.get_type() == "STATUSTEXT":
+                TEXTS.append(msg.text)
+            out.append(msg)
+    return out
+
+
+def command(cmd, *params, timeout=3.0):
+    p = list(params) + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(conn.target_system, conn.target_component, cmd, 0, *p)
+    ack = recv("COMMAND_ACK", timeout, lambda a: a.command == cmd)
+    assert ack is not None, f"no COMMAND_ACK for command {cmd}"
+    return ack.result
+
+
+def wait_for(pred, timeout, what):
+    end = time.time() + timeout
+    last = 0.0
+    while time.time() < end:
+        if time.time() - last > 1.0:
+            gcs_heartbeat()
+            last = time.time()
+        msg = conn.recv_match(blocking=True, timeout=0.1)
+        if msg is None:
+            continue
+        if msg.get_type() == "STATUSTEXT":
+            TEXTS.append(msg.text)
+        if pred(msg):
+            return msg
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}; texts: {TEXTS[-8:]}")
+
+
+def rel_alt(msg):
+    return msg.relative_alt / 1000.0
+
+
+def armed(hb):
+    return bool(hb.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def check_heartbeat():
+    hb = recv("HEARTBEAT", 5, lambda h: h.get_srcSystem() == conn.target_system)
+    assert hb is not None, "no heartbeat"
+    assert hb.type == m.MAV_TYPE_QUADROTOR, hb
+    assert hb.autopilot == m.MAV_AUTOPILOT_PX4, hb
+    assert hb.base_mode & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, hb
+    assert not armed(hb), hb
+    assert hb.system_status == m.MAV_STATE_STANDBY, hb
+    main_mode = (hb.custom_mode >> 16) & 0xFF
+    sub_mode = (hb.custom_mode >> 24) & 0xFF
+    assert (main_mode, sub_mode) == (4, 3), f"expected AUTO.LOITER (4, 3), got {(main_mode, sub_mode)}"
+    assert hb.get_srcComponent() == 1
+    # AUTOPILOT_VERSION on request.
+    assert command(m.MAV_CMD_REQUEST_MESSAGE, 148) == m.MAV_RESULT_ACCEPTED
+    av = recv("AUTOPILOT_VERSION", 3)
+    assert av is not None, "no AUTOPILOT_VERSION"
+    for cap in ("MAVLINK2", "MISSION_INT", "COMMAND_INT", "PARAM_ENCODE_C_CAST"):
+        assert av.capabilities & getattr(m, "MAV_PROTOCOL_CAPABILITY_" + cap), cap
+    assert av.uid != 0
+
+
+def check_telemetry():
+    seen = {}
+    for msg in pump(3.0):
+        seen[msg.get_type()] = seen.get(msg.get_type(), 0) + 1
+    for t in ("ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
+              "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "BATTERY_STATUS",
+              "HOME_POSITION", "MISSION_CURRENT"):
+        assert t in seen, f"no {t} in 3 s; seen {sorted(seen)}"
+    assert seen["ATTITUDE"] >= 30, f"ATTITUDE at {seen['ATTITUDE'] / 3:.1f} Hz, expected 15"
+    ss = recv("SYS_STATUS", 3)
+    assert ss.onboard_control_sensors_health & m.MAV_SYS_STATUS_PREARM_CHECK, "pre-arm check bit not healthy"
+    assert ss.voltage_battery > 10000, ss
+    gp = recv("GLOBAL_POSITION_INT", 3)
+    assert abs(gp.lat / 1e7 - 47.397742) < 1e-3 and abs(gp.lon / 1e7 - 8.545594) < 1e-3, gp
+    es = recv("EXTENDED_SYS_STATE", 3)
+    assert es.landed_state == m.MAV_LANDED_STATE_ON_GROUND, es
+    # SET_MESSAGE_INTERVAL changes a rate: ATTITUDE at 50 Hz.
+    assert command(m.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 20000) == m.MAV_RESULT_ACCEPTED
+    n = sum(1 for x in pump(2.0) if x.get_type() == "ATTITUDE")
+    assert n >= 80, f"ATTITUDE {n / 2:.0f} Hz after asking for 50"
+    assert command(m.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 0) == m.MAV_RESULT_ACCEPTED
+
+
+def check_params():
+    conn.mav.param_request_list_send(conn.target_system, conn.target_component)
+    got = {}
+    count = None
+    end = time.time() + 10
+    while time.time() < end and (count is None or len(got) < count):
+        p = recv("PARAM_VALUE", 2)
+        if p is None:
+            break
+        count = p.param_count
+        got[p.param_index] = (p.param_id, p.param_value)
+    assert count and len(got) == count, f"got {len(got)} of {count} parameters"
+    names = {v[0]: v[1] for v in got.values()}
+    assert "MIS_TAKEOFF_ALT" in names and "COM_DL_LOSS_T" in names and "MPC_XY_P" in names, sorted(names)
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"MIS_TAKEOFF_ALT", 4.0,
+                            m.MAV_PARAM_TYPE_REAL32)
+    p = recv("PARAM_VALUE", 3, lambda p: p.param_id == "MIS_TAKEOFF_ALT")
+    assert p is not None and abs(p.param_value - 4.0) < 1e-6, p
+    # Out of range: answered with the value in force.
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"MIS_TAKEOFF_ALT", -3.0,
+                            m.MAV_PARAM_TYPE_REAL32)
+    p = recv("PARAM_VALUE", 3, lambda p: p.param_id == "MIS_TAKEOFF_ALT")
+    assert p is not None and abs(p.param_value - 4.0) < 1e-6, p
+    conn.mav.param_request_read_send(conn.target_system, conn.target_component, b"MIS_TAKEOFF_ALT", -1)
+    p = recv("PARAM_VALUE", 3, lambda p: p.param_id == "MIS_TAKEOFF_ALT")
+    assert p is not None and abs(p.param_value - 4.0) < 1e-6, p
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"MIS_TAKEOFF_ALT", 2.5,
+                            m.MAV_PARAM_TYPE_REAL32)
+    recv("PARAM_VALUE", 3, lambda p: p.param_id == "MIS_TAKEOFF_ALT")
+
+
+def mission_items(n=3):
+    items = []
+    lat0, lon0 = 47.397742, 8.545594
+    for i in range(n):
+        items.append(m.MAVLink_mission_item_int_message(
+            conn.target_system, conn.target_component, i, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            m.MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 2.0, 1.5, 0.0,
+            int((lat0 + 1e-4 * (i + 1)) * 1e7), int(lon0 * 1e7), 5.0 + i, m.MAV_MISSION_TYPE_MISSION))
+    return items
+
+
+def upload(items):
+    conn.mav.mission_count_send(conn.target_system, conn.target_component, len(items),
+                                m.MAV_MISSION_TYPE_MISSION)
+    while True:
+        req = recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 3)
+        assert req is not None, "vehicle stopped asking for items"
+        if req.get_type() == "MISSION_ACK":
+            return req.type
+        conn.mav.send(items[req.seq])
+
+
+def download():
+    conn.mav.mission_request_list_send(conn.target_system, conn.target_component, m.MAV_MISSION_TYPE_MISSION)
+    cnt = recv("MISSION_COUNT", 3)
+    assert cnt is not None, "no MISSION_COUNT"
+    out = []
+    for i in range(cnt.count):
+        conn.mav.mission_request_int_send(conn.target_system, conn.target_component, i, m.MAV_MISSION_TYPE_MISSION)
+        it = recv("MISSION_ITEM_INT", 3, lambda x, i=i: x.seq == i)
+        assert it is not None, f"no item {i}"
+        out.append(it)
+    conn.mav.mission_ack_send(conn.target_system, conn.target_component, m.MAV_MISSION_ACCEPTED,
+                              m.MAV_MISSION_TYPE_MISSION)
+    return out
+
+
+def check_mission():
+    items = mission_items(3)
+    assert upload(items) == m.MAV_MISSION_ACCEPTED
+    got = download()
+    assert len(got) == 3
+    for a, b in zip(items, got):
+        assert (a.x, a.y, a.command) == (b.x, b.y, b.command), (a, b)
+        assert abs(a.z - b.z) < 1e-4 and abs(a.param2 - b.param2) < 1e-6
+    mc = recv("MISSION_CURRENT", 3)
+    assert mc is not None and mc.seq == 0, mc
+    # A bad upload (unknown command) is refused and leaves the old mission in place.
+    bad = mission_items(2)
+    bad[1].command = 31000
+    assert upload(bad) != m.MAV_MISSION_ACCEPTED
+    assert len(download()) == 3
+    conn.mav.mission_clear_all_send(conn.target_system, conn.target_component, m.MAV_MISSION_TYPE_MISSION)
+    ack = recv("MISSION_ACK", 3)
+    assert ack is not None and ack.type == m.MAV_MISSION_ACCEPTED, ack
+    assert len(download()) == 0
+
+
+def check_unsupported():
+    assert command(m.MAV_CMD_DO_SET_SERVO, 1, 1500) == m.MAV_RESULT_UNSUPPORTED
+    conn.mav.command_int_send(conn.target_system, conn.target_component, 0, m.MAV_CMD_DO_SET_SERVO, 0, 0,
+                              1, 1500, 0, 0, 0, 0, 0)
+    ack = recv("COMMAND_ACK", 3, lambda a: a.command == m.MAV_CMD_DO_SET_SERVO)
+    assert ack is not None and ack.result == m.MAV_RESULT_UNSUPPORTED
+
+
+def check_prearm():
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"SYS_FAILURE_EN", 1, m.MAV_PARAM_TYPE_INT32)
+    recv("PARAM_VALUE", 3, lambda p: p.param_id == "SYS_FAILURE_EN")
+    # MAV_CMD_INJECT_FAILURE: unit GPS (3), type OFF (1).
+    assert command(420, 3, 1) == m.MAV_RESULT_ACCEPTED
+    TEXTS.clear()
+    assert command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m.MAV_RESULT_DENIED
+    pump(0.5)
+    assert any("Arming denied" in t for t in TEXTS), TEXTS
+    ss = recv("SYS_STATUS", 3)
+    assert not ss.onboard_control_sensors_health & m.MAV_SYS_STATUS_PREARM_CHECK
+    assert command(420, 3, 0) == m.MAV_RESULT_ACCEPTED
+    hb = recv("HEARTBEAT", 3, lambda h: h.get_srcSystem() == conn.target_system)
+    assert not armed(hb)
+
+
+def takeoff():
+    assert command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m.MAV_RESULT_ACCEPTED
+    assert command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan) == m.MAV_RESULT_ACCEPTED
+    wait_for(lambda x: x.get_type() == "GLOBAL_POSITION_INT" and abs(rel_alt(x) - 2.5) < 0.3, 30,
+             "the take-off altitude MIS_TAKEOFF_ALT (2.5 m)")
+
+
+def check_takeoff_land():
+    takeoff()
+    wait_for(lambda x: x.get_type() == "EXTENDED_SYS_STATE" and x.landed_state == m.MAV_LANDED_STATE_IN_AIR, 5, "in air")
+    assert command(m.MAV_CMD_NAV_LAND) == m.MAV_RESULT_ACCEPTED
+    wait_for(lambda x: x.get_type() == "EXTENDED_SYS_STATE" and x.landed_state == m.MAV_LANDED_STATE_ON_GROUND, 40,
+             "landed state ON_GROUND")
+    wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == conn.target_system and not armed(x), 20,
+             "auto-disarm")
+
+
+def check_rtl():
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"RTL_RETURN_ALT", 6.0, m.MAV_PARAM_TYPE_REAL32)
+    recv("PARAM_VALUE", 3, lambda p: p.param_id == "RTL_RETURN_ALT")
+    takeoff()
+    # Reposition 15 m north, then return.
+    conn.mav.command_int_send(conn.target_system, conn.target_component, m.MAV_FRAME_GLOBAL,
+                              m.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, math.nan,
+                              int((47.397742 + 15 / 111_111) * 1e7), int(8.545594 * 1e7), 488.0 + 4)
+    ack = recv("COMMAND_ACK", 3, lambda a: a.command == m.MAV_CMD_DO_REPOSITION)
+    assert ack is not None and ack.result == m.MAV_RESULT_ACCEPTED, ack
+    wait_for(lambda x: x.get_type() == "LOCAL_POSITION_NED" and x.x > 12, 40, "15 m north")
+    assert command(m.MAV_CMD_NAV_RETURN_TO_LAUNCH) == m.MAV_RESULT_ACCEPTED
+    wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == conn.target_system and not armed(x), 90,
+             "RTL to land and disarm")
+    lp = recv("LOCAL_POSITION_NED", 3)
+    assert math.hypot(lp.x, lp.y) < 1.5, f"landed {math.hypot(lp.x, lp.y):.1f} m from home"
+
+
+def check_gcs_loss():
+    # NAV_DLL_ACT 2 (return), COM_DL_LOSS_T 5 s; then stop sending heartbeats.
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"NAV_DLL_ACT", 2, m.MAV_PARAM_TYPE_INT32)
+    recv("PARAM_VALUE", 3, lambda p: p.param_id == "NAV_DLL_ACT")
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"COM_DL_LOSS_T", 5, m.MAV_PARAM_TYPE_REAL32)
+    recv("PARAM_VALUE", 3, lambda p: p.param_id == "COM_DL_LOSS_T")
+    takeoff()
+    TEXTS.clear()
+    end = time.time() + 12
+    rtl = False
+    while time.time() < end and not rtl:
+        hb = conn.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=0.2)
+        if hb is None:
+            continue
+        if hb.get_type() == "STATUSTEXT":
+            TEXTS.append(hb.text)
+            continue
+        if hb.get_srcSystem() == conn.target_system:
+            rtl = ((hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF) == (4, 5)
+    assert rtl, f"no RTL after GCS heartbeat loss; texts {TEXTS}"
+    assert any("connection to ground station lost" in t for t in TEXTS), TEXTS
+
+
+def check_malformed():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # The vehicle's GCS port is the source of its heartbeats.
+    hb = recv("HEARTBEAT", 3)
+    addr = conn.port.getsockname()
+    target = conn.last_address
+    good = conn.mav.heartbeat_encode(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(conn.mav)
+    bad = bytearray(good)
+    bad[-1] ^= 0xFF
+    for payload in (bytes(bad), good[:5], b"\xfd\xff garbage", b""):
+        sock.sendto(payload, target)
+    pump(1.0)
+    assert any("malformed" in t for t in TEXTS), TEXTS
+    # Still alive and answering.
+    assert command(m.MAV_CMD_REQUEST_MESSAGE, 148) == m.MAV_RESULT_ACCEPTED
+    del hb, addr
+
+
+hb = conn.wait_heartbeat(timeout=10)
+assert hb is not None, "no heartbeat from the vehicle in 10 s"
+gcs_heartbeat()
+for name in sys.argv[2:]:
+    globals()["check_" + name]()
+    print(f"check {name}: ok", flush=True)
