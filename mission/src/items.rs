@@ -61,6 +61,10 @@ pub const MISSION_COMMANDS: [u16; 7] = [
     CMD_DO_CHANGE_SPEED,
 ];
 
+/// Largest half width / half height of a gate (waypoint param2 / param3), m: far beyond any
+/// field we fly in, small enough that sizes stay finite numbers.
+pub const MAX_GATE_HALF_SIZE_M: f64 = 10_000.0;
+
 /// Frame numbers (`MAV_FRAME`) accepted for positions.
 pub const FRAME_GLOBAL: u8 = 0;
 pub const FRAME_MISSION: u8 = 2;
@@ -158,6 +162,35 @@ pub fn check_item(index: usize, it: &RawItem, home: &Geo) -> Result<Option<f64>,
             return Err(err(NAMES[k], format!("{p} is not a finite number"), result));
         }
     }
+    // A waypoint's acceptance radius is half its gate's width: a negative one is out of range.
+    if it.command == CMD_NAV_WAYPOINT && it.params[1] < 0.0 {
+        return Err(err(
+            "param2",
+            format!(
+                "acceptance radius (half the gate width) {} m is negative",
+                it.params[1]
+            ),
+            MavMissionResult::MAV_MISSION_INVALID_PARAM2,
+        ));
+    }
+    // Half width and half height doubled must stay numbers (1e308 m is not a gate).
+    if it.command == CMD_NAV_WAYPOINT {
+        for (k, name, result) in [
+            (1, "param2", MavMissionResult::MAV_MISSION_INVALID_PARAM2),
+            (2, "param3", MavMissionResult::MAV_MISSION_INVALID_PARAM3),
+        ] {
+            if it.params[k].abs() > MAX_GATE_HALF_SIZE_M {
+                return Err(err(
+                    name,
+                    format!(
+                        "{} m is out of range for half a gate's size (at most {MAX_GATE_HALF_SIZE_M} m)",
+                        it.params[k]
+                    ),
+                    result,
+                ));
+            }
+        }
+    }
     let positional = matches!(
         it.command,
         CMD_NAV_WAYPOINT | CMD_NAV_LOITER_TIME | CMD_NAV_TAKEOFF | CMD_NAV_LAND
@@ -183,14 +216,16 @@ pub fn check_item(index: usize, it: &RawItem, home: &Geo) -> Result<Option<f64>,
     // Land and take-off may leave the position at 0/0 (QGroundControl does for take-off
     // without position): "here". Only a waypoint must have one.
     let here = lat == 0.0 && lon == 0.0 && it.command != CMD_NAV_WAYPOINT;
-    if !here && !(lat.is_finite() && (-90.0..=90.0).contains(&lat)) {
+    let lat_ok = lat.is_finite() && (-90.0..=90.0).contains(&lat);
+    if !here && !lat_ok {
         return Err(err(
             "latitude (param5)",
             format!("{lat} is not a latitude in [-90, 90] deg"),
             MavMissionResult::MAV_MISSION_INVALID_PARAM5_X,
         ));
     }
-    if !here && !(lon.is_finite() && (-180.0..=180.0).contains(&lon)) {
+    let lon_ok = lon.is_finite() && (-180.0..=180.0).contains(&lon);
+    if !here && !lon_ok {
         return Err(err(
             "longitude (param6)",
             format!("{lon} is not a longitude in [-180, 180] deg"),

@@ -1067,7 +1067,7 @@ impl MissionClient {
         (!matches!(self.op, Op::Idle)).then_some(self.deadline_ms)
     }
 
-    fn from_target(&self, from_sys: u8, from_comp: u8) -> bool {
+    fn is_from_target(&self, from_sys: u8, from_comp: u8) -> bool {
         from_sys == self.target.system
             && (self.target.component == COMP_ID_ALL || from_comp == self.target.component)
     }
@@ -1086,7 +1086,7 @@ impl MissionClient {
         from_comp: u8,
         msg: &MavMessage,
     ) -> bool {
-        if !self.from_target(from_sys, from_comp) {
+        if !self.is_from_target(from_sys, from_comp) {
             return false;
         }
         match msg {

@@ -30,6 +30,9 @@ fn fence_item(seq: u16) -> MISSION_ITEM_INT_DATA {
 
 use num_traits::FromPrimitive;
 
+/// Decides whether the message with a running index (per direction) is lost.
+type DropRule = Box<dyn FnMut(usize, &MavMessage) -> bool>;
+
 /// A link that drops the messages whose running index (per direction) is in a set.
 struct Link {
     client: MissionClient,
@@ -37,8 +40,8 @@ struct Link {
     now_ms: u64,
     sent_up: usize,
     sent_down: usize,
-    drop_up: Box<dyn FnMut(usize, &MavMessage) -> bool>,
-    drop_down: Box<dyn FnMut(usize, &MavMessage) -> bool>,
+    drop_up: DropRule,
+    drop_down: DropRule,
     client_events: Vec<ClientEvent>,
     server_events: Vec<ServerEvent>,
     log: Vec<String>,
