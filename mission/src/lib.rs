@@ -13,9 +13,13 @@ pub mod gate;
 pub mod geo;
 pub mod items;
 pub mod mission;
+pub mod plan;
 pub mod protocol;
 mod rng;
+pub mod track;
+pub mod view;
 pub mod world;
+pub mod world_file;
 
 pub use gate::{Crossing, DEFAULT_GATE_HEIGHT_M, DEFAULT_GATE_WIDTH_M, Gate};
 pub use geo::{EARTH_RADIUS_M, Geo, PX4_SITL_HOME};
@@ -23,8 +27,10 @@ pub use items::{ItemError, items_to_mission, mission_to_items};
 pub use mission::{
     GenerateError, GenerateLimits, Mission, PAPER_N_CHECKPOINTS, Progress, StepOutcome,
 };
+pub use plan::{Plan, PlanError};
 pub use protocol::{ClientEvent, MissionClient, MissionServer, ServerEvent};
 pub use world::{Building, World, WorldKind};
+pub use world_file::{WorldFile, WorldFileError, world_path};
 
 /// The MAVLink dialect used throughout (re-exported so users name the same types).
 pub use mavlink::dialects::common as mavlink_common;

@@ -12,6 +12,7 @@
 //! perfectly flat. Gates of generated missions sit in the streets (they keep clear of every
 //! building), which is the paper's Figure 3.
 
+use crate::gate::Gate;
 use crate::rng::SplitMix64;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -204,6 +205,32 @@ impl World {
                 .any(|bd| bd.segment_hits(a, b, margin_m))
     }
 
+    /// Index of the first building the straight segment `a -> b` passes through or touches
+    /// (no margin), None when it is clear of all of them.
+    pub fn segment_blocked_by(&self, a: &Vector3<f64>, b: &Vector3<f64>) -> Option<usize> {
+        self.buildings
+            .iter()
+            .position(|bd| bd.segment_hits(a, b, 0.0))
+    }
+
+    /// Index of the first building that touches `gate`'s frame or reaches into its opening,
+    /// None when the gate is free. The opening is tested along its edges, its diagonals and
+    /// the lines at every quarter of its width and height (a box thinner than a quarter of
+    /// the gate between those lines is missed; buildings are metres wide).
+    pub fn gate_blocked_by(&self, gate: &Gate) -> Option<usize> {
+        let c = gate.corners();
+        let (r, d) = (gate.right() * gate.width_m, gate.down() * gate.height_m);
+        let mut segments = vec![(c[0], c[2]), (c[1], c[3])];
+        for k in 0..=4 {
+            let f = k as f64 / 4.0;
+            segments.push((c[0] + d * f, c[0] + d * f + r));
+            segments.push((c[0] + r * f, c[0] + r * f + d));
+        }
+        segments
+            .iter()
+            .find_map(|(a, b)| self.segment_blocked_by(a, b))
+    }
+
     /// True if `p` is inside the field's square (horizontally).
     pub fn in_bounds(&self, p: &Vector3<f64>) -> bool {
         p.x.abs() <= self.half_extent_m && p.y.abs() <= self.half_extent_m
@@ -337,6 +364,45 @@ mod tests {
             &Vector3::new(0.0, 1.0, 0.0),
             0.0
         ));
+    }
+
+    #[test]
+    fn blocked_gates_and_legs_name_the_building() {
+        let w = World {
+            kind: WorldKind::Urban,
+            seed: 0,
+            half_extent_m: 50.0,
+            buildings: vec![
+                Building::on_ground(-30.0, -20.0, -5.0, 5.0, 15.0),
+                Building::on_ground(10.0, 20.0, -5.0, 5.0, 15.0),
+            ],
+        };
+        let free = Gate::new(Vector3::new(0.0, 0.0, -5.0), 0.0);
+        assert_eq!(w.gate_blocked_by(&free), None);
+        // Centre inside building 1.
+        assert_eq!(
+            w.gate_blocked_by(&Gate::new(Vector3::new(15.0, 0.0, -5.0), 0.0)),
+            Some(1)
+        );
+        // Only the right edge of the frame in the wall (the gate faces east, its right is south).
+        let edge = Gate::new(Vector3::new(-18.5, 0.0, -5.0), std::f64::consts::FRAC_PI_2);
+        assert_eq!(w.gate_blocked_by(&edge), Some(0));
+        // A thin pole through the middle of a wide opening.
+        let pole = World {
+            buildings: vec![Building::on_ground(-0.1, 0.1, 0.9, 1.1, 30.0)],
+            ..w.clone()
+        };
+        let wide = Gate {
+            width_m: 8.0,
+            ..Gate::new(Vector3::new(0.0, 0.0, -5.0), 0.0)
+        };
+        assert_eq!(pole.gate_blocked_by(&wide), Some(0));
+        let (a, b) = (Vector3::new(0.0, 0.0, -5.0), Vector3::new(30.0, 0.0, -5.0));
+        assert_eq!(w.segment_blocked_by(&a, &b), Some(1));
+        assert_eq!(
+            w.segment_blocked_by(&a, &Vector3::new(0.0, 30.0, -5.0)),
+            None
+        );
     }
 
     #[test]
