@@ -7,8 +7,10 @@
 //! | field    | MAVLink meaning          | gate                                               |
 //! |----------|--------------------------|----------------------------------------------------|
 //! | param1   | hold time, s             | written 0; ignored when read                        |
-//! | param2   | acceptance radius, m     | half the gate **width**; 0/NaN/absent: 3.5 m wide   |
-//! | param3   | pass radius, m           | half the gate **height** (abs); 0/NaN: 3.0 m high   |
+//! | param2   | acceptance radius, m     | half the gate **width**; 0/NaN/absent: 3.5 m wide;  |
+//! |          |                          | negative or over 10 km: refused                     |
+//! | param3   | pass radius, m           | half the gate **height** (abs); 0/NaN: 3.0 m high;  |
+//! |          |                          | over 10 km: refused                                 |
 //! | param4   | yaw, deg (NaN: unchanged)| gate **yaw**, the passing heading, deg from north;  |
 //! |          |                          | NaN: the heading of the leg arriving at the gate    |
 //! | x, y     | latitude, longitude 1e7  | gate centre                                         |

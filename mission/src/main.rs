@@ -241,7 +241,8 @@ fn show(path: &Path, png: Option<&Path>, track: Option<&Path>) -> Result<()> {
     let items = plan.gate_item_indices();
     for (g, gate) in mission.gates.iter().enumerate() {
         let geo = home.from_ned(&gate.center_ned_m);
-        let c = gate.center_ned_m;
+        // + 0.0 prints -0.0 as 0.00.
+        let c = gate.center_ned_m.map(|v| v + 0.0);
         println!(
             "{:>4} {:>4} {:>12.7} {:>12.7} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>7.1} {:>7.2} {:>8.2}",
             g,
@@ -252,7 +253,7 @@ fn show(path: &Path, png: Option<&Path>, track: Option<&Path>) -> Result<()> {
             c.x,
             c.y,
             c.z,
-            gate.yaw_rad.to_degrees(),
+            gate.yaw_rad.to_degrees() + 0.0,
             gate.width_m,
             gate.height_m
         );
