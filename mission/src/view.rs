@@ -1,6 +1,6 @@
 //! Pictures of a mission (`mission show --png`): a top view (east right, north up, the map's
-//! orientation) above a side view seen from the south (east right, height up), sharing the
-//! east axis. Drawn: buildings (grey, darker when taller), the gates (blue bars across their
+//! orientation) above a side view (height up) seen from the south (east right) or, when the
+//! planned path runs more north-south than east-west, from the east (north right). Drawn: buildings (grey, darker when taller), the gates (blue bars across their
 //! width in the top view with a tick in the passing direction; their outline in the side
 //! view), the planned path home -> take-off point -> gate 0 -> ... (light blue), home (red
 //! triangle) and, if given, a flown track (orange). Both views are in local NED metres
@@ -227,8 +227,21 @@ pub fn draw(
             .map_err(|e| err(&e))?;
     }
 
-    // Side view from the south: east right, height up.
+    // Side view along the axis the planned path spreads most on: from the south (east
+    // right) or from the east (north right), height up.
     {
+        let spread = |k: usize| {
+            let v = planned.iter().map(|p| if k == 0 { p.1 } else { p.0 });
+            v.clone().fold(f64::MIN, f64::max) - v.fold(f64::MAX, f64::min)
+        };
+        // a: NED index of the horizontal axis (0 north, 1 east).
+        let a = if spread(0) > spread(1) { 0 } else { 1 };
+        let (h0, h1) = if a == 1 { (e0, e1) } else { (n0, n1) };
+        let (caption, axis_desc) = if a == 1 {
+            ("side view (from the south)", "east (m)")
+        } else {
+            ("side view (from the east)", "north (m)")
+        };
         let mut top_m: f64 = 5.0;
         for g in &mission.gates {
             top_m = top_m.max(-g.center_ned_m.z + g.height_m / 2.0);
@@ -237,22 +250,22 @@ pub fn draw(
             top_m = top_m.max(-p.ned_m.z);
         }
         for b in buildings {
-            if b.max_ned_m.y >= e0 && b.min_ned_m.y <= e1 {
+            if b.max_ned_m[a] >= h0 && b.min_ned_m[a] <= h1 {
                 top_m = top_m.max(b.height_m());
             }
         }
         let top_m = top_m * 1.12;
         let bottom_m = track.iter().map(|p| -p.ned_m.z).fold(0.0f64, f64::min) - top_m * 0.03;
         let mut chart = ChartBuilder::on(&side)
-            .caption("side view (from the south)", ("sans-serif", 22))
+            .caption(caption, ("sans-serif", 22))
             .margin(12)
             .x_label_area_size(36)
             .y_label_area_size(52)
-            .build_cartesian_2d(e0..e1, bottom_m..top_m)
+            .build_cartesian_2d(h0..h1, bottom_m..top_m)
             .map_err(|e| err(&e))?;
         chart
             .configure_mesh()
-            .x_desc("east (m)")
+            .x_desc(axis_desc)
             .y_desc("height (m)")
             .light_line_style(WHITE)
             .draw()
@@ -261,8 +274,8 @@ pub fn draw(
             .draw_series(buildings.iter().map(|b| {
                 Rectangle::new(
                     [
-                        (b.min_ned_m.y, -b.max_ned_m.z),
-                        (b.max_ned_m.y, b.height_m()),
+                        (b.min_ned_m[a], -b.max_ned_m.z),
+                        (b.max_ned_m[a], b.height_m()),
                     ],
                     building_colour(b.height_m()).mix(0.5).filled(),
                 )
@@ -270,20 +283,22 @@ pub fn draw(
             .map_err(|e| err(&e))?;
         chart
             .draw_series(std::iter::once(PathElement::new(
-                vec![(e0, 0.0), (e1, 0.0)],
+                vec![(h0, 0.0), (h1, 0.0)],
                 BLACK.stroke_width(1),
             )))
             .map_err(|e| err(&e))?;
         chart
             .draw_series(LineSeries::new(
-                planned.iter().map(|p| (p.0, p.2)),
+                planned
+                    .iter()
+                    .map(|p| (if a == 1 { p.0 } else { p.1 }, p.2)),
                 PATH.stroke_width(2),
             ))
             .map_err(|e| err(&e))?;
         if !track.is_empty() {
             chart
                 .draw_series(LineSeries::new(
-                    track.iter().map(|p| (p.ned_m.y, -p.ned_m.z)),
+                    track.iter().map(|p| (p.ned_m[a], -p.ned_m.z)),
                     TRACK.stroke_width(2),
                 ))
                 .map_err(|e| err(&e))?;
@@ -291,14 +306,14 @@ pub fn draw(
         chart
             .draw_series(mission.gates.iter().map(|g| {
                 let c = g.center_ned_m;
-                // The opening seen from the south: its east extent and its height (a gate
-                // facing east or west is seen edge on, as a vertical bar).
-                let half_e = (g.right().y * g.width_m / 2.0).abs().max(0.15);
+                // The opening seen from the side: its extent along the axis and its height
+                // (a gate facing the viewer's way is seen edge on, as a vertical bar).
+                let half_e = (g.right()[a] * g.width_m / 2.0).abs().max(0.15);
                 let up = -c.z;
                 Rectangle::new(
                     [
-                        (c.y - half_e, up - g.height_m / 2.0),
-                        (c.y + half_e, up + g.height_m / 2.0),
+                        (c[a] - half_e, up - g.height_m / 2.0),
+                        (c[a] + half_e, up + g.height_m / 2.0),
                     ],
                     GATE.stroke_width(2),
                 )
@@ -309,7 +324,7 @@ pub fn draw(
                 let c = g.center_ned_m;
                 Text::new(
                     format!("{i}"),
-                    (c.y, -c.z + g.height_m / 2.0 + top_m * 0.06),
+                    (c[a], -c.z + g.height_m / 2.0 + top_m * 0.06),
                     ("sans-serif", 16).into_font().color(&GATE),
                 )
             }))
