@@ -107,8 +107,8 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         .world
         .parse()
         .map_err(|e| anyhow::anyhow!("--world: {e}"))?;
-    let world = World::generate(kind, args.seed);
-    let home = match &args.home {
+    let mut world = World::generate(kind, args.seed);
+    let mut home = match &args.home {
         Some(h) => parse_home(h)?,
         None => PX4_SITL_HOME,
     };
@@ -116,11 +116,17 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         bail!("--speed {}: must be in (0, 10000]", args.speed);
     }
     let mission = if let Some(path) = &args.mission {
-        // TODO(merge): mission::plan reader lands with the mission crate's plan module.
-        bail!(
-            "--mission {}: reading .plan files is not available yet",
-            path.display()
-        );
+        let (_plan, m) = mission::plan::read_mission(path)?;
+        // The world saved beside the plan (`mission generate` writes it) is the one flown.
+        let wpath = mission::world_path(path);
+        if wpath.exists() {
+            world = mission::WorldFile::read(&wpath)?;
+        }
+        // The plan's planned home is where the vehicle stands, unless --home says otherwise.
+        if args.home.is_none() {
+            home = m.home;
+        }
+        Some(m)
     } else if args.default_mission {
         Some(world.default_mission()?)
     } else {

@@ -308,24 +308,25 @@ def check_gcs_loss():
 
 def check_malformed():
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    # The vehicle's GCS port is the source of its heartbeats.
-    hb = recv("HEARTBEAT", 3)
-    addr = conn.port.getsockname()
-    target = conn.last_address
+    # The vehicle's GCS socket is where its heartbeats come from.
+    hb = recv("HEARTBEAT", 3, lambda h: h.get_srcSystem() == conn.target_system)
+    assert hb is not None
+    target = VEHICLE_ADDR[0]
     good = conn.mav.heartbeat_encode(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(conn.mav)
     bad = bytearray(good)
     bad[-1] ^= 0xFF
-    for payload in (bytes(bad), good[:5], b"\xfd\xff garbage", b""):
+    TEXTS.clear()
+    for payload in (bytes(bad), good[:5], b"\xfd\xff garbage", b"\x00"):
         sock.sendto(payload, target)
     pump(1.0)
     assert any("malformed" in t for t in TEXTS), TEXTS
     # Still alive and answering.
     assert command(m.MAV_CMD_REQUEST_MESSAGE, 148) == m.MAV_RESULT_ACCEPTED
-    del hb, addr
 
 
 hb = conn.wait_heartbeat(timeout=10)
 assert hb is not None, "no heartbeat from the vehicle in 10 s"
+VEHICLE_ADDR = [next(iter(conn.port.clients)) if hasattr(conn.port, 'clients') else next(iter(conn.clients))]
 gcs_heartbeat()
 for name in sys.argv[2:]:
     globals()["check_" + name]()

@@ -56,7 +56,11 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
         "--quiet",
     ])?;
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert_eq!(figure(&stdout, "env_steps"), Some(4096.0), "{stdout}");
     for f in [
         "hover.onnx",
@@ -67,11 +71,18 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
         "hover_fig11_episode_length.png",
     ] {
         let p = dir.join(f);
-        assert!(p.metadata().map(|m| m.len() > 0).unwrap_or(false), "{f} missing");
+        assert!(
+            p.metadata().map(|m| m.len() > 0).unwrap_or(false),
+            "{f} missing"
+        );
     }
     let csv = std::fs::read_to_string(dir.join("hover.csv"))?;
     assert!(csv.starts_with("update,env_steps"));
-    assert_eq!(csv.lines().count(), 1 + 4, "4096 steps = 4 updates of 32 x 32: {csv}");
+    assert_eq!(
+        csv.lines().count(),
+        1 + 4,
+        "4096 steps = 4 updates of 32 x 32: {csv}"
+    );
 
     let checked = run_py(
         "training_onnx_check.py",
@@ -93,8 +104,17 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
         "1",
     ])?;
     let es = String::from_utf8_lossy(&e.stdout);
-    assert!(e.status.success(), "{es}\n{}", String::from_utf8_lossy(&e.stderr));
-    for k in ["success_rate", "checkpoints_per_episode", "crash_rate", "mean_time_s"] {
+    assert!(
+        e.status.success(),
+        "{es}\n{}",
+        String::from_utf8_lossy(&e.stderr)
+    );
+    for k in [
+        "success_rate",
+        "checkpoints_per_episode",
+        "crash_rate",
+        "mean_time_s",
+    ] {
         let v = figure(&es, k).unwrap_or(f64::NAN);
         assert!(v.is_finite() && v >= 0.0, "{k}: {es}");
     }
@@ -115,9 +135,17 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
         "--quiet",
     ])?;
     let rs = String::from_utf8_lossy(&r.stdout);
-    assert!(r.status.success(), "{rs}\n{}", String::from_utf8_lossy(&r.stderr));
+    assert!(
+        r.status.success(),
+        "{rs}\n{}",
+        String::from_utf8_lossy(&r.stderr)
+    );
     let ck = std::fs::read_to_string(dir.join("hover2.ckpt.json"))?;
-    assert!(ck.contains("\"env_steps\":5120"), "resumed count: {}", &ck[..ck.len().min(200)]);
+    assert!(
+        ck.contains("\"env_steps\":5120"),
+        "resumed count: {}",
+        &ck[..ck.len().min(200)]
+    );
     Ok(())
 }
 
@@ -143,7 +171,10 @@ fn same_seed_same_policy_bytes() -> Result<()> {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         models.push(std::fs::read(&out)?);
     }
-    assert_eq!(models[0], models[1], "same seed, same machine -> same policy");
+    assert_eq!(
+        models[0], models[1],
+        "same seed, same machine -> same policy"
+    );
     Ok(())
 }
 
@@ -157,7 +188,11 @@ fn bench_prints_env_steps_per_s() -> Result<()> {
         "1",
     ])?;
     let s = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{s}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "{s}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let v = figure(&s, "env_steps_per_s").expect("env_steps_per_s line");
     assert!(v > 0.0, "{s}");
     Ok(())

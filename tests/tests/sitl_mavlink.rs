@@ -1,0 +1,168 @@
+//! The `sitl` binary as a ground station sees it: the real process on loopback UDP, driven by
+//! pymavlink (tests/py/sitl_gcs_check.py) and by MAVProxy, with its `.tlog` read back by
+//! pymavlink.
+
+use anyhow::{Context, Result};
+use integration_tests::{
+    Proc, bin, figure, free_udp_port, python, run_py, run_with_timeout, scratch_dir,
+};
+use std::process::Command;
+use std::time::Duration;
+
+fn sitl(test: &str, extra: &[&str]) -> Result<(Proc, u16, std::path::PathBuf)> {
+    let dir = scratch_dir(test);
+    let port = free_udp_port();
+    let ap = free_udp_port();
+    let mut c = Command::new(bin("sitl"));
+    c.args([
+        "--udp",
+        &port.to_string(),
+        "--autopilot-port",
+        &ap.to_string(),
+    ]);
+    c.args(extra);
+    let p = Proc::spawn("sitl", c, &dir)?;
+    Ok((p, port, dir))
+}
+
+fn checks(test: &str, names: &[&str], extra: &[&str]) -> Result<String> {
+    let (mut p, port, _dir) = sitl(test, extra)?;
+    let port_s = port.to_string();
+    let mut args = vec![port_s.as_str()];
+    args.extend_from_slice(names);
+    let out = run_py("sitl_gcs_check.py", &args, Duration::from_secs(240));
+    let status = p.interrupt(Duration::from_secs(5))?;
+    let out = out?;
+    for n in names {
+        assert!(
+            out.contains(&format!("check {n}: ok")),
+            "{n} did not pass:\n{out}"
+        );
+    }
+    assert!(status.success(), "sitl exited with {status}");
+    Ok(out)
+}
+
+#[test]
+fn heartbeat_telemetry_parameters_and_commands() -> Result<()> {
+    checks(
+        "sitl_basics",
+        &[
+            "heartbeat",
+            "telemetry",
+            "params",
+            "unsupported",
+            "malformed",
+        ],
+        &[],
+    )?;
+    Ok(())
+}
+
+#[test]
+fn mission_upload_download_clear_and_a_refused_upload() -> Result<()> {
+    checks("sitl_mission", &["mission"], &[])?;
+    Ok(())
+}
+
+#[test]
+fn arming_is_refused_when_a_prearm_check_fails() -> Result<()> {
+    checks("sitl_prearm", &["prearm"], &[])?;
+    Ok(())
+}
+
+#[test]
+fn takeoff_to_mis_takeoff_alt_then_land_and_auto_disarm() -> Result<()> {
+    checks("sitl_takeoff_land", &["takeoff_land"], &["--speed", "3"])?;
+    Ok(())
+}
+
+#[test]
+fn return_to_launch_lands_at_home() -> Result<()> {
+    checks("sitl_rtl", &["rtl"], &["--speed", "3"])?;
+    Ok(())
+}
+
+#[test]
+fn ground_station_loss_triggers_nav_dll_act() -> Result<()> {
+    // Wall-clock failsafe even when simulation runs faster than real time.
+    checks("sitl_gcs_loss", &["gcs_loss"], &["--speed", "3"])?;
+    Ok(())
+}
+
+#[test]
+fn mavproxy_arms_it_and_the_tlog_records_the_session() -> Result<()> {
+    let dir = scratch_dir("sitl_mavproxy");
+    let tlog = dir.join("run.tlog");
+    let (mut p, port, _) = sitl("sitl_mavproxy_sitl", &["--tlog", tlog.to_str().unwrap()])?;
+    let mavproxy = python().parent().context("venv bin")?.join("mavproxy.py");
+    // An operator's session: MAVProxy connects, then the operator types `arm throttle`.
+    let mut c = Command::new(python());
+    c.arg(&mavproxy)
+        .args(["--master", &format!("udpin:127.0.0.1:{port}")])
+        .args(["--state-basedir"])
+        .arg(&dir)
+        .current_dir(&dir)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::fs::File::create(dir.join("mavproxy.stdout"))?)
+        .stderr(std::fs::File::create(dir.join("mavproxy.stderr"))?);
+    let mut mp = c.spawn().context("starting MAVProxy")?;
+    std::thread::sleep(Duration::from_secs(6));
+    {
+        use std::io::Write;
+        let stdin = mp.stdin.as_mut().context("MAVProxy stdin")?;
+        stdin.write_all(b"arm throttle\n")?;
+        stdin.flush()?;
+    }
+    std::thread::sleep(Duration::from_secs(4));
+    let _ = mp.kill();
+    let _ = mp.wait();
+    p.interrupt(Duration::from_secs(5))?;
+    // The log holds our heartbeats, armed by MAVProxy's command, and MAVProxy's own.
+    let script = format!(
+        "from pymavlink import mavutil\n\
+         m = mavutil.mavlink_connection({:?})\n\
+         armed = gcs = n = 0\n\
+         while True:\n\
+         \x20   msg = m.recv_match(type='HEARTBEAT')\n\
+         \x20   if msg is None: break\n\
+         \x20   n += 1\n\
+         \x20   if msg.get_srcSystem() == 1 and msg.base_mode & 128: armed += 1\n\
+         \x20   if msg.type == 6: gcs += 1\n\
+         print(f'heartbeats: {{n}}'); print(f'armed: {{armed}}'); print(f'gcs: {{gcs}}')\n",
+        tlog.to_str().unwrap()
+    );
+    let out = run_with_timeout(
+        {
+            let mut c = Command::new(python());
+            c.args(["-c", &script]);
+            c
+        },
+        Duration::from_secs(30),
+    )?;
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(figure(&text, "heartbeats").unwrap_or(0.0) >= 8.0, "{text}");
+    assert!(
+        figure(&text, "armed").unwrap_or(0.0) >= 1.0,
+        "MAVProxy's `arm throttle` did not arm it: {text}"
+    );
+    assert!(figure(&text, "gcs").unwrap_or(0.0) >= 1.0, "{text}");
+    Ok(())
+}
+
+#[test]
+fn exit_report_counts_what_was_dropped() -> Result<()> {
+    let (mut p, port, dir) = sitl("sitl_report", &[])?;
+    let _ = port;
+    std::thread::sleep(Duration::from_millis(500));
+    p.interrupt(Duration::from_secs(5))?;
+    let out = std::fs::read_to_string(dir.join("sitl.stdout")).unwrap_or_default();
+    assert!(figure(&out, "sim_time_s").is_some(), "{out}");
+    assert!(figure(&out, "gcs_malformed_datagrams").is_some(), "{out}");
+    Ok(())
+}
