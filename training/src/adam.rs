@@ -86,6 +86,9 @@ mod tests {
         let mut x = [0.0f32, 0.0];
         let mut opt = Adam::new(2);
         opt.step(&mut x, &[3.0, -0.5], 0.1);
-        assert!((x[0] + 0.1).abs() < 1e-4 && (x[1] - 0.1).abs() < 1e-4, "{x:?}");
+        assert!(
+            (x[0] + 0.1).abs() < 1e-4 && (x[1] - 0.1).abs() < 1e-4,
+            "{x:?}"
+        );
     }
 }

@@ -408,12 +408,19 @@ impl TrainConfig {
             }
         }
         if !(p.max_grad_norm > 0.0 && p.max_grad_norm <= 1000.0) {
-            return oor("ppo.max_grad_norm", p.max_grad_norm.to_string(), "(0, 1000]");
+            return oor(
+                "ppo.max_grad_norm",
+                p.max_grad_norm.to_string(),
+                "(0, 1000]",
+            );
         }
         if !(-5.0..=1.0).contains(&p.init_log_std) {
             return oor("ppo.init_log_std", p.init_log_std.to_string(), "[-5, 1]");
         }
-        if p.hidden.is_empty() || p.hidden.len() > 8 || p.hidden.iter().any(|&h| !(1..=4096).contains(&h)) {
+        if p.hidden.is_empty()
+            || p.hidden.len() > 8
+            || p.hidden.iter().any(|&h| !(1..=4096).contains(&h))
+        {
             return oor(
                 "ppo.hidden",
                 format!("{:?}", p.hidden),
@@ -451,21 +458,30 @@ mod tests {
     #[test]
     fn alpha_pt_out_of_range_names_field_and_bound() {
         let bad = PAPER.replace("alpha_pt = 0.002", "alpha_pt = 0.07");
-        let e = TrainConfig::from_toml_str(&bad, "x.toml").unwrap_err().to_string();
-        assert!(e.contains("reward.alpha_pt") && e.contains("[0, 0.05)") && e.contains("eq. 16"), "{e}");
+        let e = TrainConfig::from_toml_str(&bad, "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("reward.alpha_pt") && e.contains("[0, 0.05)") && e.contains("eq. 16"),
+            "{e}"
+        );
     }
 
     #[test]
     fn unknown_field_is_named() {
         let bad = PAPER.replace("[reward]", "[reward]\nalpha_typo = 1.0");
-        let e = TrainConfig::from_toml_str(&bad, "x.toml").unwrap_err().to_string();
+        let e = TrainConfig::from_toml_str(&bad, "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("alpha_typo"), "{e}");
     }
 
     #[test]
     fn weights_must_sum_to_one() {
         let bad = PAPER.replace("w_psi = 0.0", "w_psi = 0.5");
-        let e = TrainConfig::from_toml_str(&bad, "x.toml").unwrap_err().to_string();
+        let e = TrainConfig::from_toml_str(&bad, "x.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("eq. 19"), "{e}");
     }
 }

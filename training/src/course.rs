@@ -3,8 +3,8 @@
 
 use crate::config::WorldKind;
 use autopilot::contract::GateView;
-use mission::World;
 use mission::Gate;
+use mission::World;
 use nalgebra::Vector3;
 
 /// An ordered list of gates, a start pose and a world.
@@ -28,7 +28,11 @@ impl Course {
     }
 
     /// From explicit parts (tests, or a mission file).
-    pub fn new(gates: Vec<Gate>, start_pos_ned_m: Vector3<f64>, world: Option<World>) -> Result<Self, String> {
+    pub fn new(
+        gates: Vec<Gate>,
+        start_pos_ned_m: Vector3<f64>,
+        world: Option<World>,
+    ) -> Result<Self, String> {
         if gates.is_empty() {
             return Err("a course needs at least one gate".into());
         }

@@ -298,25 +298,27 @@ impl VecEnv {
             .zip(self.reward.par_chunks_mut(CHUNK))
             .zip(self.done.par_chunks_mut(CHUNK))
             .zip(self.truncated.par_chunks_mut(CHUNK))
-            .for_each(|(((((((ag, act), obs), cobs), fcobs), rew), done), trunc)| {
-                for k in 0..ag.len() {
-                    let a: [f32; ACT_DIM] = [
-                        act[k * ACT_DIM],
-                        act[k * ACT_DIM + 1],
-                        act[k * ACT_DIM + 2],
-                        act[k * ACT_DIM + 3],
-                    ];
-                    let mut rows = Rows {
-                        obs: &mut obs[k * OBS_DIM..(k + 1) * OBS_DIM],
-                        cobs: &mut cobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
-                        final_cobs: &mut fcobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
-                    };
-                    let (r, d, t) = step_agent(&ctx, &mut ag[k], &a, &mut rows);
-                    rew[k] = r;
-                    done[k] = d;
-                    trunc[k] = t;
-                }
-            });
+            .for_each(
+                |(((((((ag, act), obs), cobs), fcobs), rew), done), trunc)| {
+                    for k in 0..ag.len() {
+                        let a: [f32; ACT_DIM] = [
+                            act[k * ACT_DIM],
+                            act[k * ACT_DIM + 1],
+                            act[k * ACT_DIM + 2],
+                            act[k * ACT_DIM + 3],
+                        ];
+                        let mut rows = Rows {
+                            obs: &mut obs[k * OBS_DIM..(k + 1) * OBS_DIM],
+                            cobs: &mut cobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
+                            final_cobs: &mut fcobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
+                        };
+                        let (r, d, t) = step_agent(&ctx, &mut ag[k], &a, &mut rows);
+                        rew[k] = r;
+                        done[k] = d;
+                        trunc[k] = t;
+                    }
+                },
+            );
     }
 
     /// Moves the records of episodes that ended since the last call into `out`.
@@ -389,7 +391,11 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
             // A random tilt axis in the horizontal plane, angle uniform in [0, tilt].
             let axis_angle = r.range(0.0, std::f64::consts::TAU);
             let angle = r.range(0.0, tilt);
-            let axis = nalgebra::Unit::new_normalize(Vector3::new(axis_angle.cos(), axis_angle.sin(), 0.0));
+            let axis = nalgebra::Unit::new_normalize(Vector3::new(
+                axis_angle.cos(),
+                axis_angle.sin(),
+                0.0,
+            ));
             s.att = UnitQuaternion::from_axis_angle(&axis, angle) * s.att;
             s.omega_frd_rad_s = Vector3::new(r.range(-w, w), r.range(-w, w), r.range(-w, w));
             a.state = s;
@@ -415,8 +421,10 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
             let mut s = State::hovering(preset, pos, yaw);
             if ctx.mode == ResetMode::Train {
                 let r = &mut a.rng;
-                s.pos_ned_m += Vector3::new(r.range(-0.3, 0.3), r.range(-0.3, 0.3), r.range(-0.3, 0.3));
-                s.vel_ned_m_s = Vector3::new(r.range(-0.3, 0.3), r.range(-0.3, 0.3), r.range(-0.3, 0.3));
+                s.pos_ned_m +=
+                    Vector3::new(r.range(-0.3, 0.3), r.range(-0.3, 0.3), r.range(-0.3, 0.3));
+                s.vel_ned_m_s =
+                    Vector3::new(r.range(-0.3, 0.3), r.range(-0.3, 0.3), r.range(-0.3, 0.3));
             }
             a.state = s;
             a.gate = start;
@@ -429,7 +437,11 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
 
 fn noisy(v: Vector3<f64>, sd: f64, r: &mut Rng) -> [f64; 3] {
     if sd > 0.0 {
-        [v.x + sd * r.normal(), v.y + sd * r.normal(), v.z + sd * r.normal()]
+        [
+            v.x + sd * r.normal(),
+            v.y + sd * r.normal(),
+            v.z + sd * r.normal(),
+        ]
     } else {
         [v.x, v.y, v.z]
     }
@@ -454,7 +466,10 @@ fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
         TaskKind::Gates => {
             let n = ctx.courses[a.course].len();
             let g = a.gate.min(n - 1);
-            (ctx.courses[a.course].view(g), ctx.courses[a.course].view((g + 1).min(n - 1)))
+            (
+                ctx.courses[a.course].view(g),
+                ctx.courses[a.course].view((g + 1).min(n - 1)),
+            )
         }
     };
     let input = ObservationInput {
@@ -475,11 +490,19 @@ fn write_critic(ctx: &Ctx, a: &Agent, o: &[f32; OBS_DIM], cobs: &mut [f32]) {
     let wmax = ctx.quads[a.variant].preset().rotor_speed_max_rad_s;
     let mut i = OBS_DIM;
     for c in [e.x, e.y, e.z] {
-        cobs[i] = if c.is_finite() { c.clamp(-20.0, 20.0) as f32 } else { 0.0 };
+        cobs[i] = if c.is_finite() {
+            c.clamp(-20.0, 20.0) as f32
+        } else {
+            0.0
+        };
         i += 1;
     }
     for w in a.state.rotor_speed_rad_s {
-        cobs[i] = if w.is_finite() { (w / wmax).clamp(0.0, 2.0) as f32 } else { 0.0 };
+        cobs[i] = if w.is_finite() {
+            (w / wmax).clamp(0.0, 2.0) as f32
+        } else {
+            0.0
+        };
         i += 1;
     }
     let (left, course_left) = match ctx.cfg.task.kind {
@@ -497,7 +520,12 @@ fn write_critic(ctx: &Ctx, a: &Agent, o: &[f32; OBS_DIM], cobs: &mut [f32]) {
 }
 
 /// One control step of one agent: returns (reward, done, truncated).
-fn step_agent(ctx: &Ctx, a: &mut Agent, raw: &[f32; ACT_DIM], rows: &mut Rows) -> (f32, bool, bool) {
+fn step_agent(
+    ctx: &Ctx,
+    a: &mut Agent,
+    raw: &[f32; ACT_DIM],
+    rows: &mut Rows,
+) -> (f32, bool, bool) {
     let checked = action_to_motor_command(raw, &a.last_action);
     let cmd = checked.motor_command.map(f64::from);
     let quad = &ctx.quads[a.variant];
@@ -539,8 +567,8 @@ fn step_agent(ctx: &Ctx, a: &mut Agent, raw: &[f32; ACT_DIM], rows: &mut Rows) -
                 if a.t_s >= ctx.cfg.task.episode_s - 1e-9 {
                     done = true;
                     truncated = true;
-                    success = err < HOVER_SUCCESS_POS_M
-                        && s.vel_ned_m_s.norm() < HOVER_SUCCESS_SPEED_M_S;
+                    success =
+                        err < HOVER_SUCCESS_POS_M && s.vel_ned_m_s.norm() < HOVER_SUCCESS_SPEED_M_S;
                 }
             }
         }
@@ -566,7 +594,11 @@ fn step_agent(ctx: &Ctx, a: &mut Agent, raw: &[f32; ACT_DIM], rows: &mut Rows) -
                     a.attempt.elapsed_s,
                     a.attempt.mean_dir_penalty(rcfg.alpha_ppsi, dpsi),
                 );
-                r += if shaped { rcfg.gate_reward * pass } else { pass };
+                r += if shaped {
+                    rcfg.gate_reward * pass
+                } else {
+                    pass
+                };
                 a.gates += 1;
                 a.gate += 1;
                 a.attempt = Attempt::default();
@@ -584,9 +616,17 @@ fn step_agent(ctx: &Ctx, a: &mut Agent, raw: &[f32; ACT_DIM], rows: &mut Rows) -
                 done = true;
             }
             if done && !success {
-                let outcome = if crash { Outcome::Crash } else { Outcome::Timeout };
+                let outcome = if crash {
+                    Outcome::Crash
+                } else {
+                    Outcome::Timeout
+                };
                 let fail = reward::attempt_reward(rcfg, outcome, a.attempt.elapsed_s, 0.0);
-                r += if shaped { rcfg.fail_penalty * fail } else { fail };
+                r += if shaped {
+                    rcfg.fail_penalty * fail
+                } else {
+                    fail
+                };
             }
         }
     }

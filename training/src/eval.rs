@@ -12,7 +12,9 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     /// No ONNX Runtime library was found.
-    #[error("ONNX Runtime library not found (looked at {looked}); run `make venv` or set ORT_DYLIB_PATH")]
+    #[error(
+        "ONNX Runtime library not found (looked at {looked}); run `make venv` or set ORT_DYLIB_PATH"
+    )]
     NoRuntime {
         /// Where we looked.
         looked: String,

@@ -259,7 +259,10 @@ mod tests {
                 clipped += 1;
             }
         }
-        assert!(clipped < n * 4, "all outputs saturated: the test would be weak");
+        assert!(
+            clipped < n * 4,
+            "all outputs saturated: the test would be weak"
+        );
     }
 
     #[test]

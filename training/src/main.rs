@@ -12,7 +12,11 @@ use training::trainer::{Budget, Checkpoint, Trainer, recent};
 use training::{export, record};
 
 #[derive(Parser)]
-#[command(name = "train", version, about = "Train, evaluate and benchmark UAV policies")]
+#[command(
+    name = "train",
+    version,
+    about = "Train, evaluate and benchmark UAV policies"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -117,7 +121,11 @@ fn checkpoint_path(out: &Path) -> PathBuf {
     out.with_extension("ckpt.json")
 }
 
-fn metadata(cfg: &TrainConfig, seed: u64, t: &Trainer) -> Result<autopilot::contract::ModelMetadata> {
+fn metadata(
+    cfg: &TrainConfig,
+    seed: u64,
+    t: &Trainer,
+) -> Result<autopilot::contract::ModelMetadata> {
     let preset = sitl::physics::Preset::load(&cfg.task.preset)?;
     let mut m = autopilot::contract::ModelMetadata::new(
         &preset.name,
@@ -127,7 +135,8 @@ fn metadata(cfg: &TrainConfig, seed: u64, t: &Trainer) -> Result<autopilot::cont
     );
     m.extra.insert("training_config".into(), cfg.name.clone());
     m.extra.insert("training_seed".into(), seed.to_string());
-    m.extra.insert("training_env_steps".into(), t.env_steps.to_string());
+    m.extra
+        .insert("training_env_steps".into(), t.env_steps.to_string());
     Ok(m)
 }
 
@@ -224,8 +233,14 @@ fn learn(
     println!("updates: {}", t.rows.len());
     println!("wall_s: {wall:.1} s");
     println!("env_steps_per_s: {:.0}", steps as f64 / wall.max(1e-9));
-    println!("train_success_rate: {:.4}", recent(&t.rows, 5, |r| r.success_rate));
-    println!("train_mean_return: {:.4}", recent(&t.rows, 5, |r| r.mean_return));
+    println!(
+        "train_success_rate: {:.4}",
+        recent(&t.rows, 5, |r| r.success_rate)
+    );
+    println!(
+        "train_mean_return: {:.4}",
+        recent(&t.rows, 5, |r| r.mean_return)
+    );
     Ok(())
 }
 
@@ -279,6 +294,9 @@ fn bench(config: &Path, seconds: f64) -> Result<()> {
     println!("threads: {}", rayon::current_num_threads());
     println!("env_steps: {}", t.env_steps);
     println!("updates: {}", t.updates);
-    println!("env_steps_per_s: {:.0}", t.env_steps as f64 / wall.max(1e-9));
+    println!(
+        "env_steps_per_s: {:.0}",
+        t.env_steps as f64 / wall.max(1e-9)
+    );
     Ok(())
 }

@@ -107,7 +107,10 @@ impl Mlp {
     /// Stable-Baselines3's PPO (gain sqrt(2) on hidden layers, `out_gain` on the last layer, zero
     /// biases; Saxe et al. 2014 "Exact solutions to the nonlinear dynamics of learning").
     pub fn new(sizes: &[usize], out_gain: f32, rng: &mut Rng) -> Self {
-        assert!(sizes.len() >= 2 && sizes.iter().all(|&s| s > 0), "bad sizes {sizes:?}");
+        assert!(
+            sizes.len() >= 2 && sizes.iter().all(|&s| s > 0),
+            "bad sizes {sizes:?}"
+        );
         let mut layers = Vec::new();
         let mut at = 0;
         for w in sizes.windows(2) {
@@ -174,7 +177,11 @@ impl Mlp {
         let widest = *self.sizes.iter().max().unwrap_or(&1);
         MlpCache {
             batch_cap,
-            acts: self.sizes.iter().map(|&s| vec![0.0; s * batch_cap]).collect(),
+            acts: self
+                .sizes
+                .iter()
+                .map(|&s| vec![0.0; s * batch_cap])
+                .collect(),
             delta: [vec![0.0; widest * batch_cap], vec![0.0; widest * batch_cap]],
         }
     }
@@ -182,7 +189,11 @@ impl Mlp {
     /// Forward pass over `batch` rows of `x` (`[batch, in]` row-major); returns the output
     /// `[batch, out]`, which stays in the cache for [`Mlp::backward`]. No allocation.
     pub fn forward<'c>(&self, x: &[f32], batch: usize, cache: &'c mut MlpCache) -> &'c [f32] {
-        assert!(batch <= cache.batch_cap, "batch {batch} > cache {}", cache.batch_cap);
+        assert!(
+            batch <= cache.batch_cap,
+            "batch {batch} > cache {}",
+            cache.batch_cap
+        );
         let d_in = self.sizes[0];
         cache.acts[0][..batch * d_in].copy_from_slice(&x[..batch * d_in]);
         let last = self.layers.len() - 1;
@@ -276,7 +287,11 @@ impl Mlp {
 /// from the QR decomposition of a Gaussian matrix (sign-corrected so it is Haar distributed;
 /// Mezzadri 2007, "How to generate random matrices from the classical compact groups").
 fn orthogonal(rows: usize, cols: usize, rng: &mut Rng) -> Vec<f32> {
-    let (r, c) = if rows >= cols { (rows, cols) } else { (cols, rows) };
+    let (r, c) = if rows >= cols {
+        (rows, cols)
+    } else {
+        (cols, rows)
+    };
     let g = nalgebra::DMatrix::<f64>::from_fn(r, c, |_, _| rng.normal());
     let qr = g.qr();
     let mut q = qr.q();
@@ -367,7 +382,11 @@ mod tests {
             let lm = loss(&p, &x, batch, &t);
             let fd = (lp - lm) / (2.0 * h as f64);
             let err = (fd - g[i] as f64).abs();
-            assert!(err < 2e-3 * (1.0 + fd.abs()), "param {i}: fd {fd} vs {}", g[i]);
+            assert!(
+                err < 2e-3 * (1.0 + fd.abs()),
+                "param {i}: fd {fd} vs {}",
+                g[i]
+            );
         }
     }
 

@@ -166,7 +166,9 @@ impl Shard {
             return;
         }
         let eps = cfg.clip_eps;
-        let mu = ac.actor.forward(&self.obs[..rows * od], rows, &mut self.cache_a);
+        let mu = ac
+            .actor
+            .forward(&self.obs[..rows * od], rows, &mut self.cache_a);
         let mut inv_var = [0.0f32; 16];
         for (j, l) in ac.log_std.iter().enumerate().take(16) {
             inv_var[j] = (-2.0 * l).exp();
@@ -186,8 +188,7 @@ impl Shard {
             }
             // The min takes the clipped term (zero gradient) exactly when the ratio has left
             // the trust region on the side the advantage pushes towards.
-            let active =
-                !((adv > 0.0 && ratio > 1.0 + eps) || (adv < 0.0 && ratio < 1.0 - eps));
+            let active = !((adv > 0.0 && ratio > 1.0 + eps) || (adv < 0.0 && ratio < 1.0 - eps));
             let g = if active { -adv * ratio / n } else { 0.0 };
             for j in 0..ad {
                 let e = a[j] - mu_k[j];
@@ -197,9 +198,15 @@ impl Shard {
                 self.grad_s[j] += g * (e * e * inv_var[j] - 1.0);
             }
         }
-        ac.actor
-            .backward(&mut self.cache_a, rows, &self.d_mu[..rows * ad], &mut self.grad_a);
-        let v = ac.critic.forward(&self.cobs[..rows * cd], rows, &mut self.cache_c);
+        ac.actor.backward(
+            &mut self.cache_a,
+            rows,
+            &self.d_mu[..rows * ad],
+            &mut self.grad_a,
+        );
+        let v = ac
+            .critic
+            .forward(&self.cobs[..rows * cd], rows, &mut self.cache_c);
         for k in 0..rows {
             let e = v[k] - self.ret[k];
             self.sums[1] += (e * e) as f64;

@@ -116,10 +116,14 @@ fn plot(
         .collect();
     let (x0, x1) = pts
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.0), b.max(p.0))
+        });
     let (y0, y1) = pts
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.1), b.max(p.1))
+        });
     let (x0, x1) = if x0 < x1 { (x0, x1) } else { (0.0, 1.0) };
     let (y0, y1) = if y0 < y1 {
         let m = 0.05 * (y1 - y0);

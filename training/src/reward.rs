@@ -92,7 +92,12 @@ impl Attempt {
 
 /// The shaped variant's dense per-step terms: progress toward the gate (m gained), body rate
 /// and action change.
-pub fn shaped_step(cfg: &RewardConfig, progress_m: f64, rate_sq: f64, action_change_sq: f64) -> f64 {
+pub fn shaped_step(
+    cfg: &RewardConfig,
+    progress_m: f64,
+    rate_sq: f64,
+    action_change_sq: f64,
+) -> f64 {
     cfg.progress * progress_m - cfg.rate_penalty * rate_sq - cfg.smooth_penalty * action_change_sq
 }
 
@@ -103,7 +108,8 @@ pub fn shaped_step(cfg: &RewardConfig, progress_m: f64, rate_sq: f64, action_cha
 /// the weights follow the ordering of L2F's hover reward (position dominant, then attitude,
 /// velocities, action), chosen here, not copied.
 pub fn hover_step(pos_err_m: f64, speed_m_s: f64, r_zz: f64, rate_rad_s: f64, da_sq: f64) -> f64 {
-    let cost = 2.0 * pos_err_m + 0.2 * speed_m_s + 0.5 * (1.0 - r_zz) + 0.05 * rate_rad_s + 0.5 * da_sq;
+    let cost =
+        2.0 * pos_err_m + 0.2 * speed_m_s + 0.5 * (1.0 - r_zz) + 0.05 * rate_rad_s + 0.5 * da_sq;
     (-cost).exp()
 }
 
@@ -142,7 +148,12 @@ mod tests {
         let mut c2 = c.clone();
         c2.w_delay = 0.5;
         c2.w_psi = 0.5;
-        let r = attempt_reward(&c2, Outcome::Reached, 2.0, direction_penalty(c2.alpha_ppsi, 0.0));
+        let r = attempt_reward(
+            &c2,
+            Outcome::Reached,
+            2.0,
+            direction_penalty(c2.alpha_ppsi, 0.0),
+        );
         assert!((r - (1.0 - 0.5 * 0.004 + 0.5 * (0.2 - 0.75))).abs() < 1e-12);
     }
 

@@ -94,7 +94,11 @@ pub struct Trainer {
 
 impl Trainer {
     /// A fresh trainer (or one resumed from `resume`).
-    pub fn new(cfg: &TrainConfig, seed: u64, resume: Option<Checkpoint>) -> Result<Self, TrainError> {
+    pub fn new(
+        cfg: &TrainConfig,
+        seed: u64,
+        resume: Option<Checkpoint>,
+    ) -> Result<Self, TrainError> {
         let n = cfg.task.n_agents;
         let env = VecEnv::new(cfg, n, seed, ResetMode::Train)?;
         let shape = PolicyShape {
@@ -163,7 +167,8 @@ impl Trainer {
         }
         let steps = (self.cfg.ppo.n_steps * self.env.len()) as u64;
         self.ppo.finish_rollout(&self.env.cobs);
-        let lr_scale = 1.0 - (1.0 - self.cfg.ppo.final_lr_fraction as f64) * progress.clamp(0.0, 1.0);
+        let lr_scale =
+            1.0 - (1.0 - self.cfg.ppo.final_lr_fraction as f64) * progress.clamp(0.0, 1.0);
         let st: UpdateStats = self.ppo.update(lr_scale as f32);
         self.env_steps += steps;
         self.updates += 1;
@@ -207,7 +212,9 @@ impl Trainer {
             let wall = start.elapsed().as_secs_f64();
             let done_steps = self.env_steps - start_steps;
             let p_time = budget.time_s.map(|t| wall / t.max(1e-9));
-            let p_steps = budget.env_steps.map(|s| done_steps as f64 / (s.max(1)) as f64);
+            let p_steps = budget
+                .env_steps
+                .map(|s| done_steps as f64 / (s.max(1)) as f64);
             let progress = match (p_time, p_steps) {
                 (Some(a), Some(b)) => a.max(b),
                 (Some(a), None) | (None, Some(a)) => a,

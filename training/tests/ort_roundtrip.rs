@@ -54,7 +54,10 @@ fn ort_matches_trainer_forward_to_1e_5() {
             .fold(0.0f32, f32::max);
         assert!(worst <= 1e-5, "batch {n}: max |ort - trainer| = {worst}");
         let interior = want.iter().filter(|x| x.abs() < 0.999).count();
-        assert!(interior > want.len() / 4, "most outputs saturated: weak test");
+        assert!(
+            interior > want.len() / 4,
+            "most outputs saturated: weak test"
+        );
     }
     std::fs::remove_dir_all(&dir).ok();
 }
