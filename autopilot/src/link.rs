@@ -574,6 +574,12 @@ impl PolicyLink {
                 }
             }
             MavMessage::MISSION_CURRENT(m) => {
+                if self.current_item != Some(m.seq) && self.current_item.is_some() {
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        &format!("autopilot: current mission item {}", m.seq),
+                    );
+                }
                 self.current_item = Some(m.seq);
                 let key = (m.total, m.mission_id);
                 if self.mission_key != Some(key) {

@@ -14,6 +14,8 @@ KIND:
   no_metadata   linear without any metadata_props
   old_contract  linear with contract_version 0
   wrong_output  linear whose output is named `act` instead of `action`
+  hover         constant action 0.459 on every motor: the px4_quad preset's hover command
+                (u = 0.729, rotor speed 770 rad/s of 150..1000) -- a vehicle that roughly hovers
   mlp           a 64-64 tanh MLP with seeded random weights and a tanh output: the size of
                 the trained policies, for `autopilot --bench`
 """
@@ -60,6 +62,13 @@ def build(kind: str, slots: list, rate_hz: float) -> onnx.ModelProto:
         for name, row in ROWS.items():
             w[slots.index(name)] = row
     b = np.array(BIAS, dtype=np.float32)
+    if kind == "hover":
+        # px4_quad: w_hover = sqrt(m g / (4 k_f)) = sqrt(2.0643 * 9.80665 / (4 * 8.54858e-6))
+        # = 769.4 rad/s; u = (w - 150) / (1000 - 150); action = 2 u - 1.
+        w_h = (2.0643 * 9.80665 / (4 * 8.54858e-6)) ** 0.5
+        a = 2 * (w_h - 150.0) / 850.0 - 1
+        w[:] = 0.0
+        b = np.full(4, a, dtype=np.float32)
     inits = [numpy_helper.from_array(w, "W"), numpy_helper.from_array(b, "b")]
     out_name = "act" if kind == "wrong_output" else "action"
     nodes = [helper.make_node("MatMul", ["obs", "W"], ["xw"])]
@@ -114,7 +123,7 @@ def main() -> int:
     ap.add_argument(
         "kind",
         choices=[
-            "linear", "nan", "huge", "wrong_input", "no_metadata", "old_contract",
+            "linear", "hover", "nan", "huge", "wrong_input", "no_metadata", "old_contract",
             "wrong_output", "mlp",
         ],
     )

@@ -58,8 +58,9 @@ const CONTROLLER_DECIMATION: u64 = 4;
 /// Lockstep waits at most this long (wall) for the autopilot's answer before it steps on
 /// (an autopilot that died; its loss failsafe then follows in simulation time).
 pub const LOCKSTEP_WAIT_US: u64 = 500_000;
-/// The policy peer counts as present while it was heard within this wall time.
-const POLICY_PRESENT_US: u64 = 1_000_000;
+/// The policy peer counts as present while it was heard within this wall time (three of
+/// its 1 Hz heartbeats).
+const POLICY_PRESENT_US: u64 = 3_000_000;
 /// Touchdown faster than this is a crash (m/s); an x500 landing gear takes about 3 m/s.
 const CRASH_TOUCHDOWN_M_S: f64 = 3.0;
 /// Take-off point of a mission flown from the ground: the mission crate's
@@ -447,6 +448,10 @@ impl Vehicle {
     }
 
     fn handle_policy(&mut self, wall_us: u64, sys: u8, comp: u8, msg: &MavMessage) {
+        if !self.policy_present(wall_us) {
+            // A new (or returning) autopilot: tell it home and mission at once.
+            self.next_policy_slow_us = 0;
+        }
         self.policy_heard_wall_us = Some(wall_us);
         match msg {
             MavMessage::HIL_ACTUATOR_CONTROLS(c) => {
@@ -1097,6 +1102,16 @@ impl Vehicle {
                 self.send(Link::Gcs, m);
             }
         }
+        // The policy link's slow messages at 1 Hz of wall time (in lockstep, simulation time
+        // stands still until the autopilot answers, and the autopilot needs the home and the
+        // mission before it can answer).
+        if self.policy_present(wall_us) && wall_us >= self.next_policy_slow_us {
+            self.next_policy_slow_us = wall_us + 1_000_000;
+            self.send(Link::Policy, telemetry::heartbeat(self));
+            self.send_home(Link::Policy);
+            let mc = self.policy_mission.current_message();
+            self.send(Link::Policy, mc);
+        }
     }
 
     /// Earliest wall time at which [`Vehicle::handle_wall_time`] has work.
@@ -1119,15 +1134,6 @@ impl Vehicle {
             self.next_state_us = self.sim_us + self.control_period_us;
             if self.policy_present(wall) {
                 self.send_policy_state(dt);
-            }
-        }
-        if self.sim_us >= self.next_policy_slow_us {
-            self.next_policy_slow_us = self.sim_us + 1_000_000;
-            if self.policy_present(wall) {
-                self.send(Link::Policy, telemetry::heartbeat(self));
-                self.send_home(Link::Policy);
-                let mc = self.policy_mission.current_message();
-                self.send(Link::Policy, mc);
             }
         }
         self.policy_mission.handle_timeout(self.sim_us / 1000);

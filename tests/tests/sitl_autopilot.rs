@@ -1,0 +1,109 @@
+//! `sitl` and `autopilot` together, as DESIGN.md wires them: the policy link in lockstep with a
+//! hand-built hover model, the mission downloaded by the autopilot, MISSION_CURRENT followed,
+//! and control handed to the policy in OFFBOARD by a ground station (pymavlink).
+
+use anyhow::{Context, Result};
+use integration_tests::{Proc, bin, figure, free_udp_port, python, run_py, scratch_dir};
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+fn hover_model(dir: &Path) -> Result<std::path::PathBuf> {
+    let out = Command::new(bin("autopilot")).arg("--contract").output()?;
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let layout = text
+        .lines()
+        .find_map(|l| l.strip_prefix("obs_layout: "))
+        .context("no obs_layout line")?
+        .to_string();
+    let path = dir.join("hover.onnx");
+    run_py(
+        "autopilot_make_model.py",
+        &[path.to_str().unwrap(), "hover", "--layout", &layout],
+        Duration::from_secs(60),
+    )?;
+    Ok(path)
+}
+
+#[test]
+fn lockstep_states_and_commands_and_the_mission_reach_the_autopilot() -> Result<()> {
+    let dir = scratch_dir("sitl_autopilot_lockstep");
+    let model = hover_model(&dir)?;
+    let gcs = free_udp_port();
+    let ap = free_udp_port();
+    let mut s = Command::new(bin("sitl"));
+    s.args([
+        "--udp",
+        &gcs.to_string(),
+        "--autopilot-port",
+        &ap.to_string(),
+    ])
+    .args(["--lockstep", "--default-mission"]);
+    let mut sitl = Proc::spawn("sitl", s, &dir)?;
+    let mut a = Command::new(bin("autopilot"));
+    a.arg("--policy").arg(&model).args([
+        "--connect",
+        &format!("udpout:127.0.0.1:{ap}"),
+        "--lockstep",
+        "--duration-s",
+        "4",
+    ]);
+    let mut auto = Proc::spawn("autopilot", a, &dir)?;
+    // The ground station's side: set the current item to 3 after a second; the autopilot must
+    // follow (its STATUSTEXT/log names the gate).
+    let script = format!(
+        "from pymavlink import mavutil\n\
+         import time\n\
+         c = mavutil.mavlink_connection('udpin:127.0.0.1:{gcs}', source_system=255)\n\
+         c.wait_heartbeat(timeout=10)\n\
+         time.sleep(1.0)\n\
+         c.mav.mission_set_current_send(1, 1, 3)\n\
+         mc = c.recv_match(type='MISSION_CURRENT', blocking=True, timeout=5, condition='MISSION_CURRENT.seq==3')\n\
+         print('current:', mc.seq if mc else -1)\n"
+    );
+    let out = Command::new(python()).args(["-c", &script]).output()?;
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        text.contains("current: 3"),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Wait for the autopilot's own end (--duration-s).
+    for _ in 0..100 {
+        if !auto.is_running() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    sitl.interrupt(Duration::from_secs(5))?;
+    let ap_out = std::fs::read_to_string(dir.join("autopilot.stdout"))?;
+    let ap_err = std::fs::read_to_string(dir.join("autopilot.stderr"))?;
+    let sitl_out = std::fs::read_to_string(dir.join("sitl.stdout"))?;
+    let ticks = figure(&ap_out, "ticks").context("ticks")?;
+    assert!(
+        ticks > 1000.0,
+        "only {ticks} lockstep ticks in 4 s:\n{ap_out}\n{ap_err}"
+    );
+    assert_eq!(figure(&ap_out, "faults"), Some(0.0), "{ap_out}");
+    assert!(
+        figure(&ap_out, "missions_loaded").unwrap_or(0.0) >= 1.0,
+        "{ap_out}\n{ap_err}"
+    );
+    let accepted = figure(&sitl_out, "policy_commands_accepted").context("accepted")?;
+    let rejected = figure(&sitl_out, "policy_commands_rejected").context("rejected")?;
+    assert!(
+        accepted >= ticks - 2.0,
+        "sitl accepted {accepted} of {ticks}:\n{sitl_out}"
+    );
+    assert_eq!(rejected, 0.0, "{sitl_out}");
+    assert!(
+        ap_err.contains("current mission item 3"),
+        "the autopilot did not follow MISSION_CURRENT:\n{ap_err}"
+    );
+    assert!(
+        ap_err.contains("11 gates"),
+        "the autopilot did not load the 11-gate mission:\n{ap_err}"
+    );
+    Ok(())
+}
