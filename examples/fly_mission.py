@@ -189,6 +189,10 @@ def main():
     except Failure as e:
         print(f"fly_mission: {e}", file=sys.stderr)
         return 2
+    if args.track:
+        # LOCAL_POSITION_NED at 20 Hz for the track (PX4's GCS default is 1 Hz).
+        command(m, target, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                [mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50_000, 0, 0, 0, 0, 0])
 
     t0 = time.monotonic()
     reached = []
@@ -240,7 +244,8 @@ def main():
     if args.track:
         with open(args.track, "w", newline="", encoding="utf-8") as f:
             w = csv.writer(f)
-            w.writerow(["t_s", "north_m", "east_m", "down_m"])
+            # The header `mission show --track` reads: NED metres around home.
+            w.writerow(["t_s", "x_m", "y_m", "z_m"])
             w.writerows(track)
 
     in_order = [s for s in reached if s in nav_seqs] == [s for s in nav_seqs if s in reached]

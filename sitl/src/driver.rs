@@ -38,6 +38,8 @@ pub struct DriverConfig {
     pub tlog: Option<PathBuf>,
     /// Stop after this much simulation time.
     pub duration_s: Option<f64>,
+    /// Stop when every vehicle has finished its mission (or crashed).
+    pub exit_when_done: bool,
 }
 
 struct Inbound {
@@ -138,8 +140,13 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             Pacing::Speed(s) => Some((wall_us as f64 * s) as u64),
             Pacing::Lockstep => None,
         };
-        // At most 20 ms of simulation per vehicle per turn, so that the links stay served.
-        let max_steps = (20_000 / step_us).max(1) as usize;
+        // At most 20 ms of simulation per vehicle per turn (100 ms when running free in
+        // lockstep without autopilots), so that the links stay served.
+        let chunk_us = match cfg.pacing {
+            Pacing::Lockstep => 100_000,
+            Pacing::Speed(_) => 20_000,
+        };
+        let max_steps = (chunk_us / step_us).max(1) as usize;
         let step_all = |v: &mut Vehicle| {
             for _ in 0..max_steps {
                 if let Some(t) = target
@@ -171,6 +178,9 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         if let Some(e) = end_sim_us
             && vehicles.iter().all(|v| v.sim_us() >= e)
         {
+            break;
+        }
+        if cfg.exit_when_done && vehicles.iter().all(|v| v.finished()) {
             break;
         }
 
@@ -327,7 +337,10 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         tot.gates_passed_by_policy += s.gates_passed_by_policy;
         tot.crashes += s.crashes;
         tot.lockstep_timeouts += s.lockstep_timeouts;
+        tot.missions_completed += s.missions_completed;
+        tot.last_mission_time_s += s.last_mission_time_s;
     }
+    let done = tot.missions_completed.max(1) as f64;
     let sim_s = vehicles.iter().map(|v| v.sim_us()).min().unwrap_or(0) as f64 * 1e-6;
     vec![
         format!("vehicles: {}", vehicles.len()),
@@ -351,5 +364,7 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         format!("gates_passed_by_policy: {}", tot.gates_passed_by_policy),
         format!("crashes: {}", tot.crashes),
         format!("lockstep_timeouts: {}", tot.lockstep_timeouts),
+        format!("missions_completed: {}", tot.missions_completed),
+        format!("mission_time_s: {:.2}", tot.last_mission_time_s / done),
     ]
 }

@@ -80,6 +80,12 @@ struct RunArgs {
     /// Stop after this many seconds of simulation time (and print the figures).
     #[arg(long)]
     duration_s: Option<f64>,
+    /// Arm and start the loaded mission at once (unattended runs, benchmarks).
+    #[arg(long)]
+    auto_start: bool,
+    /// Exit when every vehicle has flown its mission (or crashed), printing the figures.
+    #[arg(long)]
+    exit_when_done: bool,
 }
 
 fn parse_home(s: &str) -> anyhow::Result<Geo> {
@@ -154,7 +160,12 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         }
         c.mission = mission.clone();
         c.lockstep = args.lockstep;
-        out.push(Vehicle::new(c));
+        let mut v = Vehicle::new(c);
+        if args.auto_start {
+            v.arm_and_start_mission()
+                .map_err(|e| anyhow::anyhow!("--auto-start, vehicle {sysid}: {e}"))?;
+        }
+        out.push(v);
     }
     Ok(out)
 }
@@ -179,6 +190,7 @@ fn main() -> anyhow::Result<()> {
         },
         tlog: args.tlog.clone(),
         duration_s: args.duration_s,
+        exit_when_done: args.exit_when_done,
     };
     eprintln!(
         "sitl: {} vehicle(s) ({}, {} world, seed {}), GCS link -> 127.0.0.1:{}, policy link on 127.0.0.1:{}{}",

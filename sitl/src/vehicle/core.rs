@@ -162,6 +162,11 @@ pub struct VehicleStats {
     pub gates_passed_by_policy: u64,
     pub crashes: u64,
     pub lockstep_timeouts: u64,
+    /// Missions flown to their last gate.
+    pub missions_completed: u64,
+    /// Simulation time from MISSION_START (or arming in Mission mode) to the last gate of
+    /// the latest completed mission, s.
+    pub last_mission_time_s: f64,
 }
 
 /// The flight controller.
@@ -203,6 +208,7 @@ pub struct Vehicle {
     gate_items: Vec<u16>,
     progress: Progress,
     mission_running: bool,
+    mission_started_us: u64,
 
     policy: PolicyLink,
     control_period_us: u64,
@@ -284,6 +290,7 @@ impl Vehicle {
             gate_items: Vec::new(),
             progress: Progress::new(),
             mission_running: false,
+            mission_started_us: 0,
             policy: PolicyLink::new(control_period_us),
             control_period_us,
             next_state_us: 0,
@@ -364,6 +371,27 @@ impl Vehicle {
     /// The control period of the policy link (us of simulation time).
     pub fn control_period_us(&self) -> u64 {
         self.control_period_us
+    }
+
+    /// Arms and starts the loaded mission, as a ground station's "arm, start mission" does
+    /// (`sitl --auto-start`, for unattended runs and benchmarks). Returns the refusal, if any.
+    pub fn arm_and_start_mission(&mut self) -> Result<(), String> {
+        if self.mission.is_none() {
+            return Err("no mission loaded".into());
+        }
+        if self.arm(false) != MavResult::MAV_RESULT_ACCEPTED {
+            return Err(self.prearm_failure().unwrap_or_else(|| "arming refused".into()));
+        }
+        match self.request_mode(FlightMode::Mission) {
+            MavResult::MAV_RESULT_ACCEPTED => Ok(()),
+            r => Err(format!("mission start refused: {r:?}")),
+        }
+    }
+
+    /// Whether the mission has been flown to its last gate and the vehicle is holding, landed
+    /// or crashed (nothing more will happen without a ground station).
+    pub fn finished(&self) -> bool {
+        self.crashed || (self.stats.missions_completed > 0 && !self.mission_running)
     }
 
     /// Whether the physics may advance now: in lockstep with a present autopilot, only once
@@ -1052,6 +1080,7 @@ impl Vehicle {
             self.policy_mission.set_current(0);
         }
         self.mission_running = true;
+        self.mission_started_us = self.sim_us;
         self.gcs_mission
             .set_mission_state(MissionState::MISSION_STATE_ACTIVE);
         self.policy_mission
@@ -1273,6 +1302,9 @@ impl Vehicle {
                 );
                 if done {
                     self.mission_running = false;
+                    self.stats.missions_completed += 1;
+                    self.stats.last_mission_time_s =
+                        (self.sim_us - self.mission_started_us) as f64 * 1e-6;
                     self.gcs_mission
                         .set_mission_state(MissionState::MISSION_STATE_COMPLETE);
                     self.policy_mission
