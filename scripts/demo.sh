@@ -26,9 +26,18 @@ trap cleanup EXIT
 "$bin/sitl" --udp "$gcs_port" --autopilot-port "$policy_port" --world "$world" --seed "$seed" \
   --speed "$speed" --tlog "$out/sitl.tlog" >"$out/sitl.log" 2>&1 &
 pids+=($!)
-"$bin/autopilot" --policy policies/uav.onnx --connect "udpout:127.0.0.1:$policy_port" \
-  >"$out/autopilot.log" 2>&1 &
-pids+=($!)
+policy=${POLICY:-policies/uav.onnx}
+if [[ -f "$policy" ]]; then
+  "$bin/autopilot" --policy "$policy" --connect "udpout:127.0.0.1:$policy_port" \
+    >"$out/autopilot.log" 2>&1 &
+  pids+=($!)
+  # Let the policy stream become steady before the mission starts (the vehicle hands control
+  # only to a steady stream).
+  sleep 2
+else
+  echo "demo: no $policy (no policy ships yet, see the README): the flight controller's own" \
+       "cascaded controller flies the mission" | tee "$out/autopilot.log"
+fi
 
 status=0
 .venv/bin/python examples/fly_mission.py "$out/mission.plan" \

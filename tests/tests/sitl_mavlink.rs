@@ -156,6 +156,32 @@ fn mavproxy_arms_it_and_the_tlog_records_the_session() -> Result<()> {
 }
 
 #[test]
+fn mavsdk_finds_it_healthy_arms_takes_off_and_lands() -> Result<()> {
+    let (mut p, port, _dir) = sitl("sitl_mavsdk", &["--speed", "2"])?;
+    let out = run_py(
+        "sitl_mavsdk_check.py",
+        &[&port.to_string()],
+        Duration::from_secs(180),
+    );
+    p.interrupt(Duration::from_secs(5))?;
+    let out = out?;
+    for step in [
+        "connected",
+        "health_armable",
+        "arm",
+        "takeoff",
+        "land_disarm",
+    ] {
+        assert!(
+            out.contains(&format!("mavsdk {step}: ok")),
+            "MAVSDK step {step} failed:\n{out}"
+        );
+    }
+    assert!(out.contains("mavsdk flight_mode: HOLD"), "{out}");
+    Ok(())
+}
+
+#[test]
 fn exit_report_counts_what_was_dropped() -> Result<()> {
     let (mut p, port, dir) = sitl("sitl_report", &[])?;
     let _ = port;

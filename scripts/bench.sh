@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# `make bench`: every benchmark figure of the README, as `name: value` lines, in one run on
+# this machine (release build). Each figure's reference is printed beside it where the issue
+# names one.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bin=target/release
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+
+echo "# physics: L2F reference 4.8e6 vehicle-steps/s (Crazyflie, RK4 100 Hz, 256 vehicles, 2 cores)"
+"$bin/sitl" bench --preset crazyflie --vehicles 256 --dt 0.01 --seconds 3
+
+echo "# flight controller: 16 vehicles flying the default mission in lockstep, no policy (goal >= 200)"
+"$bin/sitl" --vehicles 16 --lockstep --default-mission --auto-start --exit-when-done \
+  --udp 24550 --autopilot-port 24540 2>/dev/null | grep -E "realtime_factor|vehicle_steps|missions_completed"
+
+echo "# classical baseline: the own controller alone, default mission of each world"
+for world in open urban; do
+  out=$("$bin/sitl" --world "$world" --seed 1 --lockstep --default-mission --auto-start \
+        --exit-when-done --udp 24551 --autopilot-port 24541 2>/dev/null)
+  t=$(grep '^mission_time_s:' <<<"$out" | awk '{print $2}')
+  ok=$(grep '^missions_completed:' <<<"$out" | awk '{print $2}')
+  echo "baseline_time_s_$world: $t"
+  echo "baseline_success_$world: $ok"
+done
+
+echo "# policy runtime: the control tick (goal tick_p99_us <= 50)"
+policy=policies/uav.onnx
+if [[ ! -f "$policy" ]]; then
+  layout=$("$bin/autopilot" --contract | sed -n 's/^obs_layout: //p')
+  .venv/bin/python tests/py/autopilot_make_model.py "$tmp/mlp.onnx" mlp --layout "$layout" >/dev/null
+  policy="$tmp/mlp.onnx"
+  echo "# (no shipped policy: a 64-64 tanh MLP of the same size stands in)"
+fi
+"$bin/autopilot" --policy "$policy" --bench --ticks 20000 | grep -E "_us:"
+
+echo "# training loop: SB3 PPO reference 8606 env steps/s (goal 20x = 172120)"
+"$bin/train" bench --config training/configs/paper.toml --seconds 20 | grep -E "env_steps_per_s"

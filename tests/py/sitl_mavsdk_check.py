@@ -1,0 +1,48 @@
+"""MAVSDK (the C++ library that PyPI's `mavsdk` 4.x carries, native binding) against `sitl`.
+
+Usage: sitl_mavsdk_check.py PORT
+
+Connects as MAVSDK users do (`udpin://...:PORT`, loopback here), waits until MAVSDK reports the
+vehicle healthy and armable, reads the flight mode, arms, takes off, lands, and waits for the
+auto-disarm. Prints `mavsdk NAME: ok` per step; fails with what was seen otherwise.
+"""
+
+import sys
+import time
+
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action.action import Action
+from mavsdk.plugins.telemetry.telemetry import Telemetry
+
+
+def wait(pred, timeout, what):
+    end = time.time() + timeout
+    while time.time() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+port = int(sys.argv[1])
+sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+res = sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+print(f"mavsdk add_connection: {res}", flush=True)
+system = wait(lambda: sdk.first_autopilot(1.0), 15, "an autopilot")
+print("mavsdk connected: ok", flush=True)
+tel = Telemetry(system)
+act = Action(system)
+health = wait(lambda: (lambda h: h if h.is_armable and h.is_global_position_ok and h.is_home_position_ok else None)(tel.health()), 30,
+              "health: armable, global position and home ok")
+print("mavsdk health_armable: ok", flush=True)
+print(f"mavsdk flight_mode: {tel.flight_mode().name}", flush=True)
+act.set_takeoff_altitude(3.0)
+act.arm()
+print("mavsdk arm: ok", flush=True)
+act.takeoff()
+wait(lambda: tel.position().relative_altitude_m > 2.6, 30, "take-off to 3 m")
+print("mavsdk takeoff: ok", flush=True)
+act.land()
+wait(lambda: not tel.armed(), 60, "landing and auto-disarm")
+print("mavsdk land_disarm: ok", flush=True)
