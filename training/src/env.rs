@@ -263,12 +263,12 @@ impl VecEnv {
         for (i, a) in self.agents.iter_mut().enumerate() {
             a.first_episode = true;
             reset(&ctx, a, false);
-            let mut rows = Rows {
+            let rows = Rows {
                 obs: &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM],
                 cobs: &mut self.cobs[i * CRITIC_DIM..(i + 1) * CRITIC_DIM],
                 final_cobs: &mut [],
             };
-            observe(&ctx, a, &mut rows.obs, &mut rows.cobs);
+            observe(&ctx, a, rows.obs, rows.cobs);
         }
     }
 

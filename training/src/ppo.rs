@@ -207,8 +207,8 @@ impl Shard {
         let v = ac
             .critic
             .forward(&self.cobs[..rows * cd], rows, &mut self.cache_c);
-        for k in 0..rows {
-            let e = v[k] - self.ret[k];
+        for (k, &vk) in v.iter().enumerate().take(rows) {
+            let e = vk - self.ret[k];
             self.sums[1] += (e * e) as f64;
             self.d_v[k] = 2.0 * cfg.vf_coef * e / n;
         }
@@ -377,8 +377,8 @@ impl Ppo {
         let n = self.n_envs;
         let t = self.t;
         self.buf.rew[t * n..(t + 1) * n].copy_from_slice(&reward[..n]);
-        for i in 0..n {
-            self.buf.done[t * n + i] = if done[i] { 1.0 } else { 0.0 };
+        for (dst, &d) in self.buf.done[t * n..(t + 1) * n].iter_mut().zip(&done[..n]) {
+            *dst = if d { 1.0 } else { 0.0 };
         }
         if truncated[..n].iter().any(|&x| x) {
             let cd = self.ac.shape.critic_dim;
