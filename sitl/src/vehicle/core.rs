@@ -380,7 +380,9 @@ impl Vehicle {
             return Err("no mission loaded".into());
         }
         if self.arm(false) != MavResult::MAV_RESULT_ACCEPTED {
-            return Err(self.prearm_failure().unwrap_or_else(|| "arming refused".into()));
+            return Err(self
+                .prearm_failure()
+                .unwrap_or_else(|| "arming refused".into()));
         }
         match self.request_mode(FlightMode::Mission) {
             MavResult::MAV_RESULT_ACCEPTED => Ok(()),
