@@ -185,6 +185,9 @@ fn learn(
     let ck_path = checkpoint_path(out);
     let mut last_ck = Instant::now();
     let mut ck_err: Option<String> = None;
+    // Not a terminal (a log file, CI): the bar is invisible, so print a plain line every 10 s.
+    let plain = !quiet && !std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut last_line = Instant::now();
     t.run(budget, |tr, row| {
         let done = tr.env_steps - start_steps;
         if budget.env_steps.is_some() {
@@ -199,6 +202,19 @@ fn learn(
             recent(&tr.rows, 5, |r| r.success_rate),
             row.loss
         ));
+        if plain && last_line.elapsed().as_secs_f64() >= 10.0 {
+            last_line = Instant::now();
+            eprintln!(
+                "train: {:.0} s, {} steps, {:.0} steps/s, reward {:.3}, success {:.2}, gates/episode {:.2}, loss {:.4}",
+                start.elapsed().as_secs_f64(),
+                tr.env_steps,
+                done as f64 / start.elapsed().as_secs_f64().max(1e-9),
+                recent(&tr.rows, 5, |r| r.mean_return),
+                recent(&tr.rows, 5, |r| r.success_rate),
+                recent(&tr.rows, 5, |r| r.gates_per_episode),
+                row.loss
+            );
+        }
         if last_ck.elapsed().as_secs_f64() >= checkpoint_every_s {
             if let Err(e) = tr.checkpoint().save(&ck_path) {
                 ck_err = Some(e.to_string());
