@@ -4,8 +4,8 @@
 //! Links, as PX4 SITL has them (PX4 `ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink`):
 //! vehicle `i` (0-based) has its GCS socket on 127.0.0.1:(18570 + i) (an ephemeral port when
 //! that one is taken) sending to 127.0.0.1:`--udp` and answering every peer that talks to it,
-//! and its policy socket on 127.0.0.1:(`--autopilot-port` + i), answering the autopilot that
-//! talks to it.
+//! and its policy socket on 127.0.0.1:(`--autopilot-port` + i) (skipping the GCS port, see
+//! [`policy_port`]), answering the autopilot that talks to it.
 
 use std::io::Write;
 use std::net::SocketAddr;
@@ -42,6 +42,18 @@ pub struct DriverConfig {
     pub exit_when_done: bool,
 }
 
+/// The policy port of vehicle `i`: `base + i`, skipping the GCS port (PX4's 14540 + i would
+/// reach 14550, the ground station's, from the 11th vehicle on; the paper flies 16).
+pub fn policy_port(base: u16, gcs_port: u16, i: usize) -> Option<u16> {
+    let i = u16::try_from(i).ok()?;
+    let p = base.checked_add(i)?;
+    if base <= gcs_port && p >= gcs_port {
+        p.checked_add(1)
+    } else {
+        Some(p)
+    }
+}
+
 struct Inbound {
     vehicle: usize,
     link: Link,
@@ -65,10 +77,8 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             Ok(s) => s,
             Err(_) => UdpSocket::bind(("127.0.0.1", 0)).await?,
         };
-        let pport = cfg
-            .autopilot_port
-            .checked_add(i as u16)
-            .context("policy port overflow")?;
+        let pport =
+            policy_port(cfg.autopilot_port, cfg.gcs_port, i).context("policy port overflow")?;
         let policy = UdpSocket::bind(("127.0.0.1", pport))
             .await
             .with_context(|| {
@@ -367,4 +377,22 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         format!("missions_completed: {}", tot.missions_completed),
         format!("mission_time_s: {:.2}", tot.last_mission_time_s / done),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::policy_port;
+
+    #[test]
+    fn policy_ports_skip_the_gcs_port() {
+        let ports: Vec<u16> = (0..16)
+            .map(|i| policy_port(14540, 14550, i).unwrap())
+            .collect();
+        assert_eq!(ports[..10], (14540..14550).collect::<Vec<_>>()[..]);
+        assert_eq!(ports[10..], (14551..14557).collect::<Vec<_>>()[..]);
+        assert!(!ports.contains(&14550));
+        // A base above the GCS port is not shifted.
+        assert_eq!(policy_port(15000, 14550, 3), Some(15003));
+        assert_eq!(policy_port(65535, 14550, 1), None);
+    }
 }

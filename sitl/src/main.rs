@@ -29,7 +29,8 @@ struct RunArgs {
     /// GCS link: send to 127.0.0.1:PORT (QGroundControl, pymavlink `udpin:0.0.0.0:PORT`).
     #[arg(long, default_value_t = 14550)]
     udp: u16,
-    /// Policy link: vehicle i listens on 127.0.0.1:(PORT + i) for the autopilot.
+    /// Policy link: vehicle i listens on 127.0.0.1:(PORT + i) for the autopilot, skipping the
+    /// GCS port (16 vehicles: 14540-14549 and 14551-14556).
     #[arg(long, default_value_t = 14540)]
     autopilot_port: u16,
     /// MAVLink system id of the first vehicle (the others follow).
@@ -180,6 +181,17 @@ fn main() -> anyhow::Result<()> {
     }
     let args = cli.run;
     let vehicles = build(&args)?;
+    if args.vehicles > 1 {
+        let ports: Vec<String> = (0..usize::from(args.vehicles))
+            .filter_map(|i| sitl::driver::policy_port(args.autopilot_port, args.udp, i))
+            .map(|p| p.to_string())
+            .collect();
+        eprintln!(
+            "sitl: policy ports of sysids {}..: {}",
+            args.sysid,
+            ports.join(" ")
+        );
+    }
     let cfg = DriverConfig {
         gcs_port: args.udp,
         autopilot_port: args.autopilot_port,

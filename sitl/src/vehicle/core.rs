@@ -52,9 +52,10 @@ pub const DEFAULT_PHYSICS_RATE_HZ: u32 = 1000;
 /// Default control rate of the policy link (Hz); the autopilot may ask for another one with
 /// SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION).
 pub const DEFAULT_CONTROL_RATE_HZ: u32 = 100;
-/// The own controller runs every this many physics steps (250 Hz at 1 kHz physics: PX4's
-/// rate controller runs at the gyro rate, 250-1000 Hz; 250 Hz keeps the fleet fast).
-const CONTROLLER_DECIMATION: u64 = 4;
+/// The own controller runs every this many physics steps: 125 Hz at 1 kHz physics. PX4 runs
+/// its rate loop at the gyro rate (250-1000 Hz) and its position loop at 50 Hz; one 125 Hz
+/// cascade keeps a 16-vehicle fleet fast and is stable for both presets (controller tests).
+const CONTROLLER_DECIMATION: u64 = 8;
 /// Lockstep waits at most this long (wall) for the autopilot's answer before it steps on
 /// (an autopilot that died; its loss failsafe then follows in simulation time).
 pub const LOCKSTEP_WAIT_US: u64 = 500_000;
@@ -183,6 +184,7 @@ pub struct Vehicle {
     ctrl_out: Output,
     gains: Gains,
     params: ParamStore,
+    hot: Hot,
     failsafe: Failsafe,
     world: World,
     lockstep: bool,
@@ -268,6 +270,7 @@ impl Vehicle {
             land: LandDetector::default(),
             landed: true,
             gains,
+            hot: Hot::from(&params),
             params,
             failsafe: Failsafe::default(),
             world: cfg.world,
@@ -612,6 +615,7 @@ impl Vehicle {
     /// A parameter changed: re-read what depends on parameters.
     fn params_changed(&mut self) {
         self.gains = Gains::from_params(&self.params);
+        self.hot = Hot::from(&self.params);
         self.battery.min_remaining = f64::from(self.params.f("SIM_BAT_MIN_PCT")) / 100.0;
     }
 
@@ -999,7 +1003,7 @@ impl Vehicle {
     }
 
     fn policy_steady(&self) -> bool {
-        let loss = (f64::from(self.params.f("COM_OF_LOSS_T")).max(0.05) * 1e6) as u64;
+        let loss = self.hot.of_loss_t_us.max(50_000);
         self.policy.steady(self.sim_us, loss)
     }
 
@@ -1267,7 +1271,7 @@ impl Vehicle {
     fn policy_flying_allowed(&self) -> bool {
         if self.policy_flying {
             // Keep flying until the failsafe takes control back.
-            let loss = (f64::from(self.params.f("COM_OF_LOSS_T")) * 1e6) as u64;
+            let loss = self.hot.of_loss_t_us;
             let silent = self
                 .policy
                 .silence_s(self.sim_us)
@@ -1487,7 +1491,7 @@ impl Vehicle {
             Nav::Hold { pos, yaw } => Some(Setpoint::hold(pos, yaw, &g)),
             Nav::Climb { xy, z, yaw, then } => {
                 let mut sp = Setpoint::hold(Vector3::new(xy[0], xy[1], z), yaw, &g);
-                sp.speed_up_m_s = f64::from(self.params.f("MPC_TKO_SPEED"));
+                sp.speed_up_m_s = self.hot.tko_speed;
                 if (p.z - z).abs() < 0.3 {
                     match then {
                         AfterClimb::Hold => {
@@ -1513,11 +1517,9 @@ impl Vehicle {
             }
             Nav::Goto { pos, yaw, then } => {
                 let mut sp = Setpoint::hold(pos, yaw, &g);
-                sp.speed_xy_m_s = f64::from(self.params.f("MPC_XY_CRUISE"));
+                sp.speed_xy_m_s = self.hot.xy_cruise;
                 let d = pos - p;
-                if d.norm() < f64::from(self.params.f("NAV_ACC_RAD")).min(1.0)
-                    && self.state.vel_ned_m_s.norm() < 0.5
-                {
+                if d.norm() < self.hot.acc_rad.min(1.0) && self.state.vel_ned_m_s.norm() < 0.5 {
                     match then {
                         AfterGoto::Hold => self.nav = Nav::Hold { pos, yaw },
                         AfterGoto::Land => {
@@ -1534,7 +1536,7 @@ impl Vehicle {
                 if self.landed {
                     return None;
                 }
-                let speed = f64::from(self.params.f("MPC_LAND_SPEED"));
+                let speed = self.hot.land_speed;
                 Some(Setpoint {
                     xy_m: Some(xy),
                     z_m: None,
@@ -1554,7 +1556,7 @@ impl Vehicle {
                     .copied();
                 match gate {
                     Some(gate) => {
-                        let speed = f64::from(self.params.f("MPC_XY_CRUISE"));
+                        let speed = self.hot.xy_cruise;
                         Some(guidance::gate_setpoint(&gate, &p, speed, &g))
                     }
                     None => {
@@ -1698,6 +1700,30 @@ impl Vehicle {
     }
     pub(crate) fn is_home_set(&self) -> bool {
         self.home_set
+    }
+}
+
+/// The parameters read every step, cached (a lookup by name costs a binary search over
+/// strings; `params_changed` refreshes them after every PARAM_SET).
+#[derive(Debug, Clone, Copy)]
+struct Hot {
+    of_loss_t_us: u64,
+    tko_speed: f64,
+    xy_cruise: f64,
+    acc_rad: f64,
+    land_speed: f64,
+}
+
+impl Hot {
+    fn from(p: &ParamStore) -> Hot {
+        let f = |n: &str| f64::from(p.f(n));
+        Hot {
+            of_loss_t_us: (f("COM_OF_LOSS_T") * 1e6) as u64,
+            tko_speed: f("MPC_TKO_SPEED"),
+            xy_cruise: f("MPC_XY_CRUISE"),
+            acc_rad: f("NAV_ACC_RAD"),
+            land_speed: f("MPC_LAND_SPEED"),
+        }
     }
 }
 
