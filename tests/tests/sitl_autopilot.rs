@@ -96,7 +96,11 @@ fn lockstep_states_and_commands_and_the_mission_reach_the_autopilot() -> Result<
         accepted >= ticks - 2.0,
         "sitl accepted {accepted} of {ticks}:\n{sitl_out}"
     );
-    assert_eq!(rejected, 0.0, "{sitl_out}");
+    // Before the autopilot has the home and the mission it cannot answer: the vehicle waits
+    // LOCKSTEP_WAIT_US and steps on (a lockstep timeout); the answer that finally comes for
+    // that state is late and rejected. Nothing else may be rejected.
+    let timeouts = figure(&sitl_out, "lockstep_timeouts").context("lockstep_timeouts")?;
+    assert!(rejected <= timeouts, "{rejected} rejected, {timeouts} timeouts:\n{sitl_out}");
     assert!(
         ap_err.contains("current mission item 3"),
         "the autopilot did not follow MISSION_CURRENT:\n{ap_err}"
