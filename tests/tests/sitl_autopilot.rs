@@ -100,7 +100,10 @@ fn lockstep_states_and_commands_and_the_mission_reach_the_autopilot() -> Result<
     // LOCKSTEP_WAIT_US and steps on (a lockstep timeout); the answer that finally comes for
     // that state is late and rejected. Nothing else may be rejected.
     let timeouts = figure(&sitl_out, "lockstep_timeouts").context("lockstep_timeouts")?;
-    assert!(rejected <= timeouts, "{rejected} rejected, {timeouts} timeouts:\n{sitl_out}");
+    assert!(
+        rejected <= timeouts,
+        "{rejected} rejected, {timeouts} timeouts:\n{sitl_out}"
+    );
     assert!(
         ap_err.contains("current mission item 3"),
         "the autopilot did not follow MISSION_CURRENT:\n{ap_err}"
