@@ -24,7 +24,7 @@ pub use mixer::{Mixer, Wrench};
 pub use motor::{MotorLag, MotorSchedule, command_to_rotor_speed, rotor_speed_to_command};
 pub use paper_model::{PaperInputs, PaperModel};
 pub use preset::{BUILTIN_PRESETS, DEFAULT_PRESET, GRAVITY_M_S2, Preset, PresetError};
-pub use quadcopter::{Dynamics, ModelKind, Quadcopter};
+pub use quadcopter::{Dynamics, FixedStep, ModelKind, Quadcopter};
 pub use rigid_body::RigidBody;
 pub use sensors::{BaroSample, GpsSample, ImuSample, SensorNoise, Sensors};
 pub use state::State;

@@ -62,6 +62,13 @@ impl Dynamics for PaperModel {
     }
 }
 
+/// A step length with its motor decay factors (see [`Quadcopter::fixed_step`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FixedStep {
+    pub dt_s: f64,
+    half_decay: (f64, f64),
+}
+
 /// A simulated quadcopter. Immutable: all state lives in [`State`], so one `Quadcopter`
 /// steps any number of vehicles (see [`super::batch`]).
 #[derive(Debug, Clone)]
@@ -128,6 +135,25 @@ impl Quadcopter {
             dt_s,
             self.lag.half_step_decay(dt_s),
         );
+    }
+
+    /// A fixed step of `dt_s` whose motor decay factors are computed once ([`Self::step_fixed`]
+    /// with it is [`Self::step`] without two `exp` per step: the flight controller's loop).
+    pub fn fixed_step(&self, dt_s: f64) -> FixedStep {
+        FixedStep {
+            dt_s,
+            half_decay: self.lag.half_step_decay(dt_s),
+        }
+    }
+
+    /// [`Self::step`] with a precomputed [`FixedStep`]; bit-identical to `step(.., fixed.dt_s)`.
+    #[inline]
+    pub fn step_fixed(&self, state: &mut State, cmd: &[f64; 4], fixed: &FixedStep) {
+        if !(fixed.dt_s.is_finite() && fixed.dt_s > 0.0) {
+            return;
+        }
+        let w_ref = cmd.map(|u| command_to_rotor_speed(u, &self.preset));
+        self.step_with_decay(state, &w_ref, fixed.dt_s, fixed.half_decay);
     }
 
     /// The step with the motor decay factors of `dt_s` precomputed (shared by the batch).

@@ -174,6 +174,7 @@ pub struct VehicleStats {
 pub struct Vehicle {
     sysid: u8,
     quad: Quadcopter,
+    fixed: crate::physics::FixedStep,
     state: State,
     prev_pos: Vector3<f64>,
     sensors: Sensors,
@@ -262,6 +263,7 @@ impl Vehicle {
                 thrust_n: 0.0,
                 thrust_over_hover: 0.0,
             },
+            fixed: quad.fixed_step(step_us as f64 * 1e-6),
             quad,
             prev_pos: state.pos_ned_m,
             state,
@@ -1225,7 +1227,7 @@ impl Vehicle {
         // Physics.
         self.prev_pos = self.state.pos_ned_m;
         let was_on_ground = self.state.on_ground;
-        self.quad.step(&mut self.state, &cmd, dt);
+        self.quad.step_fixed(&mut self.state, &cmd, &self.fixed);
         self.sim_us += self.step_us;
         self.step_count += 1;
         self.stats.steps += 1;
@@ -1286,6 +1288,15 @@ impl Vehicle {
         let Some(m) = &self.mission else { return };
         let p0 = self.prev_pos;
         let p1 = self.state.pos_ned_m;
+        // A step can only cross the next gate's rectangle if it ends within the gate's
+        // half-diagonal plus the step's length of its centre: skip the exact test otherwise.
+        if let Some(g) = m.gates.get(self.progress.next_gate()) {
+            let half_diag = 0.5 * (g.width_m * g.width_m + g.height_m * g.height_m).sqrt();
+            let reach = half_diag + (p1 - p0).norm() + 0.01;
+            if (p1 - g.center_ned_m).norm_squared() > reach * reach {
+                return;
+            }
+        }
         match self.progress.step(m, &p0, &p1) {
             StepOutcome::Passed { index } => {
                 self.stats.gates_passed += 1;
@@ -1422,7 +1433,7 @@ impl Vehicle {
             height_above_home_m: -p.z,
             crashed: self.crashed,
         };
-        let fp = failsafe_params(&self.params);
+        let fp = self.hot.failsafe;
         for (reason, action) in self.failsafe.update(&inputs, &fp) {
             self.apply_failsafe(reason, action);
         }
@@ -1712,6 +1723,7 @@ struct Hot {
     xy_cruise: f64,
     acc_rad: f64,
     land_speed: f64,
+    failsafe: failsafe::Params,
 }
 
 impl Hot {
@@ -1723,6 +1735,7 @@ impl Hot {
             xy_cruise: f("MPC_XY_CRUISE"),
             acc_rad: f("NAV_ACC_RAD"),
             land_speed: f("MPC_LAND_SPEED"),
+            failsafe: failsafe_params(p),
         }
     }
 }
