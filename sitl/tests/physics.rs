@@ -142,3 +142,18 @@ fn same_inputs_same_bits_and_a_golden_digest() {
 
 const GOLDEN_RIGID_BODY: u64 = 0x9a8f_6491_9f2d_6f4b;
 const GOLDEN_PAPER: u64 = 0xa0ea_3b19_b03f_eafd;
+
+#[test]
+fn a_fixed_step_is_bit_identical_to_the_plain_step() {
+    let p = Preset::builtin("px4_quad").unwrap();
+    let q = Quadcopter::new(p.clone(), ModelKind::RigidBody);
+    let fixed = q.fixed_step(1e-3);
+    let mut a = State::hovering(&p, Vector3::new(0.0, 0.0, -3.0), 0.2);
+    let mut b = a;
+    for i in 0..3000 {
+        let c = wobble(i, p.hover_command());
+        q.step(&mut a, &c, 1e-3);
+        q.step_fixed(&mut b, &c, &fixed);
+        assert_eq!(a, b, "step {i}");
+    }
+}
