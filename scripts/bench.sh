@@ -11,8 +11,8 @@ trap 'rm -rf "$tmp"' EXIT
 echo "# physics: L2F reference 4.8e6 vehicle-steps/s (Crazyflie, RK4 100 Hz, 256 vehicles, 2 cores)"
 "$bin/sitl" bench --preset crazyflie --vehicles 256 --dt 0.01 --seconds 3
 
-echo "# flight controller: 16 vehicles flying the default mission in lockstep, no policy (goal >= 200)"
-"$bin/sitl" --vehicles 16 --lockstep --default-mission --auto-start --exit-when-done \
+echo "# flight controller: 16 vehicles flying the default mission, then holding, in lockstep, no policy (goal >= 200)"
+"$bin/sitl" --vehicles 16 --lockstep --default-mission --auto-start --duration-s 600 \
   --udp 24550 --autopilot-port 24540 2>/dev/null | grep -E "realtime_factor|vehicle_steps|missions_completed"
 
 echo "# classical baseline: the own controller alone, default mission of each world"
