@@ -59,7 +59,15 @@ fn lockstep_states_and_commands_and_the_mission_reach_the_autopilot() -> Result<
          time.sleep(1.0)\n\
          c.mav.mission_set_current_send(1, 1, 3)\n\
          mc = c.recv_match(type='MISSION_CURRENT', blocking=True, timeout=5, condition='MISSION_CURRENT.seq==3')\n\
-         print('current:', mc.seq if mc else -1)\n"
+         print('current:', mc.seq if mc else -1)\n\
+         c.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)\n\
+         c.mav.command_long_send(1, 1, 300, 0, 0, 0, 0, 0, 0, 0, 0)\n\
+         end = time.time() + 15\n\
+         got = False\n\
+         while time.time() < end and not got:\n\
+         \x20   m = c.recv_match(type='STATUSTEXT', blocking=True, timeout=0.5)\n\
+         \x20   got = m is not None and 'Policy in control' in m.text\n\
+         print('policy_in_control:', got)\n"
     );
     let out = Command::new(python()).args(["-c", &script]).output()?;
     let text = String::from_utf8_lossy(&out.stdout).to_string();
@@ -69,7 +77,7 @@ fn lockstep_states_and_commands_and_the_mission_reach_the_autopilot() -> Result<
         String::from_utf8_lossy(&out.stderr)
     );
     // Wait for the autopilot's own end (--duration-s).
-    for _ in 0..100 {
+    for _ in 0..200 {
         if !auto.is_running() {
             break;
         }
