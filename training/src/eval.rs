@@ -6,7 +6,7 @@ use crate::env::{EnvError, EpisodeEnd, ResetMode, VecEnv};
 use autopilot::contract::{ACT_DIM, INPUT_NAME, ModelMetadata, OBS_DIM, OUTPUT_NAME};
 use ort::session::Session;
 use ort::value::TensorRef;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Why an evaluation failed.
 #[derive(Debug, thiserror::Error)]
@@ -40,40 +40,6 @@ pub enum EvalError {
     Env(#[from] EnvError),
 }
 
-/// Candidate locations of `libonnxruntime.so`: `ORT_DYLIB_PATH`, then the project venv's
-/// `onnxruntime` package (made by `make venv`), searched upwards from `start`.
-pub fn onnxruntime_candidates(start: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
-        out.push(PathBuf::from(p));
-    }
-    let mut dir = Some(start);
-    while let Some(d) = dir {
-        let lib = d.join(".venv").join("lib");
-        if let Ok(rd) = std::fs::read_dir(&lib) {
-            let mut pys: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).collect();
-            pys.sort();
-            for py in pys {
-                let capi = py.join("site-packages/onnxruntime/capi");
-                if let Ok(rd) = std::fs::read_dir(&capi) {
-                    let mut libs: Vec<PathBuf> = rd
-                        .filter_map(|e| e.ok().map(|e| e.path()))
-                        .filter(|p| {
-                            p.file_name()
-                                .map(|n| n.to_string_lossy().starts_with("libonnxruntime.so"))
-                                .unwrap_or(false)
-                        })
-                        .collect();
-                    libs.sort();
-                    out.extend(libs);
-                }
-            }
-        }
-        dir = d.parent();
-    }
-    out
-}
-
 fn ort_err(context: &str) -> impl Fn(ort::Error) -> EvalError + '_ {
     move |e| EvalError::Ort {
         context: context.to_string(),
@@ -81,45 +47,17 @@ fn ort_err(context: &str) -> impl Fn(ort::Error) -> EvalError + '_ {
     }
 }
 
-/// The process's ONNX Runtime environment, made from the first library found (once).
+/// The process's ONNX Runtime environment: the autopilot runtime's (one library discovery for
+/// the whole workspace, and one environment per process, which ONNX Runtime requires).
 pub fn ort_environment() -> Result<&'static ort::environment::Environment, EvalError> {
-    enum Failure {
-        NoRuntime(String),
-        Ort(String),
-    }
-    static ENV: std::sync::OnceLock<Result<ort::environment::Environment, Failure>> =
-        std::sync::OnceLock::new();
-    let r = ENV.get_or_init(|| {
-        let mut starts = vec![std::env::current_dir().unwrap_or_default()];
-        if let Ok(exe) = std::env::current_exe() {
-            starts.push(exe);
-        }
-        starts.push(PathBuf::from(env!("CARGO_MANIFEST_DIR")));
-        let mut looked = Vec::new();
-        for s in &starts {
-            for c in onnxruntime_candidates(s) {
-                if c.exists() {
-                    return ort::init_from(&c)
-                        .map_err(|e| Failure::Ort(format!("{}: {e}", c.display())))?
-                        .with_name("training")
-                        .build()
-                        .map_err(|e| Failure::Ort(format!("{}: {e}", c.display())));
-                }
-                looked.push(c.display().to_string());
-            }
-        }
-        Err(Failure::NoRuntime(looked.join(", ")))
-    });
-    match r {
-        Ok(env) => Ok(env),
-        Err(Failure::NoRuntime(looked)) => Err(EvalError::NoRuntime {
-            looked: looked.clone(),
-        }),
-        Err(Failure::Ort(m)) => Err(EvalError::Ort {
+    use autopilot::runtime::RuntimeError;
+    autopilot::runtime::ort_environment().map_err(|e| match e {
+        RuntimeError::NoRuntime { looked } => EvalError::NoRuntime { looked },
+        other => EvalError::Ort {
             context: "loading ONNX Runtime".into(),
-            message: m.clone(),
-        }),
-    }
+            message: other.to_string(),
+        },
+    })
 }
 
 /// An exported policy in an ONNX Runtime session.
