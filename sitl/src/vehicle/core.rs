@@ -1027,10 +1027,10 @@ impl Vehicle {
     fn takeoff_to(&mut self, rel_alt_m: f64) {
         self.set_mode(FlightMode::Takeoff);
         let p = self.state.pos_ned_m;
-        let home_down = 0.0;
+        // Heights are above home, whose down coordinate is 0 in the local frame.
         self.nav = Nav::Climb {
             xy: [p.x, p.y],
-            z: home_down - rel_alt_m,
+            z: -rel_alt_m,
             yaw: yaw_of(&self.state.att),
             then: AfterClimb::Hold,
         };
@@ -1170,7 +1170,7 @@ impl Vehicle {
         if self.sim_us >= self.next_state_us {
             self.next_state_us = self.sim_us + self.control_period_us;
             if self.policy_present(wall) {
-                self.send_policy_state(dt);
+                self.send_policy_state();
             }
         }
         self.policy_mission.handle_timeout(self.sim_us / 1000);
@@ -1344,10 +1344,9 @@ impl Vehicle {
                 }
                 self.flush_mission_tx();
             }
-            StepOutcome::WrongWay { index } | StepOutcome::Missed { index } => {
-                let _ = index;
-            }
-            StepOutcome::None => {}
+            // Crossing the plane the wrong way or outside the frame is not a pass (assumption
+            // 5): the gate stays the next one.
+            StepOutcome::WrongWay { .. } | StepOutcome::Missed { .. } | StepOutcome::None => {}
         }
     }
 
@@ -1616,8 +1615,7 @@ impl Vehicle {
         self.send(link, m);
     }
 
-    fn send_policy_state(&mut self, dt: f64) {
-        let _ = dt;
+    fn send_policy_state(&mut self) {
         let period_s = self.control_period_us as f64 * 1e-6;
         let imu = self.sensors.imu(&self.quad, &self.state, period_s);
         let baro = self.sensors.baro(&self.state);
