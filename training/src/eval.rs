@@ -3,126 +3,21 @@
 
 use crate::config::{TaskKind, TrainConfig};
 use crate::env::{EnvError, EpisodeEnd, ResetMode, VecEnv};
-use autopilot::contract::{ACT_DIM, INPUT_NAME, ModelMetadata, OBS_DIM, OUTPUT_NAME};
-use ort::session::Session;
-use ort::value::TensorRef;
-use std::path::Path;
+use autopilot::contract::ACT_DIM;
+// Exported policies are loaded with the autopilot's runtime (`Policy::load`: one ONNX Runtime
+// session, shapes, names and metadata checked), so what is evaluated is what flies.
+pub use autopilot::runtime::{Policy, RuntimeError};
 
 /// Why an evaluation failed.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
-    /// No ONNX Runtime library was found.
-    #[error(
-        "ONNX Runtime library not found (looked at {looked}); run `make venv` or set ORT_DYLIB_PATH"
-    )]
-    NoRuntime {
-        /// Where we looked.
-        looked: String,
-    },
-    /// ONNX Runtime refused something.
-    #[error("{context}: {message}")]
-    Ort {
-        /// What we were doing.
-        context: String,
-        /// ONNX Runtime's message.
-        message: String,
-    },
-    /// The model's metadata does not fit this contract or this configuration.
-    #[error("{path}: {message}")]
-    Model {
-        /// The model.
-        path: String,
-        /// What is wrong.
-        message: String,
-    },
+    /// ONNX Runtime, or the model: missing library, a model that does not fit the policy
+    /// contract, a failed run (the autopilot runtime's errors, which name what was expected).
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
     /// The environment.
     #[error(transparent)]
     Env(#[from] EnvError),
-}
-
-fn ort_err(context: &str) -> impl Fn(ort::Error) -> EvalError + '_ {
-    move |e| EvalError::Ort {
-        context: context.to_string(),
-        message: e.to_string(),
-    }
-}
-
-/// The process's ONNX Runtime environment: the autopilot runtime's (one library discovery for
-/// the whole workspace, and one environment per process, which ONNX Runtime requires).
-pub fn ort_environment() -> Result<&'static ort::environment::Environment, EvalError> {
-    use autopilot::runtime::RuntimeError;
-    autopilot::runtime::ort_environment().map_err(|e| match e {
-        RuntimeError::NoRuntime { looked } => EvalError::NoRuntime { looked },
-        other => EvalError::Ort {
-            context: "loading ONNX Runtime".into(),
-            message: other.to_string(),
-        },
-    })
-}
-
-/// An exported policy in an ONNX Runtime session.
-pub struct OrtPolicy {
-    session: Session,
-    /// The model's contract metadata.
-    pub meta: ModelMetadata,
-}
-
-impl OrtPolicy {
-    /// Loads and checks a model (contract metadata, input and output names).
-    pub fn load(path: &Path) -> Result<Self, EvalError> {
-        let env = ort_environment()?;
-        let p = path.display().to_string();
-        let session = Session::builder(env)
-            .map_err(ort_err("session builder"))?
-            .with_intra_threads(1)
-            .map_err(|e| EvalError::Ort {
-                context: "session options".into(),
-                message: e.to_string(),
-            })?
-            .commit_from_file(path)
-            .map_err(ort_err(&p))?;
-        let md = session.metadata().map_err(ort_err(&p))?;
-        let keys = md.custom_keys().map_err(ort_err(&p))?;
-        let props: Vec<(String, String)> = keys
-            .into_iter()
-            .filter_map(|k| md.custom(&k).map(|v| (k, v)))
-            .collect();
-        drop(md);
-        let meta = ModelMetadata::from_props(props).map_err(|e| EvalError::Model {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
-        let names_ok = session.inputs().iter().any(|i| i.name() == INPUT_NAME)
-            && session.outputs().iter().any(|o| o.name() == OUTPUT_NAME);
-        if !names_ok {
-            return Err(EvalError::Model {
-                path: p,
-                message: format!("expected input `{INPUT_NAME}` and output `{OUTPUT_NAME}`"),
-            });
-        }
-        Ok(OrtPolicy { session, meta })
-    }
-
-    /// Actions for `n` observations (`[n, OBS_DIM]`) into `out` (`[n, ACT_DIM]`).
-    pub fn run(&mut self, obs: &[f32], n: usize, out: &mut [f32]) -> Result<(), EvalError> {
-        let t = TensorRef::from_array_view(([n, OBS_DIM], &obs[..n * OBS_DIM]))
-            .map_err(ort_err("input tensor"))?;
-        let outputs = self
-            .session
-            .run(ort::inputs![INPUT_NAME => t])
-            .map_err(ort_err("run"))?;
-        let (shape, data) = outputs[OUTPUT_NAME]
-            .try_extract_tensor::<f32>()
-            .map_err(ort_err("output tensor"))?;
-        if data.len() != n * ACT_DIM {
-            return Err(EvalError::Ort {
-                context: "output".into(),
-                message: format!("shape {shape:?}, expected [{n}, {ACT_DIM}]"),
-            });
-        }
-        out[..n * ACT_DIM].copy_from_slice(data);
-        Ok(())
-    }
 }
 
 /// Evaluation figures (`name: value` lines).

@@ -7,7 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use training::config::TrainConfig;
-use training::eval::{OrtPolicy, evaluate};
+use training::eval::{Policy, evaluate};
 use training::trainer::{Budget, Checkpoint, Trainer, recent};
 use training::{export, record};
 
@@ -265,27 +265,29 @@ fn eval(policy: &Path, config: &Path, episodes: usize, seed: u64) -> Result<()> 
         bail!("--episodes must be at least 1");
     }
     let cfg = TrainConfig::from_file(config)?;
-    let mut p = OrtPolicy::load(policy)?;
+    let mut p = Policy::load(policy)?;
     let preset = sitl::physics::Preset::load(&cfg.task.preset)?;
-    if p.meta.preset != preset.name {
+    if p.metadata().preset != preset.name {
         bail!(
             "{}: trained for preset `{}`, but {} flies `{}`",
             policy.display(),
-            p.meta.preset,
+            p.metadata().preset,
             config.display(),
             preset.name
         );
     }
-    if (p.meta.control_rate_hz - cfg.task.control_rate_hz).abs() > 1e-9 {
+    if (p.metadata().control_rate_hz - cfg.task.control_rate_hz).abs() > 1e-9 {
         bail!(
             "{}: trained at {} Hz, but {} runs at {} Hz",
             policy.display(),
-            p.meta.control_rate_hz,
+            p.metadata().control_rate_hz,
             config.display(),
             cfg.task.control_rate_hz
         );
     }
-    let s = evaluate(&cfg, episodes, seed, |obs, n, out| p.run(obs, n, out))?;
+    let s = evaluate(&cfg, episodes, seed, |obs, n, out| {
+        Ok(p.run_batch(obs, n, out)?)
+    })?;
     print!("{}", s.lines());
     Ok(())
 }

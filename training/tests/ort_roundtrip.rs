@@ -4,7 +4,7 @@
 //! metadata the runtime checks.
 
 use autopilot::contract::{ACT_DIM, ModelMetadata, OBS_DIM};
-use training::eval::OrtPolicy;
+use training::eval::Policy;
 use training::export::write_policy;
 use training::policy::{ActorCritic, PolicyShape};
 use training::rng::Rng;
@@ -33,16 +33,16 @@ fn ort_matches_trainer_forward_to_1e_5() {
     let meta = ModelMetadata::new("px4_quad", 100.0, 150.0, 1000.0);
     write_policy(&path, &ac, &meta, OBS_DIM, ACT_DIM).unwrap();
 
-    let mut policy = OrtPolicy::load(&path).expect("ONNX Runtime (run `make venv`)");
-    assert_eq!(policy.meta.preset, "px4_quad");
-    assert_eq!(policy.meta.control_rate_hz, 100.0);
+    let mut policy = Policy::load(&path).expect("ONNX Runtime (run `make venv`)");
+    assert_eq!(policy.metadata().preset, "px4_quad");
+    assert_eq!(policy.metadata().control_rate_hz, 100.0);
 
     for &n in &[1usize, 7, 256] {
         let obs: Vec<f32> = (0..n * OBS_DIM)
             .map(|_| (rng.normal() * 4.0) as f32)
             .collect();
         let mut got = vec![0.0f32; n * ACT_DIM];
-        policy.run(&obs, n, &mut got).unwrap();
+        policy.run_batch(&obs, n, &mut got).unwrap();
         let mut want = vec![0.0f32; n * ACT_DIM];
         let mut nb = vec![0.0f32; n * OBS_DIM];
         let mut cache = ac.actor.cache(n);
