@@ -300,6 +300,27 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         }
     };
 
+    // One control tick at `t0`: observation, inference, checks, the command sent; the tick's
+    // latency recorded. Returns when it finished, if a command went out.
+    let tick = |link: &mut PolicyLink,
+                enc: &mut Encoder,
+                report: &mut RunReport,
+                policy: &mut Policy,
+                t0: Instant|
+     -> Option<Instant> {
+        let out = link.tick(
+            ms_since(start, t0),
+            &mut Timed {
+                policy,
+                hist: &mut report.inference,
+            },
+        )?;
+        send(enc, report, &MavMessage::HIL_ACTUATOR_CONTROLS(out.command));
+        let done = Instant::now();
+        report.tick.record(done - t0);
+        Some(done)
+    };
+
     link.handle_timeout(0);
     let exit = 'run: loop {
         while let Some(m) = link.poll_transmit() {
@@ -330,22 +351,13 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
                     let is_state = matches!(m, MavMessage::HIL_STATE_QUATERNION(_));
                     link.handle_message(ms_since(start, t), &h, &m);
                     if opts.link.lockstep && is_state && link.state_pending() {
-                        let t0 = Instant::now();
-                        let out = link.tick(
-                            ms_since(start, t0),
-                            &mut Timed {
-                                policy,
-                                hist: &mut report.inference,
-                            },
+                        tick(
+                            &mut link,
+                            &mut enc,
+                            &mut report,
+                            &mut *policy,
+                            Instant::now(),
                         );
-                        if let Some(out) = out {
-                            send(
-                                &mut enc,
-                                &mut report,
-                                &MavMessage::HIL_ACTUATOR_CONTROLS(out.command),
-                            );
-                            report.tick.record(t0.elapsed());
-                        }
                     }
                 }
                 Event::Malformed => report.malformed += 1,
@@ -369,24 +381,10 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             }
             report.timer_slots += 1;
             let slot_end = next_slot + period;
-            let out = link.tick(
-                ms_since(start, now),
-                &mut Timed {
-                    policy,
-                    hist: &mut report.inference,
-                },
-            );
-            if let Some(out) = out {
-                send(
-                    &mut enc,
-                    &mut report,
-                    &MavMessage::HIL_ACTUATOR_CONTROLS(out.command),
-                );
-                let done = Instant::now();
-                report.tick.record(done - now);
-                if done > slot_end {
-                    report.missed_deadlines += 1;
-                }
+            if let Some(done) = tick(&mut link, &mut enc, &mut report, &mut *policy, now)
+                && done > slot_end
+            {
+                report.missed_deadlines += 1;
             }
             next_slot += period;
         }
