@@ -252,9 +252,6 @@ impl Vehicle {
         let physics_rate = cfg.physics_rate_hz.clamp(50, 10_000);
         let step_us = 1_000_000 / u64::from(physics_rate);
         let control_period_us = control_period_us(cfg.control_rate_hz, step_us);
-        let mut gcs_mission = MissionServer::new(cfg.sysid, COMP_ID).with_item_check(vehicle_check);
-        let mut policy_mission =
-            MissionServer::new(cfg.sysid, COMP_ID).with_item_check(vehicle_check);
         let mut v = Vehicle {
             sysid: cfg.sysid,
             ctrl: Controller::new(&cfg.preset),
@@ -289,8 +286,8 @@ impl Vehicle {
             step_count: 0,
             home: cfg.home,
             home_set: true,
-            gcs_mission: MissionServer::new(cfg.sysid, COMP_ID),
-            policy_mission: MissionServer::new(cfg.sysid, COMP_ID),
+            gcs_mission: MissionServer::new(cfg.sysid, COMP_ID).with_item_check(vehicle_check),
+            policy_mission: MissionServer::new(cfg.sysid, COMP_ID).with_item_check(vehicle_check),
             mission: None,
             gate_items: Vec::new(),
             progress: Progress::new(),
@@ -312,14 +309,15 @@ impl Vehicle {
             uid: 0x5349_544c_0000_0000 ^ (u64::from(cfg.sysid) << 8) ^ cfg.seed,
         };
         if let Some(m) = cfg.mission {
+            // A loaded mission is served on both links; every item is a gate.
             let items = mission::mission_to_items(&m);
-            gcs_mission.set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items.clone());
-            policy_mission.set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items);
+            v.gate_items = (0..items.len() as u16).collect();
+            v.gcs_mission
+                .set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items.clone());
+            v.policy_mission
+                .set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items);
             v.mission = Some(m);
-            v.gate_items = (0..v.mission.as_ref().map_or(0, |m| m.gates.len()) as u16).collect();
         }
-        v.gcs_mission = gcs_mission;
-        v.policy_mission = policy_mission;
         v
     }
 
