@@ -54,6 +54,52 @@ fn sgemm(
     }
 }
 
+/// Clamp of [`tanh_fast`]: beyond it the rational form is 1 to within f32 rounding (Eigen).
+const TANH_CLAMP: f32 = 7.905_311;
+
+/// `tanh` as a rational function, `x P(x^2) / Q(x^2)` with P of degree 6 and Q of degree 3
+/// (odd numerator degree 13, even denominator degree 6), clamped at +-7.905 where it reaches 1.
+/// The form and its coefficients are Eigen's `generic_fast_tanh_float` (Eigen 3.4,
+/// `Eigen/src/Core/MathFunctionsImpl.h`), which is what ONNX Runtime's CPU `Tanh` kernel runs
+/// through its Eigen/MLAS path; its error is a few ulp in f32, far below the 1e-5 the export
+/// test holds the ONNX graph to. Branch-free, so the compiler vectorises a loop over it: libm's
+/// `tanhf` (via `expm1f`) took three quarters of the training time. Plain multiply-adds, not
+/// `mul_add`: without a target FMA that is a libm call.
+#[inline(always)]
+pub fn tanh_fast(x: f32) -> f32 {
+    const A1: f32 = 4.893_524_558_917_86e-3;
+    const A3: f32 = 6.372_619_288_754_36e-4;
+    const A5: f32 = 1.485_722_357_179_79e-5;
+    const A7: f32 = 5.122_297_090_371_14e-8;
+    const A9: f32 = -8.604_671_522_137_35e-11;
+    const A11: f32 = 2.000_187_904_824_77e-13;
+    const A13: f32 = -2.760_768_477_423_55e-16;
+    const B0: f32 = 4.893_525_185_543_85e-3;
+    const B2: f32 = 2.268_434_632_439e-3;
+    const B4: f32 = 1.185_347_056_866_54e-4;
+    const B6: f32 = 1.198_258_394_667_02e-6;
+    let x = x.clamp(-TANH_CLAMP, TANH_CLAMP);
+    let x2 = x * x;
+    let p = A13 * x2 + A11;
+    let p = x2 * p + A9;
+    let p = x2 * p + A7;
+    let p = x2 * p + A5;
+    let p = x2 * p + A3;
+    let p = x2 * p + A1;
+    let p = x * p;
+    let q = B6 * x2 + B4;
+    let q = x2 * q + B2;
+    let q = x2 * q + B0;
+    p / q
+}
+
+/// [`tanh_fast`] over a slice (NaN stays NaN through the clamp and the arithmetic).
+pub fn tanh_in_place(z: &mut [f32]) {
+    for v in z.iter_mut() {
+        *v = tanh_fast(*v);
+    }
+}
+
 /// The naive triple loop, kept for the benchmark that chose SGEMM and as the test oracle.
 pub fn matmul_naive(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
     for i in 0..m {
@@ -218,9 +264,7 @@ impl Mlp {
                 z,
             );
             if l != last {
-                for v in z.iter_mut() {
-                    *v = v.tanh();
-                }
+                tanh_in_place(z);
             }
         }
         &cache.acts[self.layers.len()][..batch * self.output_dim()]
@@ -321,6 +365,22 @@ mod tests {
             .zip(target)
             .map(|(a, b)| 0.5 * ((a - b) as f64).powi(2))
             .sum()
+    }
+
+    #[test]
+    fn tanh_fast_matches_libm() {
+        let mut worst = 0.0f32;
+        let mut x = -12.0f32;
+        while x < 12.0 {
+            worst = worst.max((tanh_fast(x) - x.tanh()).abs());
+            x += 1e-3;
+        }
+        assert!(worst < 3e-7, "max |error| {worst}");
+        assert_eq!(tanh_fast(0.0), 0.0);
+        assert_eq!(tanh_fast(f32::INFINITY), 1.0);
+        assert_eq!(tanh_fast(f32::NEG_INFINITY), -1.0);
+        assert!(tanh_fast(f32::NAN).is_nan());
+        assert!(tanh_fast(1e-30) == 1e-30 || (tanh_fast(1e-30) - 1e-30).abs() < 1e-36);
     }
 
     #[test]
