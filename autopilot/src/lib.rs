@@ -10,4 +10,5 @@ pub mod contract;
 pub mod driver;
 pub mod latency;
 pub mod link;
+pub mod realtime;
 pub mod runtime;

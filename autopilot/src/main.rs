@@ -43,6 +43,11 @@ struct Cli {
     /// Print the policy contract a model must follow (names, shapes, metadata keys) and exit.
     #[arg(long, conflicts_with_all = ["bench", "lockstep", "rate", "duration_s"])]
     contract: bool,
+    /// Run the control loop (and the link reader) under SCHED_FIFO at this priority, with
+    /// memory locked, as PX4 runs its control tasks; needs CAP_SYS_NICE or root. Refused ->
+    /// a warning, and the loop runs at normal priority.
+    #[arg(long, value_name = "1-99", value_parser = clap::value_parser!(i32).range(1..=99))]
+    rt_priority: Option<i32>,
     /// Ticks measured by --bench.
     #[arg(long, value_name = "N", default_value_t = 10_000, requires = "bench")]
     ticks: u64,
@@ -79,6 +84,21 @@ fn real_main() -> Result<()> {
         return Ok(());
     }
     let mut policy = Policy::load(&policy_path)?;
+    // After loading (ONNX Runtime's start-up allocations are done), before the link's threads
+    // start (they inherit the policy).
+    let realtime = match cli.rt_priority {
+        None => "normal priority".to_string(),
+        Some(p) => match autopilot::realtime::enter(p) {
+            Ok(rt) => match rt.memory_locked {
+                Ok(()) => format!("SCHED_FIFO {}, memory locked", rt.priority),
+                Err(e) => format!("SCHED_FIFO {}, {e}", rt.priority),
+            },
+            Err(e) => {
+                eprintln!("autopilot: warning: --rt-priority: {e}; running at normal priority");
+                "normal priority".to_string()
+            }
+        },
+    };
     let meta = policy.metadata().clone();
     if cli.bench {
         let report = driver::bench(&mut policy, cli.ticks)?;
@@ -91,7 +111,7 @@ fn real_main() -> Result<()> {
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_else(|| policy_path.display().to_string());
     eprintln!(
-        "autopilot: policy {} (preset {}, trained at {} Hz), {} Hz {}, {}",
+        "autopilot: policy {} (preset {}, trained at {} Hz), {} Hz {}, {}, {realtime}",
         policy_path.display(),
         meta.preset,
         meta.control_rate_hz,
