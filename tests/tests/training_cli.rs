@@ -236,3 +236,42 @@ fn config_errors_name_the_field_and_the_bound() -> Result<()> {
     }
     Ok(())
 }
+
+/// Ctrl-C during `train learn` stops after the current update and still writes the
+/// checkpoint, the policy and the record, as a finished budget does.
+#[test]
+fn ctrl_c_saves_the_checkpoint_policy_and_record() -> Result<()> {
+    let dir = scratch_dir("training_cli_ctrl_c");
+    let cfg = small_config(&dir, "hover.toml", 32);
+    let out = dir.join("hover.onnx");
+    let mut c = Command::new(bin("train"));
+    c.args([
+        "learn",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--time-budget-s",
+        "600",
+        "--quiet",
+    ])
+    .current_dir(repo_root());
+    let mut p = integration_tests::Proc::spawn("train", c, &dir)?;
+    // Until a few updates are in the record's progress (the checkpoint file appears only at
+    // the end, so wait on time; a start-up slower than this only means fewer updates).
+    std::thread::sleep(Duration::from_secs(3));
+    assert!(p.is_running(), "train learn ended before the signal");
+    let status = p.interrupt(Duration::from_secs(30))?;
+    let stdout = std::fs::read_to_string(dir.join("train.stdout"))?;
+    let stderr = std::fs::read_to_string(dir.join("train.stderr"))?;
+    assert!(status.success(), "exit {status}\n{stdout}\n{stderr}");
+    assert!(stdout.contains("interrupted: true"), "{stdout}");
+    assert!(stderr.contains("interrupted after"), "{stderr}");
+    let updates = figure(&stdout, "updates").unwrap_or(0.0);
+    assert!(updates >= 1.0, "{stdout}");
+    for f in ["hover.onnx", "hover.ckpt.json", "hover.csv"] {
+        let len = std::fs::metadata(dir.join(f))?.len();
+        assert!(len > 0, "{f} is empty");
+    }
+    Ok(())
+}

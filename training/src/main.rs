@@ -117,6 +117,39 @@ fn run() -> Result<()> {
     }
 }
 
+/// Ctrl-C (SIGINT) or SIGTERM during `train learn`: finish the current update, then save the
+/// checkpoint, export the policy and write the record, as if the budget had run out (a
+/// second signal ends the process at once, the default action).
+mod interrupt {
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    static REQUESTED: AtomicBool = AtomicBool::new(false);
+
+    extern "C" fn on_signal(sig: libc::c_int) {
+        // Async-signal-safe: an atomic store and signal(2) only.
+        REQUESTED.store(true, Ordering::SeqCst);
+        // SAFETY: restoring the default disposition is async-signal-safe.
+        unsafe {
+            libc::signal(sig, libc::SIG_DFL);
+        }
+    }
+
+    /// Installs the handler for SIGINT and SIGTERM.
+    pub fn install() {
+        let handler = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+        // SAFETY: `on_signal` only does async-signal-safe work.
+        unsafe {
+            libc::signal(libc::SIGINT, handler);
+            libc::signal(libc::SIGTERM, handler);
+        }
+    }
+
+    /// Whether a signal asked training to stop.
+    pub fn requested() -> bool {
+        REQUESTED.load(Ordering::SeqCst)
+    }
+}
+
 fn checkpoint_path(out: &Path) -> PathBuf {
     out.with_extension("ckpt.json")
 }
@@ -188,6 +221,7 @@ fn learn(
     // Not a terminal (a log file, CI): the bar is invisible, so print a plain line every 10 s.
     let plain = !quiet && !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut last_line = Instant::now();
+    interrupt::install();
     t.run(budget, |tr, row| {
         let done = tr.env_steps - start_steps;
         if budget.env_steps.is_some() {
@@ -221,8 +255,20 @@ fn learn(
             }
             last_ck = Instant::now();
         }
+        if interrupt::requested() {
+            std::ops::ControlFlow::Break(())
+        } else {
+            std::ops::ControlFlow::Continue(())
+        }
     });
     bar.finish_and_clear();
+    let interrupted = interrupt::requested();
+    if interrupted {
+        eprintln!(
+            "train: interrupted after {} updates; saving the checkpoint, the policy and the record",
+            t.rows.len()
+        );
+    }
     if let Some(e) = ck_err {
         eprintln!("train: warning: {e}");
     }
@@ -242,6 +288,9 @@ fn learn(
         eprintln!("train: warning: plots not written: {e}");
     }
     let steps = t.env_steps - start_steps;
+    if interrupted {
+        println!("interrupted: true");
+    }
     println!("policy: {}", out.display());
     println!("record: {}", csv.display());
     println!("checkpoint: {}", ck_path.display());
@@ -304,7 +353,7 @@ fn bench(config: &Path, seconds: f64) -> Result<()> {
             time_s: Some(seconds),
             env_steps: None,
         },
-        |_, _| {},
+        |_, _| std::ops::ControlFlow::Continue(()),
     );
     let wall = start.elapsed().as_secs_f64();
     println!("config: {}", cfg.name);

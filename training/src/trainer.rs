@@ -203,9 +203,13 @@ impl Trainer {
         row
     }
 
-    /// Trains until the budget is spent; calls `on_row` after every update (progress bar,
-    /// periodic checkpoints).
-    pub fn run(&mut self, budget: Budget, mut on_row: impl FnMut(&Trainer, &Row)) {
+    /// Trains until the budget is spent or `on_row` (called after every update: progress bar,
+    /// periodic checkpoints, an interrupt check) breaks.
+    pub fn run(
+        &mut self,
+        budget: Budget,
+        mut on_row: impl FnMut(&Trainer, &Row) -> std::ops::ControlFlow<()>,
+    ) {
         let start = Instant::now();
         let start_steps = self.env_steps;
         loop {
@@ -224,7 +228,9 @@ impl Trainer {
                 break;
             }
             let row = self.iterate(progress, wall);
-            on_row(self, &row);
+            if on_row(self, &row).is_break() {
+                break;
+            }
         }
     }
 }
