@@ -73,6 +73,10 @@ pub struct EpisodeEnd {
     pub timeout: bool,
     /// The checkpoint index the episode started before.
     pub start_gate: u32,
+    /// Distance to the target (hover point, or the current gate's centre) at the end, m.
+    pub final_error_m: f64,
+    /// Speed at the end, m/s.
+    pub final_speed_m_s: f64,
 }
 
 /// How agents restart.
@@ -644,6 +648,8 @@ fn step_agent(
             crash,
             timeout,
             start_gate: a.start_gate as u32,
+            final_error_m: (a.target - a.state.pos_ned_m).norm(),
+            final_speed_m_s: a.state.vel_ned_m_s.norm(),
         });
         reset(ctx, a, crash || timeout);
     }

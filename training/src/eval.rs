@@ -33,6 +33,11 @@ pub struct EvalSummary {
     pub crash_rate: f64,
     /// Mean duration of the successful episodes, s (0 when none succeeded).
     pub mean_time_s: f64,
+    /// Mean distance to the target at the end of the episodes that did not crash, m (hover:
+    /// the position hold error; success needs it under 0.1 m).
+    pub final_error_m: f64,
+    /// Mean speed at the end of the episodes that did not crash, m/s.
+    pub final_speed_m_s: f64,
 }
 
 impl EvalSummary {
@@ -40,6 +45,14 @@ impl EvalSummary {
     pub fn from_episodes(eps: &[EpisodeEnd]) -> Self {
         let n = eps.len().max(1) as f64;
         let ok: Vec<&EpisodeEnd> = eps.iter().filter(|e| e.success).collect();
+        let up: Vec<&EpisodeEnd> = eps.iter().filter(|e| !e.crash).collect();
+        let mean_up = |f: &dyn Fn(&EpisodeEnd) -> f64| {
+            if up.is_empty() {
+                f64::NAN
+            } else {
+                up.iter().map(|e| f(e)).sum::<f64>() / up.len() as f64
+            }
+        };
         EvalSummary {
             episodes: eps.len(),
             success_rate: ok.len() as f64 / n,
@@ -50,18 +63,22 @@ impl EvalSummary {
             } else {
                 ok.iter().map(|e| e.time_s).sum::<f64>() / ok.len() as f64
             },
+            final_error_m: mean_up(&|e| e.final_error_m),
+            final_speed_m_s: mean_up(&|e| e.final_speed_m_s),
         }
     }
 
     /// The `name: value` lines.
     pub fn lines(&self) -> String {
         format!(
-            "episodes: {}\nsuccess_rate: {:.4}\ncheckpoints_per_episode: {:.3}\ncrash_rate: {:.4}\nmean_time_s: {:.3}\n",
+            "episodes: {}\nsuccess_rate: {:.4}\ncheckpoints_per_episode: {:.3}\ncrash_rate: {:.4}\nmean_time_s: {:.3}\nfinal_error_m: {:.3}\nfinal_speed_m_s: {:.3}\n",
             self.episodes,
             self.success_rate,
             self.checkpoints_per_episode,
             self.crash_rate,
-            self.mean_time_s
+            self.mean_time_s,
+            self.final_error_m,
+            self.final_speed_m_s
         )
     }
 }
