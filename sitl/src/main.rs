@@ -63,6 +63,10 @@ struct RunArgs {
     /// Advance physics only when the autopilot answered (as fast as possible without one).
     #[arg(long)]
     lockstep: bool,
+    /// With --lockstep: hold the simulation at its start until an autopilot is heard on the
+    /// policy link (each vehicle its own), so --auto-start runs are flown by the policy.
+    #[arg(long, requires = "lockstep")]
+    wait_for_policy: bool,
     /// Record the GCS link as a MAVLink telemetry log.
     #[arg(long)]
     tlog: Option<PathBuf>,
@@ -161,6 +165,7 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         }
         c.mission = mission.clone();
         c.lockstep = args.lockstep;
+        c.wait_for_policy = args.wait_for_policy;
         let mut v = Vehicle::new(c);
         if args.auto_start {
             v.arm_and_start_mission()

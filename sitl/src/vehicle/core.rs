@@ -67,6 +67,11 @@ const CRASH_TOUCHDOWN_M_S: f64 = 3.0;
 /// Take-off point of a mission flown from the ground: the mission crate's
 /// [`mission::mission::TAKEOFF_POINT_NED_M`] height above home.
 const MISSION_TAKEOFF_HEIGHT_M: f64 = 2.0;
+/// A mission's climb ends (and the gates begin) below this speed, m/s (design choice: a
+/// calm hand-over to the policy; the own controller settles within about a second).
+const CLIMB_SETTLED_SPEED_M_S: f64 = 0.5;
+/// ... and below this body rate, rad/s.
+const CLIMB_SETTLED_RATE_RAD_S: f64 = 0.5;
 
 /// How a vehicle is built.
 #[derive(Debug, Clone)]
@@ -89,6 +94,10 @@ pub struct Config {
     pub mission: Option<Mission>,
     /// Whether physics waits for the autopilot's answers (`--lockstep`).
     pub lockstep: bool,
+    /// Lockstep: hold the simulation at its start until an autopilot has been heard on the
+    /// policy link (`--wait-for-policy`), so an unattended run (`--auto-start`) is flown by
+    /// the policy from its first step instead of racing ahead before the autopilot is up.
+    pub wait_for_policy: bool,
 }
 
 impl Config {
@@ -107,6 +116,7 @@ impl Config {
             noise: SensorNoise::default(),
             mission: None,
             lockstep: false,
+            wait_for_policy: false,
         }
     }
 }
@@ -189,6 +199,7 @@ pub struct Vehicle {
     failsafe: Failsafe,
     world: World,
     lockstep: bool,
+    wait_for_policy: bool,
 
     mode: FlightMode,
     nav: Nav,
@@ -274,6 +285,7 @@ impl Vehicle {
             failsafe: Failsafe::default(),
             world: cfg.world,
             lockstep: cfg.lockstep,
+            wait_for_policy: cfg.wait_for_policy,
             mode: FlightMode::Hold,
             nav: Nav::Idle,
             armed: false,
@@ -402,6 +414,9 @@ impl Vehicle {
     /// Whether the physics may advance now: in lockstep with a present autopilot, only once
     /// it answered the newest state (or after [`LOCKSTEP_WAIT_US`] of wall time).
     pub fn can_step(&mut self, wall_us: u64) -> bool {
+        if self.lockstep && self.wait_for_policy && self.policy_heard_wall_us.is_none() {
+            return false;
+        }
         if !self.lockstep || !self.policy_present(wall_us) || self.policy.latest_answered() {
             self.waiting_since_wall_us = None;
             return true;
@@ -1500,7 +1515,11 @@ impl Vehicle {
             Nav::Climb { xy, z, yaw, then } => {
                 let mut sp = Setpoint::hold(Vector3::new(xy[0], xy[1], z), yaw, &g);
                 sp.speed_up_m_s = self.hot.tko_speed;
-                if (p.z - z).abs() < 0.3 {
+                // A mission's gates start once the vehicle has also settled (slow, not
+                // turning), so that a policy taking over is handed a calm vehicle.
+                let settled = self.state.vel_ned_m_s.norm() < CLIMB_SETTLED_SPEED_M_S
+                    && self.state.omega_frd_rad_s.norm() < CLIMB_SETTLED_RATE_RAD_S;
+                if (p.z - z).abs() < 0.3 && (settled || !matches!(then, AfterClimb::Gates)) {
                     match then {
                         AfterClimb::Hold => {
                             if self.mode == FlightMode::Takeoff {

@@ -398,3 +398,29 @@ fn own_controller_flies_the_default_mission_through_every_gate() {
     assert_eq!(s.v.stats().gates_passed_by_policy, 0);
     eprintln!("mission flown in {t} s, {} gates", s.v.stats().gates_passed);
 }
+
+#[test]
+fn wait_for_policy_holds_the_lockstep_clock_until_an_autopilot_is_heard() {
+    let mut c = Config::new(
+        1,
+        Preset::builtin("px4_quad").unwrap(),
+        World::generate(WorldKind::Open, 1),
+        PX4_SITL_HOME,
+    );
+    c.lockstep = true;
+    c.wait_for_policy = true;
+    let mut v = Vehicle::new(c.clone());
+    for wall in [0, 1_000_000, 60_000_000] {
+        assert!(
+            !v.can_step(wall),
+            "stepped at wall {wall} us with no autopilot"
+        );
+    }
+    let hb = encode_v2(1, 191, 0, &heartbeat_gcs());
+    v.handle_datagram(Link::Policy, 60_000_000, &hb);
+    assert!(v.can_step(60_000_000));
+    // Without the flag, lockstep runs free until an autopilot appears.
+    c.wait_for_policy = false;
+    let mut free = Vehicle::new(c);
+    assert!(free.can_step(0));
+}
