@@ -41,6 +41,14 @@ pub enum DriverError {
     /// The policy failed.
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
+    /// The `--record` file could not be created.
+    #[error("--record {path}: {message}")]
+    Record {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        message: String,
+    },
 }
 
 /// How a run ended.
@@ -78,6 +86,8 @@ pub struct RunOptions {
     pub duration: Option<Duration>,
     /// Log waiting states and link events to stderr.
     pub verbose: bool,
+    /// Write every tick's observation and action here as CSV (`--record`).
+    pub record: Option<std::path::PathBuf>,
 }
 
 /// The figures of a run or a bench.
@@ -264,6 +274,72 @@ fn spawn_signal_watch(tx: mpsc::Sender<Event>) -> Result<(), DriverError> {
     Ok(())
 }
 
+/// `--record`: one CSV row per tick, `time_usec` of the answered state, the observation
+/// (contract slot names as the header) and the checked action. Buffered; a write error stops
+/// the recording and is reported once at the end, it never stops the control loop.
+struct Recorder {
+    out: std::io::BufWriter<std::fs::File>,
+    line: String,
+    path: std::path::PathBuf,
+    error: Option<std::io::Error>,
+}
+
+impl Recorder {
+    fn create(path: &std::path::Path) -> Result<Self, DriverError> {
+        use std::io::Write;
+        let err = |e: std::io::Error| DriverError::Record {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        };
+        let f = std::fs::File::create(path).map_err(err)?;
+        let mut out = std::io::BufWriter::new(f);
+        let mut head = String::from("time_usec");
+        for n in crate::contract::OBS_SLOTS {
+            head.push(',');
+            head.push_str(n);
+        }
+        for i in 0..crate::contract::ACT_DIM {
+            head.push_str(&format!(",action_{i}"));
+        }
+        writeln!(out, "{head}").map_err(err)?;
+        Ok(Recorder {
+            out,
+            line: String::with_capacity(512),
+            path: path.to_path_buf(),
+            error: None,
+        })
+    }
+
+    fn row(&mut self, time_usec: u64, obs: &[f32], act: &[f32]) {
+        use std::fmt::Write as _;
+        use std::io::Write as _;
+        if self.error.is_some() {
+            return;
+        }
+        self.line.clear();
+        let _ = write!(self.line, "{time_usec}");
+        for v in obs.iter().chain(act) {
+            let _ = write!(self.line, ",{v}");
+        }
+        self.line.push('\n');
+        if let Err(e) = self.out.write_all(self.line.as_bytes()) {
+            self.error = Some(e);
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        use std::io::Write as _;
+        if let Err(e) = self.out.flush() {
+            self.error.get_or_insert(e);
+        }
+        if let Some(e) = &self.error {
+            eprintln!("autopilot: warning: --record {}: {e}", self.path.display());
+        }
+    }
+}
+
 fn ms_since(start: Instant, t: Instant) -> u64 {
     u64::try_from(t.saturating_duration_since(start).as_millis()).unwrap_or(u64::MAX)
 }
@@ -293,6 +369,10 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
     let mut last_waiting: Option<Option<Waiting>> = None;
 
     let verbose = opts.verbose;
+    let mut recorder = match &opts.record {
+        Some(p) => Some(Recorder::create(p)?),
+        None => None,
+    };
     let send = |enc: &mut Encoder, report: &mut RunReport, msg: &MavMessage| {
         let raw = *enc.encode(msg);
         if conn.send_raw(&MAVLinkMessageRaw::V2(raw)).is_err() {
@@ -302,11 +382,11 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
 
     // One control tick at `t0`: observation, inference, checks, the command sent; the tick's
     // latency recorded. Returns when it finished, if a command went out.
-    let tick = |link: &mut PolicyLink,
-                enc: &mut Encoder,
-                report: &mut RunReport,
-                policy: &mut Policy,
-                t0: Instant|
+    let mut tick = |link: &mut PolicyLink,
+                    enc: &mut Encoder,
+                    report: &mut RunReport,
+                    policy: &mut Policy,
+                    t0: Instant|
      -> Option<Instant> {
         let out = link.tick(
             ms_since(start, t0),
@@ -315,9 +395,13 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
                 hist: &mut report.inference,
             },
         )?;
+        let time_usec = out.command.time_usec;
         send(enc, report, &MavMessage::HIL_ACTUATOR_CONTROLS(out.command));
         let done = Instant::now();
         report.tick.record(done - t0);
+        if let Some(r) = recorder.as_mut() {
+            r.row(time_usec, link.last_observation(), link.last_action());
+        }
         Some(done)
     };
 

@@ -221,6 +221,16 @@ pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
 }
 
 impl PolicyLink {
+    /// The observation of the last tick (what the policy saw).
+    pub fn last_observation(&self) -> &[f32; OBS_DIM] {
+        &self.obs
+    }
+
+    /// The checked action of the last tick, in `[-1, 1]`.
+    pub fn last_action(&self) -> &[f32; ACT_DIM] {
+        &self.last_action
+    }
+
     /// A link for `cfg`; nothing is sent until the first [`Self::handle_timeout`] (heartbeat and
     /// the message-interval request); the start STATUSTEXT goes out when the vehicle is first
     /// heard.

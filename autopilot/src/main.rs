@@ -48,6 +48,10 @@ struct Cli {
     /// a warning, and the loop runs at normal priority.
     #[arg(long, value_name = "1-99", value_parser = clap::value_parser!(i32).range(1..=99))]
     rt_priority: Option<i32>,
+    /// Write every tick's observation (contract slot names as columns) and action to this CSV
+    /// file, to compare what the policy sees in flight with what it saw in training.
+    #[arg(long, value_name = "FILE.csv", conflicts_with = "bench")]
+    record: Option<PathBuf>,
     /// Ticks measured by --bench.
     #[arg(long, value_name = "N", default_value_t = 10_000, requires = "bench")]
     ticks: u64,
@@ -133,6 +137,7 @@ fn real_main() -> Result<()> {
         },
         duration,
         verbose: !cli.quiet,
+        record: cli.record.clone(),
     };
     let report = driver::run(&mut policy, &opts)?;
     print!("{}", report.figures());

@@ -105,7 +105,14 @@ fn known_linear_model_gives_known_rotor_commands_in_lockstep_and_follows_mission
     let dir = scratch_dir("autopilot_cli_linear");
     let model = make_model(&dir, "linear")?;
     let port = free_udp_port();
-    let mut ap = spawn_autopilot(&dir, "autopilot", &model, port, &["--lockstep"])?;
+    let record = dir.join("ticks.csv");
+    let mut ap = spawn_autopilot(
+        &dir,
+        "autopilot",
+        &model,
+        port,
+        &["--lockstep", "--record", record.to_str().unwrap()],
+    )?;
     let out = run_py(
         "autopilot_vehicle.py",
         &[
@@ -196,6 +203,21 @@ fn known_linear_model_gives_known_rotor_commands_in_lockstep_and_follows_mission
         assert!(v > 0.0, "{k} = {v}");
     }
     assert!(summary.contains("exit: interrupted"), "{summary}");
+    // --record: a header of the contract's slot names and one row per tick, whose action
+    // maps to the commands the vehicle received ((a + 1) / 2).
+    let csv = std::fs::read_to_string(&record)?;
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 21, "{csv}");
+    let head: Vec<&str> = lines[0].split(',').collect();
+    assert_eq!(head[0], "time_usec");
+    assert_eq!(head[1], "rot_gb_xx");
+    assert_eq!(head.len(), 1 + 33 + 4, "{}", lines[0]);
+    let first: Vec<f64> = lines[1]
+        .split(',')
+        .map(|v| v.parse::<f64>())
+        .collect::<Result<_, _>>()?;
+    let cmds: Vec<f64> = first[34..].iter().map(|a| (a + 1.0) / 2.0).collect();
+    assert_close(&cmds, &GATE0_COMMANDS, "recorded action, gate 0");
     Ok(())
 }
 
