@@ -224,7 +224,8 @@ def main():
             if mode != last_mode:
                 print(f"{now - t0:7.2f} s  mode {mode}")
                 last_mode = mode
-            if msg.system_status == mavutil.mavlink.MAV_STATE_CRITICAL:
+            if msg.system_status in (mavutil.mavlink.MAV_STATE_CRITICAL,
+                                     mavutil.mavlink.MAV_STATE_EMERGENCY):
                 crashed = True
         elif kind == "MISSION_ITEM_REACHED":
             if msg.seq not in reached:
@@ -235,10 +236,14 @@ def main():
                 break
         elif kind == "STATUSTEXT":
             print(f"{now - t0:7.2f} s  [{msg.severity}] {msg.text}")
-            if "crash" in msg.text.lower():
+            text = msg.text.lower()
+            if "crash" in text or "impact" in text:
                 crashed = True
         elif kind == "LOCAL_POSITION_NED":
             track.append((now - t0, msg.x, msg.y, msg.z))
+        if crashed:
+            # Nothing more will happen on this flight: summarise now, not at the timeout.
+            break
     elapsed = time.monotonic() - t0
 
     if args.track:

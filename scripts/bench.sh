@@ -35,5 +35,23 @@ if [[ ! -f "$policy" ]]; then
 fi
 "$bin/autopilot" --policy "$policy" --bench --ticks 20000 | grep -E "_us:"
 
+echo "# policy link in real time: 250 Hz over loopback for 30 s, SCHED_FIFO (goal < 0.1 % missed)"
+"$bin/sitl" --control-rate 250 --default-mission --udp 24552 --autopilot-port 24542 >/dev/null 2>&1 &
+sitl_pid=$!
+sleep 1
+prio=()
+if "$bin/autopilot" --help | grep -q -- --rt-priority; then prio=(--rt-priority 50); fi
+out=$("$bin/autopilot" --policy "$policy" --connect udpout:127.0.0.1:24542 --rate 250 \
+      --duration-s 30 --quiet "${prio[@]}" 2>"$tmp/rt.err" || true)
+kill -INT "$sitl_pid" 2>/dev/null || true
+wait "$sitl_pid" 2>/dev/null || true
+grep -q "refused" "$tmp/rt.err" && echo "# (SCHED_FIFO refused here: normal priority)"
+missed=$(sed -n 's/^missed_deadlines: //p' <<<"$out")
+slots=$(sed -n 's/^timer_slots: //p' <<<"$out")
+echo "realtime_250hz_timer_slots: $slots"
+echo "realtime_250hz_missed_deadlines: $missed"
+awk -v m="$missed" -v s="$slots" 'BEGIN { if (s > 0) printf "realtime_250hz_missed_pct: %.3f %%\n", 100 * m / s }'
+grep -E "^tick_p99_us" <<<"$out" | sed 's/^/realtime_250hz_/'
+
 echo "# training loop: SB3 PPO reference 8606 env steps/s (goal 20x = 172120)"
 "$bin/train" bench --config training/configs/paper.toml --seconds 20 | grep -E "env_steps_per_s"
