@@ -127,6 +127,11 @@ pub struct TaskConfig {
     /// rad, body rate rad/s.
     #[serde(default = "default_hover_init")]
     pub hover_init: [f64; 4],
+    /// Gates, training: half-widths of the perturbation of each start (at rest at the
+    /// previous checkpoint): position m, velocity m/s, tilt rad (and yaw up to twice it),
+    /// body rate rad/s.
+    #[serde(default = "default_gate_start_noise")]
+    pub gate_start_noise: [f64; 4],
     /// Hover: termination when the position error exceeds this, m.
     #[serde(default = "default_hover_bound")]
     pub hover_bound_m: f64,
@@ -171,6 +176,27 @@ pub struct RewardConfig {
     /// Shaped: gate reward (the paper's is 1).
     #[serde(default = "one_f")]
     pub gate_reward: f64,
+    /// Shaped: crossing the current gate's plane outside its frame (or through it the wrong
+    /// way) within this distance of its centre ends the attempt as a failure, m (0: never, as
+    /// in the paper, where only tau_max ends a missed attempt). Without it an agent that
+    /// misses turns and circles back, and learns precision only slowly.
+    #[serde(default)]
+    pub miss_radius_m: f64,
+    /// Shaped: progress is paid up to this speed toward the gate, m/s (0: no cap). Above it
+    /// flying faster earns nothing more, so the agent keeps the margin it needs to turn into
+    /// the next gate instead of arriving as fast as it can.
+    #[serde(default)]
+    pub progress_cap_m_s: f64,
+    /// Shaped: penalty per step per (m/s)^2 of speed above `progress_cap_m_s` (0: none).
+    #[serde(default)]
+    pub overspeed_penalty: f64,
+    /// Shaped: penalty per step for being off the current gate's axis while within
+    /// [`crate::env::AXIS_ZONE_M`] in front of it: this times the squared offset in units of
+    /// the half width / half height (clipped at 4), fading in linearly as the gate nears
+    /// (0: none). A dense pull toward the gate's centre line, like the "safety" reward of
+    /// Song et al. 2021 ("Autonomous Drone Racing with Deep RL", IROS).
+    #[serde(default)]
+    pub axis_penalty: f64,
 }
 
 /// A whole training configuration.
@@ -211,6 +237,9 @@ fn default_agents() -> usize {
 }
 fn default_episode_s() -> f64 {
     5.0
+}
+fn default_gate_start_noise() -> [f64; 4] {
+    [0.3, 0.3, 0.0, 0.0]
 }
 fn default_hover_init() -> [f64; 4] {
     [0.5, 0.5, 0.5, 1.0]
@@ -306,6 +335,10 @@ impl TrainConfig {
             ("reward.smooth_penalty", r.smooth_penalty),
             ("reward.fail_penalty", r.fail_penalty),
             ("reward.gate_reward", r.gate_reward),
+            ("reward.miss_radius_m", r.miss_radius_m),
+            ("reward.progress_cap_m_s", r.progress_cap_m_s),
+            ("reward.overspeed_penalty", r.overspeed_penalty),
+            ("reward.axis_penalty", r.axis_penalty),
         ] {
             if !(0.0..=1000.0).contains(&v) {
                 return oor(f, v.to_string(), "[0, 1000]");
@@ -346,6 +379,13 @@ impl TrainConfig {
         }
         if t.randomize.iter().any(|v| !(0.0..0.5).contains(v)) {
             return oor("task.randomize", format!("{:?}", t.randomize), "[0, 0.5)");
+        }
+        if t.gate_start_noise.iter().any(|v| !(0.0..=10.0).contains(v)) {
+            return oor(
+                "task.gate_start_noise",
+                format!("{:?}", t.gate_start_noise),
+                "[0, 10]",
+            );
         }
         if t.hover_init.iter().any(|v| !(0.0..=10.0).contains(v)) {
             return oor("task.hover_init", format!("{:?}", t.hover_init), "[0, 10]");

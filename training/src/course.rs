@@ -115,6 +115,16 @@ impl Course {
         }
     }
 
+    /// How the step p0 -> p1 crosses gate `i`'s plane, if it does (the mission crate's rule).
+    pub fn crossing(
+        &self,
+        i: usize,
+        p0: &Vector3<f64>,
+        p1: &Vector3<f64>,
+    ) -> Option<mission::Crossing> {
+        self.gates.get(i).and_then(|g| g.crossing(p0, p1))
+    }
+
     /// Whether the step p0 -> p1 passes gate `i` (the mission crate's rule).
     pub fn crossed(&self, i: usize, p0: &Vector3<f64>, p1: &Vector3<f64>) -> bool {
         self.gates.get(i).is_some_and(|g| g.crossed(p0, p1))

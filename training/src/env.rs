@@ -40,6 +40,8 @@ pub const HOVER_ALTITUDE_M: f64 = 2.0;
 pub const HOVER_SUCCESS_POS_M: f64 = 0.1;
 /// Hover success: slower than this at the end of the episode, m/s.
 pub const HOVER_SUCCESS_SPEED_M_S: f64 = 0.2;
+/// Shaped `axis_penalty`: the zone in front of a gate where being off its axis costs, m.
+pub const AXIS_ZONE_M: f64 = 6.0;
 /// Gates: an agent farther than this from its current gate has left the course (a crash).
 pub const COURSE_BOUND_M: f64 = 60.0;
 
@@ -71,6 +73,8 @@ pub struct EpisodeEnd {
     pub crash: bool,
     /// Ended by tau_max (gates).
     pub timeout: bool,
+    /// Ended by crossing the gate's plane outside the frame (shaped `miss_radius_m`).
+    pub missed: bool,
     /// The checkpoint index the episode started before.
     pub start_gate: u32,
     /// Distance to the target (hover point, or the current gate's centre) at the end, m.
@@ -424,11 +428,24 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
             let (pos, yaw) = ctx.courses[a.course].start_pose(start);
             let mut s = State::hovering(preset, pos, yaw);
             if ctx.mode == ResetMode::Train {
+                // Not at rest: a flight controller hands over a vehicle still settling from
+                // its climb, and a policy must recover from what it is given.
+                let [p, v, tilt, w] = ctx.cfg.task.gate_start_noise;
                 let r = &mut a.rng;
-                s.pos_ned_m +=
-                    Vector3::new(r.range(-0.3, 0.3), r.range(-0.3, 0.3), r.range(-0.3, 0.3));
-                s.vel_ned_m_s =
-                    Vector3::new(r.range(-0.3, 0.3), r.range(-0.3, 0.3), r.range(-0.3, 0.3));
+                s.pos_ned_m += Vector3::new(r.range(-p, p), r.range(-p, p), r.range(-p, p));
+                s.vel_ned_m_s = Vector3::new(r.range(-v, v), r.range(-v, v), r.range(-v, v));
+                let axis_angle = r.range(0.0, std::f64::consts::TAU);
+                let angle = r.range(0.0, tilt);
+                let axis = nalgebra::Unit::new_normalize(Vector3::new(
+                    axis_angle.cos(),
+                    axis_angle.sin(),
+                    0.0,
+                ));
+                let yaw_off = r.range(-2.0 * tilt, 2.0 * tilt);
+                s.att = UnitQuaternion::from_axis_angle(&axis, angle)
+                    * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_off)
+                    * s.att;
+                s.omega_frd_rad_s = Vector3::new(r.range(-w, w), r.range(-w, w), r.range(-w, w));
             }
             a.state = s;
             a.gate = start;
@@ -558,6 +575,7 @@ fn step_agent(
     let mut success = false;
     let crash;
     let mut timeout = false;
+    let mut a_missed = false;
     match ctx.cfg.task.kind {
         TaskKind::Hover => {
             let err = (p1 - a.target).norm();
@@ -583,10 +601,40 @@ fn step_agent(
             let shaped = rcfg.kind == RewardKind::Shaped;
             let dist = (a.target - p1).norm();
             if shaped {
-                r += reward::shaped_step(rcfg, a.prev_dist_m - dist, rate * rate, da);
+                let mut gained = a.prev_dist_m - dist;
+                if rcfg.progress_cap_m_s > 0.0 {
+                    gained = gained.min(rcfg.progress_cap_m_s * ctx.dt_ctrl_s);
+                }
+                r += reward::shaped_step(rcfg, gained, rate * rate, da);
+                if rcfg.axis_penalty > 0.0 {
+                    let g = &ctx.courses[a.course].gates()[a.gate];
+                    let q = p1 - g.center_ned_m;
+                    let ahead = -g.normal().dot(&q);
+                    if ahead > 0.0 && ahead < AXIS_ZONE_M {
+                        let u = g.right().dot(&q) / (0.5 * g.width_m);
+                        let v = g.down().dot(&q) / (0.5 * g.height_m);
+                        let off = (u * u + v * v).min(4.0);
+                        r -= rcfg.axis_penalty * off * (1.0 - ahead / AXIS_ZONE_M);
+                    }
+                }
+                if rcfg.overspeed_penalty > 0.0 && rcfg.progress_cap_m_s > 0.0 {
+                    let over = (s.vel_ned_m_s.norm() - rcfg.progress_cap_m_s).max(0.0);
+                    r -= rcfg.overspeed_penalty * over * over;
+                }
             }
             a.prev_dist_m = dist;
-            let crossed = finite && ctx.courses[a.course].crossed(a.gate, &p0, &p1);
+            let crossing = if finite {
+                ctx.courses[a.course].crossing(a.gate, &p0, &p1)
+            } else {
+                None
+            };
+            let crossed = crossing == Some(mission::Crossing::Passed);
+            let missed = rcfg.miss_radius_m > 0.0
+                && matches!(
+                    crossing,
+                    Some(mission::Crossing::OutsideFrame | mission::Crossing::WrongWay)
+                )
+                && dist <= rcfg.miss_radius_m;
             crash = !finite
                 || s.on_ground
                 || dist > COURSE_BOUND_M
@@ -614,6 +662,9 @@ fn step_agent(
                     a.prev_dist_m = (a.target - p1).norm();
                 }
             } else if crash {
+                done = true;
+            } else if missed {
+                a_missed = true;
                 done = true;
             } else if a.attempt.elapsed_s > rcfg.tau_max_s {
                 timeout = true;
@@ -647,6 +698,7 @@ fn step_agent(
             success,
             crash,
             timeout,
+            missed: a_missed,
             start_gate: a.start_gate as u32,
             final_error_m: (a.target - a.state.pos_ned_m).norm(),
             final_speed_m_s: a.state.vel_ned_m_s.norm(),
@@ -655,4 +707,82 @@ fn step_agent(
     }
     observe(ctx, a, rows.obs, rows.cobs);
     (r as f32, done, truncated)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shaped(miss_radius_m: f64) -> TrainConfig {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/shaped.toml");
+        let mut c = TrainConfig::from_file(&p).expect("shipped config");
+        c.reward.miss_radius_m = miss_radius_m;
+        c
+    }
+
+    /// Puts the single agent 0.3 m before gate 0's plane, `lateral` m to its right, flying
+    /// through at 5 m/s, and steps with the hover action until the episode ends.
+    fn fly_through_gate_0(cfg: &TrainConfig, lateral: f64) -> (EpisodeEnd, f32) {
+        let mut env = VecEnv::new(cfg, 1, 3, ResetMode::Eval).unwrap();
+        let g = env.courses()[0].gates()[0];
+        let a = &mut env.agents[0];
+        a.state.pos_ned_m = g.center_ned_m - 0.3 * g.normal() + lateral * g.right();
+        a.state.vel_ned_m_s = 5.0 * g.normal();
+        a.prev_dist_m = (a.target - a.state.pos_ned_m).norm();
+        let act = [env.hover_action(); ACT_DIM];
+        let mut ret = 0.0;
+        let mut ended = Vec::new();
+        for _ in 0..2000 {
+            env.step(&act);
+            ret += env.reward[0];
+            env.drain_ended(&mut ended);
+            if !ended.is_empty() {
+                return (ended[0], ret);
+            }
+            if env.agents[0].gates > 0 {
+                return (
+                    EpisodeEnd {
+                        gates: env.agents[0].gates,
+                        ..Default::default()
+                    },
+                    ret,
+                );
+            }
+        }
+        panic!("no end and no gate in 2000 steps");
+    }
+
+    #[test]
+    fn passing_inside_the_frame_counts_the_gate_and_pays_its_reward() {
+        let cfg = shaped(10.0);
+        let (end, ret) = fly_through_gate_0(&cfg, 0.0);
+        assert_eq!(end.gates, 1);
+        assert!(f64::from(ret) > 0.5 * cfg.reward.gate_reward, "{ret}");
+    }
+
+    #[test]
+    fn crossing_outside_the_frame_is_a_miss_that_ends_the_attempt() {
+        let cfg = shaped(10.0);
+        let g_width = 3.0; // every generated gate is at least this wide
+        let (end, ret) = fly_through_gate_0(&cfg, 1.5 * g_width);
+        assert!(end.missed && !end.crash && !end.timeout, "{end:?}");
+        assert_eq!(end.gates, 0);
+        assert!(f64::from(ret) <= -cfg.reward.fail_penalty + 0.5, "{ret}");
+        // Without the rule the same flight goes on (it ends later by tau_max or a crash).
+        let (end, _) = fly_through_gate_0(&shaped(0.0), 1.5 * g_width);
+        assert!(!end.missed, "{end:?}");
+    }
+
+    #[test]
+    fn a_step_writes_finite_bounded_observations_for_every_agent() {
+        let cfg = shaped(10.0);
+        let mut env = VecEnv::new(&cfg, 40, 5, ResetMode::Train).unwrap();
+        let act = vec![0.3f32; 40 * ACT_DIM];
+        for _ in 0..50 {
+            env.step(&act);
+        }
+        assert!(env.obs.iter().all(|v| v.is_finite() && v.abs() < 100.0));
+        assert!(env.cobs.iter().all(|v| v.is_finite()));
+        assert!(env.reward.iter().all(|v| v.is_finite()));
+    }
 }

@@ -361,6 +361,12 @@ fn bench(config: &Path, seconds: f64) -> Result<()> {
     println!("threads: {}", rayon::current_num_threads());
     println!("env_steps: {}", t.env_steps);
     println!("updates: {}", t.updates);
+    let (roll, upd) = t
+        .rows
+        .iter()
+        .fold((0.0, 0.0), |(a, b), r| (a + r.rollout_s, b + r.update_s));
+    println!("rollout_s: {roll:.2}");
+    println!("update_s: {upd:.2}");
     println!(
         "env_steps_per_s: {:.0}",
         t.env_steps as f64 / wall.max(1e-9)

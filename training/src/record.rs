@@ -42,16 +42,22 @@ pub struct Row {
     pub explained_variance: f64,
     /// Throughput over this update (rollout and update), env steps/s.
     pub steps_per_s: f64,
+    /// Wall time of this iteration's rollout (environment and sampling), s.
+    pub rollout_s: f64,
+    /// Wall time of this iteration's PPO update, s.
+    pub update_s: f64,
+    /// Episodes of this rollout that ended by missing the gate (shaped `miss_radius_m`).
+    pub miss_rate: f64,
 }
 
 /// CSV header, matching [`Row::csv`].
-pub const HEADER: &str = "update,env_steps,wall_s,episodes,mean_return,mean_length,success_rate,crash_rate,gates_per_episode,loss,policy_loss,value_loss,entropy,approx_kl,clip_fraction,explained_variance,steps_per_s";
+pub const HEADER: &str = "update,env_steps,wall_s,episodes,mean_return,mean_length,success_rate,crash_rate,gates_per_episode,loss,policy_loss,value_loss,entropy,approx_kl,clip_fraction,explained_variance,steps_per_s,rollout_s,update_s,miss_rate";
 
 impl Row {
     /// The row as CSV.
     pub fn csv(&self) -> String {
         format!(
-            "{},{},{:.3},{},{:.6},{:.3},{:.4},{:.4},{:.4},{:.6},{:.6},{:.6},{:.5},{:.6},{:.4},{:.4},{:.0}",
+            "{},{},{:.3},{},{:.6},{:.3},{:.4},{:.4},{:.4},{:.6},{:.6},{:.6},{:.5},{:.6},{:.4},{:.4},{:.0},{:.4},{:.4},{:.4}",
             self.update,
             self.env_steps,
             self.wall_s,
@@ -68,7 +74,10 @@ impl Row {
             self.approx_kl,
             self.clip_fraction,
             self.explained_variance,
-            self.steps_per_s
+            self.steps_per_s,
+            self.rollout_s,
+            self.update_s,
+            self.miss_rate
         )
     }
 }

@@ -166,6 +166,7 @@ impl Trainer {
             self.env.drain_ended(&mut self.ended);
         }
         let steps = (self.cfg.ppo.n_steps * self.env.len()) as u64;
+        let t_roll = t0.elapsed().as_secs_f64();
         self.ppo.finish_rollout(&self.env.cobs);
         let lr_scale =
             1.0 - (1.0 - self.cfg.ppo.final_lr_fraction as f64) * progress.clamp(0.0, 1.0);
@@ -198,6 +199,9 @@ impl Trainer {
             clip_fraction: st.clip_fraction as f64,
             explained_variance: st.explained_variance as f64,
             steps_per_s: steps as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+            rollout_s: t_roll,
+            update_s: t0.elapsed().as_secs_f64() - t_roll,
+            miss_rate: mean(&|e| e.missed as u8 as f64),
         };
         self.rows.push(row);
         row
