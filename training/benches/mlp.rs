@@ -1,4 +1,4 @@
-//! The measurement behind the tensor choice (training/docs/tensor.md): one dense layer of the
+//! The measurement behind the tensor choice (README, "Training": the tensor choice): one dense layer of the
 //! policy (`[batch, 64] x [64, 64]`) as a naive loop and as matrixmultiply's SGEMM, and the
 //! whole actor's forward + backward at the rollout and minibatch sizes.
 

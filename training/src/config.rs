@@ -95,7 +95,8 @@ pub struct TaskConfig {
     #[serde(default = "one")]
     pub mission_seed: u64,
     /// Number of different missions trained on (seeds mission_seed, mission_seed + 1, ...;
-    /// agent i flies mission i mod missions). Evaluation flies mission_seed.
+    /// agent i flies mission i mod missions). Evaluation flies one mission per episode, seeds
+    /// mission_seed, mission_seed + 1, ... (up to 100).
     #[serde(default = "one_usize")]
     pub missions: usize,
     /// Policy rate, Hz.

@@ -31,6 +31,8 @@ pub const CRITIC_DIM: usize = OBS_DIM + CRITIC_EXTRA;
 /// Number of randomised vehicle variants drawn at start (parameter randomisation picks one per
 /// episode, so that resets do not allocate).
 const VARIANTS: usize = 64;
+/// Evaluation flies at most this many different missions (one per episode).
+pub const EVAL_MISSIONS: usize = 100;
 /// Agents per rayon task.
 const CHUNK: usize = 16;
 /// Hover: altitude of the target point, m (the L2F hover target is the origin of a world
@@ -165,9 +167,12 @@ impl VecEnv {
         let preset = Preset::load(&cfg.task.preset)?;
         let courses = match cfg.task.kind {
             TaskKind::Gates => {
+                // Evaluation: one mission per episode (seeds mission_seed, mission_seed + 1, ...,
+                // up to 100), so that 100 episodes are 100 different courses, most of them
+                // never trained on, not 100 repeats of one deterministic flight.
                 let k = match mode {
                     ResetMode::Train => cfg.task.missions,
-                    ResetMode::Eval => 1,
+                    ResetMode::Eval => n.clamp(1, EVAL_MISSIONS),
                 };
                 (0..k as u64)
                     .map(|i| {

@@ -3,7 +3,7 @@
 //!
 //! Why hand-written: the networks are 2 x 64 wide; at this size a tensor library's dispatch and
 //! allocation dominate, and candle/burn are heavy to build on 2 cores. The figures that decided it
-//! are in `training/docs/tensor.md` (`cargo bench -p training --bench mlp`).
+//! are in the README ("Training", `cargo bench -p training --bench mlp`).
 //!
 //! Layout: layer `l` has weights `W_l` of shape `[in, out]` row-major and bias `b_l` `[out]`, all
 //! in one flat parameter vector (so Adam, gradient clipping and checkpoints see one slice).
