@@ -1,0 +1,70 @@
+//! The shipped policy flies the paper's 11-checkpoint missions end to end: `sitl` and
+//! `autopilot --policy policies/uav.onnx` in lockstep (deterministic: seeded sensor noise,
+//! simulation time), for several seeds of both worlds. Every checkpoint is passed in order
+//! (the vehicle counts only its current gate), with no crash, and by the policy: the flight
+//! controller's own controller only climbs to the take-off point (`gates_passed_by_policy`
+//! counts the gates passed while the policy was flying).
+//!
+//! The seeds are those today's policy flies: open 1 (the default mission), 3, 4, 5 and urban
+//! 1. It fails open 2 and 6 and urban 2 and 3 (README, "Training"); those join the list as the
+//! policy improves. This is a regression guard for the whole loop, not the success-rate goal,
+//! which `train eval` measures over 100 missions.
+
+use anyhow::{Context, Result};
+use integration_tests::{Proc, bin, figure, free_udp_port, repo_root, scratch_dir};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn fly(world: &str, seed: &str) -> Result<String> {
+    let dir = scratch_dir(&format!("policy_flight_{world}_{seed}"));
+    let policy_port = free_udp_port();
+    let mut s = Command::new(bin("sitl"));
+    s.args(["--udp", &free_udp_port().to_string()])
+        .args(["--autopilot-port", &policy_port.to_string()])
+        .args(["--world", world, "--seed", seed, "--default-mission"])
+        .args([
+            "--lockstep",
+            "--wait-for-policy",
+            "--auto-start",
+            "--exit-when-done",
+        ])
+        .args(["--duration-s", "300"]);
+    let mut sitl = Proc::spawn("sitl", s, &dir)?;
+    let mut a = Command::new(bin("autopilot"));
+    a.arg("--policy")
+        .arg(repo_root().join("policies/uav.onnx"))
+        .args(["--lockstep", "--quiet", "--connect"])
+        .arg(format!("udpout:127.0.0.1:{policy_port}"));
+    let mut ap = Proc::spawn("autopilot", a, &dir)?;
+    let t0 = Instant::now();
+    while sitl.is_running() {
+        anyhow::ensure!(
+            t0.elapsed() < Duration::from_secs(120),
+            "{world} seed {seed}: the flight did not end within 120 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = ap.interrupt(Duration::from_secs(5));
+    std::fs::read_to_string(dir.join("sitl.stdout")).context("sitl output")
+}
+
+#[test]
+fn the_shipped_policy_flies_every_checkpoint_of_missions_of_both_worlds() -> Result<()> {
+    for (world, seed) in [
+        ("open", "1"),
+        ("open", "3"),
+        ("open", "4"),
+        ("open", "5"),
+        ("urban", "1"),
+    ] {
+        let out = fly(world, seed)?;
+        let what = format!("{world} world, seed {seed}:\n{out}");
+        assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");
+        assert_eq!(figure(&out, "gates_passed"), Some(11.0), "{what}");
+        assert_eq!(figure(&out, "gates_passed_by_policy"), Some(11.0), "{what}");
+        assert_eq!(figure(&out, "missions_completed"), Some(1.0), "{what}");
+        let flown = figure(&out, "steps_flown_by_policy").unwrap_or(0.0);
+        assert!(flown > 1000.0, "{what}");
+    }
+    Ok(())
+}
