@@ -25,6 +25,32 @@ for world in open urban; do
   echo "baseline_success_$world: $ok"
 done
 
+echo "# the shipped policy on the same missions (lockstep; goal: faster than the baseline, same success)"
+if [[ -f policies/uav.onnx ]]; then
+  for world in open urban; do
+    "$bin/sitl" --world "$world" --seed 1 --lockstep --wait-for-policy --default-mission \
+      --auto-start --exit-when-done --duration-s 300 --udp 24553 --autopilot-port 24543 \
+      >"$tmp/p-$world.out" 2>/dev/null &
+    sp=$!
+    "$bin/autopilot" --policy policies/uav.onnx --lockstep --connect udpout:127.0.0.1:24543 \
+      --quiet >/dev/null 2>&1 &
+    ap=$!
+    wait "$sp" || true
+    kill -INT "$ap" 2>/dev/null || true
+    wait "$ap" 2>/dev/null || true
+    out=$(cat "$tmp/p-$world.out")
+    by_policy=$(sed -n 's/^gates_passed_by_policy: //p' <<<"$out")
+    crashes=$(sed -n 's/^crashes: //p' <<<"$out")
+    ok=$(sed -n 's/^missions_completed: //p' <<<"$out")
+    [[ "$by_policy" == 11 && "$crashes" == 0 ]] || ok=0
+    echo "policy_time_s_$world: $(sed -n 's/^mission_time_s: //p' <<<"$out")"
+    echo "policy_success_$world: $ok"
+    echo "policy_gates_$world: $by_policy"
+  done
+else
+  echo "# (no policies/uav.onnx: nothing to compare)"
+fi
+
 echo "# policy runtime: the control tick (goal tick_p99_us <= 50)"
 policy=policies/uav.onnx
 if [[ ! -f "$policy" ]]; then

@@ -5,9 +5,9 @@
 //! controller's own controller only climbs to the take-off point (`gates_passed_by_policy`
 //! counts the gates passed while the policy was flying).
 //!
-//! The seeds are those today's policy flies: open 1 (the default mission), 3, 4, 5 and urban
-//! 1. It fails open 2 and 6 and urban 2 and 3 (README, "Training"); those join the list as the
-//! policy improves. This is a regression guard for the whole loop, not the success-rate goal,
+//! The seeds are those today's policy flies: open seeds 1 (the default mission), 3, 4 and 5,
+//! and urban seed 1. It fails open seeds 2 and 6 and urban seeds 2 and 3 (README,
+//! "Training"); those join the list as the policy improves. This is a regression guard for the whole loop, not the success-rate goal,
 //! which `train eval` measures over 100 missions.
 
 use anyhow::{Context, Result};

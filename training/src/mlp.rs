@@ -67,17 +67,19 @@ const TANH_CLAMP: f32 = 7.905_311;
 /// `mul_add`: without a target FMA that is a libm call.
 #[inline(always)]
 pub fn tanh_fast(x: f32) -> f32 {
-    const A1: f32 = 4.893_524_558_917_86e-3;
-    const A3: f32 = 6.372_619_288_754_36e-4;
-    const A5: f32 = 1.485_722_357_179_79e-5;
-    const A7: f32 = 5.122_297_090_371_14e-8;
-    const A9: f32 = -8.604_671_522_137_35e-11;
-    const A11: f32 = 2.000_187_904_824_77e-13;
-    const A13: f32 = -2.760_768_477_423_55e-16;
-    const B0: f32 = 4.893_525_185_543_85e-3;
-    const B2: f32 = 2.268_434_632_439e-3;
-    const B4: f32 = 1.185_347_056_866_54e-4;
-    const B6: f32 = 1.198_258_394_667_02e-6;
+    // Eigen's coefficients rounded to the nearest f32 (the same values the longer decimals
+    // denote in f32).
+    const A1: f32 = 4.893_524_6e-3;
+    const A3: f32 = 6.372_619_5e-4;
+    const A5: f32 = 1.485_722_35e-5;
+    const A7: f32 = 5.122_297_3e-8;
+    const A9: f32 = -8.604_672e-11;
+    const A11: f32 = 2.000_188e-13;
+    const A13: f32 = -2.760_768_4e-16;
+    const B0: f32 = 4.893_525e-3;
+    const B2: f32 = 2.268_434_7e-3;
+    const B4: f32 = 1.185_347_1e-4;
+    const B6: f32 = 1.198_258_4e-6;
     let x = x.clamp(-TANH_CLAMP, TANH_CLAMP);
     let x2 = x * x;
     let p = A13 * x2 + A11;
