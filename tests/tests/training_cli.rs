@@ -80,8 +80,8 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
     assert!(csv.starts_with("update,env_steps"));
     assert_eq!(
         csv.lines().count(),
-        1 + 4,
-        "4096 steps = 4 updates of 32 x 32: {csv}"
+        1 + 2,
+        "4096 steps = 2 updates of 64 steps x 32 agents: {csv}"
     );
 
     let checked = run_py(
@@ -129,7 +129,7 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
         "--out",
         out2.to_str().unwrap(),
         "--steps",
-        "1024",
+        "2048",
         "--resume",
         dir.join("hover.ckpt.json").to_str().unwrap(),
         "--quiet",
@@ -142,7 +142,7 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
     );
     let ck = std::fs::read_to_string(dir.join("hover2.ckpt.json"))?;
     assert!(
-        ck.contains("\"env_steps\":5120"),
+        ck.contains("\"env_steps\":6144"),
         "resumed count: {}",
         &ck[..ck.len().min(200)]
     );
