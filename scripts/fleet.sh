@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Several vehicles at once, as the paper's Figures 7 and 8 show: `sitl --vehicles N` and one
+# `autopilot --policy` process per vehicle (each on its own policy link and system id), in
+# lockstep, all flying the world's default mission. Prints sitl's fleet figures.
+# Usage: scripts/fleet.sh [N=16] [open|urban] [SEED=1]; POLICY=... to fly another model.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+n=${1:-16}
+world=${2:-open}
+seed=${3:-1}
+bin=target/release
+policy=${POLICY:-policies/uav.onnx}
+gcs_port=${GCS_PORT:-14550}
+base=${POLICY_PORT:-24600}
+[[ -f "$policy" ]] || { echo "fleet: no $policy" >&2; exit 1; }
+(( n >= 1 && n <= 64 )) || { echo "fleet: N must be 1..64" >&2; exit 1; }
+# Ports as sitl assigns them (base + i, skipping the GCS port).
+port_of() {
+  local p=$((base + $1))
+  if (( base <= gcs_port && p >= gcs_port )); then p=$((p + 1)); fi
+  echo "$p"
+}
+tmp=$(mktemp -d)
+pids=()
+cleanup() {
+  for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
+  wait 2>/dev/null || true
+  rm -rf "$tmp"
+}
+trap cleanup EXIT
+"$bin/sitl" --vehicles "$n" --world "$world" --seed "$seed" --default-mission --lockstep \
+  --wait-for-policy --auto-start --exit-when-done --duration-s 300 \
+  --udp "$gcs_port" --autopilot-port "$base" >"$tmp/sitl.out" 2>"$tmp/sitl.err" &
+sitl_pid=$!
+for ((i = 0; i < n; i++)); do
+  "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid $((1 + i)) \
+    --connect "udpout:127.0.0.1:$(port_of "$i")" >"$tmp/ap$i.out" 2>&1 &
+  pids+=($!)
+done
+status=0
+wait "$sitl_pid" || status=$?
+cat "$tmp/sitl.out"
+exit "$status"
