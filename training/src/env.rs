@@ -377,6 +377,22 @@ fn heading_deviation(state: &State, target: &Vector3<f64>) -> f64 {
     wrap_pi(yaw_of(&state.att) - d.y.atan2(d.x))
 }
 
+/// A vector with components uniform in `[-h, h]` (drawn x, y, z in that order).
+fn uniform3(r: &mut Rng, h: f64) -> Vector3<f64> {
+    let x = r.range(-h, h);
+    let y = r.range(-h, h);
+    let z = r.range(-h, h);
+    Vector3::new(x, y, z)
+}
+
+/// A tilt about a random horizontal axis by an angle uniform in `[0, tilt]`.
+fn random_tilt(r: &mut Rng, tilt: f64) -> UnitQuaternion<f64> {
+    let axis_angle = r.range(0.0, std::f64::consts::TAU);
+    let angle = r.range(0.0, tilt);
+    let axis = nalgebra::Unit::new_normalize(Vector3::new(axis_angle.cos(), axis_angle.sin(), 0.0));
+    UnitQuaternion::from_axis_angle(&axis, angle)
+}
+
 /// Restarts one agent. `failed`: the episode that just ended was a crash or a timeout.
 fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
     a.variant = if ctx.quads.len() > 1 {
@@ -397,20 +413,12 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
             let [p, v, tilt, w] = ctx.cfg.task.hover_init;
             a.target = Vector3::new(0.0, 0.0, -HOVER_ALTITUDE_M);
             let r = &mut a.rng;
-            let pos = a.target + Vector3::new(r.range(-p, p), r.range(-p, p), r.range(-p, p));
+            let pos = a.target + uniform3(r, p);
             let yaw = r.range(-std::f64::consts::PI, std::f64::consts::PI);
             let mut s = State::hovering(preset, pos, yaw);
-            s.vel_ned_m_s = Vector3::new(r.range(-v, v), r.range(-v, v), r.range(-v, v));
-            // A random tilt axis in the horizontal plane, angle uniform in [0, tilt].
-            let axis_angle = r.range(0.0, std::f64::consts::TAU);
-            let angle = r.range(0.0, tilt);
-            let axis = nalgebra::Unit::new_normalize(Vector3::new(
-                axis_angle.cos(),
-                axis_angle.sin(),
-                0.0,
-            ));
-            s.att = UnitQuaternion::from_axis_angle(&axis, angle) * s.att;
-            s.omega_frd_rad_s = Vector3::new(r.range(-w, w), r.range(-w, w), r.range(-w, w));
+            s.vel_ned_m_s = uniform3(r, v);
+            s.att = random_tilt(r, tilt) * s.att;
+            s.omega_frd_rad_s = uniform3(r, w);
             a.state = s;
             a.gate = 0;
             a.start_gate = 0;
@@ -437,20 +445,12 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
                 // its climb, and a policy must recover from what it is given.
                 let [p, v, tilt, w] = ctx.cfg.task.gate_start_noise;
                 let r = &mut a.rng;
-                s.pos_ned_m += Vector3::new(r.range(-p, p), r.range(-p, p), r.range(-p, p));
-                s.vel_ned_m_s = Vector3::new(r.range(-v, v), r.range(-v, v), r.range(-v, v));
-                let axis_angle = r.range(0.0, std::f64::consts::TAU);
-                let angle = r.range(0.0, tilt);
-                let axis = nalgebra::Unit::new_normalize(Vector3::new(
-                    axis_angle.cos(),
-                    axis_angle.sin(),
-                    0.0,
-                ));
+                s.pos_ned_m += uniform3(r, p);
+                s.vel_ned_m_s = uniform3(r, v);
+                let tilt_q = random_tilt(r, tilt);
                 let yaw_off = r.range(-2.0 * tilt, 2.0 * tilt);
-                s.att = UnitQuaternion::from_axis_angle(&axis, angle)
-                    * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_off)
-                    * s.att;
-                s.omega_frd_rad_s = Vector3::new(r.range(-w, w), r.range(-w, w), r.range(-w, w));
+                s.att = tilt_q * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_off) * s.att;
+                s.omega_frd_rad_s = uniform3(r, w);
             }
             a.state = s;
             a.gate = start;
