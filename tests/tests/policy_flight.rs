@@ -5,9 +5,9 @@
 //! controller's own controller only climbs to the take-off point (`gates_passed_by_policy`
 //! counts the gates passed while the policy was flying).
 //!
-//! The seeds are those today's policy flies: open seeds 1 (the default mission), 3, 4 and 5,
-//! and urban seed 1. It fails open seeds 2 and 6 and urban seeds 2 and 3 (README,
-//! "Training"); those join the list as the policy improves. This is a regression guard for the whole loop, not the success-rate goal,
+//! The seeds are those today's policy flies: seeds 1 (the default mission) to 5 of both
+//! worlds. It fails open seed 6 and urban seed 6 (README, "Training"); those join the list as
+//! the policy improves. This is a regression guard for the whole loop, not the success-rate goal,
 //! which `train eval` measures over 100 missions.
 
 use anyhow::{Context, Result};
@@ -52,10 +52,15 @@ fn fly(world: &str, seed: &str) -> Result<String> {
 fn the_shipped_policy_flies_every_checkpoint_of_missions_of_both_worlds() -> Result<()> {
     for (world, seed) in [
         ("open", "1"),
+        ("open", "2"),
         ("open", "3"),
         ("open", "4"),
         ("open", "5"),
         ("urban", "1"),
+        ("urban", "2"),
+        ("urban", "3"),
+        ("urban", "4"),
+        ("urban", "5"),
     ] {
         let out = fly(world, seed)?;
         let what = format!("{world} world, seed {seed}:\n{out}");

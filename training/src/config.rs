@@ -183,6 +183,11 @@ pub struct RewardConfig {
     /// misses turns and circles back, and learns precision only slowly.
     #[serde(default)]
     pub miss_radius_m: f64,
+    /// Shaped: with `miss_radius_m`, whether a miss ends the attempt (true) or costs
+    /// `fail_penalty` once and the agent flies on to come back through the gate within
+    /// tau_max (false): a flight controller does not end a mission at a missed gate.
+    #[serde(default = "yes")]
+    pub miss_ends_attempt: bool,
     /// Shaped: progress is paid up to this speed toward the gate, m/s (0: no cap). Above it
     /// flying faster earns nothing more, so the agent keeps the margin it needs to turn into
     /// the next gate instead of arriving as fast as it can.
@@ -238,6 +243,9 @@ fn default_agents() -> usize {
 }
 fn default_episode_s() -> f64 {
     5.0
+}
+fn yes() -> bool {
+    true
 }
 fn default_gate_start_noise() -> [f64; 4] {
     [0.3, 0.3, 0.0, 0.0]

@@ -668,9 +668,15 @@ fn step_agent(
                 }
             } else if crash {
                 done = true;
-            } else if missed {
+            } else if missed && rcfg.miss_ends_attempt {
                 a_missed = true;
                 done = true;
+            } else if missed {
+                r -= rcfg.fail_penalty;
+                if a.attempt.elapsed_s > rcfg.tau_max_s {
+                    timeout = true;
+                    done = true;
+                }
             } else if a.attempt.elapsed_s > rcfg.tau_max_s {
                 timeout = true;
                 done = true;

@@ -136,6 +136,7 @@ mod tests {
             fail_penalty: 1.0,
             gate_reward: 1.0,
             miss_radius_m: 0.0,
+            miss_ends_attempt: true,
             progress_cap_m_s: 0.0,
             overspeed_penalty: 0.0,
             axis_penalty: 0.0,
