@@ -196,13 +196,6 @@ pub struct RewardConfig {
     /// Shaped: penalty per step per (m/s)^2 of speed above `progress_cap_m_s` (0: none).
     #[serde(default)]
     pub overspeed_penalty: f64,
-    /// Shaped: penalty per step for being off the current gate's axis while within
-    /// [`crate::env::AXIS_ZONE_M`] in front of it: this times the squared offset in units of
-    /// the half width / half height (clipped at 4), fading in linearly as the gate nears
-    /// (0: none). A dense pull toward the gate's centre line, like the "safety" reward of
-    /// Song et al. 2021 ("Autonomous Drone Racing with Deep RL", IROS).
-    #[serde(default)]
-    pub axis_penalty: f64,
 }
 
 /// A whole training configuration.
@@ -347,7 +340,6 @@ impl TrainConfig {
             ("reward.miss_radius_m", r.miss_radius_m),
             ("reward.progress_cap_m_s", r.progress_cap_m_s),
             ("reward.overspeed_penalty", r.overspeed_penalty),
-            ("reward.axis_penalty", r.axis_penalty),
         ] {
             if !(0.0..=1000.0).contains(&v) {
                 return oor(f, v.to_string(), "[0, 1000]");

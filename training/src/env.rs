@@ -42,8 +42,6 @@ pub const HOVER_ALTITUDE_M: f64 = 2.0;
 pub const HOVER_SUCCESS_POS_M: f64 = 0.1;
 /// Hover success: slower than this at the end of the episode, m/s.
 pub const HOVER_SUCCESS_SPEED_M_S: f64 = 0.2;
-/// Shaped `axis_penalty`: the zone in front of a gate where being off its axis costs, m.
-pub const AXIS_ZONE_M: f64 = 6.0;
 /// Gates: an agent farther than this from its current gate has left the course (a crash).
 pub const COURSE_BOUND_M: f64 = 60.0;
 
@@ -611,17 +609,6 @@ fn step_agent(
                     gained = gained.min(rcfg.progress_cap_m_s * ctx.dt_ctrl_s);
                 }
                 r += reward::shaped_step(rcfg, gained, rate * rate, da);
-                if rcfg.axis_penalty > 0.0 {
-                    let g = &ctx.courses[a.course].gates()[a.gate];
-                    let q = p1 - g.center_ned_m;
-                    let ahead = -g.normal().dot(&q);
-                    if ahead > 0.0 && ahead < AXIS_ZONE_M {
-                        let u = g.right().dot(&q) / (0.5 * g.width_m);
-                        let v = g.down().dot(&q) / (0.5 * g.height_m);
-                        let off = (u * u + v * v).min(4.0);
-                        r -= rcfg.axis_penalty * off * (1.0 - ahead / AXIS_ZONE_M);
-                    }
-                }
                 if rcfg.overspeed_penalty > 0.0 && rcfg.progress_cap_m_s > 0.0 {
                     let over = (s.vel_ned_m_s.norm() - rcfg.progress_cap_m_s).max(0.0);
                     r -= rcfg.overspeed_penalty * over * over;
@@ -644,6 +631,10 @@ fn step_agent(
                 || s.on_ground
                 || dist > COURSE_BOUND_M
                 || ctx.courses[a.course].collides(&p1, quad.preset().collision_radius_m);
+            if missed && !rcfg.miss_ends_attempt && !crash {
+                // A miss that does not end the attempt costs once; tau_max still applies.
+                r -= rcfg.fail_penalty;
+            }
             if crossed {
                 let pass = reward::attempt_reward(
                     rcfg,
@@ -671,12 +662,6 @@ fn step_agent(
             } else if missed && rcfg.miss_ends_attempt {
                 a_missed = true;
                 done = true;
-            } else if missed {
-                r -= rcfg.fail_penalty;
-                if a.attempt.elapsed_s > rcfg.tau_max_s {
-                    timeout = true;
-                    done = true;
-                }
             } else if a.attempt.elapsed_s > rcfg.tau_max_s {
                 timeout = true;
                 done = true;
@@ -780,8 +765,19 @@ mod tests {
         assert_eq!(end.gates, 0);
         assert!(f64::from(ret) <= -cfg.reward.fail_penalty + 0.5, "{ret}");
         // Without the rule the same flight goes on (it ends later by tau_max or a crash).
-        let (end, _) = fly_through_gate_0(&shaped(0.0), 1.5 * g_width);
-        assert!(!end.missed, "{end:?}");
+        let (off_end, off_ret) = fly_through_gate_0(&shaped(0.0), 1.5 * g_width);
+        assert!(!off_end.missed, "{off_end:?}");
+        // A miss that does not end the attempt costs the failure penalty once and changes
+        // nothing else: the same flight, the same end, the penalty more.
+        let mut on = shaped(10.0);
+        on.reward.miss_ends_attempt = false;
+        let (end, ret) = fly_through_gate_0(&on, 1.5 * g_width);
+        assert_eq!(
+            (end.missed, end.timeout, end.crash),
+            (false, off_end.timeout, off_end.crash)
+        );
+        let want = f64::from(off_ret) - on.reward.fail_penalty;
+        assert!((f64::from(ret) - want).abs() < 1e-3, "{ret} vs {want}");
     }
 
     #[test]

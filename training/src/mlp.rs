@@ -60,9 +60,8 @@ const TANH_CLAMP: f32 = 7.905_311;
 /// `tanh` as a rational function, `x P(x^2) / Q(x^2)` with P of degree 6 and Q of degree 3
 /// (odd numerator degree 13, even denominator degree 6), clamped at +-7.905 where it reaches 1.
 /// The form and its coefficients are Eigen's `generic_fast_tanh_float` (Eigen 3.4,
-/// `Eigen/src/Core/MathFunctionsImpl.h`), which is what ONNX Runtime's CPU `Tanh` kernel runs
-/// through its Eigen/MLAS path; its error is a few ulp in f32, far below the 1e-5 the export
-/// test holds the ONNX graph to. Branch-free, so the compiler vectorises a loop over it: libm's
+/// `Eigen/src/Core/MathFunctionsImpl.h`); its error against libm is under 3e-7 (test below),
+/// far below the 1e-5 to which the export test holds ONNX Runtime's `Tanh` to this forward pass. Branch-free, so the compiler vectorises a loop over it: libm's
 /// `tanhf` (via `expm1f`) took three quarters of the training time. Plain multiply-adds, not
 /// `mul_add`: without a target FMA that is a libm call.
 #[inline(always)]

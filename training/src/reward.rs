@@ -139,7 +139,6 @@ mod tests {
             miss_ends_attempt: true,
             progress_cap_m_s: 0.0,
             overspeed_penalty: 0.0,
-            axis_penalty: 0.0,
         }
     }
 
