@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Several vehicles at once, as the paper's Figures 7 and 8 show: `sitl --vehicles N` and one
-# `autopilot --policy` process per vehicle (each on its own policy link and system id), in
-# lockstep, all flying the world's default mission. Prints sitl's fleet figures.
-# Usage: scripts/fleet.sh [N=16] [open|urban] [SEED=1]; POLICY=... to fly another model.
+# `autopilot --policy --vehicles N` process serving all N policy links (own system ids) with
+# one batched inference per control step, in lockstep, all flying the world's default mission.
+# Prints sitl's fleet figures, then the autopilot's.
+# Usage: scripts/fleet.sh [N=16] [open|urban] [SEED=1]; POLICY=... to fly another model;
+# PER_VEHICLE=1 runs one autopilot process per vehicle instead.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n=${1:-16}
@@ -32,12 +34,24 @@ trap cleanup EXIT
   --wait-for-policy --auto-start --exit-when-done --duration-s 300 \
   --udp "$gcs_port" --autopilot-port "$base" >"$tmp/sitl.out" 2>"$tmp/sitl.err" &
 sitl_pid=$!
-for ((i = 0; i < n; i++)); do
-  "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid $((1 + i)) \
-    --connect "udpout:127.0.0.1:$(port_of "$i")" >"$tmp/ap$i.out" 2>&1 &
+if [[ "${PER_VEHICLE:-0}" == 1 ]]; then
+  for ((i = 0; i < n; i++)); do
+    "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid $((1 + i)) \
+      --connect "udpout:127.0.0.1:$(port_of "$i")" >"$tmp/ap$i.out" 2>&1 &
+    pids+=($!)
+  done
+else
+  "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid 1 --vehicles "$n" \
+    --connect "udpout:127.0.0.1:$base" >"$tmp/ap0.out" 2>&1 &
   pids+=($!)
-done
+fi
 status=0
 wait "$sitl_pid" || status=$?
 cat "$tmp/sitl.out"
+for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
+wait "${pids[@]}" 2>/dev/null || true
+pids=()
+if [[ "${PER_VEHICLE:-0}" != 1 ]]; then
+  grep -E '^(links|ticks|inferences|inference_p99_us|tick_p99_us):' "$tmp/ap0.out" || true
+fi
 exit "$status"

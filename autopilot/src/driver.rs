@@ -78,8 +78,9 @@ impl std::fmt::Display for ExitReason {
 /// Options of a run.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
-    /// MAVLink address (`udpout:127.0.0.1:14540`, `udpin:`, `tcpout:`, `serial:PATH:BAUD`).
-    pub connect: String,
+    /// MAVLink addresses (`udpout:127.0.0.1:14540`, `udpin:`, `tcpout:`, `serial:PATH:BAUD`),
+    /// one per vehicle.
+    pub connect: Vec<String>,
     /// The link's configuration.
     pub link: LinkConfig,
     /// Stop after this long.
@@ -112,6 +113,8 @@ pub struct RunReport {
     pub tick: LatencyHistogram,
     /// Why the run ended (None for a bench).
     pub exit: Option<ExitReason>,
+    /// Vehicles served (links).
+    pub links: usize,
 }
 
 impl RunReport {
@@ -125,6 +128,7 @@ impl RunReport {
             inference: LatencyHistogram::new(),
             tick: LatencyHistogram::new(),
             exit: None,
+            links: 1,
         }
     }
 
@@ -138,7 +142,10 @@ impl RunReport {
             s.push_str(&v);
             s.push('\n');
         };
+        line("links", self.links.to_string());
         line("ticks", c.ticks.to_string());
+        // One per tick with one link; with several, one batched run serves them all.
+        line("inferences", self.inference.count().to_string());
         line("missed_deadlines", self.missed_deadlines.to_string());
         line("faults", c.faults.to_string());
         line("states_received", c.states_received.to_string());
@@ -209,23 +216,25 @@ impl Encoder {
 // Messages are moved through the channel once each; boxing them would allocate per message.
 #[allow(clippy::large_enum_variant)]
 enum Event {
-    Msg(Instant, MavHeader, MavMessage),
+    /// A message on link `.0`.
+    Msg(usize, Instant, MavHeader, MavMessage),
     Malformed,
-    Closed,
+    /// Link `.0` reached the end of its stream (TCP).
+    Closed(usize),
     Interrupt,
 }
 
 type Conn = Arc<dyn MavConnection<MavMessage> + Send + Sync>;
 
-fn spawn_reader(conn: Conn, tx: mpsc::Sender<Event>) {
+fn spawn_reader(link: usize, conn: Conn, tx: mpsc::Sender<Event>) {
     std::thread::spawn(move || {
         loop {
             let ev = match conn.recv() {
-                Ok((h, m)) => Event::Msg(Instant::now(), h, m),
+                Ok((h, m)) => Event::Msg(link, Instant::now(), h, m),
                 Err(MessageReadError::Parse(_)) => Event::Malformed,
                 Err(MessageReadError::Io(e)) => match e.kind() {
                     std::io::ErrorKind::UnexpectedEof => {
-                        let _ = tx.send(Event::Closed);
+                        let _ = tx.send(Event::Closed(link));
                         return;
                     }
                     std::io::ErrorKind::WouldBlock
@@ -344,80 +353,240 @@ fn ms_since(start: Instant, t: Instant) -> u64 {
     u64::try_from(t.saturating_duration_since(start).as_millis()).unwrap_or(u64::MAX)
 }
 
-/// Runs the policy on the link until Ctrl-C, the vehicle's loss, the end of the connection or
-/// `opts.duration`.
+/// In lockstep with several links, how long a batch waits for the states of the vehicles it
+/// answered last time before it runs without them. `sitl --vehicles N` steps its vehicles
+/// together and sends their states in one burst, so they arrive within tens of microseconds;
+/// a vehicle that stops asking (mission done, crashed) costs this once.
+pub const BATCH_GATHER: Duration = Duration::from_millis(1);
+
+/// One vehicle the run serves: its connection, its link state machine, its frame encoder.
+struct Slot {
+    conn: Conn,
+    link: PolicyLink,
+    enc: Encoder,
+    closed: bool,
+    /// Answered in the last batch: in lockstep its next state is due now.
+    expected: bool,
+}
+
+impl Slot {
+    fn send(&mut self, report: &mut RunReport, msg: &MavMessage) {
+        let raw = *self.enc.encode(msg);
+        if self.conn.send_raw(&MAVLinkMessageRaw::V2(raw)).is_err() {
+            report.send_errors += 1;
+        }
+    }
+}
+
+/// One control tick over every link with a command due: each builds its observation, ONE
+/// inference runs on all of them (a batch when there are several: one ONNX Runtime call for a
+/// fleet), each checks its row and sends its HIL_ACTUATOR_CONTROLS. The scratch is sized at
+/// start; with one link the path allocates nothing.
+struct Ticker {
+    start: Instant,
+    obs: Vec<f32>,
+    act: Vec<f32>,
+    members: Vec<usize>,
+    recorder: Option<Recorder>,
+}
+
+impl Ticker {
+    /// Ticks at `t0`; returns when the last command went out, if any did.
+    fn tick(
+        &mut self,
+        slots: &mut [Slot],
+        report: &mut RunReport,
+        policy: &mut Policy,
+        t0: Instant,
+    ) -> Option<Instant> {
+        let now_ms = ms_since(self.start, t0);
+        self.members.clear();
+        for (i, s) in slots.iter_mut().enumerate() {
+            s.expected = false;
+            if s.link.prepare(now_ms) {
+                let k = self.members.len();
+                self.obs[k * OBS_DIM..(k + 1) * OBS_DIM].copy_from_slice(s.link.last_observation());
+                self.members.push(i);
+            }
+        }
+        let m = self.members.len();
+        if m == 0 {
+            return None;
+        }
+        let t_inf = Instant::now();
+        let res = if m == 1 {
+            let mut row = [0.0f32; OBS_DIM];
+            row.copy_from_slice(&self.obs[..OBS_DIM]);
+            policy
+                .run(&row)
+                .map(|a| self.act[..ACT_DIM].copy_from_slice(&a))
+        } else {
+            policy.run_batch(&self.obs[..m * OBS_DIM], m, &mut self.act[..m * ACT_DIM])
+        };
+        report.inference.record(t_inf.elapsed());
+        let mut sent = false;
+        for (k, &i) in self.members.iter().enumerate() {
+            let s = &mut slots[i];
+            let raw = match &res {
+                Ok(()) => {
+                    let mut a = [0.0f32; ACT_DIM];
+                    a.copy_from_slice(&self.act[k * ACT_DIM..(k + 1) * ACT_DIM]);
+                    Ok(a)
+                }
+                Err(e) => Err(RuntimeError::Ort {
+                    context: "batch".into(),
+                    message: e.to_string(),
+                }),
+            };
+            let Some(out) = s.link.complete(now_ms, raw) else {
+                continue;
+            };
+            s.send(report, &MavMessage::HIL_ACTUATOR_CONTROLS(out.command));
+            s.expected = true;
+            sent = true;
+        }
+        if !sent {
+            return None;
+        }
+        let done = Instant::now();
+        report.tick.record(done - t0);
+        if let Some(r) = self.recorder.as_mut() {
+            for &i in &self.members {
+                let link = &slots[i].link;
+                r.row(
+                    link.last_answered_time_usec().unwrap_or(0),
+                    link.last_observation(),
+                    link.last_action(),
+                );
+            }
+        }
+        Some(done)
+    }
+}
+
+/// Runs the policy on the links of `opts.connect` (one vehicle each; link `k` has system id
+/// `opts.link.sysid + k`) until Ctrl-C, the loss of every vehicle, the end of every connection
+/// or `opts.duration`. With several links each control tick is one batched inference.
 pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverError> {
-    let mut conn =
-        mavlink::connect::<MavMessage>(&opts.connect).map_err(|e| DriverError::Connect {
-            address: opts.connect.clone(),
-            message: e.to_string(),
-        })?;
-    conn.set_protocol_version(mavlink::MavlinkVersion::V2);
-    conn.set_allow_recv_any_version(true);
-    let conn: Conn = Arc::new(conn);
+    let n = opts.connect.len();
+    if n == 0 {
+        return Err(DriverError::Connect {
+            address: String::new(),
+            message: "no address given".into(),
+        });
+    }
+    if n > 1 && opts.record.is_some() {
+        return Err(DriverError::Record {
+            path: opts
+                .record
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+            message: "records one vehicle: give a single --connect".into(),
+        });
+    }
     let (tx, rx) = mpsc::channel();
     spawn_signal_watch(tx.clone())?;
-    spawn_reader(conn.clone(), tx);
+    let mut slots = Vec::with_capacity(n);
+    for (k, address) in opts.connect.iter().enumerate() {
+        let sysid = u8::try_from(usize::from(opts.link.sysid) + k)
+            .ok()
+            .filter(|&id| id > 0)
+            .ok_or_else(|| DriverError::Connect {
+                address: address.clone(),
+                message: format!(
+                    "link {k} would have system id {} (over 255)",
+                    usize::from(opts.link.sysid) + k
+                ),
+            })?;
+        let mut conn =
+            mavlink::connect::<MavMessage>(address).map_err(|e| DriverError::Connect {
+                address: address.clone(),
+                message: e.to_string(),
+            })?;
+        conn.set_protocol_version(mavlink::MavlinkVersion::V2);
+        conn.set_allow_recv_any_version(true);
+        let conn: Conn = Arc::new(conn);
+        spawn_reader(k, conn.clone(), tx.clone());
+        let link = PolicyLink::new(LinkConfig {
+            sysid,
+            ..opts.link.clone()
+        });
+        let enc = Encoder::new(link.header());
+        slots.push(Slot {
+            conn,
+            link,
+            enc,
+            closed: false,
+            expected: false,
+        });
+    }
+    drop(tx);
 
-    let mut link = PolicyLink::new(opts.link.clone());
-    let mut enc = Encoder::new(link.header());
     let mut report = RunReport::new();
     let start = Instant::now();
     let end = opts.duration.map(|d| start + d);
     let period = Duration::from_secs_f64(1.0 / opts.link.rate_hz);
     let mut next_slot = start + period;
-    let mut last_waiting: Option<Option<Waiting>> = None;
-
+    let mut last_waiting: Vec<Option<Option<Waiting>>> = vec![None; n];
+    let lockstep = opts.link.lockstep;
     let verbose = opts.verbose;
-    let mut recorder = match &opts.record {
-        Some(p) => Some(Recorder::create(p)?),
-        None => None,
-    };
-    let send = |enc: &mut Encoder, report: &mut RunReport, msg: &MavMessage| {
-        let raw = *enc.encode(msg);
-        if conn.send_raw(&MAVLinkMessageRaw::V2(raw)).is_err() {
-            report.send_errors += 1;
+    let prefix = |s: &Slot| -> String {
+        if n > 1 {
+            format!("autopilot[{}]", s.link.config().sysid)
+        } else {
+            "autopilot".to_string()
         }
     };
-
-    // One control tick at `t0`: observation, inference, checks, the command sent; the tick's
-    // latency recorded. Returns when it finished, if a command went out.
-    let mut tick = |link: &mut PolicyLink,
-                    enc: &mut Encoder,
-                    report: &mut RunReport,
-                    policy: &mut Policy,
-                    t0: Instant|
-     -> Option<Instant> {
-        let out = link.tick(
-            ms_since(start, t0),
-            &mut Timed {
-                policy,
-                hist: &mut report.inference,
-            },
-        )?;
-        let time_usec = out.command.time_usec;
-        send(enc, report, &MavMessage::HIL_ACTUATOR_CONTROLS(out.command));
-        let done = Instant::now();
-        report.tick.record(done - t0);
-        if let Some(r) = recorder.as_mut() {
-            r.row(time_usec, link.last_observation(), link.last_action());
-        }
-        Some(done)
+    let mut ticker = Ticker {
+        start,
+        obs: vec![0.0; n * OBS_DIM],
+        act: vec![0.0; n * ACT_DIM],
+        members: Vec::with_capacity(n),
+        recorder: match &opts.record {
+            Some(p) => Some(Recorder::create(p)?),
+            None => None,
+        },
     };
 
-    link.handle_timeout(0);
+    // Hands one event to its link. `Some` ends the run.
+    let handle = |slots: &mut [Slot], report: &mut RunReport, ev: Event| -> Option<ExitReason> {
+        match ev {
+            Event::Msg(i, t, h, m) => slots[i].link.handle_message(ms_since(start, t), &h, &m),
+            Event::Malformed => report.malformed += 1,
+            Event::Closed(i) => {
+                slots[i].closed = true;
+                if slots.iter().all(|s| s.closed) {
+                    return Some(ExitReason::Closed);
+                }
+            }
+            Event::Interrupt => return Some(ExitReason::Interrupted),
+        }
+        None
+    };
+
+    for s in slots.iter_mut() {
+        s.link.handle_timeout(0);
+    }
     let exit = 'run: loop {
-        while let Some(m) = link.poll_transmit() {
-            send(&mut enc, &mut report, &m);
-        }
-        while let Some(line) = link.poll_log() {
-            if verbose {
-                eprintln!("{line}");
+        for s in slots.iter_mut() {
+            while let Some(m) = s.link.poll_transmit() {
+                s.send(&mut report, &m);
+            }
+            while let Some(line) = s.link.poll_log() {
+                if verbose {
+                    eprintln!("{}: {line}", prefix(s));
+                }
             }
         }
         let now = Instant::now();
-        let mut wake = start + Duration::from_millis(link.poll_timeout());
-        if !opts.link.lockstep {
+        let first_timeout = slots
+            .iter()
+            .map(|s| s.link.poll_timeout())
+            .min()
+            .unwrap_or(0);
+        let mut wake = start + Duration::from_millis(first_timeout);
+        if !lockstep {
             wake = wake.min(next_slot);
         }
         if let Some(e) = end {
@@ -428,36 +597,51 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             Err(RecvTimeoutError::Timeout) => None,
             Err(RecvTimeoutError::Disconnected) => break 'run ExitReason::Closed,
         };
-        // Take everything that is queued, so that a real-time tick sees the newest state.
+        // Take everything that is queued, so that a tick sees the newest states.
         while let Some(e) = ev.take() {
-            match e {
-                Event::Msg(t, h, m) => {
-                    let is_state = matches!(m, MavMessage::HIL_STATE_QUATERNION(_));
-                    link.handle_message(ms_since(start, t), &h, &m);
-                    if opts.link.lockstep && is_state && link.state_pending() {
-                        tick(
-                            &mut link,
-                            &mut enc,
-                            &mut report,
-                            &mut *policy,
-                            Instant::now(),
-                        );
-                    }
-                }
-                Event::Malformed => report.malformed += 1,
-                Event::Closed => break 'run ExitReason::Closed,
-                Event::Interrupt => break 'run ExitReason::Interrupted,
+            if let Some(x) = handle(&mut slots, &mut report, e) {
+                break 'run x;
             }
             ev = rx.try_recv().ok();
         }
+        if lockstep {
+            // Answer every state that waits, in one batch; with a fleet, first give the
+            // vehicles answered last time a moment to send theirs.
+            let ready = |s: &Slot, now_ms: u64| s.link.waiting(now_ms).is_none();
+            let now_ms = ms_since(start, Instant::now());
+            if slots.iter().any(|s| ready(s, now_ms)) {
+                let gather_end = Instant::now() + BATCH_GATHER;
+                while n > 1 {
+                    let now_ms = ms_since(start, Instant::now());
+                    if !slots.iter().any(|s| s.expected && !ready(s, now_ms)) {
+                        break;
+                    }
+                    let left = gather_end.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
+                        break;
+                    }
+                    match rx.recv_timeout(left) {
+                        Ok(e) => {
+                            if let Some(x) = handle(&mut slots, &mut report, e) {
+                                break 'run x;
+                            }
+                        }
+                        Err(RecvTimeoutError::Timeout) => break,
+                        Err(RecvTimeoutError::Disconnected) => break 'run ExitReason::Closed,
+                    }
+                }
+                ticker.tick(&mut slots, &mut report, policy, Instant::now());
+            }
+        }
         let now = Instant::now();
-        if !opts.link.lockstep && now >= next_slot {
+        if !lockstep && now >= next_slot {
             // Slots that ended while we were not ticking count as missed.
             let behind = now.saturating_duration_since(next_slot);
             let skipped = (behind.as_nanos() / period.as_nanos().max(1)) as u64;
             if skipped > 0 {
                 // Missed only if a state was there to answer (else there was nothing to do).
-                if link.waiting(ms_since(start, now)).is_none() {
+                let now_ms = ms_since(start, now);
+                if slots.iter().any(|s| s.link.waiting(now_ms).is_none()) {
                     report.missed_deadlines += skipped;
                 }
                 report.timer_slots += skipped;
@@ -465,7 +649,7 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             }
             report.timer_slots += 1;
             let slot_end = next_slot + period;
-            if let Some(done) = tick(&mut link, &mut enc, &mut report, &mut *policy, now)
+            if let Some(done) = ticker.tick(&mut slots, &mut report, policy, now)
                 && done > slot_end
             {
                 report.missed_deadlines += 1;
@@ -473,34 +657,39 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             next_slot += period;
         }
         let now_ms = ms_since(start, Instant::now());
-        if now_ms >= link.poll_timeout() {
-            link.handle_timeout(now_ms);
-        }
-        if opts.verbose {
-            // Between states the link always "waits for a state": not worth a line.
-            let w = match link.waiting(now_ms) {
-                Some(Waiting::State) if link.counters().states_received > 0 => None,
-                w => w,
-            };
-            if last_waiting != Some(w) {
-                match w {
-                    Some(w) => eprintln!("autopilot: {w}"),
-                    None => eprintln!("autopilot: commanding"),
+        for (s, last) in slots.iter_mut().zip(last_waiting.iter_mut()) {
+            if now_ms >= s.link.poll_timeout() {
+                s.link.handle_timeout(now_ms);
+            }
+            if verbose {
+                // Between states the link always "waits for a state": not worth a line.
+                let w = match s.link.waiting(now_ms) {
+                    Some(Waiting::State) if s.link.counters().states_received > 0 => None,
+                    w => w,
+                };
+                if *last != Some(w) {
+                    match w {
+                        Some(w) => eprintln!("{}: {w}", prefix(s)),
+                        None => eprintln!("{}: commanding", prefix(s)),
+                    }
+                    *last = Some(w);
                 }
-                last_waiting = Some(w);
             }
         }
-        if link.vehicle_lost(now_ms) {
+        if slots.iter().all(|s| s.link.vehicle_lost(now_ms)) {
             break 'run ExitReason::VehicleLost;
         }
         if end.is_some_and(|e| Instant::now() >= e) {
             break 'run ExitReason::Duration;
         }
     };
-    while let Some(m) = link.poll_transmit() {
-        send(&mut enc, &mut report, &m);
+    for s in slots.iter_mut() {
+        while let Some(m) = s.link.poll_transmit() {
+            s.send(&mut report, &m);
+        }
+        report.counters += *s.link.counters();
     }
-    report.counters = *link.counters();
+    report.links = n;
     report.exit = Some(exit);
     Ok(report)
 }

@@ -152,6 +152,22 @@ pub struct LinkCounters {
     pub ignored: u64,
 }
 
+impl std::ops::AddAssign for LinkCounters {
+    /// Sums a fleet's counters.
+    fn add_assign(&mut self, o: Self) {
+        self.ticks += o.ticks;
+        self.faults += o.faults;
+        self.non_finite += o.non_finite;
+        self.out_of_range += o.out_of_range;
+        self.inference_errors += o.inference_errors;
+        self.bad_inputs += o.bad_inputs;
+        self.states_received += o.states_received;
+        self.sensors_received += o.sensors_received;
+        self.missions_loaded += o.missions_loaded;
+        self.ignored += o.ignored;
+    }
+}
+
 /// What one control tick produced.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TickOutput {
@@ -200,6 +216,9 @@ pub struct PolicyLink {
     last_answered_time_usec: Option<u64>,
     last_action: [f32; ACT_DIM],
     obs: [f32; OBS_DIM],
+    /// `time_usec` of the state [`PolicyLink::prepare`] built the observation of, until
+    /// [`PolicyLink::complete`] answers it.
+    prepared: Option<u64>,
     fault_run: u32,
     stopped: bool,
     last_fault_text_ms: Option<u64>,
@@ -224,6 +243,11 @@ impl PolicyLink {
     /// The observation of the last tick (what the policy saw).
     pub fn last_observation(&self) -> &[f32; OBS_DIM] {
         &self.obs
+    }
+
+    /// `time_usec` of the last state answered.
+    pub fn last_answered_time_usec(&self) -> Option<u64> {
+        self.last_answered_time_usec
     }
 
     /// The checked action of the last tick, in `[-1, 1]`.
@@ -257,6 +281,7 @@ impl PolicyLink {
             last_answered_time_usec: None,
             last_action: [0.0; ACT_DIM],
             obs: [0.0; OBS_DIM],
+            prepared: None,
             fault_run: 0,
             stopped: false,
             last_fault_text_ms: None,
@@ -619,8 +644,21 @@ impl PolicyLink {
     /// the HIL_ACTUATOR_CONTROLS answering that state. `None` when nothing is to be sent (see
     /// [`Self::waiting`]). The path allocates nothing.
     pub fn tick<A: Actor + ?Sized>(&mut self, now_ms: u64, actor: &mut A) -> Option<TickOutput> {
-        if self.waiting(now_ms).is_some() {
+        if !self.prepare(now_ms) {
             return None;
+        }
+        let raw = actor.act(&self.obs);
+        self.complete(now_ms, raw)
+    }
+
+    /// The first half of a tick, for callers that run one inference for many links (batch
+    /// inference): builds the observation of the newest state into
+    /// [`Self::last_observation`] and returns true when a command is due (false: see
+    /// [`Self::waiting`]). The policy's output for it goes to [`Self::complete`].
+    pub fn prepare(&mut self, now_ms: u64) -> bool {
+        self.prepared = None;
+        if self.waiting(now_ms).is_some() {
+            return false;
         }
         let (Some(state), Some(home), Some(mission), Some(gate)) = (
             self.newest.as_ref(),
@@ -628,7 +666,7 @@ impl PolicyLink {
             self.mission.as_ref(),
             self.current_gate(),
         ) else {
-            return None;
+            return false;
         };
         let current = mission.gates[gate];
         // The contract: the next gate, or the current one again when it is the last.
@@ -642,7 +680,21 @@ impl PolicyLink {
         };
         let bad = write_observation(&input, &mut self.obs);
         self.counters.bad_inputs += bad as u64;
-        let checked = match actor.act(&self.obs) {
+        self.prepared = Some(time_usec);
+        true
+    }
+
+    /// The second half of a tick: `raw` is the policy's output for the observation
+    /// [`Self::prepare`] built (or the inference's error); checks it and returns the
+    /// HIL_ACTUATOR_CONTROLS that answers the state. `None` without a prepared observation,
+    /// or when the command stream stops.
+    pub fn complete(
+        &mut self,
+        now_ms: u64,
+        raw: Result<[f32; ACT_DIM], RuntimeError>,
+    ) -> Option<TickOutput> {
+        let time_usec = self.prepared.take()?;
+        let checked = match raw {
             Ok(raw) => action_to_motor_command(&raw, &self.last_action),
             Err(_) => {
                 // A failed inference is a fault of every component: hold the last action.

@@ -18,9 +18,17 @@ struct Cli {
     #[arg(long, value_name = "FILE.onnx", required_unless_present = "contract")]
     policy: Option<PathBuf>,
     /// The vehicle's policy link, in the mavlink crate's address syntax: udpout:HOST:PORT,
-    /// udpin:HOST:PORT, tcpout:HOST:PORT, serial:PATH:BAUD.
-    #[arg(long, value_name = "ADDR", default_value = "udpout:127.0.0.1:14540")]
-    connect: String,
+    /// udpin:HOST:PORT, tcpout:HOST:PORT, serial:PATH:BAUD. Given several times, one process
+    /// serves several vehicles (link k has system id --sysid + k) with one batched inference
+    /// per tick.
+    #[arg(long, value_name = "ADDR", default_value = "udpout:127.0.0.1:14540", action = clap::ArgAction::Append)]
+    connect: Vec<String>,
+    /// Serve N vehicles of `sitl --vehicles N` from one process, batch inference: the links
+    /// are the --connect address's port + i for i in 0..N, skipping 14550 as sitl does with
+    /// its default --udp (`udpout:127.0.0.1:24600 --vehicles 16` for `sitl --autopilot-port
+    /// 24600 --vehicles 16`); system ids --sysid + i.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=255), conflicts_with = "record")]
+    vehicles: Option<u16>,
     /// Control rate, Hz [default: the model's control_rate_hz].
     #[arg(long, value_name = "HZ")]
     rate: Option<f64>,
@@ -109,6 +117,10 @@ fn real_main() -> Result<()> {
         print!("{}", report.bench_figures());
         return Ok(());
     }
+    let connect = links(&cli.connect, cli.vehicles)?;
+    if connect.len() > 1 && cli.record.is_some() {
+        bail!("--record: records one vehicle; give a single --connect");
+    }
     let rate_hz = cli.rate.unwrap_or(meta.control_rate_hz);
     let name = policy_path
         .file_name()
@@ -125,10 +137,14 @@ fn real_main() -> Result<()> {
         } else {
             "real time"
         },
-        cli.connect
+        if connect.len() == 1 {
+            connect[0].clone()
+        } else {
+            format!("{} links from {}", connect.len(), connect[0])
+        }
     );
     let opts = RunOptions {
-        connect: cli.connect.clone(),
+        connect,
         link: LinkConfig {
             sysid: cli.sysid,
             rate_hz,
@@ -142,6 +158,40 @@ fn real_main() -> Result<()> {
     let report = driver::run(&mut policy, &opts)?;
     print!("{}", report.figures());
     Ok(())
+}
+
+/// The GCS port `sitl` skips when it numbers its vehicles' policy ports (its default --udp).
+const SITL_GCS_PORT: u16 = 14550;
+
+/// The link addresses: the --connect ones, or with --vehicles N, N ports from the single one.
+fn links(connect: &[String], vehicles: Option<u16>) -> Result<Vec<String>> {
+    let Some(n) = vehicles else {
+        return Ok(connect.to_vec());
+    };
+    let [one] = connect else {
+        bail!("--vehicles {n}: give one --connect address to number the ports from");
+    };
+    let Some((head, port)) = one.rsplit_once(':') else {
+        bail!("--connect {one}: expected KIND:HOST:PORT");
+    };
+    let base: u16 = match port.parse() {
+        Ok(p) if head.starts_with("udp") || head.starts_with("tcp") => p,
+        _ => bail!("--vehicles needs a udp or tcp address with a port, not --connect {one}"),
+    };
+    let mut out = Vec::with_capacity(n as usize);
+    let mut p = u32::from(base);
+    while out.len() < n as usize {
+        if p == u32::from(SITL_GCS_PORT) && base <= SITL_GCS_PORT {
+            p += 1;
+            continue;
+        }
+        if p > u32::from(u16::MAX) {
+            bail!("--vehicles {n} from port {base}: runs past port 65535");
+        }
+        out.push(format!("{head}:{p}"));
+        p += 1;
+    }
+    Ok(out)
 }
 
 /// `name: value` lines of the policy contract, for exporters outside this workspace.
@@ -160,4 +210,45 @@ fn contract_text() -> String {
         keys::ALL.join(","),
         obs_layout()
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn vehicles_number_the_ports_as_sitl_does() {
+        let one = vec!["udpout:127.0.0.1:24600".to_string()];
+        assert_eq!(links(&one, None).unwrap(), one);
+        assert_eq!(
+            links(&one, Some(3)).unwrap(),
+            [
+                "udpout:127.0.0.1:24600",
+                "udpout:127.0.0.1:24601",
+                "udpout:127.0.0.1:24602"
+            ]
+        );
+        // sitl's vehicle i listens on 14540 + i, skipping its GCS port 14550.
+        let px4 = vec!["udpout:127.0.0.1:14548".to_string()];
+        let got = links(&px4, Some(4)).unwrap();
+        assert_eq!(got[1], "udpout:127.0.0.1:14549");
+        assert_eq!(got[2], "udpout:127.0.0.1:14551");
+        assert_eq!(got[3], "udpout:127.0.0.1:14552");
+    }
+
+    #[test]
+    fn vehicles_refuses_what_it_cannot_number() {
+        let two = vec![
+            "udpout:127.0.0.1:1".to_string(),
+            "udpout:127.0.0.1:2".to_string(),
+        ];
+        let e = links(&two, Some(2)).unwrap_err().to_string();
+        assert!(e.contains("one --connect"), "{e}");
+        let serial = vec!["serial:/dev/ttyACM0:921600".to_string()];
+        let e = links(&serial, Some(2)).unwrap_err().to_string();
+        assert!(e.contains("udp or tcp"), "{e}");
+        let high = vec!["udpout:127.0.0.1:65535".to_string()];
+        let e = links(&high, Some(2)).unwrap_err().to_string();
+        assert!(e.contains("65535"), "{e}");
+    }
 }

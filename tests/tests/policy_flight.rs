@@ -11,7 +11,9 @@
 //! which `train eval` measures over 100 missions.
 
 use anyhow::{Context, Result};
-use integration_tests::{Proc, bin, figure, free_udp_port, repo_root, scratch_dir};
+use integration_tests::{
+    Proc, bin, figure, free_udp_port, free_udp_port_block, repo_root, scratch_dir,
+};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -71,5 +73,65 @@ fn the_shipped_policy_flies_every_checkpoint_of_missions_of_both_worlds() -> Res
         let flown = figure(&out, "steps_flown_by_policy").unwrap_or(0.0);
         assert!(flown > 1000.0, "{what}");
     }
+    Ok(())
+}
+
+/// Several vehicles, one autopilot process: `sitl --vehicles 4` and `autopilot --vehicles 4`,
+/// which serves the four policy links with one batched inference per control step. Every
+/// vehicle flies the whole default mission with the policy, and there are about four ticks per
+/// inference (the batch really is one).
+#[test]
+fn one_autopilot_process_flies_a_fleet_with_batched_inference() -> Result<()> {
+    let n = 4;
+    let dir = scratch_dir("policy_flight_fleet");
+    let base = free_udp_port_block(n + 1);
+    let mut s = Command::new(bin("sitl"));
+    s.args(["--udp", &free_udp_port().to_string()])
+        .args(["--autopilot-port", &base.to_string()])
+        .args(["--vehicles", &n.to_string(), "--default-mission"])
+        .args([
+            "--lockstep",
+            "--wait-for-policy",
+            "--auto-start",
+            "--exit-when-done",
+        ])
+        .args(["--duration-s", "300"]);
+    let mut sitl = Proc::spawn("sitl", s, &dir)?;
+    let mut a = Command::new(bin("autopilot"));
+    a.arg("--policy")
+        .arg(repo_root().join("policies/uav.onnx"))
+        .args(["--lockstep", "--quiet", "--vehicles", &n.to_string()])
+        .args(["--sysid", "1", "--connect"])
+        .arg(format!("udpout:127.0.0.1:{base}"));
+    let mut ap = Proc::spawn("autopilot", a, &dir)?;
+    let t0 = Instant::now();
+    while sitl.is_running() {
+        anyhow::ensure!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the fleet's flight did not end within 120 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = ap.interrupt(Duration::from_secs(5));
+    let out = std::fs::read_to_string(dir.join("sitl.stdout")).context("sitl output")?;
+    let ap_out =
+        std::fs::read_to_string(dir.join("autopilot.stdout")).context("autopilot output")?;
+    let what = format!("sitl:\n{out}\nautopilot:\n{ap_out}");
+    let n = n as f64;
+    assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");
+    assert_eq!(figure(&out, "missions_completed"), Some(n), "{what}");
+    assert_eq!(
+        figure(&out, "gates_passed_by_policy"),
+        Some(11.0 * n),
+        "{what}"
+    );
+    assert_eq!(figure(&ap_out, "links"), Some(n), "{what}");
+    let ticks = figure(&ap_out, "ticks").unwrap_or(0.0);
+    let inferences = figure(&ap_out, "inferences").unwrap_or(f64::INFINITY);
+    assert!(ticks > 1000.0 * n, "{what}");
+    assert!(
+        ticks / inferences > 0.9 * n,
+        "batches smaller than the fleet: {what}"
+    );
     Ok(())
 }

@@ -94,10 +94,41 @@ pub fn tanh_fast(x: f32) -> f32 {
     p / q
 }
 
-/// [`tanh_fast`] over a slice (NaN stays NaN through the clamp and the arithmetic).
-pub fn tanh_in_place(z: &mut [f32]) {
-    for v in z.iter_mut() {
-        *v = tanh_fast(*v);
+/// `z_r <- z_r + b` for every row `z_r` of `z` (rows as wide as `bias`), then through
+/// [`tanh_fast`] when `tanh` is set: one pass over the layer's output instead of a bias copy
+/// before the GEMM and a `tanh` pass after it. Compiled twice, and the AVX2 copy is taken where
+/// the CPU has it (8 lanes instead of SSE2's 4). Neither copy contracts to FMA, so both give
+/// the same bits, and a policy trained on one machine is reproduced on another.
+fn bias_act(z: &mut [f32], bias: &[f32], tanh: bool) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            unsafe { bias_act_avx2(z, bias, tanh) };
+            return;
+        }
+    }
+    bias_act_generic(z, bias, tanh);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bias_act_avx2(z: &mut [f32], bias: &[f32], tanh: bool) {
+    bias_act_generic(z, bias, tanh);
+}
+
+#[inline(always)]
+fn bias_act_generic(z: &mut [f32], bias: &[f32], tanh: bool) {
+    for row in z.chunks_exact_mut(bias.len()) {
+        if tanh {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v = tanh_fast(*v + b);
+            }
+        } else {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v += b;
+            }
+        }
     }
 }
 
@@ -249,9 +280,6 @@ impl Mlp {
             let a_in = &prev[l][..batch * at.fan_in];
             let z = &mut rest[0][..batch * at.fan_out];
             let bias = &self.params[at.b..at.b + at.fan_out];
-            for row in z.chunks_exact_mut(at.fan_out) {
-                row.copy_from_slice(bias);
-            }
             let w = &self.params[at.w..at.b];
             sgemm(
                 batch,
@@ -261,12 +289,10 @@ impl Mlp {
                 (at.fan_in, 1),
                 w,
                 (at.fan_out, 1),
-                1.0,
+                0.0,
                 z,
             );
-            if l != last {
-                tanh_in_place(z);
-            }
+            bias_act(z, bias, l != last);
         }
         &cache.acts[self.layers.len()][..batch * self.output_dim()]
     }
