@@ -611,7 +611,7 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             let now_ms = ms_since(start, Instant::now());
             if slots.iter().any(|s| ready(s, now_ms)) {
                 let gather_end = Instant::now() + BATCH_GATHER;
-                while n > 1 {
+                while n > 1 && Instant::now() < gather_end {
                     let now_ms = ms_since(start, Instant::now());
                     if !slots.iter().any(|s| s.expected && !ready(s, now_ms)) {
                         break;
