@@ -133,6 +133,12 @@ pub struct TaskConfig {
     /// body rate rad/s.
     #[serde(default = "default_gate_start_noise")]
     pub gate_start_noise: [f64; 4],
+    /// Gates, training: a start at the mission's start (checkpoint 0) is moved by a uniform
+    /// random horizontal offset within this radius, m, facing a random way (0: none). For
+    /// fleets: `sitl --vehicles N` starts vehicle i 3i m east of home, and each climbs where
+    /// it stands before the policy takes over.
+    #[serde(default)]
+    pub start_spread_m: f64,
     /// Hover: termination when the position error exceeds this, m.
     #[serde(default = "default_hover_bound")]
     pub hover_bound_m: f64,
@@ -386,6 +392,13 @@ impl TrainConfig {
                 "task.gate_start_noise",
                 format!("{:?}", t.gate_start_noise),
                 "[0, 10]",
+            );
+        }
+        if !(0.0..=100.0).contains(&t.start_spread_m) {
+            return oor(
+                "task.start_spread_m",
+                t.start_spread_m.to_string(),
+                "[0, 100]",
             );
         }
         if t.hover_init.iter().any(|v| !(0.0..=10.0).contains(v)) {

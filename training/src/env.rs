@@ -436,7 +436,25 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
                 }
             };
             a.first_episode = false;
-            let (pos, yaw) = ctx.courses[a.course].start_pose(start);
+            let (mut pos, mut yaw) = ctx.courses[a.course].start_pose(start);
+            let spread = ctx.cfg.task.start_spread_m;
+            if ctx.mode == ResetMode::Train && start == 0 && spread > 0.0 {
+                // Uniform over the disc (radius sqrt(u) R); a draw inside a building or its
+                // clearance is drawn again, up to 8 times, else the start stays unmoved.
+                let course = &ctx.courses[a.course];
+                for _ in 0..8 {
+                    let r = &mut a.rng;
+                    let rad = spread * r.uniform().sqrt();
+                    let ang = r.range(-std::f64::consts::PI, std::f64::consts::PI);
+                    let p = pos + Vector3::new(rad * ang.cos(), rad * ang.sin(), 0.0);
+                    let yaw_draw = r.range(-std::f64::consts::PI, std::f64::consts::PI);
+                    if !course.collides(&p, 2.0 * preset.collision_radius_m + 1.0) {
+                        pos = p;
+                        yaw = yaw_draw;
+                        break;
+                    }
+                }
+            }
             let mut s = State::hovering(preset, pos, yaw);
             if ctx.mode == ResetMode::Train {
                 // Not at rest: a flight controller hands over a vehicle still settling from
@@ -629,7 +647,7 @@ fn step_agent(
                 && dist <= rcfg.miss_radius_m;
             crash = !finite
                 || s.on_ground
-                || dist > COURSE_BOUND_M
+                || dist > COURSE_BOUND_M + ctx.cfg.task.start_spread_m
                 || ctx.courses[a.course].collides(&p1, quad.preset().collision_radius_m);
             if missed && !rcfg.miss_ends_attempt && !crash {
                 // A miss that does not end the attempt costs once; tau_max still applies.
@@ -791,5 +809,43 @@ mod tests {
         assert!(env.obs.iter().all(|v| v.is_finite() && v.abs() < 100.0));
         assert!(env.cobs.iter().all(|v| v.is_finite()));
         assert!(env.reward.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn start_spread_moves_first_starts_within_the_disc_and_clear_of_buildings() {
+        let mut cfg = shaped(10.0);
+        cfg.task.world = crate::config::WorldKind::Urban;
+        cfg.task.start_spread_m = 40.0;
+        let n = 200;
+        let env = VecEnv::new(&cfg, n, 9, ResetMode::Train).unwrap();
+        let mut far = 0;
+        let mut yaws = Vec::new();
+        for a in &env.agents {
+            let c = &env.courses()[a.course];
+            let (home, _) = c.start_pose(0);
+            let d = a.state.pos_ned_m - home;
+            let horizontal = d.x.hypot(d.y);
+            // The spread plus the start noise of shaped.toml (0.3 m per axis).
+            assert!(horizontal <= 40.0 + 0.5, "{horizontal} m");
+            assert!(d.z.abs() <= 0.31, "altitude moved by {} m", d.z);
+            assert!(
+                !c.collides(&a.state.pos_ned_m, 0.5),
+                "starts inside a building"
+            );
+            far += usize::from(horizontal > 20.0);
+            yaws.push(a.state.att.euler_angles().2);
+        }
+        // Uniform over the disc: 3/4 of the area lies beyond half the radius.
+        assert!(far > n / 2 && far < n, "{far} of {n} beyond 20 m");
+        let spread = yaws.iter().cloned().fold(f64::MIN, f64::max)
+            - yaws.iter().cloned().fold(f64::MAX, f64::min);
+        assert!(spread > 5.0, "yaws span only {spread} rad");
+        // Without the option the starts stay at the take-off point.
+        cfg.task.start_spread_m = 0.0;
+        let env = VecEnv::new(&cfg, n, 9, ResetMode::Train).unwrap();
+        for a in &env.agents {
+            let (home, _) = env.courses()[a.course].start_pose(0);
+            assert!((a.state.pos_ned_m - home).norm() < 0.6);
+        }
     }
 }
