@@ -129,10 +129,12 @@ struct Shard {
     grad_c: Vec<f32>,
     /// (policy loss sum, value loss sum, kl sum, clipped count)
     sums: [f64; 4],
+    /// The values of this shard's part of a whole rollout.
+    vals: Vec<f32>,
 }
 
 impl Shard {
-    fn new(ac: &ActorCritic, cap: usize) -> Self {
+    fn new(ac: &ActorCritic, cap: usize, rollout: usize) -> Self {
         let s = &ac.shape;
         Shard {
             rows: 0,
@@ -150,6 +152,7 @@ impl Shard {
             grad_s: vec![0.0; ac.log_std.len()],
             grad_c: vec![0.0; ac.critic.params.len()],
             sums: [0.0; 4],
+            vals: vec![0.0; rollout.div_ceil(SHARDS)],
         }
     }
 
@@ -233,8 +236,11 @@ pub struct Ppo {
     mb_size: usize,
     adv_scratch: Vec<f32>,
     row_scratch: Vec<f32>,
-    roll_cache_a: MlpCache,
+    /// The rollout's actor passes, one cache per half of the agents (two threads).
+    roll_cache_a: [MlpCache; 2],
     roll_cache_c: MlpCache,
+    /// The rollout's action means `[n_envs, act_dim]`.
+    mu: Vec<f32>,
     idx: Vec<u32>,
     /// Sampling and shuffling stream.
     pub rng: Rng,
@@ -282,15 +288,16 @@ impl Ppo {
         };
         let b = cfg.minibatch_size.min(tn).max(1);
         let cap = b.div_ceil(SHARDS);
-        let shards = (0..SHARDS).map(|_| Shard::new(&ac, cap)).collect();
+        let shards = (0..SHARDS).map(|_| Shard::new(&ac, cap, tn)).collect();
         let opt = [
             Adam::new(ac.actor.params.len()),
             Adam::new(ac.log_std.len()),
             Adam::new(ac.critic.params.len()),
         ];
         Ppo {
-            roll_cache_a: ac.actor.cache(n),
+            roll_cache_a: [ac.actor.cache(n.div_ceil(2)), ac.actor.cache(n.div_ceil(2))],
             roll_cache_c: ac.critic.cache(n),
+            mu: vec![0.0; n * s.act_dim],
             idx: (0..tn as u32).collect(),
             rng: Rng::new(seed, 2),
             cfg,
@@ -344,7 +351,19 @@ impl Ppo {
         self.ac.obs_norm.normalize(obs_raw, n, obs);
         let cobs = &mut self.buf.cobs[t * n * cd..(t + 1) * n * cd];
         self.ac.critic_norm.normalize(cobs_raw, n, cobs);
-        let mu = self.ac.actor.forward(obs, n, &mut self.roll_cache_a);
+        // The actor on both halves of the agents at once (rows are independent, so the
+        // split does not change a bit). The values come later, all at once
+        // (`finish_rollout`): the critic does not change during a rollout.
+        let half = n.div_ceil(2);
+        let (o0, o1) = obs.split_at(half * od);
+        let (m0, m1) = self.mu.split_at_mut(half * ad);
+        let [c0, c1] = &mut self.roll_cache_a;
+        let actor = &self.ac.actor;
+        rayon::join(
+            || m0.copy_from_slice(actor.forward(o0, half, c0)),
+            || m1.copy_from_slice(actor.forward(o1, n - half, c1)),
+        );
+        let mu = &self.mu;
         let act = &mut self.buf.act[t * n * ad..(t + 1) * n * ad];
         for i in 0..n {
             for j in 0..ad {
@@ -359,8 +378,6 @@ impl Ppo {
                 &self.ac.log_std,
             );
         }
-        let v = self.ac.critic.forward(cobs, n, &mut self.roll_cache_c);
-        self.buf.val[t * n..(t + 1) * n].copy_from_slice(v);
     }
 
     /// Records the outcome of the step chosen by the last [`Ppo::act`]. `done[i]` ends agent
@@ -410,6 +427,28 @@ impl Ppo {
                 .critic_norm
                 .normalize(&cobs_raw[i * cd..(i + 1) * cd], 1, row);
             self.buf.last_val[i] = self.ac.critic.forward(row, 1, &mut self.roll_cache_c)[0];
+        }
+        // V(s_t) of the whole rollout, in chunks spread over the shards (in parallel).
+        let total = t_len * n;
+        let per = total.div_ceil(SHARDS);
+        let critic = &self.ac.critic;
+        let cobs = &self.buf.cobs;
+        self.shards.par_iter_mut().enumerate().for_each(|(si, sh)| {
+            let lo = (si * per).min(total);
+            let hi = ((si + 1) * per).min(total);
+            let cap = sh.d_v.len();
+            let mut r = lo;
+            while r < hi {
+                let m = (hi - r).min(cap);
+                let v = critic.forward(&cobs[r * cd..(r + m) * cd], m, &mut sh.cache_c);
+                sh.vals[r - lo..r - lo + m].copy_from_slice(v);
+                r += m;
+            }
+        });
+        for (si, sh) in self.shards.iter().enumerate() {
+            let lo = (si * per).min(total);
+            let hi = ((si + 1) * per).min(total);
+            self.buf.val[lo..hi].copy_from_slice(&sh.vals[..hi - lo]);
         }
         let (g, l) = (self.cfg.gamma, self.cfg.gae_lambda);
         let b = &mut self.buf;
