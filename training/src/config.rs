@@ -99,6 +99,11 @@ pub struct TaskConfig {
     /// mission_seed, mission_seed + 1, ... (up to 100).
     #[serde(default = "one_usize")]
     pub missions: usize,
+    /// Training: every episode flies a mission drawn at random from the `missions`, instead
+    /// of agent i always flying mission i mod missions (which leaves all but the first
+    /// `n_agents` unused).
+    #[serde(default)]
+    pub resample_missions: bool,
     /// Policy rate, Hz.
     #[serde(default = "default_rate")]
     pub control_rate_hz: f64,

@@ -422,6 +422,9 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
             a.start_gate = 0;
         }
         TaskKind::Gates => {
+            if ctx.mode == ResetMode::Train && ctx.cfg.task.resample_missions {
+                a.course = a.rng.below(ctx.courses.len());
+            }
             let n = ctx.courses[a.course].len();
             let start = match ctx.mode {
                 ResetMode::Eval => 0,
@@ -809,6 +812,26 @@ mod tests {
         assert!(env.obs.iter().all(|v| v.is_finite() && v.abs() < 100.0));
         assert!(env.cobs.iter().all(|v| v.is_finite()));
         assert!(env.reward.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn resampled_missions_reach_beyond_the_first_n_agents() {
+        let distinct = |resample: bool| {
+            let mut cfg = shaped(10.0);
+            cfg.task.missions = 64;
+            cfg.task.resample_missions = resample;
+            let mut env = VecEnv::new(&cfg, 8, 4, ResetMode::Train).unwrap();
+            // Motors off: every agent falls, crashes and restarts, many times.
+            let act = vec![-1.0f32; 8 * ACT_DIM];
+            let mut seen = std::collections::BTreeSet::new();
+            for _ in 0..3000 {
+                env.step(&act);
+                seen.extend(env.agents.iter().map(|a| a.course));
+            }
+            seen.len()
+        };
+        assert_eq!(distinct(false), 8);
+        assert!(distinct(true) > 40);
     }
 
     #[test]
