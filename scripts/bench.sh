@@ -51,6 +51,13 @@ else
   echo "# (no policies/uav.onnx: nothing to compare)"
 fi
 
+echo "# fleet: 16 vehicles fly the default open mission with the shipped policy, one autopilot process (batch inference)"
+if [[ -f policies/uav.onnx ]]; then
+  GCS_PORT=24554 POLICY_PORT=24600 scripts/fleet.sh 16 open 1 2>/dev/null \
+    | grep -E "^(realtime_factor|missions_completed|crashes|gates_passed_by_policy|links|inferences|tick_p99_us):" \
+    | sed 's/^/fleet16_/'
+fi
+
 echo "# policy runtime: the control tick (goal tick_p99_us <= 50)"
 policy=policies/uav.onnx
 if [[ ! -f "$policy" ]]; then
