@@ -41,8 +41,11 @@ if [[ "${PER_VEHICLE:-0}" == 1 ]]; then
     pids+=($!)
   done
 else
-  "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid 1 --vehicles "$n" \
-    --connect "udpout:127.0.0.1:$base" >"$tmp/ap0.out" 2>&1 &
+  # One --connect per vehicle (the ports as sitl numbers them for this GCS port).
+  links=()
+  for ((i = 0; i < n; i++)); do links+=(--connect "udpout:127.0.0.1:$(port_of "$i")"); done
+  "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid 1 "${links[@]}" \
+    >"$tmp/ap0.out" 2>&1 &
   pids+=($!)
 fi
 status=0
