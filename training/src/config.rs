@@ -94,7 +94,7 @@ pub struct TaskConfig {
     /// Seed of the mission/world layout (the mission crate's default mission for this seed).
     #[serde(default = "one")]
     pub mission_seed: u64,
-    /// Number of different missions trained on (seeds mission_seed, mission_seed + 1, ...;
+    /// Number of different missions trained on (seeds `train_mission_seed` or `mission_seed`, and up;
     /// agent i flies mission i mod missions). Evaluation flies one mission per episode, seeds
     /// mission_seed, mission_seed + 1, ... (up to 100).
     #[serde(default = "one_usize")]
@@ -104,6 +104,11 @@ pub struct TaskConfig {
     /// `n_agents` unused).
     #[serde(default)]
     pub resample_missions: bool,
+    /// Training: the seed of the first mission trained on, when it is not `mission_seed`
+    /// (which evaluation starts from): e.g. 1001, so that `train eval`'s 100 missions are ones
+    /// the policy never trained on.
+    #[serde(default)]
+    pub train_mission_seed: Option<u64>,
     /// Policy rate, Hz.
     #[serde(default = "default_rate")]
     pub control_rate_hz: f64,

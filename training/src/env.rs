@@ -168,13 +168,16 @@ impl VecEnv {
                 // Evaluation: one mission per episode (seeds mission_seed, mission_seed + 1, ...,
                 // up to 100), so that 100 episodes are 100 different courses, most of them
                 // never trained on, not 100 repeats of one deterministic flight.
-                let k = match mode {
-                    ResetMode::Train => cfg.task.missions,
-                    ResetMode::Eval => n.clamp(1, EVAL_MISSIONS),
+                let (k, first) = match mode {
+                    ResetMode::Train => (
+                        cfg.task.missions,
+                        cfg.task.train_mission_seed.unwrap_or(cfg.task.mission_seed),
+                    ),
+                    ResetMode::Eval => (n.clamp(1, EVAL_MISSIONS), cfg.task.mission_seed),
                 };
                 (0..k as u64)
                     .map(|i| {
-                        let seed = cfg.task.mission_seed.wrapping_add(i);
+                        let seed = first.wrapping_add(i);
                         Course::for_world(cfg.task.world, seed, cfg.reward.n_check)
                             .map_err(|e| EnvError::Course(format!("mission seed {seed}: {e}")))
                     })
@@ -812,6 +815,24 @@ mod tests {
         assert!(env.obs.iter().all(|v| v.is_finite() && v.abs() < 100.0));
         assert!(env.cobs.iter().all(|v| v.is_finite()));
         assert!(env.reward.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn training_missions_can_start_away_from_the_evaluation_ones() {
+        let mut cfg = shaped(10.0);
+        cfg.task.missions = 2;
+        cfg.task.train_mission_seed = Some(1001);
+        let gates = |seed: u64| {
+            Course::for_world(cfg.task.world, seed, cfg.reward.n_check)
+                .unwrap()
+                .gates()
+                .to_vec()
+        };
+        let train = VecEnv::new(&cfg, 4, 1, ResetMode::Train).unwrap();
+        assert_eq!(train.courses()[0].gates(), gates(1001).as_slice());
+        assert_eq!(train.courses()[1].gates(), gates(1002).as_slice());
+        let eval = VecEnv::new(&cfg, 4, 1, ResetMode::Eval).unwrap();
+        assert_eq!(eval.courses()[0].gates(), gates(1).as_slice());
     }
 
     #[test]
