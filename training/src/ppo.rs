@@ -512,7 +512,9 @@ impl Ppo {
                     .sum::<f32>()
                     / n;
                 let inv = 1.0 / (var.sqrt() + 1e-8);
-                for (si, sh) in self.shards.iter_mut().enumerate() {
+                let (ac, cfg) = (&self.ac, &self.cfg);
+                // Each shard gathers its rows and computes its gradients, in parallel.
+                self.shards.par_iter_mut().enumerate().for_each(|(si, sh)| {
                     let lo = (si * per).min(mbs);
                     let hi = ((si + 1) * per).min(mbs);
                     sh.rows = hi - lo;
@@ -526,11 +528,8 @@ impl Ppo {
                         sh.adv[k] = (b.adv[r] - mean) * inv;
                         sh.ret[k] = b.ret[r];
                     }
-                }
-                let (ac, cfg) = (&self.ac, &self.cfg);
-                self.shards
-                    .par_iter_mut()
-                    .for_each(|sh| sh.gradients(ac, cfg, n));
+                    sh.gradients(ac, cfg, n);
+                });
                 // Sum the shards in order into shard 0's buffers.
                 let (first, rest) = self.shards.split_at_mut(1);
                 let s0 = &mut first[0];
