@@ -401,36 +401,39 @@ impl Ticker {
     ) -> Option<Instant> {
         let now_ms = ms_since(self.start, t0);
         self.members.clear();
+        // Vehicle i is always row i of a batch of all N (a row without a new state keeps its
+        // last observation, and its output is dropped): ONNX Runtime may round a row
+        // differently with another batch size or position, and a fleet's flight should not
+        // depend on which states happened to arrive together.
         for (i, s) in slots.iter_mut().enumerate() {
             s.expected = false;
             if s.link.prepare(now_ms) {
-                let k = self.members.len();
-                self.obs[k * OBS_DIM..(k + 1) * OBS_DIM].copy_from_slice(s.link.last_observation());
+                self.obs[i * OBS_DIM..(i + 1) * OBS_DIM].copy_from_slice(s.link.last_observation());
                 self.members.push(i);
             }
         }
-        let m = self.members.len();
-        if m == 0 {
+        if self.members.is_empty() {
             return None;
         }
+        let n = slots.len();
         let t_inf = Instant::now();
-        let res = if m == 1 {
+        let res = if n == 1 {
             let mut row = [0.0f32; OBS_DIM];
             row.copy_from_slice(&self.obs[..OBS_DIM]);
             policy
                 .run(&row)
                 .map(|a| self.act[..ACT_DIM].copy_from_slice(&a))
         } else {
-            policy.run_batch(&self.obs[..m * OBS_DIM], m, &mut self.act[..m * ACT_DIM])
+            policy.run_batch(&self.obs, n, &mut self.act)
         };
         report.inference.record(t_inf.elapsed());
         let mut sent = false;
-        for (k, &i) in self.members.iter().enumerate() {
+        for &i in &self.members {
             let s = &mut slots[i];
             let raw = match &res {
                 Ok(()) => {
                     let mut a = [0.0f32; ACT_DIM];
-                    a.copy_from_slice(&self.act[k * ACT_DIM..(k + 1) * ACT_DIM]);
+                    a.copy_from_slice(&self.act[i * ACT_DIM..(i + 1) * ACT_DIM]);
                     Ok(a)
                 }
                 Err(e) => Err(RuntimeError::Ort {
