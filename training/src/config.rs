@@ -204,6 +204,17 @@ pub struct RewardConfig {
     /// tau_max (false): a flight controller does not end a mission at a missed gate.
     #[serde(default = "yes")]
     pub miss_ends_attempt: bool,
+    /// Shaped, with `miss_ends_attempt = false`: a miss also restarts the attempt's clock, so
+    /// the agent has a whole tau_max to come back around (else the rest of it rarely suffices,
+    /// and it learns to give up: in sitl, where no clock ends the attempt, it then hovers).
+    #[serde(default)]
+    pub miss_restarts_clock: bool,
+    /// Shaped: behind the current gate's plane, progress is measured along the way back
+    /// around: to the point this far in front of the gate's centre, then to the centre (0:
+    /// straight to the centre, which pays for flying at the gate from behind, where it cannot
+    /// be passed). m.
+    #[serde(default)]
+    pub approach_m: f64,
     /// Shaped: progress is paid up to this speed toward the gate, m/s (0: no cap). Above it
     /// flying faster earns nothing more, so the agent keeps the margin it needs to turn into
     /// the next gate instead of arriving as fast as it can.

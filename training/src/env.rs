@@ -480,7 +480,38 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
             a.target = ctx.courses[a.course].centre(start);
         }
     }
-    a.prev_dist_m = (a.target - a.state.pos_ned_m).norm();
+    a.prev_dist_m = match ctx.cfg.task.kind {
+        TaskKind::Gates => to_go(
+            &ctx.courses[a.course],
+            a.gate,
+            &a.target,
+            &a.state.pos_ned_m,
+            ctx.cfg.reward.approach_m,
+        ),
+        TaskKind::Hover => (a.target - a.state.pos_ned_m).norm(),
+    };
+}
+
+/// The shaped reward's distance to go from `p` to gate `gate`: straight to its centre from in
+/// front of its plane; from behind, via the point `approach_m` in front of the centre (the
+/// way around), when `approach_m` > 0.
+fn to_go(
+    course: &Course,
+    gate: usize,
+    target: &Vector3<f64>,
+    p: &Vector3<f64>,
+    approach_m: f64,
+) -> f64 {
+    if approach_m > 0.0
+        && let Some(g) = course.gates().get(gate)
+    {
+        let n = g.normal();
+        if (p - g.center_ned_m).dot(&n) > 0.0 {
+            let a = g.center_ned_m - approach_m * n;
+            return (p - a).norm() + approach_m;
+        }
+    }
+    (target - p).norm()
 }
 
 fn noisy(v: Vector3<f64>, sd: f64, r: &mut Rng) -> [f64; 3] {
@@ -627,8 +658,10 @@ fn step_agent(
             a.attempt.advance(ctx.dt_ctrl_s, rcfg.alpha_ppsi, dpsi);
             let shaped = rcfg.kind == RewardKind::Shaped;
             let dist = (a.target - p1).norm();
+            let course = &ctx.courses[a.course];
+            let go = to_go(course, a.gate, &a.target, &p1, rcfg.approach_m);
             if shaped {
-                let mut gained = a.prev_dist_m - dist;
+                let mut gained = a.prev_dist_m - go;
                 if rcfg.progress_cap_m_s > 0.0 {
                     gained = gained.min(rcfg.progress_cap_m_s * ctx.dt_ctrl_s);
                 }
@@ -638,7 +671,7 @@ fn step_agent(
                     r -= rcfg.overspeed_penalty * over * over;
                 }
             }
-            a.prev_dist_m = dist;
+            a.prev_dist_m = go;
             let crossing = if finite {
                 ctx.courses[a.course].crossing(a.gate, &p0, &p1)
             } else {
@@ -656,8 +689,12 @@ fn step_agent(
                 || dist > COURSE_BOUND_M + ctx.cfg.task.start_spread_m
                 || ctx.courses[a.course].collides(&p1, quad.preset().collision_radius_m);
             if missed && !rcfg.miss_ends_attempt && !crash {
-                // A miss that does not end the attempt costs once; tau_max still applies.
+                // A miss that does not end the attempt costs once; tau_max still applies,
+                // from the miss on with `miss_restarts_clock`.
                 r -= rcfg.fail_penalty;
+                if rcfg.miss_restarts_clock {
+                    a.attempt = Attempt::default();
+                }
             }
             if crossed {
                 let pass = reward::attempt_reward(
@@ -679,7 +716,13 @@ fn step_agent(
                     success = true;
                 } else {
                     a.target = ctx.courses[a.course].centre(a.gate);
-                    a.prev_dist_m = (a.target - p1).norm();
+                    a.prev_dist_m = to_go(
+                        &ctx.courses[a.course],
+                        a.gate,
+                        &a.target,
+                        &p1,
+                        rcfg.approach_m,
+                    );
                 }
             } else if crash {
                 done = true;
@@ -802,6 +845,61 @@ mod tests {
         );
         let want = f64::from(off_ret) - on.reward.fail_penalty;
         assert!((f64::from(ret) - want).abs() < 1e-3, "{ret} vs {want}");
+    }
+
+    #[test]
+    fn a_miss_can_restart_the_attempts_clock() {
+        // 4 s into an attempt, the agent misses gate 0 by 4.5 m and flies on at 5 m/s.
+        let end_after_miss = |restart: bool| {
+            let mut cfg = shaped(10.0);
+            cfg.reward.miss_ends_attempt = false;
+            cfg.reward.miss_restarts_clock = restart;
+            let mut env = VecEnv::new(&cfg, 1, 3, ResetMode::Eval).unwrap();
+            let g = env.courses()[0].gates()[0];
+            let a = &mut env.agents[0];
+            a.state.pos_ned_m = g.center_ned_m - 0.3 * g.normal() + 4.5 * g.right();
+            a.state.vel_ned_m_s = 5.0 * g.normal();
+            a.attempt.elapsed_s = 4.0;
+            let act = [env.hover_action(); ACT_DIM];
+            let mut ended = Vec::new();
+            for _ in 0..2000 {
+                env.step(&act);
+                env.drain_ended(&mut ended);
+                if let Some(e) = ended.first() {
+                    return *e;
+                }
+            }
+            panic!("no end in 2000 steps");
+        };
+        let kept = end_after_miss(false);
+        assert!(kept.timeout && kept.time_s < 1.2, "{kept:?}");
+        let restarted = end_after_miss(true);
+        let tau = shaped(10.0).reward.tau_max_s;
+        assert!(
+            restarted.timeout && restarted.time_s > tau - 0.2,
+            "{restarted:?}"
+        );
+    }
+
+    #[test]
+    fn behind_the_gate_the_distance_to_go_leads_around_it() {
+        let cfg = shaped(10.0);
+        let env = VecEnv::new(&cfg, 1, 3, ResetMode::Eval).unwrap();
+        let course = &env.courses()[0];
+        let g = course.gates()[0];
+        let (c, n) = (g.center_ned_m, g.normal());
+        // In front: straight to the centre, with or without the option.
+        assert!((to_go(course, 0, &c, &(c - 3.0 * n), 4.0) - 3.0).abs() < 1e-9);
+        // 2 m behind: back to the point 4 m in front (6 m), then to the centre (4 m).
+        let behind = c + 2.0 * n;
+        assert!((to_go(course, 0, &c, &behind, 4.0) - 10.0).abs() < 1e-9);
+        assert!((to_go(course, 0, &c, &behind, 0.0) - 2.0).abs() < 1e-9);
+        // Going around (sideways, then forward of the plane) shortens it all the way, while
+        // the straight distance first grows.
+        let side = behind + 3.0 * g.right();
+        assert!(to_go(course, 0, &c, &side, 4.0) < 10.0 + 3.0 + 1e-9);
+        let front_side = c - 1.0 * n + 3.0 * g.right();
+        assert!(to_go(course, 0, &c, &front_side, 4.0) < to_go(course, 0, &c, &side, 4.0));
     }
 
     #[test]

@@ -137,6 +137,8 @@ mod tests {
             gate_reward: 1.0,
             miss_radius_m: 0.0,
             miss_ends_attempt: true,
+            miss_restarts_clock: false,
+            approach_m: 0.0,
             progress_cap_m_s: 0.0,
             overspeed_penalty: 0.0,
         }
