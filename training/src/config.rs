@@ -528,6 +528,17 @@ mod tests {
         TrainConfig::from_toml_str(SHAPED, "shaped.toml").unwrap();
         let h = TrainConfig::from_toml_str(HOVER, "hover.toml").unwrap();
         assert_eq!(h.task.preset, "crazyflie");
+        // Every config in the folder, the later curriculum stages too.
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let path = e.unwrap().path();
+            if path.extension().is_some_and(|x| x == "toml") {
+                TrainConfig::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                n += 1;
+            }
+        }
+        assert!(n >= 7, "{n} configs");
     }
 
     #[test]
