@@ -149,6 +149,12 @@ pub struct TaskConfig {
     /// it stands before the policy takes over.
     #[serde(default)]
     pub start_spread_m: f64,
+    /// Gates, training: the fraction of resets at a random checkpoint that start just behind
+    /// it instead, as after a miss: 1-6 m past its plane, up to 4 m to a side and 2 m up or
+    /// down, still flying away at up to 4 m/s. The agent must come back around and through
+    /// it. 0: none.
+    #[serde(default)]
+    pub missed_start_fraction: f64,
     /// Hover: termination when the position error exceeds this, m.
     #[serde(default = "default_hover_bound")]
     pub hover_bound_m: f64,
@@ -413,6 +419,13 @@ impl TrainConfig {
                 "task.gate_start_noise",
                 format!("{:?}", t.gate_start_noise),
                 "[0, 10]",
+            );
+        }
+        if !(0.0..=1.0).contains(&t.missed_start_fraction) {
+            return oor(
+                "task.missed_start_fraction",
+                t.missed_start_fraction.to_string(),
+                "[0, 1]",
             );
         }
         if !(0.0..=100.0).contains(&t.start_spread_m) {

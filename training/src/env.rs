@@ -429,12 +429,14 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
                 a.course = a.rng.below(ctx.courses.len());
             }
             let n = ctx.courses[a.course].len();
+            let mut random_checkpoint = false;
             let start = match ctx.mode {
                 ResetMode::Eval => 0,
                 ResetMode::Train => {
                     if a.first_episode {
                         0
                     } else if failed || a.rng.uniform() < ctx.cfg.task.random_start_after_success {
+                        random_checkpoint = true;
                         a.rng.below(n)
                     } else {
                         0
@@ -473,6 +475,26 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
                 let yaw_off = r.range(-2.0 * tilt, 2.0 * tilt);
                 s.att = tilt_q * UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_off) * s.att;
                 s.omega_frd_rad_s = uniform3(r, w);
+            }
+            let missed = ctx.cfg.task.missed_start_fraction;
+            if ctx.mode == ResetMode::Train
+                && missed > 0.0
+                && random_checkpoint
+                && a.rng.uniform() < missed
+            {
+                // Just past gate `start`'s plane, as after a miss, still flying away.
+                let g = ctx.courses[a.course].gates()[start];
+                let r = &mut a.rng;
+                let (n_, right, down) = (g.normal(), g.right(), g.down());
+                let pos = g.center_ned_m
+                    + r.range(1.0, 6.0) * n_
+                    + r.range(-4.0, 4.0) * right
+                    + r.range(-2.0, 2.0) * down;
+                if !ctx.courses[a.course].collides(&pos, 1.0) && -pos.z > 1.0 {
+                    s.pos_ned_m = pos;
+                    s.vel_ned_m_s = r.range(0.0, 4.0) * n_;
+                    s.att = UnitQuaternion::from_euler_angles(0.0, 0.0, g.yaw_rad);
+                }
             }
             a.state = s;
             a.gate = start;
@@ -951,6 +973,40 @@ mod tests {
         };
         assert_eq!(distinct(false), 8);
         assert!(distinct(true) > 40);
+    }
+
+    #[test]
+    fn missed_starts_begin_behind_the_gate_flying_away() {
+        let mut cfg = shaped(10.0);
+        cfg.task.random_start_after_success = 1.0;
+        cfg.task.missed_start_fraction = 1.0;
+        let mut env = VecEnv::new(&cfg, 64, 2, ResetMode::Train).unwrap();
+        // The first episodes start at the mission's start; crash them all to restart at a
+        // random checkpoint.
+        let act = vec![-1.0f32; 64 * ACT_DIM];
+        let mut behind = 0;
+        let mut restarts = 0;
+        for _ in 0..400 {
+            env.step(&act);
+            for (i, a) in env.agents.iter().enumerate() {
+                if !env.done[i] || a.gate == 0 {
+                    continue;
+                }
+                restarts += 1;
+                let g = env.courses()[a.course].gates()[a.gate];
+                let past = (a.state.pos_ned_m - g.center_ned_m).dot(&g.normal());
+                let away = a.state.vel_ned_m_s.dot(&g.normal());
+                if (1.0..=6.0 + 1e-9).contains(&past) && away >= 0.0 {
+                    behind += 1;
+                }
+            }
+        }
+        assert!(restarts > 50, "{restarts} restarts");
+        // Every one, but for draws that would start inside a building or near the ground.
+        assert!(
+            behind * 10 >= restarts * 9,
+            "{behind} of {restarts} behind their gate"
+        );
     }
 
     #[test]
