@@ -5,9 +5,9 @@
 //! controller's own controller only climbs to the take-off point (`gates_passed_by_policy`
 //! counts the gates passed while the policy was flying).
 //!
-//! The seeds are those today's policy flies, five per world with seed 1 (the default mission)
-//! among them: open 1, 2, 4, 5, 7 and urban 1, 2, 3, 4, 7. Of seeds 1-10 it fails open 3, 6, 8,
-//! 10 and urban 5, 6, 8, 10 (README, "Training"); those join the list as the policy improves.
+//! The seeds are 1 (the default mission) to 5 of the open world and 1, 2, 3, 4, 6 of the urban
+//! one. Of seeds 1-10 today's policy fails only urban 5 and 9, where it hits a building (it has
+//! no obstacle input; README, "Training").
 //! This is a regression guard for the whole loop, not the success-rate goal, which `train eval`
 //! measures over 100 missions.
 
@@ -56,14 +56,14 @@ fn the_shipped_policy_flies_every_checkpoint_of_missions_of_both_worlds() -> Res
     for (world, seed) in [
         ("open", "1"),
         ("open", "2"),
+        ("open", "3"),
         ("open", "4"),
         ("open", "5"),
-        ("open", "7"),
         ("urban", "1"),
         ("urban", "2"),
         ("urban", "3"),
         ("urban", "4"),
-        ("urban", "7"),
+        ("urban", "6"),
     ] {
         let out = fly(world, seed)?;
         let what = format!("{world} world, seed {seed}:\n{out}");
