@@ -18,14 +18,16 @@ use integration_tests::{
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-fn fly(world: &str, seed: &str) -> Result<String> {
-    let dir = scratch_dir(&format!("policy_flight_{world}_{seed}"));
-    let policy_port = free_udp_port();
+/// Flies `sitl` (lockstep, waiting for the policy, the default mission, exiting when done) with
+/// `sitl_args` against one `autopilot --policy policies/uav.onnx --lockstep` with `ap_args`;
+/// returns both outputs.
+fn flight(test: &str, sitl_args: &[&str], ap_args: &[&str]) -> Result<(String, String)> {
+    let dir = scratch_dir(test);
     let mut s = Command::new(bin("sitl"));
     s.args(["--udp", &free_udp_port().to_string()])
-        .args(["--autopilot-port", &policy_port.to_string()])
-        .args(["--world", world, "--seed", seed, "--default-mission"])
+        .args(sitl_args)
         .args([
+            "--default-mission",
             "--lockstep",
             "--wait-for-policy",
             "--auto-start",
@@ -36,19 +38,30 @@ fn fly(world: &str, seed: &str) -> Result<String> {
     let mut a = Command::new(bin("autopilot"));
     a.arg("--policy")
         .arg(repo_root().join("policies/uav.onnx"))
-        .args(["--lockstep", "--quiet", "--connect"])
-        .arg(format!("udpout:127.0.0.1:{policy_port}"));
+        .args(["--lockstep", "--quiet"])
+        .args(ap_args);
     let mut ap = Proc::spawn("autopilot", a, &dir)?;
     let t0 = Instant::now();
     while sitl.is_running() {
         anyhow::ensure!(
             t0.elapsed() < Duration::from_secs(120),
-            "{world} seed {seed}: the flight did not end within 120 s"
+            "{test}: the flight did not end within 120 s"
         );
         std::thread::sleep(Duration::from_millis(50));
     }
     let _ = ap.interrupt(Duration::from_secs(5));
-    std::fs::read_to_string(dir.join("sitl.stdout")).context("sitl output")
+    let read = |name: &str| {
+        std::fs::read_to_string(dir.join(name)).with_context(|| format!("{test}: {name}"))
+    };
+    Ok((read("sitl.stdout")?, read("autopilot.stdout")?))
+}
+
+fn fly(world: &str, seed: &str) -> Result<String> {
+    let port = free_udp_port().to_string();
+    let connect = format!("udpout:127.0.0.1:{port}");
+    let test = format!("policy_flight_{world}_{seed}");
+    let sitl_args = ["--autopilot-port", &port, "--world", world, "--seed", seed];
+    Ok(flight(&test, &sitl_args, &["--connect", &connect])?.0)
 }
 
 #[test]
@@ -84,39 +97,19 @@ fn the_shipped_policy_flies_every_checkpoint_of_missions_of_both_worlds() -> Res
 #[test]
 fn one_autopilot_process_flies_a_fleet_with_batched_inference() -> Result<()> {
     let n = 4;
-    let dir = scratch_dir("policy_flight_fleet");
-    let base = free_udp_port_block(n + 1);
-    let mut s = Command::new(bin("sitl"));
-    s.args(["--udp", &free_udp_port().to_string()])
-        .args(["--autopilot-port", &base.to_string()])
-        .args(["--vehicles", &n.to_string(), "--default-mission"])
-        .args([
-            "--lockstep",
-            "--wait-for-policy",
-            "--auto-start",
-            "--exit-when-done",
-        ])
-        .args(["--duration-s", "300"]);
-    let mut sitl = Proc::spawn("sitl", s, &dir)?;
-    let mut a = Command::new(bin("autopilot"));
-    a.arg("--policy")
-        .arg(repo_root().join("policies/uav.onnx"))
-        .args(["--lockstep", "--quiet", "--vehicles", &n.to_string()])
-        .args(["--sysid", "1", "--connect"])
-        .arg(format!("udpout:127.0.0.1:{base}"));
-    let mut ap = Proc::spawn("autopilot", a, &dir)?;
-    let t0 = Instant::now();
-    while sitl.is_running() {
-        anyhow::ensure!(
-            t0.elapsed() < Duration::from_secs(120),
-            "the fleet's flight did not end within 120 s"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let _ = ap.interrupt(Duration::from_secs(5));
-    let out = std::fs::read_to_string(dir.join("sitl.stdout")).context("sitl output")?;
-    let ap_out =
-        std::fs::read_to_string(dir.join("autopilot.stdout")).context("autopilot output")?;
+    let base = free_udp_port_block(n + 1).to_string();
+    let (out, ap_out) = flight(
+        "policy_flight_fleet",
+        &["--autopilot-port", &base, "--vehicles", &n.to_string()],
+        &[
+            "--vehicles",
+            &n.to_string(),
+            "--sysid",
+            "1",
+            "--connect",
+            &format!("udpout:127.0.0.1:{base}"),
+        ],
+    )?;
     let what = format!("sitl:\n{out}\nautopilot:\n{ap_out}");
     let n = n as f64;
     assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");

@@ -506,7 +506,6 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
         TaskKind::Gates => to_go(
             &ctx.courses[a.course],
             a.gate,
-            &a.target,
             &a.state.pos_ned_m,
             ctx.cfg.reward.approach_m,
         ),
@@ -517,23 +516,16 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
 /// The shaped reward's distance to go from `p` to gate `gate`: straight to its centre from in
 /// front of its plane; from behind, via the point `approach_m` in front of the centre (the
 /// way around), when `approach_m` > 0.
-fn to_go(
-    course: &Course,
-    gate: usize,
-    target: &Vector3<f64>,
-    p: &Vector3<f64>,
-    approach_m: f64,
-) -> f64 {
-    if approach_m > 0.0
-        && let Some(g) = course.gates().get(gate)
-    {
+fn to_go(course: &Course, gate: usize, p: &Vector3<f64>, approach_m: f64) -> f64 {
+    let g = &course.gates()[gate];
+    if approach_m > 0.0 {
         let n = g.normal();
         if (p - g.center_ned_m).dot(&n) > 0.0 {
             let a = g.center_ned_m - approach_m * n;
             return (p - a).norm() + approach_m;
         }
     }
-    (target - p).norm()
+    (g.center_ned_m - p).norm()
 }
 
 fn noisy(v: Vector3<f64>, sd: f64, r: &mut Rng) -> [f64; 3] {
@@ -681,7 +673,7 @@ fn step_agent(
             let shaped = rcfg.kind == RewardKind::Shaped;
             let dist = (a.target - p1).norm();
             let course = &ctx.courses[a.course];
-            let go = to_go(course, a.gate, &a.target, &p1, rcfg.approach_m);
+            let go = to_go(course, a.gate, &p1, rcfg.approach_m);
             if shaped {
                 let mut gained = a.prev_dist_m - go;
                 if rcfg.progress_cap_m_s > 0.0 {
@@ -738,13 +730,7 @@ fn step_agent(
                     success = true;
                 } else {
                     a.target = ctx.courses[a.course].centre(a.gate);
-                    a.prev_dist_m = to_go(
-                        &ctx.courses[a.course],
-                        a.gate,
-                        &a.target,
-                        &p1,
-                        rcfg.approach_m,
-                    );
+                    a.prev_dist_m = to_go(&ctx.courses[a.course], a.gate, &p1, rcfg.approach_m);
                 }
             } else if crash {
                 done = true;
@@ -911,17 +897,17 @@ mod tests {
         let g = course.gates()[0];
         let (c, n) = (g.center_ned_m, g.normal());
         // In front: straight to the centre, with or without the option.
-        assert!((to_go(course, 0, &c, &(c - 3.0 * n), 4.0) - 3.0).abs() < 1e-9);
+        assert!((to_go(course, 0, &(c - 3.0 * n), 4.0) - 3.0).abs() < 1e-9);
         // 2 m behind: back to the point 4 m in front (6 m), then to the centre (4 m).
         let behind = c + 2.0 * n;
-        assert!((to_go(course, 0, &c, &behind, 4.0) - 10.0).abs() < 1e-9);
-        assert!((to_go(course, 0, &c, &behind, 0.0) - 2.0).abs() < 1e-9);
+        assert!((to_go(course, 0, &behind, 4.0) - 10.0).abs() < 1e-9);
+        assert!((to_go(course, 0, &behind, 0.0) - 2.0).abs() < 1e-9);
         // Going around (sideways, then forward of the plane) shortens it all the way, while
         // the straight distance first grows.
         let side = behind + 3.0 * g.right();
-        assert!(to_go(course, 0, &c, &side, 4.0) < 10.0 + 3.0 + 1e-9);
+        assert!(to_go(course, 0, &side, 4.0) < 10.0 + 3.0 + 1e-9);
         let front_side = c - 1.0 * n + 3.0 * g.right();
-        assert!(to_go(course, 0, &c, &front_side, 4.0) < to_go(course, 0, &c, &side, 4.0));
+        assert!(to_go(course, 0, &front_side, 4.0) < to_go(course, 0, &side, 4.0));
     }
 
     #[test]
