@@ -578,7 +578,12 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             }
             while let Some(line) = s.link.poll_log() {
                 if verbose {
-                    eprintln!("{}: {line}", prefix(s));
+                    // The link's lines already start with "autopilot:"; a fleet's say whose.
+                    if n > 1 {
+                        eprintln!("[{}] {line}", s.link.config().sysid);
+                    } else {
+                        eprintln!("{line}");
+                    }
                 }
             }
         }

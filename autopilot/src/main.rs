@@ -118,9 +118,6 @@ fn real_main() -> Result<()> {
         return Ok(());
     }
     let connect = links(&cli.connect, cli.vehicles)?;
-    if connect.len() > 1 && cli.record.is_some() {
-        bail!("--record: records one vehicle; give a single --connect");
-    }
     let rate_hz = cli.rate.unwrap_or(meta.control_rate_hz);
     let name = policy_path
         .file_name()
