@@ -7,5 +7,6 @@
 
 pub mod bench;
 pub mod driver;
+pub mod fleet;
 pub mod physics;
 pub mod vehicle;

@@ -3,7 +3,6 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand};
 use mission::{Geo, PX4_SITL_HOME, World, WorldKind};
-use nalgebra::Vector3;
 use sitl::driver::{DriverConfig, Pacing};
 use sitl::physics::{DEFAULT_PRESET, ModelKind, Preset, SensorNoise};
 use sitl::vehicle::{Config, Vehicle};
@@ -36,7 +35,8 @@ struct RunArgs {
     /// MAVLink system id of the first vehicle (the others follow).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=254))]
     sysid: u8,
-    /// Number of vehicles (sysids sysid..sysid+N-1), spread 3 m apart to the east.
+    /// Number of vehicles (sysids sysid..sysid+N-1): the first at home, the others on a 3 m
+    /// grid around it, nearest first, on pads at least 2 m from any building.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=64))]
     vehicles: u8,
     /// Vehicle preset: a built-in name (px4_quad, crazyflie) or a TOML file.
@@ -148,15 +148,17 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
     } else {
         ModelKind::RigidBody
     };
+    let pads = sitl::fleet::start_positions(&world, usize::from(args.vehicles))
+        .map_err(|e| anyhow::anyhow!("--vehicles {}: {e}", args.vehicles))?;
     let mut out = Vec::new();
-    for i in 0..args.vehicles {
+    for (i, pad) in (0..args.vehicles).zip(pads) {
         let sysid = args
             .sysid
             .checked_add(i)
             .context("--sysid + --vehicles exceeds 255")?;
         let mut c = Config::new(sysid, preset.clone(), world.clone(), home);
         c.model = model;
-        c.start_ned_m = Vector3::new(0.0, 3.0 * f64::from(i), 0.0);
+        c.start_ned_m = pad;
         c.seed = args.seed.wrapping_mul(1000).wrapping_add(u64::from(i));
         c.physics_rate_hz = args.physics_rate;
         c.control_rate_hz = args.control_rate;
