@@ -353,6 +353,25 @@ impl VecEnv {
         }
     }
 
+    /// The record of agent `i`'s episode as it stands, for an episode cut short by the caller
+    /// (an evaluation's time limit): not a success, not a crash, a timeout.
+    pub fn unfinished(&self, i: usize) -> EpisodeEnd {
+        let a = &self.agents[i];
+        EpisodeEnd {
+            ret: a.ret,
+            steps: a.steps,
+            time_s: a.t_s,
+            gates: a.gates,
+            success: false,
+            crash: false,
+            timeout: true,
+            missed: false,
+            start_gate: a.start_gate as u32,
+            final_error_m: (a.target - a.state.pos_ned_m).norm(),
+            final_speed_m_s: a.state.vel_ned_m_s.norm(),
+        }
+    }
+
     /// Vehicle states (for tests and figures).
     pub fn states(&self) -> impl Iterator<Item = &State> {
         self.agents.iter().map(|a| &a.state)
@@ -789,6 +808,25 @@ mod tests {
         let mut c = TrainConfig::from_file(&p).expect("shipped config");
         c.reward.miss_radius_m = miss_radius_m;
         c
+    }
+
+    #[test]
+    fn an_episode_cut_short_reads_as_a_timeout_with_what_it_did() {
+        let cfg = shaped(10.0);
+        let mut env = VecEnv::new(&cfg, 2, 3, ResetMode::Eval).unwrap();
+        let act = [env.hover_action(); 2 * ACT_DIM];
+        let mut ended = Vec::new();
+        for _ in 0..10 {
+            env.step(&act);
+            env.drain_ended(&mut ended);
+        }
+        assert!(ended.is_empty());
+        let e = env.unfinished(1);
+        assert_eq!(e.steps, 10);
+        assert!(e.timeout && !e.success && !e.crash);
+        assert!((e.time_s - 10.0 / cfg.task.control_rate_hz).abs() < 1e-9);
+        assert_eq!(e.gates, 0);
+        assert!(e.final_error_m > 0.0 && e.final_error_m.is_finite());
     }
 
     /// Puts the single agent 0.3 m before gate 0's plane, `lateral` m to its right, flying

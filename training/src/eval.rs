@@ -86,7 +86,8 @@ impl EvalSummary {
 /// Runs `episodes` evaluation episodes of `cfg`'s task with the policy `act` (any batch policy:
 /// the ONNX session, or the trainer's forward pass in tests): one agent per episode, all
 /// started together, each agent's first episode counted (later ones would over-sample short,
-/// failed episodes).
+/// failed episodes). An episode still going after tau_max x N_check + 1 s of flight (gates) or
+/// the episode length (hover) counts as a failed timeout.
 pub fn evaluate(
     cfg: &TrainConfig,
     episodes: usize,
@@ -121,6 +122,13 @@ pub fn evaluate(
             }
         }
     }
-    let eps: Vec<EpisodeEnd> = first.into_iter().flatten().collect();
+    // An episode still flying at the time limit counts, as a failure: dropping it would
+    // leave out exactly the agents that were lost (a miss that restarts the clock lets an
+    // episode outlast tau_max x N_check).
+    let eps: Vec<EpisodeEnd> = first
+        .into_iter()
+        .enumerate()
+        .map(|(i, e)| e.unwrap_or_else(|| env.unfinished(i)))
+        .collect();
     Ok(EvalSummary::from_episodes(&eps[..eps.len().min(episodes)]))
 }
