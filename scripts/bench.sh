@@ -15,38 +15,9 @@ echo "# flight controller: 16 vehicles flying the default mission, then holding,
 "$bin/sitl" --vehicles 16 --lockstep --default-mission --auto-start --duration-s 600 \
   --udp 24550 --autopilot-port 24540 2>/dev/null | grep -E "realtime_factor|vehicle_steps|missions_completed"
 
-echo "# classical baseline: the own controller alone, default mission of each world"
-for world in open urban; do
-  out=$("$bin/sitl" --world "$world" --seed 1 --lockstep --default-mission --auto-start \
-        --exit-when-done --udp 24551 --autopilot-port 24541 2>/dev/null)
-  t=$(grep '^mission_time_s:' <<<"$out" | awk '{print $2}')
-  ok=$(grep '^missions_completed:' <<<"$out" | awk '{print $2}')
-  echo "baseline_time_s_$world: $t"
-  echo "baseline_success_$world: $ok"
-done
-
-echo "# the shipped policy on the same missions (lockstep; goal: faster than the baseline, same success)"
+echo "# the shipped policy against the classical baseline (the own controller alone), default missions of seeds 1-10 per world, lockstep (goal: faster, same success)"
 if [[ -f policies/uav.onnx ]]; then
-  for world in open urban; do
-    "$bin/sitl" --world "$world" --seed 1 --lockstep --wait-for-policy --default-mission \
-      --auto-start --exit-when-done --duration-s 300 --udp 24553 --autopilot-port 24543 \
-      >"$tmp/p-$world.out" 2>/dev/null &
-    sp=$!
-    "$bin/autopilot" --policy policies/uav.onnx --lockstep --connect udpout:127.0.0.1:24543 \
-      --quiet >/dev/null 2>&1 &
-    ap=$!
-    wait "$sp" || true
-    kill -INT "$ap" 2>/dev/null || true
-    wait "$ap" 2>/dev/null || true
-    out=$(cat "$tmp/p-$world.out")
-    by_policy=$(sed -n 's/^gates_passed_by_policy: //p' <<<"$out")
-    crashes=$(sed -n 's/^crashes: //p' <<<"$out")
-    ok=$(sed -n 's/^missions_completed: //p' <<<"$out")
-    [[ "$by_policy" == 11 && "$crashes" == 0 ]] || ok=0
-    echo "policy_time_s_$world: $(sed -n 's/^mission_time_s: //p' <<<"$out")"
-    echo "policy_success_$world: $ok"
-    echo "policy_gates_$world: $by_policy"
-  done
+  scripts/compare.sh 1 10 | grep -v '^#'
 else
   echo "# (no policies/uav.onnx: nothing to compare)"
 fi
