@@ -5,9 +5,8 @@
 //! controller's own controller only climbs to the take-off point (`gates_passed_by_policy`
 //! counts the gates passed while the policy was flying).
 //!
-//! The seeds are 1 (the default mission) to 5 of the open world and 1, 2, 3, 4, 6 of the urban
-//! one. Of seeds 1-10 today's policy fails only urban 5 and 9, where it hits a building (it has
-//! no obstacle input; README, "Training").
+//! The seeds are 1 (the default mission) to 5 of both worlds. Today's policy completes every
+//! default mission of seeds 1-30 of both worlds (`scripts/compare.sh`; policies/README.md).
 //! This is a regression guard for the whole loop, not the success-rate goal, which `train eval`
 //! measures over 100 missions.
 
@@ -76,7 +75,7 @@ fn the_shipped_policy_flies_every_checkpoint_of_missions_of_both_worlds() -> Res
         ("urban", "2"),
         ("urban", "3"),
         ("urban", "4"),
-        ("urban", "6"),
+        ("urban", "5"),
     ] {
         let out = fly(world, seed)?;
         let what = format!("{world} world, seed {seed}:\n{out}");
@@ -90,17 +89,25 @@ fn the_shipped_policy_flies_every_checkpoint_of_missions_of_both_worlds() -> Res
     Ok(())
 }
 
-/// Several vehicles, one autopilot process: `sitl --vehicles 4` and `autopilot --vehicles 4`,
-/// which serves the four policy links with one batched inference per control step. Every
-/// vehicle flies the whole default mission with the policy, and there are about four ticks per
-/// inference (the batch really is one).
+/// Several vehicles, one autopilot process: `sitl --vehicles 9` in the urban world and
+/// `autopilot --vehicles 9`, which serves the nine policy links with one batched inference per
+/// control step. The vehicles stand on sitl's 3 m grid around home, in the central crossing.
+/// Every vehicle flies the whole default mission with the policy and touches no building, and
+/// there are about nine ticks per inference (the batch really is one).
 #[test]
 fn one_autopilot_process_flies_a_fleet_with_batched_inference() -> Result<()> {
-    let n = 4;
+    let n = 9;
     let base = free_udp_port_block(n + 1).to_string();
     let (out, ap_out) = flight(
         "policy_flight_fleet",
-        &["--autopilot-port", &base, "--vehicles", &n.to_string()],
+        &[
+            "--autopilot-port",
+            &base,
+            "--vehicles",
+            &n.to_string(),
+            "--world",
+            "urban",
+        ],
         &[
             "--vehicles",
             &n.to_string(),
