@@ -181,6 +181,10 @@ pub struct TickOutput {
 struct StateSample {
     msg: HIL_STATE_QUATERNION_DATA,
     received_ms: u64,
+    /// MISSION_CURRENT's `seq` when the state arrived: the gate of the state's own moment. A
+    /// MISSION_CURRENT that arrives after it (a gate passed in the next physics step) is for
+    /// the next state, whenever the tick happens to read it.
+    item: Option<u16>,
 }
 
 /// The mission as the policy follows it.
@@ -341,8 +345,19 @@ impl PolicyLink {
 
     /// The gate the policy flies to now (index into the mission's gates).
     pub fn current_gate(&self) -> Option<usize> {
+        self.gate_of_item(self.current_item?)
+    }
+
+    /// The gate the newest state is answered for: the current item when that state arrived
+    /// (so that the answer does not depend on which later messages a tick read first, and a
+    /// lockstep flight is the same flight every time), else the current item now.
+    fn state_gate(&self) -> Option<usize> {
+        let item = self.newest.as_ref().and_then(|s| s.item);
+        self.gate_of_item(item.or(self.current_item)?)
+    }
+
+    fn gate_of_item(&self, seq: u16) -> Option<usize> {
         let m = self.mission.as_ref()?;
-        let seq = self.current_item?;
         m.gate_of_item.get(seq as usize).copied().flatten()
     }
 
@@ -369,7 +384,7 @@ impl PolicyLink {
         if self.mission.is_none() {
             return Some(Waiting::Mission);
         }
-        if self.current_gate().is_none() {
+        if self.state_gate().is_none() {
             return Some(Waiting::NoGate);
         }
         if !self.state_pending() {
@@ -452,10 +467,10 @@ impl PolicyLink {
             self.next_heartbeat_ms = now_ms;
             self.next_interval_ms = now_ms;
         }
-        if now_ms >= self.next_heartbeat_ms {
-            self.tx.push_back(self.heartbeat());
-            self.next_heartbeat_ms = now_ms + HEARTBEAT_PERIOD_MS;
-        }
+        // The interval request goes before the heartbeat: a vehicle in lockstep that starts its
+        // clock when it first hears the autopilot then streams at the policy's rate from its
+        // first state on, and a lockstep flight does not depend on which of the two datagrams
+        // the vehicle read before its first step.
         if now_ms >= self.next_interval_ms {
             // Before the ack: retry. After it: ask again only if states stopped while the
             // vehicle still talks (it restarted and forgot the interval).
@@ -467,6 +482,10 @@ impl PolicyLink {
                 self.tx.push_back(self.set_interval());
             }
             self.next_interval_ms = now_ms + INTERVAL_RETRY_MS;
+        }
+        if now_ms >= self.next_heartbeat_ms {
+            self.tx.push_back(self.heartbeat());
+            self.next_heartbeat_ms = now_ms + HEARTBEAT_PERIOD_MS;
         }
         self.client.handle_timeout(now_ms);
         if let Some(due) = self.download_due_ms
@@ -578,6 +597,7 @@ impl PolicyLink {
                 self.newest = Some(StateSample {
                     msg: s.clone(),
                     received_ms: now_ms,
+                    item: self.current_item,
                 });
             }
             MavMessage::HIL_SENSOR(_) => {
@@ -664,7 +684,7 @@ impl PolicyLink {
             self.newest.as_ref(),
             self.home,
             self.mission.as_ref(),
-            self.current_gate(),
+            self.state_gate(),
         ) else {
             return false;
         };

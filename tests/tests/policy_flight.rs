@@ -89,6 +89,42 @@ fn the_shipped_policy_flies_every_checkpoint_of_missions_of_both_worlds() -> Res
     Ok(())
 }
 
+/// Lockstep makes a flight a function of its seeds: the same mission flown three times, each
+/// with fresh processes, gives the same figures to the step (sitl waits for the answer to each
+/// state before it steps on, whatever the machine's load).
+#[test]
+fn a_lockstep_flight_is_the_same_flight_every_time() -> Result<()> {
+    let names = [
+        "sim_time_s",
+        "vehicle_steps",
+        "steps_flown_by_policy",
+        "gates_passed_by_policy",
+        "mission_time_s",
+        "lockstep_timeouts",
+    ];
+    let mut runs = Vec::new();
+    for k in 0..3 {
+        let port = free_udp_port().to_string();
+        let connect = format!("udpout:127.0.0.1:{port}");
+        let sitl_args = ["--autopilot-port", &port, "--world", "urban", "--seed", "2"];
+        let (out, _) = flight(
+            &format!("policy_flight_repeat_{k}"),
+            &sitl_args,
+            &["--connect", &connect],
+        )?;
+        runs.push((names.map(|n| figure(&out, n)), out));
+    }
+    assert_eq!(runs[0].0[3], Some(11.0), "{}", runs[0].1);
+    for (figures, out) in &runs[1..] {
+        assert_eq!(
+            *figures, runs[0].0,
+            "{names:?} differ\nfirst run:\n{}\nthis run:\n{out}",
+            runs[0].1
+        );
+    }
+    Ok(())
+}
+
 /// Several vehicles, one autopilot process: `sitl --vehicles 9` in the urban world and
 /// `autopilot --vehicles 9`, which serves the nine policy links with one batched inference per
 /// control step. The vehicles stand on sitl's 3 m grid around home, in the central crossing.

@@ -207,7 +207,7 @@ fn slot(name: &str) -> usize {
 }
 
 #[test]
-fn start_sends_heartbeat_and_interval_request_and_greets_the_vehicle() {
+fn start_sends_interval_request_then_heartbeat_and_greets_the_vehicle() {
     let mut link = PolicyLink::new(cfg(false));
     assert_eq!(
         link.poll_transmit(),
@@ -216,19 +216,21 @@ fn start_sends_heartbeat_and_interval_request_and_greets_the_vehicle() {
     );
     link.handle_timeout(0);
     let sent: Vec<MavMessage> = std::iter::from_fn(|| link.poll_transmit()).collect();
-    let MavMessage::HEARTBEAT(h) = &sent[0] else {
-        panic!("{sent:?}")
-    };
-    assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);
-    assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_INVALID);
-    assert_eq!(h.system_status, MavState::MAV_STATE_ACTIVE);
-    let MavMessage::COMMAND_LONG(c) = &sent[1] else {
+    // The interval request first: a lockstep vehicle starts its clock when it first hears
+    // the autopilot and must stream at the policy's rate from its first state on.
+    let MavMessage::COMMAND_LONG(c) = &sent[0] else {
         panic!("{sent:?}")
     };
     assert_eq!(c.command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
     assert_eq!(c.param1, 115.0);
     assert_eq!(c.param2, 10_000.0, "1e6 / 100 Hz us");
     assert_eq!((c.target_system, c.target_component), (S, VEHICLE_COMPID));
+    let MavMessage::HEARTBEAT(h) = &sent[1] else {
+        panic!("{sent:?}")
+    };
+    assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);
+    assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_INVALID);
+    assert_eq!(h.system_status, MavState::MAV_STATE_ACTIVE);
     assert_eq!(sent.len(), 2);
     assert_eq!(link.header().component_id, 191);
     // First contact: the start text, once.
@@ -392,6 +394,28 @@ fn observation_uses_home_relative_state_and_current_gate() {
         o[slot("next_rel_g_x")..slot("next_rel_g_x") + 3]
     );
     assert!(!v.statustexts().is_empty());
+}
+
+#[test]
+fn a_state_is_answered_for_the_gate_current_when_it_arrived() {
+    let (mut link, mut v) = ready(true);
+    let mut actor = fixed([0.0; 4]);
+    // The state, then MISSION_CURRENT moving on (a gate passed in the step after the state),
+    // both read before the tick: the answer is still for gate 0, 10 m north.
+    v.send(10, &mut link, state_msg(1, [0.0, 0.0, -1.0]));
+    v.server.set_current(1);
+    v.pump(11, &mut link);
+    assert_eq!(link.current_gate(), Some(1));
+    link.tick(12, &mut actor).unwrap();
+    let o = actor.seen[0];
+    assert!((o[slot("gate_rel_g_x")] - 10.0).abs() < 0.05, "{o:?}");
+    assert!(o[slot("gate_rel_g_y")].abs() < 0.05, "{o:?}");
+    // The next state is answered for gate 1 (facing east: 10 m east = +x, 10 m north = -y).
+    v.send(13, &mut link, state_msg(2, [0.0, 0.0, -1.0]));
+    link.tick(14, &mut actor).unwrap();
+    let o = actor.seen[1];
+    assert!((o[slot("gate_rel_g_x")] - 10.0).abs() < 0.05, "{o:?}");
+    assert!((o[slot("gate_rel_g_y")] + 10.0).abs() < 0.05, "{o:?}");
 }
 
 #[test]

@@ -412,7 +412,8 @@ impl Vehicle {
     }
 
     /// Whether the physics may advance now: in lockstep with a present autopilot, only once
-    /// it answered the newest state (or after [`LOCKSTEP_WAIT_US`] of wall time).
+    /// it answered the newest state (or after [`LOCKSTEP_WAIT_US`] of wall time), so that a
+    /// lockstep flight is the same flight on any machine.
     pub fn can_step(&mut self, wall_us: u64) -> bool {
         if self.lockstep && self.wait_for_policy && self.policy_heard_wall_us.is_none() {
             return false;
@@ -421,10 +422,10 @@ impl Vehicle {
             self.waiting_since_wall_us = None;
             return true;
         }
-        // Only the step that would send the next state has to wait.
-        if self.sim_us + self.step_us < self.next_state_us {
-            return true;
-        }
+        // No step until the answer is in, as PX4's lockstep waits for the actuator controls
+        // after each sensor message: the answer to the state of time t then drives the motors
+        // from the step after t on, whatever the wall time it took. (Stepping on to the next
+        // state while the answer travelled made a flight depend on the machine's load.)
         let since = *self.waiting_since_wall_us.get_or_insert(wall_us);
         if wall_us.saturating_sub(since) > LOCKSTEP_WAIT_US {
             self.stats.lockstep_timeouts += 1;

@@ -424,3 +424,55 @@ fn wait_for_policy_holds_the_lockstep_clock_until_an_autopilot_is_heard() {
     let mut free = Vehicle::new(c);
     assert!(free.can_step(0));
 }
+
+#[test]
+fn lockstep_waits_for_the_answer_right_after_each_state() {
+    let mut s = Sim::new();
+    let mut c = Config::new(
+        1,
+        Preset::builtin("px4_quad").unwrap(),
+        World::generate(WorldKind::Open, 1),
+        PX4_SITL_HOME,
+    );
+    c.lockstep = true;
+    s.v = Vehicle::new(c);
+    s.send(Link::Policy, 1, 191, heartbeat_gcs());
+    let step = s.v.step_us();
+    for _ in 0..3 {
+        // Step while allowed; the first step sends a state and the physics stops right after
+        // it, not at the next state's time.
+        let mut n = 0;
+        while s.v.can_step(s.wall_us) && n < 10_000 {
+            s.v.step();
+            s.collect();
+            n += 1;
+        }
+        let t = s
+            .policy_rx
+            .drain(..)
+            .filter_map(|m| match m {
+                MavMessage::HIL_STATE_QUATERNION(h) => Some(h.time_usec),
+                _ => None,
+            })
+            .next_back()
+            .expect("a state was sent");
+        assert_eq!(
+            s.v.sim_us(),
+            t + step,
+            "stepped on past the unanswered state"
+        );
+        assert!(!s.v.can_step(s.wall_us));
+        s.send(
+            Link::Policy,
+            1,
+            191,
+            MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+                time_usec: t,
+                controls: [0.0; 16],
+                mode: MavModeFlag::empty(),
+                flags: HilActuatorControlsFlags::empty(),
+            }),
+        );
+        assert!(s.v.can_step(s.wall_us));
+    }
+}
