@@ -12,6 +12,7 @@ pub mod course;
 pub mod env;
 pub mod eval;
 pub mod export;
+pub mod gemm;
 pub mod mlp;
 pub mod normalizer;
 pub mod policy;

@@ -1,5 +1,6 @@
 //! A multilayer perceptron over f32 slices: tanh hidden layers, linear output, batched forward
-//! and backward passes on `matrixmultiply`'s SGEMM.
+//! and backward passes on the kernels of [`crate::gemm`] (AVX2 + FMA, written for these shapes;
+//! `matrixmultiply`'s SGEMM elsewhere).
 //!
 //! Why hand-written: the networks are 2 x 64 wide; at this size a tensor library's dispatch and
 //! allocation dominate, and candle/burn are heavy to build on 2 cores. The figures that decided it
@@ -9,50 +10,9 @@
 //! in one flat parameter vector (so Adam, gradient clipping and checkpoints see one slice).
 //! Forward: `Z_l = A_{l-1} W_l + b_l`, `A_l = tanh(Z_l)` for hidden layers, `A_L = Z_L`.
 
+use crate::gemm::{Path, gemm, gemm_nt, sgemm};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
-
-/// `C (m x n) = alpha * A (m x k) * B (k x n) + beta * C`, with explicit strides (row, column).
-#[allow(clippy::too_many_arguments)]
-fn sgemm(
-    m: usize,
-    k: usize,
-    n: usize,
-    a: &[f32],
-    (rsa, csa): (usize, usize),
-    b: &[f32],
-    (rsb, csb): (usize, usize),
-    beta: f32,
-    c: &mut [f32],
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    // The extents the strides reach must lie inside the slices: this is what makes the unsafe
-    // call below sound. A failure here is a bug in this module, never outside input.
-    assert!(k == 0 || (m - 1) * rsa + (k - 1) * csa < a.len());
-    assert!(k == 0 || (k - 1) * rsb + (n - 1) * csb < b.len());
-    assert!(m * n <= c.len());
-    // SAFETY: bounds checked above; `c` is exclusively borrowed and does not alias `a` or `b`.
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            rsa as isize,
-            csa as isize,
-            b.as_ptr(),
-            rsb as isize,
-            csb as isize,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
-}
 
 /// Clamp of [`tanh_fast`]: beyond it the rational form is 1 to within f32 rounding (Eigen).
 const TANH_CLAMP: f32 = 7.905_311;
@@ -178,6 +138,10 @@ pub struct MlpCache {
     acts: Vec<Vec<f32>>,
     /// Gradient with respect to a layer's pre-activation, two ping-pong buffers.
     delta: [Vec<f32>; 2],
+    /// A layer's weights transposed (`[out, in]`), and its weight gradient transposed: scratch
+    /// as large as the largest layer.
+    wt: Vec<f32>,
+    gt: Vec<f32>,
 }
 
 impl Mlp {
@@ -253,6 +217,12 @@ impl Mlp {
     /// A cache for batches of up to `batch_cap` rows.
     pub fn cache(&self, batch_cap: usize) -> MlpCache {
         let widest = *self.sizes.iter().max().unwrap_or(&1);
+        let largest = self
+            .layers
+            .iter()
+            .map(|l| l.fan_in * l.fan_out)
+            .max()
+            .unwrap_or(0);
         MlpCache {
             batch_cap,
             acts: self
@@ -261,12 +231,25 @@ impl Mlp {
                 .map(|&s| vec![0.0; s * batch_cap])
                 .collect(),
             delta: [vec![0.0; widest * batch_cap], vec![0.0; widest * batch_cap]],
+            wt: vec![0.0; largest],
+            gt: vec![0.0; largest],
         }
     }
 
     /// Forward pass over `batch` rows of `x` (`[batch, in]` row-major); returns the output
     /// `[batch, out]`, which stays in the cache for [`Mlp::backward`]. No allocation.
     pub fn forward<'c>(&self, x: &[f32], batch: usize, cache: &'c mut MlpCache) -> &'c [f32] {
+        self.forward_on(Path::detect(), x, batch, cache)
+    }
+
+    /// [`Mlp::forward`] on the given path (tests compare the paths).
+    pub fn forward_on<'c>(
+        &self,
+        path: Path,
+        x: &[f32],
+        batch: usize,
+        cache: &'c mut MlpCache,
+    ) -> &'c [f32] {
         assert!(
             batch <= cache.batch_cap,
             "batch {batch} > cache {}",
@@ -281,17 +264,25 @@ impl Mlp {
             let z = &mut rest[0][..batch * at.fan_out];
             let bias = &self.params[at.b..at.b + at.fan_out];
             let w = &self.params[at.w..at.b];
-            sgemm(
-                batch,
-                at.fan_in,
-                at.fan_out,
-                a_in,
-                (at.fan_in, 1),
-                w,
-                (at.fan_out, 1),
-                0.0,
-                z,
-            );
+            if at.fan_out.is_multiple_of(8) {
+                gemm(
+                    path,
+                    batch,
+                    at.fan_in,
+                    at.fan_out,
+                    a_in,
+                    (at.fan_in, 1),
+                    w,
+                    false,
+                    z,
+                );
+            } else {
+                // Narrow outputs (the action means, the value): dot products of A's rows with
+                // W's columns, i.e. the rows of W^T.
+                let wt = &mut cache.wt[..at.fan_in * at.fan_out];
+                transpose(at.fan_in, at.fan_out, w, wt);
+                gemm_nt(path, batch, at.fan_in, at.fan_out, a_in, wt, z);
+            }
             bias_act(z, bias, l != last);
         }
         &cache.acts[self.layers.len()][..batch * self.output_dim()]
@@ -301,56 +292,118 @@ impl Mlp {
     /// loss gradient with respect to the output (`[batch, out]`); the parameter gradient is
     /// ADDED to `grad` (same layout as `params`). No allocation.
     pub fn backward(&self, cache: &mut MlpCache, batch: usize, d_out: &[f32], grad: &mut [f32]) {
+        self.backward_on(Path::detect(), cache, batch, d_out, grad);
+    }
+
+    /// [`Mlp::backward`] on the given path (tests compare the paths).
+    pub fn backward_on(
+        &self,
+        path: Path,
+        cache: &mut MlpCache,
+        batch: usize,
+        d_out: &[f32],
+        grad: &mut [f32],
+    ) {
         assert_eq!(grad.len(), self.params.len());
         let out = self.output_dim();
-        let MlpCache { acts, delta, .. } = cache;
+        let MlpCache {
+            acts,
+            delta,
+            wt,
+            gt,
+            ..
+        } = cache;
         let [d_cur, d_prev] = delta;
         d_cur[..batch * out].copy_from_slice(&d_out[..batch * out]);
         for l in (0..self.layers.len()).rev() {
             let at = self.layers[l];
             let dz = &d_cur[..batch * at.fan_out];
             let a_in = &acts[l][..batch * at.fan_in];
-            // dW += A_in^T dZ: A_in^T is [in, batch] = A_in with swapped strides.
-            sgemm(
-                at.fan_in,
-                batch,
-                at.fan_out,
-                a_in,
-                (1, at.fan_in),
-                dz,
-                (at.fan_out, 1),
-                1.0,
-                &mut grad[at.w..at.b],
-            );
-            let gb = &mut grad[at.b..at.b + at.fan_out];
-            for row in dz.chunks_exact(at.fan_out) {
-                for (g, d) in gb.iter_mut().zip(row) {
-                    *g += d;
+            let gw = &mut grad[at.w..at.b];
+            if at.fan_out.is_multiple_of(8) || !at.fan_in.is_multiple_of(8) {
+                // dW += A_in^T dZ: A_in^T is [in, batch] = A_in with swapped strides.
+                gemm(
+                    path,
+                    at.fan_in,
+                    batch,
+                    at.fan_out,
+                    a_in,
+                    (1, at.fan_in),
+                    dz,
+                    true,
+                    gw,
+                );
+            } else {
+                // A narrow output: dW^T = dZ^T A_in ([out, in], as wide as the layer's input),
+                // then added transposed.
+                let g = &mut gt[..at.fan_out * at.fan_in];
+                gemm(
+                    path,
+                    at.fan_out,
+                    batch,
+                    at.fan_in,
+                    dz,
+                    (1, at.fan_out),
+                    a_in,
+                    false,
+                    g,
+                );
+                for (p, row) in gw.chunks_exact_mut(at.fan_out).enumerate() {
+                    for (j, x) in row.iter_mut().enumerate() {
+                        *x += g[j * at.fan_in + p];
+                    }
                 }
             }
+            bias_grad(dz, &mut grad[at.b..at.b + at.fan_out]);
             if l == 0 {
                 break;
             }
-            // dA_in = dZ W^T (W^T: [out, in] = W with swapped strides), then through tanh:
+            // dA_in = dZ W^T (W^T: [out, in], transposed into scratch), then through tanh:
             // d tanh(z) / dz = 1 - tanh(z)^2, and A_in holds tanh(z) of the layer below.
             let w = &self.params[at.w..at.b];
+            let w_t = &mut wt[..at.fan_in * at.fan_out];
+            transpose(at.fan_in, at.fan_out, w, w_t);
             let da = &mut d_prev[..batch * at.fan_in];
-            sgemm(
+            gemm(
+                path,
                 batch,
                 at.fan_out,
                 at.fan_in,
                 dz,
                 (at.fan_out, 1),
-                w,
-                (1, at.fan_out),
-                0.0,
+                w_t,
+                false,
                 da,
             );
-            for (d, a) in da.iter_mut().zip(a_in) {
-                *d *= 1.0 - a * a;
-            }
+            tanh_grad(da, a_in);
             std::mem::swap(d_cur, d_prev);
         }
+    }
+}
+
+/// `dst (cols x rows) = src^T` for `src` `rows x cols`, both row-major.
+fn transpose(rows: usize, cols: usize, src: &[f32], dst: &mut [f32]) {
+    assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
+    for (i, row) in src.chunks_exact(cols).take(rows).enumerate() {
+        for (j, &x) in row.iter().enumerate() {
+            dst[j * rows + i] = x;
+        }
+    }
+}
+
+/// `gb += sum of the rows of dz` (the bias gradient), rows as wide as `gb`.
+fn bias_grad(dz: &[f32], gb: &mut [f32]) {
+    for row in dz.chunks_exact(gb.len()) {
+        for (g, d) in gb.iter_mut().zip(row) {
+            *g += d;
+        }
+    }
+}
+
+/// `d *= 1 - a^2` elementwise (the tanh derivative, `a` being the tanh).
+fn tanh_grad(da: &mut [f32], a: &[f32]) {
+    for (d, a) in da.iter_mut().zip(a) {
+        *d *= 1.0 - a * a;
     }
 }
 
@@ -474,6 +527,44 @@ mod tests {
                 "param {i}: fd {fd} vs {}",
                 g[i]
             );
+        }
+    }
+
+    /// Every kernel path gives the SGEMM path's forward pass and gradient to within rounding,
+    /// at the real networks' shapes (the actor's and the critic's input widths are not
+    /// multiples of 8; their outputs, 4 and 1, take the narrow-output paths) and odd batches.
+    #[test]
+    fn kernel_paths_match_sgemm() {
+        let mut rng = Rng::new(5, 0);
+        let od = autopilot::contract::OBS_DIM;
+        let cd = crate::env::CRITIC_DIM;
+        for sizes in [vec![od, 64, 64, 4], vec![cd, 64, 64, 1], vec![5, 8, 6, 3]] {
+            let net = Mlp::new(&sizes, 0.5, &mut rng);
+            for batch in [1usize, 7, 130] {
+                let x: Vec<f32> = (0..batch * sizes[0]).map(|_| rng.normal() as f32).collect();
+                let out = net.output_dim();
+                let d: Vec<f32> = (0..batch * out).map(|_| rng.normal() as f32).collect();
+                let run = |path: Path| {
+                    let mut c = net.cache(batch);
+                    let y = net.forward_on(path, &x, batch, &mut c).to_vec();
+                    let mut g = vec![0.0; net.params.len()];
+                    net.backward_on(path, &mut c, batch, &d, &mut g);
+                    (y, g)
+                };
+                let (y0, g0) = run(Path::Portable);
+                for path in [Path::Avx512, Path::Avx2Fma] {
+                    if !path.available() {
+                        continue;
+                    }
+                    let (y, g) = run(path);
+                    for (a, b) in y.iter().zip(&y0).chain(g.iter().zip(&g0)) {
+                        assert!(
+                            (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                            "{path:?} {sizes:?} batch {batch}: {a} vs {b}"
+                        );
+                    }
+                }
+            }
         }
     }
 
