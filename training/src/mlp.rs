@@ -56,18 +56,29 @@ pub fn tanh_fast(x: f32) -> f32 {
 
 /// `z_r <- z_r + b` for every row `z_r` of `z` (rows as wide as `bias`), then through
 /// [`tanh_fast`] when `tanh` is set: one pass over the layer's output instead of a bias copy
-/// before the GEMM and a `tanh` pass after it. Compiled twice, and the AVX2 copy is taken where
-/// the CPU has it (8 lanes instead of SSE2's 4). Neither copy contracts to FMA, so both give
-/// the same bits, and a policy trained on one machine is reproduced on another.
+/// before the GEMM and a `tanh` pass after it. Compiled three times, and the AVX-512 (16 lanes)
+/// or AVX2 (8 lanes) copy is taken where the CPU has it (instead of SSE2's 4). No copy
+/// contracts to FMA, so all give the same bits.
 fn bias_act(z: &mut [f32], bias: &[f32], tanh: bool) {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            unsafe { bias_act_avx512(z, bias, tanh) };
+            return;
+        }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked just above).
             unsafe { bias_act_avx2(z, bias, tanh) };
             return;
         }
     }
+    bias_act_generic(z, bias, tanh);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn bias_act_avx512(z: &mut [f32], bias: &[f32], tanh: bool) {
     bias_act_generic(z, bias, tanh);
 }
 
@@ -565,6 +576,20 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// The vector copies of `bias_act` give the portable copy's bits.
+    #[test]
+    fn bias_act_copies_agree_bitwise() {
+        let mut rng = Rng::new(6, 0);
+        let bias: Vec<f32> = (0..64).map(|_| rng.normal() as f32).collect();
+        let z0: Vec<f32> = (0..64 * 37).map(|_| 3.0 * rng.normal() as f32).collect();
+        for tanh in [true, false] {
+            let (mut a, mut b) = (z0.clone(), z0.clone());
+            bias_act(&mut a, &bias, tanh);
+            bias_act_generic(&mut b, &bias, tanh);
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
         }
     }
 
