@@ -1,6 +1,6 @@
 //! Dense-layer matrix products for the MLP's shapes: a long batch (128 to 1024 rows) against
-//! narrow weights (`k, n <= 64`), with kernels written for them (AVX2 + FMA) and
-//! `matrixmultiply`'s SGEMM as the portable fallback.
+//! narrow weights (`k, n <= 64`), with kernels written for them (AVX-512F where the CPU has
+//! it, else AVX2 + FMA) and `matrixmultiply`'s SGEMM as the portable fallback.
 //!
 //! Why: at these shapes SGEMM spends much of its time packing A (the whole batch) into panels
 //! before a kernel that then runs over only 64 columns; perf put 55% of the training time in

@@ -1,6 +1,6 @@
 //! A multilayer perceptron over f32 slices: tanh hidden layers, linear output, batched forward
-//! and backward passes on the kernels of [`crate::gemm`] (AVX2 + FMA, written for these shapes;
-//! `matrixmultiply`'s SGEMM elsewhere).
+//! and backward passes on the kernels of [`crate::gemm`] (AVX-512F, or AVX2 + FMA, written for
+//! these shapes; `matrixmultiply`'s SGEMM on other CPUs).
 //!
 //! Why hand-written: the networks are 2 x 64 wide; at this size a tensor library's dispatch and
 //! allocation dominate, and candle/burn are heavy to build on 2 cores. The figures that decided it
