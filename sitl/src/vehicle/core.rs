@@ -1179,8 +1179,9 @@ impl Vehicle {
         let dt = self.step_us as f64 * 1e-6;
         let wall = self.wall_us;
 
-        // Policy link: send the state at the control rate (before stepping, so that the
-        // answer to the state of time t drives the motors from t on).
+        // Policy link: send the state at the control rate, before stepping: this step still
+        // runs on the previous command, and the answer to the state of time t drives the
+        // motors from the next step on (in lockstep always exactly that step: `can_step`).
         if self.sim_us >= self.next_state_us {
             self.next_state_us = self.sim_us + self.control_period_us;
             if self.policy_present(wall) {
