@@ -7,7 +7,8 @@
 //! Why a grid around home and not a line to the east: a generated mission keeps its legs
 //! clear of buildings from home (`mission::Limits::clearance_m`), so in the urban world a
 //! vehicle started 45 m down a street has houses between it and the first gate. Sixteen
-//! vehicles on the grid stand within 6.1 m of home, inside the central crossing.
+//! vehicles on the grid stand within 6.7 m of home, in the central crossing and the first metres
+//! of its streets.
 
 use mission::World;
 use nalgebra::Vector3;
@@ -85,14 +86,14 @@ mod tests {
     }
 
     #[test]
-    fn urban_pads_keep_clear_of_buildings_and_sixteen_stay_in_the_crossing() {
+    fn urban_pads_keep_clear_of_buildings_and_sixteen_stand_within_6_7_m() {
         for seed in 1..=20 {
             let w = World::generate(WorldKind::Urban, seed);
             let p = start_positions(&w, 16).unwrap();
             for a in &p {
                 let above = a - Vector3::new(0.0, 0.0, 0.5);
                 assert!(w.clearance_m(&above) >= PAD_CLEARANCE_M, "seed {seed}: {a}");
-                assert!(a.norm() <= 6.0 * 2f64.sqrt() + 1e-9, "seed {seed}: {a}");
+                assert!(a.norm() <= 45f64.sqrt() + 1e-9, "seed {seed}: {a}");
             }
             // 64 still fit, further out along the streets.
             assert_eq!(start_positions(&w, 64).unwrap().len(), 64);

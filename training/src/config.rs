@@ -146,7 +146,7 @@ pub struct TaskConfig {
     /// Gates, training: a start at the mission's start (checkpoint 0) is moved by a uniform
     /// random horizontal offset within this radius, m, facing a random way (0: none). For
     /// fleets: `sitl --vehicles N` starts the vehicles on a 3 m grid around home (16 within
-    /// 6.1 m; `sitl::fleet`), and each climbs where it stands before the policy takes over.
+    /// 6.7 m; `sitl::fleet`), and each climbs where it stands before the policy takes over.
     #[serde(default)]
     pub start_spread_m: f64,
     /// Gates, training: the fraction of resets at a random checkpoint that start just behind
