@@ -326,8 +326,54 @@ mod x86 {
         accumulate: bool,
     ) {
         debug_assert!(n.is_multiple_of(8));
-        // SAFETY: each tile below covers rows i0..i0+r < m, columns j0..j0+8v <= n and steps
-        // t0..t0+kc <= k, so its offsets are within the caller's bounds.
+        // SAFETY: the caller's contract is `blocked`'s, with 8-float tiles of up to 2 registers.
+        unsafe {
+            blocked(m, k, n, a, rsa, csa, b, c, accumulate, 8, 2, tile_dyn);
+        }
+    }
+
+    /// A tile kernel: `(r, v, kc, a, rsa, csa, b, ldb, c, ldc, load_c)`, as [`tile_dyn`].
+    type TileFn = unsafe fn(
+        usize,
+        usize,
+        usize,
+        *const f32,
+        usize,
+        usize,
+        *const f32,
+        usize,
+        *mut f32,
+        usize,
+        bool,
+    );
+
+    /// The blocking both drivers share: C (m x n) `(+)= A B` in passes of [`KC`] steps of the
+    /// inner dimension, each over tiles of [`MR`] rows and `v <= max_v` registers of `lanes`
+    /// floats, computed by `tile(r, v, kc, a, rsa, csa, b, ldb, c, ldc, load_c)`. Inlined into
+    /// each `#[target_feature]` driver, so the tile kernels compile with its features.
+    ///
+    /// # Safety
+    /// `a[i * rsa + t * csa]`, `b[t * n + j]`, `c[i * n + j]` in bounds for i < m, t < k, j < n;
+    /// C overlaps neither A nor B; n a multiple of `lanes`; `tile` is sound for every tile of
+    /// that shape (its own CPU features present).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn blocked(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: *const f32,
+        rsa: usize,
+        csa: usize,
+        b: *const f32,
+        c: *mut f32,
+        accumulate: bool,
+        lanes: usize,
+        max_v: usize,
+        tile: TileFn,
+    ) {
+        // SAFETY: each tile below covers rows i0..i0+r < m, columns j0..j0+lanes*v <= n and
+        // steps t0..t0+kc <= k, so its offsets are within the caller's bounds.
         unsafe {
             if k == 0 {
                 if !accumulate {
@@ -346,8 +392,8 @@ mod x86 {
                     let r = MR.min(m - i0);
                     let mut j0 = 0;
                     while j0 < n {
-                        let v = if n - j0 >= 16 { 2 } else { 1 };
-                        tile_dyn(
+                        let v = ((n - j0) / lanes).min(max_v);
+                        tile(
                             r,
                             v,
                             kc,
@@ -360,7 +406,7 @@ mod x86 {
                             n,
                             load_c,
                         );
-                        j0 += 8 * v;
+                        j0 += lanes * v;
                     }
                     i0 += r;
                 }
@@ -476,46 +522,10 @@ mod x86 {
         accumulate: bool,
     ) {
         debug_assert!(n.is_multiple_of(16));
-        // SAFETY: each tile below covers rows i0..i0+r < m, columns j0..j0+16v <= n and steps
-        // t0..t0+kc <= k, so its offsets are within the caller's bounds.
+        // SAFETY: the caller's contract is `blocked`'s, with 16-float tiles of up to 4
+        // registers (AVX-512F present, as this function's contract says).
         unsafe {
-            if k == 0 {
-                if !accumulate {
-                    for i in 0..m * n {
-                        *c.add(i) = 0.0;
-                    }
-                }
-                return;
-            }
-            let mut t0 = 0;
-            while t0 < k {
-                let kc = KC.min(k - t0);
-                let load_c = accumulate || t0 > 0;
-                let mut i0 = 0;
-                while i0 < m {
-                    let r = MR.min(m - i0);
-                    let mut j0 = 0;
-                    while j0 < n {
-                        let v = ((n - j0) / 16).min(4);
-                        tile512_dyn(
-                            r,
-                            v,
-                            kc,
-                            a.add(i0 * rsa + t0 * csa),
-                            rsa,
-                            csa,
-                            b.add(t0 * n + j0),
-                            n,
-                            c.add(i0 * n + j0),
-                            n,
-                            load_c,
-                        );
-                        j0 += 16 * v;
-                    }
-                    i0 += r;
-                }
-                t0 += kc;
-            }
+            blocked(m, k, n, a, rsa, csa, b, c, accumulate, 16, 4, tile512_dyn);
         }
     }
 
