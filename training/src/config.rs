@@ -155,6 +155,12 @@ pub struct TaskConfig {
     /// it. 0: none.
     #[serde(default)]
     pub missed_start_fraction: f64,
+    /// Gates, training: a pass must clear the frame by this margin, m (each gate's width and
+    /// height shrink by twice it, to at least half their size, for the pass and miss tests
+    /// only; the observation keeps the true size). Evaluation uses the true frame, so the
+    /// policy learns to pass with room to spare. 0: none.
+    #[serde(default)]
+    pub pass_margin_m: f64,
     /// Hover: termination when the position error exceeds this, m.
     #[serde(default = "default_hover_bound")]
     pub hover_bound_m: f64,
@@ -196,6 +202,10 @@ pub struct RewardConfig {
     /// Shaped: crash / timeout penalty (the paper's is 1).
     #[serde(default = "one_f")]
     pub fail_penalty: f64,
+    /// Shaped: the penalty of a crash, when it differs from `fail_penalty` (which then
+    /// counts for timeouts and misses only). The paper's is 1, the same as a timeout's.
+    #[serde(default)]
+    pub crash_penalty: Option<f64>,
     /// Shaped: gate reward (the paper's is 1).
     #[serde(default = "one_f")]
     pub gate_reward: f64,
@@ -295,6 +305,13 @@ fn default_tau() -> f64 {
     5.0
 }
 
+impl RewardConfig {
+    /// Shaped: the crash penalty (`crash_penalty`, else `fail_penalty`).
+    pub fn crash_penalty(&self) -> f64 {
+        self.crash_penalty.unwrap_or(self.fail_penalty)
+    }
+}
+
 impl TrainConfig {
     /// Parses and validates a configuration; `origin` (a file name) prefixes errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
@@ -369,6 +386,7 @@ impl TrainConfig {
             ("reward.rate_penalty", r.rate_penalty),
             ("reward.smooth_penalty", r.smooth_penalty),
             ("reward.fail_penalty", r.fail_penalty),
+            ("reward.crash_penalty", r.crash_penalty()),
             ("reward.gate_reward", r.gate_reward),
             ("reward.miss_radius_m", r.miss_radius_m),
             ("reward.progress_cap_m_s", r.progress_cap_m_s),
@@ -426,6 +444,13 @@ impl TrainConfig {
                 "task.missed_start_fraction",
                 t.missed_start_fraction.to_string(),
                 "[0, 1]",
+            );
+        }
+        if !(0.0..1.0).contains(&t.pass_margin_m) {
+            return oor(
+                "task.pass_margin_m",
+                t.pass_margin_m.to_string(),
+                "[0, 1) m",
             );
         }
         if !(0.0..=100.0).contains(&t.start_spread_m) {
@@ -564,6 +589,15 @@ mod tests {
             e.contains("reward.alpha_pt") && e.contains("[0, 0.05)") && e.contains("eq. 16"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_pass_margin_of_a_metre_or_more_is_refused() {
+        let bad = PAPER.replace("[reward]", "pass_margin_m = 1.0\n\n[reward]");
+        let e = TrainConfig::from_toml_str(&bad, "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("task.pass_margin_m") && e.contains("[0, 1) m"), "{e}");
     }
 
     #[test]

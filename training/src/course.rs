@@ -11,6 +11,8 @@ use nalgebra::Vector3;
 #[derive(Debug, Clone)]
 pub struct Course {
     gates: Vec<Gate>,
+    /// The frames the pass and miss tests use: `gates`, or copies shrunk by a margin.
+    pass_gates: Vec<Gate>,
     start_pos_ned_m: Vector3<f64>,
     start_yaw_rad: f64,
     world: Option<World>,
@@ -21,6 +23,7 @@ impl Course {
     pub fn empty() -> Self {
         Course {
             gates: Vec::new(),
+            pass_gates: Vec::new(),
             start_pos_ned_m: Vector3::zeros(),
             start_yaw_rad: 0.0,
             world: None,
@@ -42,6 +45,7 @@ impl Course {
         let d = gates[0].center_ned_m - start_pos_ned_m;
         Ok(Course {
             start_yaw_rad: d.y.atan2(d.x),
+            pass_gates: gates.clone(),
             gates,
             start_pos_ned_m,
             world,
@@ -69,6 +73,17 @@ impl Course {
         }
         .map_err(|e| e.to_string())?;
         Course::new(m.gates, mission::mission::TAKEOFF_POINT_NED_M, Some(w))
+    }
+
+    /// The same course whose pass and miss tests need `margin_m` of clearance inside each
+    /// frame: width and height shrink by `2 margin_m`, to no less than half their size. The
+    /// gates as observed ([`Course::view`]) keep their true size.
+    pub fn with_pass_margin(mut self, margin_m: f64) -> Self {
+        for (p, g) in self.pass_gates.iter_mut().zip(&self.gates) {
+            p.width_m = (g.width_m - 2.0 * margin_m).max(g.width_m / 2.0);
+            p.height_m = (g.height_m - 2.0 * margin_m).max(g.height_m / 2.0);
+        }
+        self
     }
 
     /// Number of gates.
@@ -115,19 +130,20 @@ impl Course {
         }
     }
 
-    /// How the step p0 -> p1 crosses gate `i`'s plane, if it does (the mission crate's rule).
+    /// How the step p0 -> p1 crosses gate `i`'s plane, if it does (the mission crate's rule,
+    /// on the frame shrunk by any pass margin).
     pub fn crossing(
         &self,
         i: usize,
         p0: &Vector3<f64>,
         p1: &Vector3<f64>,
     ) -> Option<mission::Crossing> {
-        self.gates.get(i).and_then(|g| g.crossing(p0, p1))
+        self.pass_gates.get(i).and_then(|g| g.crossing(p0, p1))
     }
 
     /// Whether the step p0 -> p1 passes gate `i` (the mission crate's rule).
     pub fn crossed(&self, i: usize, p0: &Vector3<f64>, p1: &Vector3<f64>) -> bool {
-        self.gates.get(i).is_some_and(|g| g.crossed(p0, p1))
+        self.pass_gates.get(i).is_some_and(|g| g.crossed(p0, p1))
     }
 
     /// Whether a sphere at `p` of radius `r` hits the world (buildings, or the centre at or

@@ -178,7 +178,12 @@ impl VecEnv {
                 (0..k as u64)
                     .map(|i| {
                         let seed = first.wrapping_add(i);
+                        let margin = match mode {
+                            ResetMode::Train => cfg.task.pass_margin_m,
+                            ResetMode::Eval => 0.0,
+                        };
                         Course::for_world(cfg.task.world, seed, cfg.reward.n_check)
+                            .map(|c| c.with_pass_margin(margin))
                             .map_err(|e| EnvError::Course(format!("mission seed {seed}: {e}")))
                     })
                     .collect::<Result<Vec<_>, _>>()?
@@ -768,7 +773,12 @@ fn step_agent(
                 };
                 let fail = reward::attempt_reward(rcfg, outcome, a.attempt.elapsed_s, 0.0);
                 r += if shaped {
-                    rcfg.fail_penalty * fail
+                    let penalty = if crash {
+                        rcfg.crash_penalty()
+                    } else {
+                        rcfg.fail_penalty
+                    };
+                    penalty * fail
                 } else {
                     fail
                 };
@@ -832,7 +842,15 @@ mod tests {
     /// Puts the single agent 0.3 m before gate 0's plane, `lateral` m to its right, flying
     /// through at 5 m/s, and steps with the hover action until the episode ends.
     fn fly_through_gate_0(cfg: &TrainConfig, lateral: f64) -> (EpisodeEnd, f32) {
-        let mut env = VecEnv::new(cfg, 1, 3, ResetMode::Eval).unwrap();
+        fly_through_gate_0_in(cfg, lateral, ResetMode::Eval)
+    }
+
+    fn fly_through_gate_0_in(
+        cfg: &TrainConfig,
+        lateral: f64,
+        mode: ResetMode,
+    ) -> (EpisodeEnd, f32) {
+        let mut env = VecEnv::new(cfg, 1, 3, mode).unwrap();
         let g = env.courses()[0].gates()[0];
         let a = &mut env.agents[0];
         a.state.pos_ned_m = g.center_ned_m - 0.3 * g.normal() + lateral * g.right();
@@ -891,6 +909,55 @@ mod tests {
         );
         let want = f64::from(off_ret) - on.reward.fail_penalty;
         assert!((f64::from(ret) - want).abs() < 1e-3, "{ret} vs {want}");
+    }
+
+    #[test]
+    fn a_crash_can_cost_more_than_a_timeout() {
+        // Motors off from 1 m up: the vehicle falls, and the ground ends the attempt.
+        let crash_return = |crash_penalty: Option<f64>| {
+            let mut cfg = shaped(10.0);
+            cfg.reward.crash_penalty = crash_penalty;
+            let mut env = VecEnv::new(&cfg, 1, 3, ResetMode::Eval).unwrap();
+            env.agents[0].state.pos_ned_m.z = -1.0;
+            let mut ended = Vec::new();
+            for _ in 0..500 {
+                env.step(&[-1.0; ACT_DIM]);
+                env.drain_ended(&mut ended);
+                if let Some(e) = ended.first() {
+                    assert!(e.crash, "{e:?}");
+                    return e.ret;
+                }
+            }
+            panic!("no crash in 500 steps");
+        };
+        let fail = shaped(10.0).reward.fail_penalty;
+        let same = crash_return(None);
+        assert!((crash_return(Some(fail)) - same).abs() < 1e-9);
+        let more = crash_return(Some(fail + 15.0));
+        assert!((same - more - 15.0).abs() < 1e-6, "{same} vs {more}");
+    }
+
+    #[test]
+    fn a_pass_margin_narrows_the_frame_in_training_only() {
+        let mut cfg = shaped(10.0);
+        cfg.task.pass_margin_m = 0.5;
+        let env = VecEnv::new(&cfg, 1, 3, ResetMode::Train).unwrap();
+        let g = env.courses()[0].gates()[0];
+        // The observation keeps the true frame.
+        assert_eq!(env.courses()[0].view(0).width_m, g.width_m);
+        // 0.25 m inside the frame's side: a pass in evaluation, a miss in training.
+        let edge = g.width_m / 2.0 - 0.25;
+        let (end, _) = fly_through_gate_0_in(&cfg, edge, ResetMode::Train);
+        assert!(end.missed && end.gates == 0, "{end:?}");
+        let (end, _) = fly_through_gate_0_in(&cfg, edge, ResetMode::Eval);
+        assert_eq!(end.gates, 1, "{end:?}");
+        // Through the middle it is a pass in training too.
+        let (end, _) = fly_through_gate_0_in(&cfg, 0.0, ResetMode::Train);
+        assert_eq!(end.gates, 1, "{end:?}");
+        // No margin: the same flight passes in training.
+        cfg.task.pass_margin_m = 0.0;
+        let (end, _) = fly_through_gate_0_in(&cfg, edge, ResetMode::Train);
+        assert_eq!(end.gates, 1, "{end:?}");
     }
 
     #[test]

@@ -134,6 +134,7 @@ mod tests {
             rate_penalty: 0.0,
             smooth_penalty: 0.0,
             fail_penalty: 1.0,
+            crash_penalty: None,
             gate_reward: 1.0,
             miss_radius_m: 0.0,
             miss_ends_attempt: true,
