@@ -597,7 +597,10 @@ mod tests {
         let e = TrainConfig::from_toml_str(&bad, "x.toml")
             .unwrap_err()
             .to_string();
-        assert!(e.contains("task.pass_margin_m") && e.contains("[0, 1) m"), "{e}");
+        assert!(
+            e.contains("task.pass_margin_m") && e.contains("[0, 1) m"),
+            "{e}"
+        );
     }
 
     #[test]
