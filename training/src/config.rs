@@ -579,12 +579,16 @@ mod tests {
         assert!(n >= 7, "{n} configs");
     }
 
+    /// The error for `paper.toml` with `from` replaced by `to`.
+    fn refused(from: &str, to: &str) -> String {
+        TrainConfig::from_toml_str(&PAPER.replace(from, to), "x.toml")
+            .unwrap_err()
+            .to_string()
+    }
+
     #[test]
     fn alpha_pt_out_of_range_names_field_and_bound() {
-        let bad = PAPER.replace("alpha_pt = 0.002", "alpha_pt = 0.07");
-        let e = TrainConfig::from_toml_str(&bad, "x.toml")
-            .unwrap_err()
-            .to_string();
+        let e = refused("alpha_pt = 0.002", "alpha_pt = 0.07");
         assert!(
             e.contains("reward.alpha_pt") && e.contains("[0, 0.05)") && e.contains("eq. 16"),
             "{e}"
@@ -593,10 +597,7 @@ mod tests {
 
     #[test]
     fn a_pass_margin_of_a_metre_or_more_is_refused() {
-        let bad = PAPER.replace("[reward]", "pass_margin_m = 1.0\n\n[reward]");
-        let e = TrainConfig::from_toml_str(&bad, "x.toml")
-            .unwrap_err()
-            .to_string();
+        let e = refused("[reward]", "pass_margin_m = 1.0\n\n[reward]");
         assert!(
             e.contains("task.pass_margin_m") && e.contains("[0, 1) m"),
             "{e}"
@@ -605,19 +606,13 @@ mod tests {
 
     #[test]
     fn unknown_field_is_named() {
-        let bad = PAPER.replace("[reward]", "[reward]\nalpha_typo = 1.0");
-        let e = TrainConfig::from_toml_str(&bad, "x.toml")
-            .unwrap_err()
-            .to_string();
+        let e = refused("[reward]", "[reward]\nalpha_typo = 1.0");
         assert!(e.contains("alpha_typo"), "{e}");
     }
 
     #[test]
     fn weights_must_sum_to_one() {
-        let bad = PAPER.replace("w_psi = 0.0", "w_psi = 0.5");
-        let e = TrainConfig::from_toml_str(&bad, "x.toml")
-            .unwrap_err()
-            .to_string();
+        let e = refused("w_psi = 0.0", "w_psi = 0.5");
         assert!(e.contains("eq. 19"), "{e}");
     }
 }

@@ -141,7 +141,8 @@ impl Course {
         self.pass_gates.get(i).and_then(|g| g.crossing(p0, p1))
     }
 
-    /// Whether the step p0 -> p1 passes gate `i` (the mission crate's rule).
+    /// Whether the step p0 -> p1 passes gate `i` (the mission crate's rule, on the frame
+    /// shrunk by any pass margin).
     pub fn crossed(&self, i: usize, p0: &Vector3<f64>, p1: &Vector3<f64>) -> bool {
         self.pass_gates.get(i).is_some_and(|g| g.crossed(p0, p1))
     }

@@ -175,13 +175,14 @@ impl VecEnv {
                     ),
                     ResetMode::Eval => (n.clamp(1, EVAL_MISSIONS), cfg.task.mission_seed),
                 };
+                // Evaluation measures passes through the true frame.
+                let margin = match mode {
+                    ResetMode::Train => cfg.task.pass_margin_m,
+                    ResetMode::Eval => 0.0,
+                };
                 (0..k as u64)
                     .map(|i| {
                         let seed = first.wrapping_add(i);
-                        let margin = match mode {
-                            ResetMode::Train => cfg.task.pass_margin_m,
-                            ResetMode::Eval => 0.0,
-                        };
                         Course::for_world(cfg.task.world, seed, cfg.reward.n_check)
                             .map(|c| c.with_pass_margin(margin))
                             .map_err(|e| EnvError::Course(format!("mission seed {seed}: {e}")))
@@ -941,10 +942,11 @@ mod tests {
     fn a_pass_margin_narrows_the_frame_in_training_only() {
         let mut cfg = shaped(10.0);
         cfg.task.pass_margin_m = 0.5;
-        let env = VecEnv::new(&cfg, 1, 3, ResetMode::Train).unwrap();
-        let g = env.courses()[0].gates()[0];
+        let train = VecEnv::new(&cfg, 1, 3, ResetMode::Train).unwrap();
+        let eval = VecEnv::new(&cfg, 1, 3, ResetMode::Eval).unwrap();
+        let g = eval.courses()[0].gates()[0];
         // The observation keeps the true frame.
-        assert_eq!(env.courses()[0].view(0).width_m, g.width_m);
+        assert_eq!(train.courses()[0].view(0), eval.courses()[0].view(0));
         // 0.25 m inside the frame's side: a pass in evaluation, a miss in training.
         let edge = g.width_m / 2.0 - 0.25;
         let (end, _) = fly_through_gate_0_in(&cfg, edge, ResetMode::Train);
