@@ -32,6 +32,17 @@ fn small_config(dir: &Path, name: &str, agents: usize) -> PathBuf {
     p
 }
 
+/// The stdout of a run that must have succeeded (else the assertion shows both streams).
+fn succeeded(o: &std::process::Output) -> String {
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    stdout
+}
+
 fn train(args: &[&str]) -> Result<std::process::Output> {
     let mut c = Command::new(bin("train"));
     c.args(args).current_dir(repo_root());
@@ -55,12 +66,7 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
         "3",
         "--quiet",
     ])?;
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let stdout = succeeded(&o);
     assert_eq!(figure(&stdout, "env_steps"), Some(4096.0), "{stdout}");
     for f in [
         "hover.onnx",
@@ -103,12 +109,7 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
         "--seed",
         "1",
     ])?;
-    let es = String::from_utf8_lossy(&e.stdout);
-    assert!(
-        e.status.success(),
-        "{es}\n{}",
-        String::from_utf8_lossy(&e.stderr)
-    );
+    let es = succeeded(&e);
     for k in [
         "success_rate",
         "checkpoints_per_episode",
@@ -134,12 +135,7 @@ fn learn_writes_model_record_plots_and_checkpoint_then_eval_and_resume() -> Resu
         dir.join("hover.ckpt.json").to_str().unwrap(),
         "--quiet",
     ])?;
-    let rs = String::from_utf8_lossy(&r.stdout);
-    assert!(
-        r.status.success(),
-        "{rs}\n{}",
-        String::from_utf8_lossy(&r.stderr)
-    );
+    succeeded(&r);
     let ck = std::fs::read_to_string(dir.join("hover2.ckpt.json"))?;
     assert!(
         ck.contains("\"env_steps\":6144"),
@@ -179,6 +175,60 @@ fn same_seed_same_policy_bytes() -> Result<()> {
 }
 
 #[test]
+fn eval_writes_each_episodes_gate_events() -> Result<()> {
+    // The shipped policy on 10 default missions of the open world.
+    let dir = scratch_dir("training_cli_events");
+    let csv_path = dir.join("events.csv");
+    let e = train(&[
+        "eval",
+        "--policy",
+        "policies/uav.onnx",
+        "--config",
+        "training/configs/gates_recover.toml",
+        "--episodes",
+        "10",
+        "--seed",
+        "7",
+        "--events",
+        csv_path.to_str().unwrap(),
+    ])?;
+    let out = succeeded(&e);
+    let csv = std::fs::read_to_string(&csv_path)?;
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("episode,mission_seed,gate,event,t_s,speed_m_s,right_m,down_m,clearance_m")
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.iter().all(|r| r.len() == 9), "{csv}");
+    // As many passes as checkpoints, in gate order within each episode, each inside the
+    // frame; the missions are seeds 1-10 (episode k flies mission_seed + k).
+    let passes: Vec<&Vec<&str>> = rows.iter().filter(|r| r[3] == "pass").collect();
+    let checkpoints = figure(&out, "checkpoints_per_episode").unwrap() * 10.0;
+    assert_eq!(passes.len() as f64, checkpoints.round(), "{out}\n{csv}");
+    for k in 0..10 {
+        let gates: Vec<u32> = passes
+            .iter()
+            .filter(|r| r[0] == k.to_string())
+            .map(|r| r[2].parse().unwrap())
+            .collect();
+        assert_eq!(gates, (0..gates.len() as u32).collect::<Vec<_>>(), "{csv}");
+    }
+    for r in &rows {
+        let episode: u64 = r[0].parse()?;
+        assert_eq!(r[1], (episode + 1).to_string(), "{r:?}");
+        let clearance: Option<f64> = r[8].parse().ok();
+        match r[3] {
+            "pass" | "wrong_way" => assert!(clearance.unwrap() >= -1e-3, "{r:?}"),
+            "outside_frame" => assert!(clearance.unwrap() < 1e-3, "{r:?}"),
+            "crash" | "timeout" => assert!(clearance.is_none() && r[6].is_empty(), "{r:?}"),
+            other => panic!("unknown event {other}"),
+        }
+    }
+    Ok(())
+}
+
+#[test]
 fn bench_prints_env_steps_per_s() -> Result<()> {
     let o = train(&[
         "bench",
@@ -187,12 +237,7 @@ fn bench_prints_env_steps_per_s() -> Result<()> {
         "--seconds",
         "1",
     ])?;
-    let s = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{s}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let s = succeeded(&o);
     let v = figure(&s, "env_steps_per_s").expect("env_steps_per_s line");
     assert!(v > 0.0, "{s}");
     Ok(())

@@ -83,6 +83,53 @@ pub struct EpisodeEnd {
     pub final_speed_m_s: f64,
 }
 
+/// What an evaluation episode met at its gates (`train eval --events`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GateEventKind {
+    /// Through the frame, the right way.
+    Pass,
+    /// Across the gate's plane outside the frame (either way).
+    OutsideFrame,
+    /// Through the frame against its passing direction.
+    WrongWay,
+    /// The attempt at the gate ended in a crash.
+    Crash,
+    /// The attempt at the gate ran out of tau_max.
+    Timeout,
+}
+
+impl GateEventKind {
+    /// The CSV name.
+    pub fn name(self) -> &'static str {
+        match self {
+            GateEventKind::Pass => "pass",
+            GateEventKind::OutsideFrame => "outside_frame",
+            GateEventKind::WrongWay => "wrong_way",
+            GateEventKind::Crash => "crash",
+            GateEventKind::Timeout => "timeout",
+        }
+    }
+}
+
+/// One event of an evaluation episode at its current gate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GateEvent {
+    /// What happened.
+    pub kind: GateEventKind,
+    /// The gate's index in the mission.
+    pub gate: u32,
+    /// Time into the episode, s.
+    pub t_s: f64,
+    /// Speed, m/s.
+    pub speed_m_s: f64,
+    /// Where the plane was crossed, from the gate's centre along its width (right) and height
+    /// (down) axes, m; None for a crash or a timeout.
+    pub at_m: Option<(f64, f64)>,
+    /// How far inside the frame that point is, m: the distance to the nearest side when
+    /// positive, and outside by the larger overshoot of the two axes when negative.
+    pub clearance_m: Option<f64>,
+}
+
 /// How agents restart.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ResetMode {
@@ -112,6 +159,8 @@ struct Agent {
     ended: Option<EpisodeEnd>,
     target: Vector3<f64>,
     course: usize,
+    /// Evaluation: the current episode's gate events (see [`VecEnv::take_events`]).
+    events: Vec<GateEvent>,
 }
 
 /// Read-only context of a step.
@@ -224,6 +273,7 @@ impl VecEnv {
                 ended: None,
                 target: Vector3::zeros(),
                 course: i % courses_len,
+                events: Vec::new(),
             })
             .collect();
         let mut env = VecEnv {
@@ -376,6 +426,12 @@ impl VecEnv {
             final_error_m: (a.target - a.state.pos_ned_m).norm(),
             final_speed_m_s: a.state.vel_ned_m_s.norm(),
         }
+    }
+
+    /// Evaluation: the gate events of agent `i` since the last call, in order (none in
+    /// training). Taken right after an episode ends, they are that episode's.
+    pub fn take_events(&mut self, i: usize) -> Vec<GateEvent> {
+        std::mem::take(&mut self.agents[i].events)
     }
 
     /// Vehicle states (for tests and figures).
@@ -717,6 +773,26 @@ fn step_agent(
                 None
             };
             let crossed = crossing == Some(mission::Crossing::Passed);
+            if let (Some(c), ResetMode::Eval) = (crossing, ctx.mode) {
+                // Where the step met the plane (the true frame's axes).
+                let g = &course.gates()[a.gate];
+                let (d0, d1) = (g.signed_distance(&p0), g.signed_distance(&p1));
+                let at = p0 + (p1 - p0) * (d0 / (d0 - d1));
+                let rel = at - g.center_ned_m;
+                let (u, v) = (rel.dot(&g.right()), rel.dot(&g.down()));
+                a.events.push(GateEvent {
+                    kind: match c {
+                        mission::Crossing::Passed => GateEventKind::Pass,
+                        mission::Crossing::WrongWay => GateEventKind::WrongWay,
+                        mission::Crossing::OutsideFrame => GateEventKind::OutsideFrame,
+                    },
+                    gate: a.gate as u32,
+                    t_s: a.t_s,
+                    speed_m_s: s.vel_ned_m_s.norm(),
+                    at_m: Some((u, v)),
+                    clearance_m: Some((g.width_m / 2.0 - u.abs()).min(g.height_m / 2.0 - v.abs())),
+                });
+            }
             let missed = rcfg.miss_radius_m > 0.0
                 && matches!(
                     crossing,
@@ -765,6 +841,20 @@ fn step_agent(
             } else if a.attempt.elapsed_s > rcfg.tau_max_s {
                 timeout = true;
                 done = true;
+            }
+            if done && !success && ctx.mode == ResetMode::Eval && (crash || timeout) {
+                a.events.push(GateEvent {
+                    kind: if crash {
+                        GateEventKind::Crash
+                    } else {
+                        GateEventKind::Timeout
+                    },
+                    gate: a.gate as u32,
+                    t_s: a.t_s,
+                    speed_m_s: s.vel_ned_m_s.norm(),
+                    at_m: None,
+                    clearance_m: None,
+                });
             }
             if done && !success {
                 let outcome = if crash {

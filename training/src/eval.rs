@@ -2,7 +2,7 @@
 //! the shipped `.onnx` file, not the trainer's in-memory networks.
 
 use crate::config::{TaskKind, TrainConfig};
-use crate::env::{EnvError, EpisodeEnd, ResetMode, VecEnv};
+use crate::env::{EnvError, EpisodeEnd, GateEvent, ResetMode, VecEnv};
 use autopilot::contract::ACT_DIM;
 // Exported policies are loaded with the autopilot's runtime (`Policy::load`: one ONNX Runtime
 // session, shapes, names and metadata checked), so what is evaluated is what flies.
@@ -92,12 +92,42 @@ pub fn evaluate(
     cfg: &TrainConfig,
     episodes: usize,
     seed: u64,
-    mut act: impl FnMut(&[f32], usize, &mut [f32]) -> Result<(), EvalError>,
+    act: impl FnMut(&[f32], usize, &mut [f32]) -> Result<(), EvalError>,
 ) -> Result<EvalSummary, EvalError> {
+    Ok(evaluate_with_events(cfg, episodes, seed, act)?.summary)
+}
+
+/// An evaluation's figures, and what each episode met at its gates.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    /// The figures.
+    pub summary: EvalSummary,
+    /// Per episode (in order): the mission flown (its seed) and the gate events, in order.
+    pub episodes: Vec<EpisodeEvents>,
+}
+
+/// What one evaluation episode met.
+#[derive(Debug, Clone)]
+pub struct EpisodeEvents {
+    /// The mission's seed (gates task; the config's `mission_seed` for hover).
+    pub mission_seed: u64,
+    /// Each gate crossing, crash and timeout, in order.
+    pub events: Vec<GateEvent>,
+}
+
+/// [`evaluate`], keeping each episode's gate events: the passes and misses with where the
+/// plane was crossed, and how it ended.
+pub fn evaluate_with_events(
+    cfg: &TrainConfig,
+    episodes: usize,
+    seed: u64,
+    mut act: impl FnMut(&[f32], usize, &mut [f32]) -> Result<(), EvalError>,
+) -> Result<Evaluation, EvalError> {
     let n = episodes.max(1);
     let mut env = VecEnv::new(cfg, n, seed, ResetMode::Eval)?;
     let mut actions = vec![0.0f32; n * ACT_DIM];
     let mut first: Vec<Option<EpisodeEnd>> = vec![None; n];
+    let mut events: Vec<Vec<GateEvent>> = vec![Vec::new(); n];
     let mut ended = Vec::with_capacity(n);
     let max_steps = match cfg.task.kind {
         TaskKind::Hover => (cfg.task.episode_s * cfg.task.control_rate_hz) as usize + 2,
@@ -116,8 +146,10 @@ pub fn evaluate(
         ended.clear();
         env.drain_ended_indexed(&mut ended);
         for &(i, e) in &ended {
+            let ev = env.take_events(i);
             if first[i].is_none() {
                 first[i] = Some(e);
+                events[i] = ev;
                 left -= 1;
             }
         }
@@ -126,9 +158,27 @@ pub fn evaluate(
     // leave out exactly the agents that were lost (a miss that restarts the clock lets an
     // episode outlast tau_max x N_check).
     let eps: Vec<EpisodeEnd> = first
-        .into_iter()
+        .iter()
         .enumerate()
         .map(|(i, e)| e.unwrap_or_else(|| env.unfinished(i)))
         .collect();
-    Ok(EvalSummary::from_episodes(&eps[..eps.len().min(episodes)]))
+    let courses = env.courses().len().max(1);
+    let episodes_events = events
+        .into_iter()
+        .take(episodes)
+        .enumerate()
+        .map(|(i, ev)| EpisodeEvents {
+            mission_seed: cfg.task.mission_seed.wrapping_add((i % courses) as u64),
+            // An episode cut short keeps what it met so far.
+            events: if first[i].is_some() {
+                ev
+            } else {
+                env.take_events(i)
+            },
+        })
+        .collect();
+    Ok(Evaluation {
+        summary: EvalSummary::from_episodes(&eps[..eps.len().min(episodes)]),
+        episodes: episodes_events,
+    })
 }

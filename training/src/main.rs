@@ -7,7 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use training::config::TrainConfig;
-use training::eval::{Policy, evaluate};
+use training::eval::{Evaluation, Policy, evaluate_with_events};
 use training::trainer::{Budget, Checkpoint, Trainer, recent};
 use training::{export, record};
 
@@ -65,6 +65,10 @@ enum Cmd {
         /// Seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Also write each episode's gate events (passes, misses with where the gate's plane
+        /// was crossed, crashes, timeouts) to this CSV file.
+        #[arg(long)]
+        events: Option<PathBuf>,
     },
     /// Throughput of the whole training loop (rollouts and updates).
     Bench {
@@ -112,7 +116,8 @@ fn run() -> Result<()> {
             config,
             episodes,
             seed,
-        } => eval(&policy, &config, episodes, seed),
+            events,
+        } => eval(&policy, &config, episodes, seed, events.as_deref()),
         Cmd::Bench { config, seconds } => bench(&config, seconds),
     }
 }
@@ -309,7 +314,13 @@ fn learn(
     Ok(())
 }
 
-fn eval(policy: &Path, config: &Path, episodes: usize, seed: u64) -> Result<()> {
+fn eval(
+    policy: &Path,
+    config: &Path,
+    episodes: usize,
+    seed: u64,
+    events: Option<&Path>,
+) -> Result<()> {
     if episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -334,11 +345,40 @@ fn eval(policy: &Path, config: &Path, episodes: usize, seed: u64) -> Result<()> 
             cfg.task.control_rate_hz
         );
     }
-    let s = evaluate(&cfg, episodes, seed, |obs, n, out| {
+    let e = evaluate_with_events(&cfg, episodes, seed, |obs, n, out| {
         Ok(p.run_batch(obs, n, out)?)
     })?;
-    print!("{}", s.lines());
+    print!("{}", e.summary.lines());
+    if let Some(path) = events {
+        write_events(path, &e)?;
+        println!("events: {}", path.display());
+    }
     Ok(())
+}
+
+/// `train eval --events`: one CSV row per gate event of each episode.
+fn write_events(path: &Path, e: &Evaluation) -> Result<()> {
+    use std::fmt::Write as _;
+    let opt = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_default();
+    let mut csv =
+        String::from("episode,mission_seed,gate,event,t_s,speed_m_s,right_m,down_m,clearance_m\n");
+    for (k, ep) in e.episodes.iter().enumerate() {
+        for ev in &ep.events {
+            writeln!(
+                csv,
+                "{k},{},{},{},{:.2},{:.2},{},{},{}",
+                ep.mission_seed,
+                ev.gate,
+                ev.kind.name(),
+                ev.t_s,
+                ev.speed_m_s,
+                opt(ev.at_m.map(|a| a.0)),
+                opt(ev.at_m.map(|a| a.1)),
+                opt(ev.clearance_m)
+            )?;
+        }
+    }
+    std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))
 }
 
 fn bench(config: &Path, seconds: f64) -> Result<()> {
