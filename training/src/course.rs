@@ -16,6 +16,89 @@ pub struct Course {
     start_pos_ned_m: Vector3<f64>,
     start_yaw_rad: f64,
     world: Option<World>,
+    /// The world's buildings by grid cell, for the per-step collision test.
+    grid: Option<BuildingGrid>,
+}
+
+/// Side of a [`BuildingGrid`] cell, m.
+const GRID_CELL_M: f64 = 4.0;
+/// A grid answers for spheres up to this radius, m (larger ones test every building).
+const GRID_REACH_M: f64 = 1.0;
+
+/// The buildings of a world by cell of a horizontal grid: a cell lists every building whose
+/// footprint, grown by `GRID_REACH_M`, overlaps it, so a sphere of at most that radius
+/// centred in the cell can touch no other. The answer is the world's own test
+/// (`World::collides`) over fewer buildings: the same answer, bit for bit.
+#[derive(Debug, Clone)]
+struct BuildingGrid {
+    /// South-west corner (north, east), m.
+    origin: [f64; 2],
+    /// Cells along north and east.
+    dims: [usize; 2],
+    /// Cell `c`'s buildings are `members[starts[c]..starts[c + 1]]` (indices into the world's).
+    starts: Vec<u32>,
+    members: Vec<u32>,
+}
+
+impl BuildingGrid {
+    fn new(world: &World) -> Option<Self> {
+        let b = &world.buildings;
+        if b.is_empty() {
+            return None;
+        }
+        let lo = |i: usize| {
+            b.iter()
+                .map(|x| x.min_ned_m[i])
+                .fold(f64::INFINITY, f64::min)
+        };
+        let hi = |i: usize| {
+            b.iter()
+                .map(|x| x.max_ned_m[i])
+                .fold(f64::NEG_INFINITY, f64::max)
+        };
+        let origin = [lo(0) - GRID_REACH_M, lo(1) - GRID_REACH_M];
+        let dims = [0, 1].map(|i| {
+            (((hi(i) + GRID_REACH_M - origin[i]) / GRID_CELL_M).floor() as usize + 1).max(1)
+        });
+        let span = |x: &mission::Building, i: usize| {
+            let c = |v: f64| {
+                (((v - origin[i]) / GRID_CELL_M).floor().max(0.0) as usize).min(dims[i] - 1)
+            };
+            c(x.min_ned_m[i] - GRID_REACH_M)..=c(x.max_ned_m[i] + GRID_REACH_M)
+        };
+        let mut cells: Vec<Vec<u32>> = vec![Vec::new(); dims[0] * dims[1]];
+        for (k, x) in b.iter().enumerate() {
+            for i in span(x, 0) {
+                for j in span(x, 1) {
+                    cells[i * dims[1] + j].push(k as u32);
+                }
+            }
+        }
+        let mut starts = Vec::with_capacity(cells.len() + 1);
+        let mut members = Vec::new();
+        for c in &cells {
+            starts.push(members.len() as u32);
+            members.extend_from_slice(c);
+        }
+        starts.push(members.len() as u32);
+        Some(BuildingGrid {
+            origin,
+            dims,
+            starts,
+            members,
+        })
+    }
+
+    /// The buildings a sphere centred at `p` (radius at most `GRID_REACH_M`) may touch.
+    fn near(&self, p: &Vector3<f64>) -> &[u32] {
+        let i = ((p.x - self.origin[0]) / GRID_CELL_M).floor();
+        let j = ((p.y - self.origin[1]) / GRID_CELL_M).floor();
+        if !(i >= 0.0 && j >= 0.0 && i < self.dims[0] as f64 && j < self.dims[1] as f64) {
+            return &[];
+        }
+        let c = i as usize * self.dims[1] + j as usize;
+        &self.members[self.starts[c] as usize..self.starts[c + 1] as usize]
+    }
 }
 
 impl Course {
@@ -27,6 +110,7 @@ impl Course {
             start_pos_ned_m: Vector3::zeros(),
             start_yaw_rad: 0.0,
             world: None,
+            grid: None,
         }
     }
 
@@ -48,6 +132,7 @@ impl Course {
             pass_gates: gates.clone(),
             gates,
             start_pos_ned_m,
+            grid: world.as_ref().and_then(BuildingGrid::new),
             world,
         })
     }
@@ -150,6 +235,67 @@ impl Course {
     /// Whether a sphere at `p` of radius `r` hits the world (buildings, or the centre at or
     /// below the ground); false without a world.
     pub fn collides(&self, p: &Vector3<f64>, r: f64) -> bool {
-        self.world.as_ref().is_some_and(|w| w.collides(p, r))
+        let Some(w) = &self.world else {
+            return false;
+        };
+        match &self.grid {
+            // The world's test, on the buildings near p (the same checks in the same order).
+            Some(g) if r <= GRID_REACH_M => {
+                !p.iter().all(|v| v.is_finite())
+                    || p.z >= 0.0
+                    || g.near(p)
+                        .iter()
+                        .any(|&k| w.buildings[k as usize].distance_m(p) <= r)
+            }
+            _ => w.collides(p, r),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    #[test]
+    fn the_building_grid_answers_as_the_world_does() {
+        // Points near the buildings' faces, edges and corners, and anywhere in the field, for
+        // the radii the training tests (px4_quad 0.373 m, crazyflie 0.0685 m, the grid's
+        // reach, and one past it that takes the world's own path).
+        let mut rng = Rng::new(5, 0);
+        let mut hits = 0;
+        for seed in 1..=5 {
+            let c = Course::for_world(WorldKind::Urban, seed, 11).unwrap();
+            let w = c.world.as_ref().unwrap();
+            assert!(c.grid.is_some());
+            for k in 0..20_000 {
+                let p = if k % 2 == 0 {
+                    let b = &w.buildings[rng.below(w.buildings.len())];
+                    let mut q = |i: usize| {
+                        let (lo, hi) = (b.min_ned_m[i], b.max_ned_m[i]);
+                        rng.range(lo - 1.5, hi + 1.5)
+                    };
+                    Vector3::new(q(0), q(1), q(2).min(-0.01))
+                } else {
+                    let h = w.half_extent_m + 20.0;
+                    Vector3::new(rng.range(-h, h), rng.range(-h, h), rng.range(-40.0, 1.0))
+                };
+                for r in [0.0685, 0.373, GRID_REACH_M, 1.7] {
+                    let want = w.collides(&p, r);
+                    assert_eq!(c.collides(&p, r), want, "seed {seed}, {p:?}, r {r}");
+                    hits += want as u32;
+                }
+            }
+        }
+        assert!(
+            hits > 10_000,
+            "{hits} hits: the points should often touch a building"
+        );
+        // Non-finite and ground answers are the world's too.
+        let c = Course::for_world(WorldKind::Urban, 1, 11).unwrap();
+        assert!(c.collides(&Vector3::new(f64::NAN, 0.0, -5.0), 0.3));
+        assert!(c.collides(&Vector3::new(0.0, 0.0, 0.0), 0.3));
+        let open = Course::for_world(WorldKind::Open, 1, 11).unwrap();
+        assert!(open.grid.is_none() && !open.collides(&Vector3::new(0.0, 0.0, -5.0), 0.3));
     }
 }
