@@ -229,6 +229,33 @@ fn eval_writes_each_episodes_gate_events() -> Result<()> {
 }
 
 #[test]
+fn a_closed_stdout_ends_eval_quietly() -> Result<()> {
+    // As `train eval ... | head -1`: the reader is gone before the first line is written.
+    let mut child = Command::new(bin("train"))
+        .args([
+            "eval",
+            "--policy",
+            "policies/uav.onnx",
+            "--config",
+            "training/configs/gates.toml",
+            "--episodes",
+            "2",
+        ])
+        .current_dir(repo_root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()?;
+    drop(child.stdout.take());
+    let o = child.wait_with_output()?;
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    use std::os::unix::process::ExitStatusExt;
+    const SIGPIPE: i32 = 13; // Linux
+    assert_eq!(o.status.signal(), Some(SIGPIPE), "{:?} {err}", o.status);
+    Ok(())
+}
+
+#[test]
 fn bench_prints_env_steps_per_s() -> Result<()> {
     let o = train(&[
         "bench",

@@ -82,6 +82,12 @@ enum Cmd {
 }
 
 fn main() {
+    // A closed pipe (`train eval ... | head`) ends the process quietly, as it does other
+    // command-line tools, instead of a panic at the next print (Rust ignores SIGPIPE).
+    // SAFETY: signal(2) with the default action, before any other thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     if let Err(e) = run() {
         eprintln!("train: error: {e:#}");
         std::process::exit(1);
