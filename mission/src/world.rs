@@ -177,13 +177,23 @@ impl World {
     /// legs has not crashed), a centre of mass at ground level has. Non-finite positions
     /// collide.
     pub fn collides(&self, p: &Vector3<f64>, radius_m: f64) -> bool {
+        Self::collides_among(p, radius_m, &self.buildings)
+    }
+
+    /// [`World::collides`] over the given buildings only: those a spatial index found near
+    /// `p`, for a caller that tests every step.
+    pub fn collides_among<'a>(
+        p: &Vector3<f64>,
+        radius_m: f64,
+        buildings: impl IntoIterator<Item = &'a Building>,
+    ) -> bool {
         if !p.iter().all(|v| v.is_finite()) {
             return true;
         }
         if p.z >= 0.0 {
             return true;
         }
-        self.buildings.iter().any(|b| b.distance_m(p) <= radius_m)
+        buildings.into_iter().any(|b| b.distance_m(p) <= radius_m)
     }
 
     /// Distance from `p` to the nearest building, m (infinite when there are none).

@@ -28,7 +28,7 @@ const GRID_REACH_M: f64 = 1.0;
 /// The buildings of a world by cell of a horizontal grid: a cell lists every building whose
 /// footprint, grown by `GRID_REACH_M`, overlaps it, so a sphere of at most that radius
 /// centred in the cell can touch no other. The answer is the world's own test
-/// (`World::collides`) over fewer buildings: the same answer, bit for bit.
+/// (`World::collides_among`) over fewer buildings: the same answer, bit for bit.
 #[derive(Debug, Clone)]
 struct BuildingGrid {
     /// South-west corner (north, east), m.
@@ -239,13 +239,9 @@ impl Course {
             return false;
         };
         match &self.grid {
-            // The world's test, on the buildings near p (the same checks in the same order).
+            // The world's test, on the buildings near p.
             Some(g) if r <= GRID_REACH_M => {
-                !p.iter().all(|v| v.is_finite())
-                    || p.z >= 0.0
-                    || g.near(p)
-                        .iter()
-                        .any(|&k| w.buildings[k as usize].distance_m(p) <= r)
+                World::collides_among(p, r, g.near(p).iter().map(|&k| &w.buildings[k as usize]))
             }
             _ => w.collides(p, r),
         }

@@ -186,6 +186,8 @@ pub struct VecEnv {
     cfg: TrainConfig,
     quads: Vec<Quadcopter>,
     courses: Vec<Course>,
+    /// The mission seed of each course.
+    course_seeds: Vec<u64>,
     agents: Vec<Agent>,
     mode: ResetMode,
     hover_action: f32,
@@ -233,13 +235,14 @@ impl VecEnv {
                     .map(|i| {
                         let seed = first.wrapping_add(i);
                         Course::for_world(cfg.task.world, seed, cfg.reward.n_check)
-                            .map(|c| c.with_pass_margin(margin))
+                            .map(|c| (c.with_pass_margin(margin), seed))
                             .map_err(|e| EnvError::Course(format!("mission seed {seed}: {e}")))
                     })
                     .collect::<Result<Vec<_>, _>>()?
             }
-            TaskKind::Hover => vec![Course::empty()],
+            TaskKind::Hover => vec![(Course::empty(), cfg.task.mission_seed)],
         };
+        let (courses, course_seeds): (Vec<Course>, Vec<u64>) = courses.into_iter().unzip();
         let mut vr = Rng::new(seed, 7);
         let r = cfg.task.randomize;
         let mut quads = vec![Quadcopter::new(preset.clone(), ModelKind::RigidBody)];
@@ -281,6 +284,7 @@ impl VecEnv {
             cfg: cfg.clone(),
             quads,
             courses,
+            course_seeds,
             agents,
             mode,
             obs: vec![0.0; n * OBS_DIM],
@@ -426,6 +430,11 @@ impl VecEnv {
             final_error_m: (a.target - a.state.pos_ned_m).norm(),
             final_speed_m_s: a.state.vel_ned_m_s.norm(),
         }
+    }
+
+    /// The seed of the mission agent `i` flies now (hover: the config's `mission_seed`).
+    pub fn mission_seed(&self, i: usize) -> u64 {
+        self.course_seeds[self.agents[i].course]
     }
 
     /// Evaluation: the gate events of agent `i` since the last call, in order (none in

@@ -162,13 +162,13 @@ pub fn evaluate_with_events(
         .enumerate()
         .map(|(i, e)| e.unwrap_or_else(|| env.unfinished(i)))
         .collect();
-    let courses = env.courses().len().max(1);
     let episodes_events = events
         .into_iter()
         .take(episodes)
         .enumerate()
         .map(|(i, ev)| EpisodeEvents {
-            mission_seed: cfg.task.mission_seed.wrapping_add((i % courses) as u64),
+            // Evaluation keeps each agent on its mission.
+            mission_seed: env.mission_seed(i),
             // An episode cut short keeps what it met so far.
             events: if first[i].is_some() {
                 ev
