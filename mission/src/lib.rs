@@ -4,8 +4,8 @@
 //! progress along them, the paper's default missions ([`mission`]), geodetic home and local
 //! NED conversions ([`geo`]), the obstacle-free and urban worlds with collision ([`world`]),
 //! mission items and QGroundControl `.plan` files ([`items`], [`plan`]), the world file
-//! ([`world_file`]), flown tracks as CSV ([`track`]) and pictures of a mission ([`view`]), and
-//! the MAVLink mission protocol as sans-IO state machines for both ends ([`protocol`]).
+//! ([`world_file`]), flown tracks as CSV ([`track`]) and pictures of a mission (`view`, behind
+//! the `view` feature, which the binary's default `cli` feature turns on), and the MAVLink mission protocol as sans-IO state machines for both ends ([`protocol`]).
 //! Does not own: vehicle dynamics (`sitl`), the policy (`autopilot`), rewards (`training`).
 //! Nothing here does I/O except the explicit file helpers, and nothing reads a clock.
 
@@ -17,6 +17,7 @@ pub mod plan;
 pub mod protocol;
 mod rng;
 pub mod track;
+#[cfg(feature = "view")]
 pub mod view;
 pub mod world;
 pub mod world_file;
