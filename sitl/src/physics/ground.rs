@@ -4,8 +4,8 @@
 //! The model is a landed/flying switch rather than a spring-damper, so it cannot sink or
 //! bounce at any dt:
 //! - Flying: a step that ends below the plane is a touchdown: the vehicle is put on the plane,
-//!   its speed at that moment is kept in `touchdown_speed_m_s` (a caller tells a landing from
-//!   a crash by it), velocities are zeroed (a perfectly inelastic contact with friction), the
+//!   its speed at that moment is kept in `touchdown_speed_m_s` (`super::contact::classify`
+//!   tells a landing from a crash by it), velocities are zeroed (a perfectly inelastic contact with friction), the
 //!   attitude is levelled keeping the heading (it stands on its legs), `on_ground` is set.
 //! - Landed: the ground holds the vehicle (no motion) until the rotors' thrust exceeds the
 //!   weight; then it flies again from rest.

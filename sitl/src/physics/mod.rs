@@ -1,5 +1,6 @@
 //! Vehicle physics: presets, dynamics models (the paper's and the rigid body), the X mixer,
-//! motors, RK4, ground contact, the batched step, and sensors.
+//! motors, RK4, ground contact and its one classification (landing or crash, `contact`), the
+//! batched step, and sensors.
 //!
 //! Frames: world local NED (z down, the open field's ground at z = 0), body FRD. Motors in
 //! PX4 quad-X order: 1 front right (CCW), 2 rear left (CCW), 3 front left (CW), 4 rear right
@@ -7,6 +8,7 @@
 //! See `sitl/docs/physics.md` for the models, their sources and the paper's corrections.
 
 pub mod batch;
+pub mod contact;
 pub mod frames;
 pub mod ground;
 pub mod integrator;
@@ -20,6 +22,7 @@ pub mod sensors;
 pub mod state;
 
 pub use batch::{step_batch, step_batch_serial};
+pub use contact::{CRASH_TOUCHDOWN_M_S, Contact, CrashKind};
 pub use mixer::{Mixer, Wrench};
 pub use motor::{MotorLag, MotorSchedule, command_to_rotor_speed, rotor_speed_to_command};
 pub use paper_model::{PaperInputs, PaperModel};

@@ -33,6 +33,7 @@ use super::params::{DEFS, ParamStore, id_to_str, index_of};
 use super::policy_link::PolicyLink;
 use super::telemetry::{self, Streams};
 use super::wire::{LinkStats, decode_datagram, encode_v2};
+use crate::physics::contact::{self, Contact, CrashKind};
 use crate::physics::{ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State};
 
 /// Which link a datagram came from or goes to.
@@ -62,8 +63,6 @@ pub const LOCKSTEP_WAIT_US: u64 = 500_000;
 /// The policy peer counts as present while it was heard within this wall time (three of
 /// its 1 Hz heartbeats).
 const POLICY_PRESENT_US: u64 = 3_000_000;
-/// Touchdown faster than this is a crash (m/s); an x500 landing gear takes about 3 m/s.
-const CRASH_TOUCHDOWN_M_S: f64 = 3.0;
 /// Take-off point of a mission flown from the ground: the mission crate's
 /// [`mission::mission::TAKEOFF_POINT_NED_M`] height above home.
 const MISSION_TAKEOFF_HEIGHT_M: f64 = 2.0;
@@ -1253,21 +1252,15 @@ impl Vehicle {
             self.on_crash("Critical failure: simulation diverged");
         }
 
-        // Contacts.
+        // Contacts: the one crash definition (`physics::contact`).
         if self.armed && !self.crashed {
-            let hard = self.state.on_ground
-                && !was_on_ground
-                && self.state.touchdown_speed_m_s > CRASH_TOUCHDOWN_M_S;
-            // Buildings only: the ground is the physics' contact model (touchdown speed).
-            let hit = self.world.clearance_m(&self.state.pos_ned_m)
-                <= self.quad.preset().collision_radius_m;
-            if hard || hit {
-                let why = if hit {
-                    "Critical failure: collision with an obstacle"
-                } else {
-                    "Critical failure: hard impact with the ground"
-                };
-                self.on_crash(why);
+            let radius = self.quad.preset().collision_radius_m;
+            match contact::classify(&self.state, was_on_ground, &self.world, radius) {
+                Contact::Crash(CrashKind::Obstacle) => {
+                    self.on_crash("Critical failure: collision with an obstacle")
+                }
+                Contact::Crash(_) => self.on_crash("Critical failure: hard impact with the ground"),
+                Contact::Free | Contact::Resting | Contact::Touchdown { .. } => {}
             }
         }
 
