@@ -27,13 +27,13 @@
 //! Other navigation items a QGroundControl plan has (take-off, land, return to launch,
 //! change speed, delay) are accepted and are not checkpoints; the flight controller flies them.
 
+use crate::angle::wrap_pi;
 use crate::gate::{DEFAULT_GATE_HEIGHT_M, DEFAULT_GATE_WIDTH_M, Gate};
 use crate::geo::Geo;
-use crate::mission::{Mission, TAKEOFF_POINT_NED_M, wrap_pi};
+use crate::mission::{Mission, TAKEOFF_POINT_NED_M};
 use mavlink::dialects::common::{
     MISSION_ITEM_INT_DATA, MavCmd, MavFrame, MavMissionResult, MavMissionType,
 };
-use nalgebra::Vector3;
 use num_traits::FromPrimitive;
 
 /// `MAV_CMD` numbers accepted in a mission (flight plan) and what they are to us.
@@ -417,10 +417,4 @@ pub fn vehicle_check(
         }
         MavMissionType::MAV_MISSION_TYPE_ALL => Err(MavMissionResult::MAV_MISSION_ERROR),
     }
-}
-
-/// Direction helper for docs and tests: the unit vector of a leg in NED.
-pub fn leg_direction(from: &Vector3<f64>, to: &Vector3<f64>) -> Option<Vector3<f64>> {
-    let d = to - from;
-    (d.norm() > 1e-9).then(|| d.normalize())
 }

@@ -52,12 +52,6 @@ fn slot(t: MavMissionType) -> Option<usize> {
     }
 }
 
-const TYPES: [MavMissionType; 3] = [
-    MavMissionType::MAV_MISSION_TYPE_MISSION,
-    MavMissionType::MAV_MISSION_TYPE_FENCE,
-    MavMissionType::MAV_MISSION_TYPE_RALLY,
-];
-
 /// A MAVLink system/component pair.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Peer {
@@ -1267,11 +1261,6 @@ impl MissionClient {
             self.send(now_ms, msg, timeout);
         }
     }
-}
-
-/// All three storable plan types, for drivers that report them.
-pub fn plan_types() -> [MavMissionType; 3] {
-    TYPES
 }
 
 #[cfg(test)]
