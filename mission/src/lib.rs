@@ -9,13 +9,14 @@
 //! Does not own: vehicle dynamics (`sitl`), the policy (`autopilot`), rewards (`training`).
 //! Nothing here does I/O except the explicit file helpers, and nothing reads a clock.
 
+pub mod angle;
 pub mod gate;
 pub mod geo;
 pub mod items;
 pub mod mission;
 pub mod plan;
 pub mod protocol;
-mod rng;
+pub mod rng;
 pub mod track;
 #[cfg(feature = "view")]
 pub mod view;

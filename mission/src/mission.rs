@@ -2,6 +2,7 @@
 //! default missions of the paper (Table 2: N_check = 11, "different heights and with
 //! different orientations", assumption 4; Figures 2 and 3).
 
+use crate::angle::wrap_pi;
 use crate::gate::{Crossing, DEFAULT_GATE_HEIGHT_M, Gate};
 use crate::geo::{Geo, PX4_SITL_HOME};
 use crate::rng::SplitMix64;
@@ -23,24 +24,6 @@ pub struct Mission {
 impl Mission {
     pub fn new(home: Geo, gates: Vec<Gate>) -> Self {
         Self { home, gates }
-    }
-
-    /// Geodetic position of gate `i`'s centre (None past the end).
-    pub fn gate_geo(&self, i: usize) -> Option<Geo> {
-        self.gates
-            .get(i)
-            .map(|g| self.home.from_ned(&g.center_ned_m))
-    }
-
-    /// Total length of the polyline home -> gate 0 -> ... -> last gate, m.
-    pub fn path_length_m(&self) -> f64 {
-        let mut prev = Vector3::zeros();
-        let mut sum = 0.0;
-        for g in &self.gates {
-            sum += (g.center_ned_m - prev).norm();
-            prev = g.center_ned_m;
-        }
-        sum
     }
 }
 
@@ -348,15 +331,6 @@ impl World {
     }
 }
 
-/// Angle wrapped to (-pi, pi].
-pub(crate) fn wrap_pi(a: f64) -> f64 {
-    let mut x = (a + PI).rem_euclid(2.0 * PI) - PI;
-    if x <= -PI {
-        x += 2.0 * PI;
-    }
-    x
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -457,20 +431,5 @@ mod tests {
         assert_eq!(p.step(&m, &a, &b), StepOutcome::Passed { index: 1 });
         assert!(p.is_complete(&m));
         assert_eq!(p.step(&m, &a, &b), StepOutcome::None);
-    }
-
-    #[test]
-    fn wrap_pi_range() {
-        for k in -20..20 {
-            let a = k as f64 * 0.77;
-            let w = wrap_pi(a);
-            assert!(w > -PI && w <= PI);
-            assert!(
-                ((w - a) / (2.0 * PI)).fract().abs() < 1e-9
-                    || ((w - a) / (2.0 * PI)).fract().abs() > 1.0 - 1e-9
-            );
-        }
-        assert_eq!(wrap_pi(PI), PI);
-        assert_eq!(wrap_pi(-PI), PI);
     }
 }

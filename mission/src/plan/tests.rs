@@ -235,7 +235,7 @@ fn assert_same_mission(a: &Mission, b: &Mission) {
             g.center_ned_m,
             h.center_ned_m
         );
-        let dyaw = crate::mission::wrap_pi(g.yaw_rad - h.yaw_rad);
+        let dyaw = crate::angle::wrap_pi(g.yaw_rad - h.yaw_rad);
         assert!(
             dyaw.abs() < 1e-12,
             "gate {i}: yaw {} vs {}",
@@ -271,7 +271,7 @@ fn gate_strategy() -> impl Strategy<Value = Gate> {
     )
         .prop_map(|(n, e, up, yaw, w, h)| Gate {
             center_ned_m: Vector3::new(n, e, -up),
-            yaw_rad: crate::mission::wrap_pi(yaw),
+            yaw_rad: crate::angle::wrap_pi(yaw),
             pitch_rad: 0.0,
             width_m: w,
             height_m: h,

@@ -8,6 +8,7 @@
 //! discretised as density / sqrt(dt)), a bias that starts at a random turn-on value and
 //! follows a first-order Gauss-Markov random walk with a correlation time.
 
+use mission::rng::SplitMix64 as Rng;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::preset::GRAVITY_M_S2;
@@ -168,57 +169,22 @@ pub fn earth_field_ned_gauss() -> Vector3<f64> {
     )
 }
 
-/// A small seeded generator (SplitMix64, Steele, Lea and Flood, "Fast splittable
-/// pseudorandom number generators", OOPSLA 2014) with Box-Muller normals: portable and
-/// bit-reproducible, which is all the sensors need.
-#[derive(Debug, Clone)]
-struct Rng {
-    state: u64,
-    spare: Option<f64>,
+/// The sensors' generator: the workspace's SplitMix64 (`mission::rng`) on a seed offset from the
+/// world's, both Box-Muller uniforms from (0, 1]; portable and bit-reproducible.
+fn sensor_rng(seed: u64) -> Rng {
+    Rng::new(seed ^ 0x5EED_5E75_0A5E_5EED)
 }
 
-impl Rng {
-    fn new(seed: u64) -> Rng {
-        Rng {
-            state: seed ^ 0x5EED_5E75_0A5E_5EED,
-            spare: None,
-        }
-    }
-
-    fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in (0, 1].
-    fn uniform(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64
-    }
-
-    fn normal(&mut self) -> f64 {
-        if let Some(z) = self.spare.take() {
-            return z;
-        }
-        let (u1, u2) = (self.uniform(), self.uniform());
-        let r = (-2.0 * u1.ln()).sqrt();
-        let t = 2.0 * std::f64::consts::PI * u2;
-        self.spare = Some(r * t.sin());
-        r * t.cos()
-    }
-
-    fn normal3(&mut self, sigma: f64) -> Vector3<f64> {
-        Vector3::new(self.normal(), self.normal(), self.normal()) * sigma
-    }
+/// Three independent normals scaled by `sigma`.
+fn normal3(rng: &mut Rng, sigma: f64) -> Vector3<f64> {
+    Vector3::new(rng.normal(), rng.normal(), rng.normal()) * sigma
 }
 
 /// First-order Gauss-Markov step of a bias b over dt: b' = b - b dt / tau + sigma_rw sqrt(dt) n
 /// (the discretisation of gazebo_imu_plugin.cpp's `addNoise`).
 fn gauss_markov(b: &mut Vector3<f64>, rng: &mut Rng, random_walk: f64, tau_s: f64, dt_s: f64) {
     let decay = if tau_s > 0.0 { dt_s / tau_s } else { 0.0 };
-    *b = *b * (1.0 - decay) + rng.normal3(random_walk * dt_s.sqrt());
+    *b = *b * (1.0 - decay) + normal3(rng, random_walk * dt_s.sqrt());
 }
 
 /// The sensors of one vehicle: noise figures, biases and the generator.
@@ -236,9 +202,9 @@ pub struct Sensors {
 impl Sensors {
     /// Sensors with `noise`, seeded; `home_alt_amsl_m` is the altitude of NED z = 0.
     pub fn new(noise: SensorNoise, seed: u64, home_alt_amsl_m: f64) -> Sensors {
-        let mut rng = Rng::new(seed);
-        let gyro_bias = rng.normal3(noise.gyro_turn_on_bias_sigma);
-        let accel_bias = rng.normal3(noise.accel_turn_on_bias_sigma);
+        let mut rng = sensor_rng(seed);
+        let gyro_bias = normal3(&mut rng, noise.gyro_turn_on_bias_sigma);
+        let accel_bias = normal3(&mut rng, noise.accel_turn_on_bias_sigma);
         Sensors {
             noise,
             rng,
@@ -272,13 +238,14 @@ impl Sensors {
             dt,
         );
         let white = 1.0 / dt.sqrt();
-        let gyro =
-            state.omega_frd_rad_s + self.gyro_bias + self.rng.normal3(n.gyro_noise_density * white);
+        let gyro = state.omega_frd_rad_s
+            + self.gyro_bias
+            + normal3(&mut self.rng, n.gyro_noise_density * white);
         let accel = quad.specific_force_frd(state)
             + self.accel_bias
-            + self.rng.normal3(n.accel_noise_density * white);
+            + normal3(&mut self.rng, n.accel_noise_density * white);
         let mag = body_from_world(&state.att, &earth_field_ned_gauss())
-            + self.rng.normal3(n.mag_noise_gauss);
+            + normal3(&mut self.rng, n.mag_noise_gauss);
         ImuSample {
             accel_frd_m_s2: accel,
             gyro_frd_rad_s: gyro,
