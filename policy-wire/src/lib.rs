@@ -1,0 +1,27 @@
+//! The policy link's wire contract, one definition for both ends (DESIGN.md, "Policy link").
+//!
+//! Owns: the typed encode and decode of the four messages of the link
+//! (HIL_STATE_QUATERNION [`state`], HIL_SENSOR [`sensor`], HIL_ACTUATOR_CONTROLS
+//! [`actuator`], HOME_POSITION [`home`]), the unit conversions of their integer fields
+//! ([`units`]: degE7, mm, cm/s, mG), the component ids ([`ids`]) and the fault limits both ends
+//! count against ([`limits`]). [`state::quantise`] runs a state through the wire's
+//! quantisation (encode then decode) for users that never touch a socket (training).
+//! Does not own: framing and transport (the mavlink crate, the binaries' drivers), what either
+//! end does with a message (sitl's `vehicle::policy_link`, the autopilot's `link`), the
+//! observation built from a state (`autopilot::contract`). `sitl` and `autopilot` both depend
+//! on this crate; it depends on neither (only `mission`, for the geodetic home).
+//!
+//! Every function here is total: decoding outside input never fails and never panics, encoding
+//! saturates out-of-range values and sends non-finite ones as 0.
+
+pub mod actuator;
+pub mod home;
+pub mod ids;
+pub mod limits;
+pub mod sensor;
+pub mod state;
+pub mod units;
+
+pub use actuator::ActuatorCommand;
+pub use sensor::SensorSample;
+pub use state::VehicleState;
