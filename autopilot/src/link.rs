@@ -36,21 +36,19 @@ use crate::runtime::RuntimeError;
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
     COMMAND_LONG_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, HIL_STATE_QUATERNION_DATA,
-    HilActuatorControlsFlags, MavAutopilot, MavCmd, MavMessage, MavMissionType, MavModeFlag,
-    MavResult, MavSeverity, MavState, MavType, STATUSTEXT_DATA,
+    MavAutopilot, MavCmd, MavMessage, MavMissionType, MavModeFlag, MavResult, MavSeverity,
+    MavState, MavType, STATUSTEXT_DATA,
 };
 use mission::items::CMD_NAV_WAYPOINT;
 use mission::protocol::{ClientEvent, Completed, MissionClient};
 use mission::{Geo, Mission};
+use policy_wire::ActuatorCommand;
 use std::collections::VecDeque;
 
-/// Our component id: `MAV_COMP_ID_ONBOARD_COMPUTER` (MAVLink common.xml `MAV_COMPONENT`).
-pub const AUTOPILOT_COMPID: u8 = 191;
-/// The vehicle's (flight controller's) component id: `MAV_COMP_ID_AUTOPILOT1`.
-pub const VEHICLE_COMPID: u8 = 1;
-/// Message id of HIL_STATE_QUATERNION (MAVLink common.xml), asked for with
-/// `MAV_CMD_SET_MESSAGE_INTERVAL`.
-pub const HIL_STATE_QUATERNION_ID: u32 = 115;
+/// Who is who on the link (ours `MAV_COMP_ID_ONBOARD_COMPUTER`, the vehicle's
+/// `MAV_COMP_ID_AUTOPILOT1`) and the message asked for with `MAV_CMD_SET_MESSAGE_INTERVAL`:
+/// the contract both ends share.
+pub use policy_wire::ids::{AUTOPILOT_COMPID, HIL_STATE_QUATERNION_ID, VEHICLE_COMPID};
 /// Our heartbeat period, ms (MAVLink heartbeat protocol: 1 Hz).
 pub const HEARTBEAT_PERIOD_MS: u64 = 1000;
 /// The vehicle counts as gone after this long without any message from it, ms (the heartbeat
@@ -61,11 +59,8 @@ pub const VEHICLE_TIMEOUT_MS: u64 = 3000;
 pub const INTERVAL_RETRY_MS: u64 = 1000;
 /// A failed mission download is tried again after this long, ms.
 pub const MISSION_RETRY_MS: u64 = 2000;
-/// Consecutive faulty ticks (an output that had to be clamped or replaced, or a failed
-/// inference) that stop the command stream. At 100 Hz this is 0.1 s: well inside PX4's default
-/// offboard-loss timeout `COM_OF_LOSS_T` (1 s), so the flight controller takes over before a
-/// broken policy has flown far, while a single glitch does not end the flight.
-pub const FAULT_RUN_LIMIT: u32 = 10;
+/// Consecutive faulty ticks that stop the command stream (`policy_wire::limits`).
+pub use policy_wire::limits::FAULT_RUN_LIMIT;
 /// In real-time mode a state older than this is not acted on, ms: commanding from a stale
 /// state is worse than letting the flight controller's failsafe act.
 pub const STALE_STATE_MS: u64 = 500;
@@ -604,11 +599,7 @@ impl PolicyLink {
                 self.counters.sensors_received += 1;
             }
             MavMessage::HOME_POSITION(h) => {
-                let geo = Geo::new(
-                    f64::from(h.latitude) * 1e-7,
-                    f64::from(h.longitude) * 1e-7,
-                    f64::from(h.altitude) * 1e-3,
-                );
+                let geo = policy_wire::home::decode(h);
                 if geo.is_valid() && self.home != Some(geo) {
                     self.home = Some(geo);
                     self.rebuild_mission(false);
@@ -756,21 +747,12 @@ impl PolicyLink {
             self.fault_run = 0;
         }
         self.counters.ticks += 1;
-        let mut controls = [0.0f32; 16];
-        controls[..ACT_DIM].copy_from_slice(&checked.motor_command);
-        let flags = if self.cfg.lockstep {
-            HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
-        } else {
-            HilActuatorControlsFlags::empty()
-        };
         Some(TickOutput {
-            command: HIL_ACTUATOR_CONTROLS_DATA {
-                time_usec,
-                flags,
-                controls,
-                mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
-                    | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            },
+            command: policy_wire::actuator::encode(&ActuatorCommand {
+                time_us: time_usec,
+                motors: checked.motor_command,
+                lockstep: self.cfg.lockstep,
+            }),
             check: checked.check,
         })
     }
@@ -779,31 +761,12 @@ impl PolicyLink {
 /// The vehicle's state in local NED around `home` (HIL_STATE_QUATERNION units: lat/lon
 /// degE7, alt mm AMSL, velocity cm/s NED, rates rad/s body FRD).
 pub fn vehicle_view(home: &Geo, s: &HIL_STATE_QUATERNION_DATA) -> VehicleView {
-    let here = Geo::new(
-        f64::from(s.lat) * 1e-7,
-        f64::from(s.lon) * 1e-7,
-        f64::from(s.alt) * 1e-3,
-    );
-    let p = home.to_ned(&here);
-    let q = s.attitude_quaternion;
+    let d = policy_wire::state::decode(home, s);
     VehicleView {
-        pos_ned_m: [p.x, p.y, p.z],
-        vel_ned_m_s: [
-            f64::from(s.vx) * 0.01,
-            f64::from(s.vy) * 0.01,
-            f64::from(s.vz) * 0.01,
-        ],
-        q_wxyz: [
-            f64::from(q[0]),
-            f64::from(q[1]),
-            f64::from(q[2]),
-            f64::from(q[3]),
-        ],
-        omega_frd_rad_s: [
-            f64::from(s.rollspeed),
-            f64::from(s.pitchspeed),
-            f64::from(s.yawspeed),
-        ],
+        pos_ned_m: d.pos_ned_m,
+        vel_ned_m_s: d.vel_ned_m_s,
+        q_wxyz: d.q_wxyz,
+        omega_frd_rad_s: d.omega_frd_rad_s,
     }
 }
 

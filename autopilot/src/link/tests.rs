@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::contract::OBS_SLOTS;
+use mavlink::dialects::common::HilActuatorControlsFlags;
 use mavlink::dialects::common::{
     COMMAND_ACK_DATA, HOME_POSITION_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MissionState,
 };

@@ -107,8 +107,9 @@ pub struct Inputs {
     pub crashed: bool,
 }
 
-/// A run of this many rejected commands hands control back, as a loss would.
-pub const POLICY_FAULT_RUN_LIMIT: u32 = 10;
+/// A run of this many rejected commands hands control back, as a loss would (the link's
+/// contract, `policy_wire::limits`).
+pub use policy_wire::limits::REJECTED_RUN_LIMIT as POLICY_FAULT_RUN_LIMIT;
 
 /// The checks' latched state.
 #[derive(Debug, Clone, Copy, Default)]

@@ -13,13 +13,11 @@
 
 use std::collections::VecDeque;
 
-use mavlink::dialects::common::{HIL_ACTUATOR_CONTROLS_DATA, HilActuatorControlsFlags};
+use mavlink::dialects::common::HIL_ACTUATOR_CONTROLS_DATA;
 
-/// A command answering a state older than this many control periods is late.
-pub const MAX_AGE_PERIODS: u64 = 5;
-/// Consecutive accepted commands before the stream counts as steady (PX4 requires a
-/// setpoint stream before it enters OFFBOARD; at 100 Hz this is 0.1 s of commands).
-pub const STEADY_RUN: u32 = 10;
+/// The link's limits: lateness in control periods and the run of accepted commands that
+/// makes the stream steady (the contract both ends share).
+pub use policy_wire::limits::{MAX_AGE_PERIODS, STEADY_RUN};
 /// States remembered for matching answers.
 const SENT_WINDOW: usize = 64;
 
@@ -124,9 +122,7 @@ impl PolicyLink {
                 self.last_accepted_time_us = Some(m.time_usec);
                 self.last_ok_sim_us = Some(sim_us);
                 self.cmd = cmd;
-                self.lockstep = m
-                    .flags
-                    .contains(HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP);
+                self.lockstep = policy_wire::actuator::decode(m).lockstep;
             }
             Err(e) => {
                 self.good_run = 0;
@@ -145,7 +141,7 @@ impl PolicyLink {
     }
 
     fn check(&self, m: &HIL_ACTUATOR_CONTROLS_DATA) -> Result<[f64; 4], Reject> {
-        let c = &m.controls[..4];
+        let c = policy_wire::actuator::decode(m).motors;
         if c.iter().any(|x| !x.is_finite()) {
             return Err(Reject::NonFinite);
         }

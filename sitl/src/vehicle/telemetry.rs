@@ -7,9 +7,12 @@ use mavlink::MessageData;
 use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
+use policy_wire::units::{deg_to_e7, m_s_to_cm_s, m_to_mm, sat_i16};
+use policy_wire::{SensorSample, VehicleState};
+
 use super::core::Vehicle;
 use super::modes::FlightMode;
-use crate::physics::{BaroSample, GpsSample, ImuSample};
+use crate::physics::{BaroSample, GpsSample, ImuSample, State};
 
 /// One periodic message.
 #[derive(Debug, Clone, Copy)]
@@ -103,18 +106,6 @@ impl Streams {
             .map(|s| s.next_us)
             .min()
             .unwrap_or(u64::MAX)
-    }
-}
-
-fn deg_e7(deg: f64) -> i32 {
-    (deg * 1e7).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32
-}
-
-fn sat_i16(v: f64) -> i16 {
-    if v.is_finite() {
-        v.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
-    } else {
-        0
     }
 }
 
@@ -220,13 +211,13 @@ pub fn global_position_int(v: &Vehicle) -> MavMessage {
     let g = v.home().from_ned(&s.pos_ned_m);
     MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
         time_boot_ms: boot_ms(v),
-        lat: deg_e7(g.lat_deg),
-        lon: deg_e7(g.lon_deg),
-        alt: (g.alt_m * 1000.0).round() as i32,
-        relative_alt: (-s.pos_ned_m.z * 1000.0).round() as i32,
-        vx: sat_i16(s.vel_ned_m_s.x * 100.0),
-        vy: sat_i16(s.vel_ned_m_s.y * 100.0),
-        vz: sat_i16(s.vel_ned_m_s.z * 100.0),
+        lat: deg_to_e7(g.lat_deg),
+        lon: deg_to_e7(g.lon_deg),
+        alt: m_to_mm(g.alt_m),
+        relative_alt: m_to_mm(-s.pos_ned_m.z),
+        vx: m_s_to_cm_s(s.vel_ned_m_s.x),
+        vy: m_s_to_cm_s(s.vel_ned_m_s.y),
+        vz: m_s_to_cm_s(s.vel_ned_m_s.z),
         hdg: heading_cdeg(v),
     })
 }
@@ -256,16 +247,16 @@ pub fn gps_raw_int(v: &Vehicle, gps: &GpsSample) -> MavMessage {
     };
     MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
         time_usec: v.sim_us(),
-        lat: deg_e7(g.lat_deg),
-        lon: deg_e7(g.lon_deg),
-        alt: (g.alt_m * 1000.0).round() as i32,
+        lat: deg_to_e7(g.lat_deg),
+        lon: deg_to_e7(g.lon_deg),
+        alt: m_to_mm(g.alt_m),
         eph: (gps.eph_m * 100.0).round().clamp(0.0, 65534.0) as u16,
         epv: (gps.epv_m * 100.0).round().clamp(0.0, 65534.0) as u16,
         vel: (ground * 100.0).round().clamp(0.0, 65534.0) as u16,
         cog: ((cog * 100.0).round() as u32 % 36000) as u16,
         fix_type: fix,
         satellites_visible: sats,
-        alt_ellipsoid: (g.alt_m * 1000.0).round() as i32,
+        alt_ellipsoid: m_to_mm(g.alt_m),
         h_acc: (gps.eph_m * 1000.0) as u32,
         v_acc: (gps.epv_m * 1000.0) as u32,
         vel_acc: 100,
@@ -331,20 +322,8 @@ pub fn battery_status(v: &Vehicle) -> MavMessage {
 }
 
 pub fn home_position(v: &Vehicle) -> MavMessage {
-    let h = v.home();
-    MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-        latitude: deg_e7(h.lat_deg),
-        longitude: deg_e7(h.lon_deg),
-        altitude: (h.alt_m * 1000.0).round() as i32,
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
-        q: [1.0, 0.0, 0.0, 0.0],
-        approach_x: 0.0,
-        approach_y: 0.0,
-        approach_z: 0.0,
-        time_usec: if v.is_home_set() { v.sim_us() } else { 0 },
-    })
+    let set_us = if v.is_home_set() { v.sim_us() } else { 0 };
+    MavMessage::HOME_POSITION(policy_wire::home::encode(&v.home(), set_us))
 }
 
 /// AUTOPILOT_VERSION: the capabilities QGroundControl and MAVSDK look for.
@@ -435,52 +414,36 @@ pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
 /// HIL_STATE_QUATERNION of the policy link (units of the MAVLink definition: degE7, mm,
 /// cm/s, mG; attitude body FRD -> NED).
 pub fn hil_state_quaternion(v: &Vehicle, time_us: u64) -> MavMessage {
-    let s = v.state();
-    let g = v.home().from_ned(&s.pos_ned_m);
-    let q = s.att;
-    let f = v.specific_force_frd();
-    let mg = |a: f64| sat_i16(a / crate::physics::GRAVITY_M_S2 * 1000.0);
-    let speed = (s.vel_ned_m_s.norm() * 100.0).round().clamp(0.0, 65534.0) as u16;
-    MavMessage::HIL_STATE_QUATERNION(HIL_STATE_QUATERNION_DATA {
-        time_usec: time_us,
-        attitude_quaternion: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-        rollspeed: s.omega_frd_rad_s.x as f32,
-        pitchspeed: s.omega_frd_rad_s.y as f32,
-        yawspeed: s.omega_frd_rad_s.z as f32,
-        lat: deg_e7(g.lat_deg),
-        lon: deg_e7(g.lon_deg),
-        alt: (g.alt_m * 1000.0).round() as i32,
-        vx: sat_i16(s.vel_ned_m_s.x * 100.0),
-        vy: sat_i16(s.vel_ned_m_s.y * 100.0),
-        vz: sat_i16(s.vel_ned_m_s.z * 100.0),
-        ind_airspeed: speed,
-        true_airspeed: speed,
-        xacc: mg(f.x),
-        yacc: mg(f.y),
-        zacc: mg(f.z),
-    })
+    MavMessage::HIL_STATE_QUATERNION(policy_wire::state::encode(
+        &v.home(),
+        &wire_state(v.state(), &v.specific_force_frd(), time_us),
+    ))
 }
 
+/// The physics state as the policy link carries it.
+pub fn wire_state(s: &State, specific_force_frd: &Vector3<f64>, time_us: u64) -> VehicleState {
+    let q = s.att;
+    VehicleState {
+        time_us,
+        q_wxyz: [q.w, q.i, q.j, q.k],
+        omega_frd_rad_s: s.omega_frd_rad_s.into(),
+        pos_ned_m: s.pos_ned_m.into(),
+        vel_ned_m_s: s.vel_ned_m_s.into(),
+        specific_force_frd_m_s2: (*specific_force_frd).into(),
+    }
+}
+
+/// HIL_SENSOR beside each state (the policy link's raw sensors).
 pub fn hil_sensor(time_us: u64, imu: &ImuSample, baro: &BaroSample) -> MavMessage {
-    let a: Vector3<f64> = imu.accel_frd_m_s2;
-    MavMessage::HIL_SENSOR(HIL_SENSOR_DATA {
-        time_usec: time_us,
-        xacc: a.x as f32,
-        yacc: a.y as f32,
-        zacc: a.z as f32,
-        xgyro: imu.gyro_frd_rad_s.x as f32,
-        ygyro: imu.gyro_frd_rad_s.y as f32,
-        zgyro: imu.gyro_frd_rad_s.z as f32,
-        xmag: imu.mag_frd_gauss.x as f32,
-        ymag: imu.mag_frd_gauss.y as f32,
-        zmag: imu.mag_frd_gauss.z as f32,
-        abs_pressure: (baro.abs_pressure_pa / 100.0) as f32, // hPa
-        diff_pressure: 0.0,
-        pressure_alt: baro.pressure_alt_m as f32,
-        temperature: baro.temperature_c as f32,
-        fields_updated: HilSensorUpdatedFlags::all(),
-        id: 0,
-    })
+    MavMessage::HIL_SENSOR(policy_wire::sensor::encode(&SensorSample {
+        time_us,
+        accel_frd_m_s2: imu.accel_frd_m_s2.into(),
+        gyro_frd_rad_s: imu.gyro_frd_rad_s.into(),
+        mag_frd_gauss: imu.mag_frd_gauss.into(),
+        abs_pressure_pa: baro.abs_pressure_pa,
+        pressure_alt_m: baro.pressure_alt_m,
+        temperature_c: baro.temperature_c,
+    }))
 }
 
 #[cfg(test)]
