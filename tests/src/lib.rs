@@ -214,3 +214,38 @@ pub fn figure(text: &str, name: &str) -> Option<f64> {
         .find(|(k, _)| k == name)
         .and_then(|(_, v)| v.split_whitespace().next()?.parse().ok())
 }
+
+/// Waits until `cond` holds, looking every 20 ms, for at most `timeout` (a deadline for a
+/// slow machine, not a timing assertion); the error names `what` was awaited.
+pub fn wait_until(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) -> Result<()> {
+    let t0 = Instant::now();
+    loop {
+        if cond() {
+            return Ok(());
+        }
+        if t0.elapsed() > timeout {
+            bail!("{what}: not within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits until the file at `path` exists and contains `needle`.
+pub fn wait_for_text(path: &Path, needle: &str, timeout: Duration) -> Result<()> {
+    wait_until(
+        &format!("{:?} in {}", needle, path.display()),
+        timeout,
+        || std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle)),
+    )
+}
+
+/// Binds 127.0.0.1:`port` and waits for the first datagram there (a process that sends to
+/// it is up and running).
+pub fn wait_for_datagram(port: u16, timeout: Duration) -> Result<()> {
+    let sock = UdpSocket::bind(("127.0.0.1", port)).with_context(|| format!("binding {port}"))?;
+    sock.set_read_timeout(Some(timeout))?;
+    let mut buf = [0u8; 512];
+    sock.recv(&mut buf)
+        .with_context(|| format!("no datagram on port {port} within {timeout:?}"))?;
+    Ok(())
+}

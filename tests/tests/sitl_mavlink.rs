@@ -5,6 +5,7 @@
 use anyhow::{Context, Result};
 use integration_tests::{
     Proc, bin, figure, free_udp_port, python, run_py, run_with_timeout, scratch_dir,
+    wait_for_datagram, wait_for_text,
 };
 use std::process::Command;
 use std::time::Duration;
@@ -107,17 +108,25 @@ fn mavproxy_arms_it_and_the_tlog_records_the_session() -> Result<()> {
         .stdout(std::fs::File::create(dir.join("mavproxy.stdout"))?)
         .stderr(std::fs::File::create(dir.join("mavproxy.stderr"))?);
     let mut mp = c.spawn().context("starting MAVProxy")?;
-    std::thread::sleep(Duration::from_secs(6));
+    // Until MAVProxy has heard the vehicle (its "online system 1" line).
+    let mp_out = dir.join("mavproxy.stdout");
+    let heard = wait_for_text(&mp_out, "online system 1", Duration::from_secs(60));
+    if heard.is_err() {
+        let _ = mp.kill();
+    }
+    heard?;
     {
         use std::io::Write;
         let stdin = mp.stdin.as_mut().context("MAVProxy stdin")?;
         stdin.write_all(b"arm throttle\n")?;
         stdin.flush()?;
     }
-    std::thread::sleep(Duration::from_secs(4));
+    // Until MAVProxy reports the vehicle armed (its "ARMED" line on the armed heartbeat).
+    let armed = wait_for_text(&mp_out, "ARMED", Duration::from_secs(60));
     let _ = mp.kill();
     let _ = mp.wait();
     p.interrupt(Duration::from_secs(5))?;
+    armed?;
     // The log holds our heartbeats, armed by MAVProxy's command, and MAVProxy's own.
     let script = format!(
         "from pymavlink import mavutil\n\
@@ -146,7 +155,8 @@ fn mavproxy_arms_it_and_the_tlog_records_the_session() -> Result<()> {
         "{text}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(figure(&text, "heartbeats").unwrap_or(0.0) >= 8.0, "{text}");
+    // At least one of ours and one of MAVProxy's (the session lasts as long as it takes).
+    assert!(figure(&text, "heartbeats").unwrap_or(0.0) >= 2.0, "{text}");
     assert!(
         figure(&text, "armed").unwrap_or(0.0) >= 1.0,
         "MAVProxy's `arm throttle` did not arm it: {text}"
@@ -184,8 +194,8 @@ fn mavsdk_finds_it_healthy_arms_takes_off_and_lands() -> Result<()> {
 #[test]
 fn exit_report_counts_what_was_dropped() -> Result<()> {
     let (mut p, port, dir) = sitl("sitl_report", &[])?;
-    let _ = port;
-    std::thread::sleep(Duration::from_millis(500));
+    // Until it talks to the ground station's port: its run loop and signal handlers are up.
+    wait_for_datagram(port, Duration::from_secs(30))?;
     p.interrupt(Duration::from_secs(5))?;
     let out = std::fs::read_to_string(dir.join("sitl.stdout")).unwrap_or_default();
     assert!(figure(&out, "sim_time_s").is_some(), "{out}");

@@ -325,13 +325,17 @@ fn ctrl_c_saves_the_checkpoint_policy_and_record() -> Result<()> {
         out.to_str().unwrap(),
         "--time-budget-s",
         "600",
+        "--checkpoint-every-s",
+        "0.001",
         "--quiet",
     ])
     .current_dir(repo_root());
     let mut p = integration_tests::Proc::spawn("train", c, &dir)?;
-    // Until a few updates are in the record's progress (the checkpoint file appears only at
-    // the end, so wait on time; a start-up slower than this only means fewer updates).
-    std::thread::sleep(Duration::from_secs(3));
+    // Until the first update is done: with this checkpoint period the checkpoint appears
+    // after it (written by rename, so it is there whole), and the handler is installed.
+    integration_tests::wait_until("the first checkpoint", Duration::from_secs(300), || {
+        dir.join("hover.ckpt.json").exists() || !p.is_running()
+    })?;
     assert!(p.is_running(), "train learn ended before the signal");
     let status = p.interrupt(Duration::from_secs(30))?;
     let stdout = std::fs::read_to_string(dir.join("train.stdout"))?;

@@ -6,6 +6,14 @@
 //! MAVProxy send it). A frame that is truncated, has a wrong CRC, an unknown incompatibility
 //! flag or a payload that does not decode is dropped and counted; bytes that do not start a
 //! frame make the rest of the datagram unreadable (counted once). Never panics.
+//!
+//! Why not the mavlink crate's own reader (the autopilot's stream links use it): its frame
+//! decoder (mavlink-core 0.21 `src/frame_decoder.rs`, `FrameDecoder::next_frame`) steps over a
+//! candidate with a wrong CRC, an unknown message id or unknown incompatibility flags one byte
+//! at a time (`reject_candidate`) and tells its caller nothing, so the counts of dropped frames
+//! of this module (the exit report's `*_crc_errors`, `*_malformed_datagrams`) could not be
+//! kept. What is shared is the crate's part: CRC and payload decoding (`check_v2`, `check_v1`
+//! below call `has_valid_crc` and `MavMessage::parse`) and the encoder.
 
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
