@@ -5,7 +5,7 @@ use super::*;
 use crate::contract::OBS_SLOTS;
 use mavlink::dialects::common::HilActuatorControlsFlags;
 use mavlink::dialects::common::{
-    COMMAND_ACK_DATA, HOME_POSITION_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MissionState,
+    COMMAND_ACK_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MissionState,
 };
 use mission::items::{CMD_NAV_TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT, RawItem, raw_to_mavlink};
 use mission::protocol::MissionServer;
@@ -89,42 +89,22 @@ fn two_gates() -> Vec<MISSION_ITEM_INT_DATA> {
 }
 
 fn home_msg(home: Geo) -> MavMessage {
-    MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-        latitude: (home.lat_deg * 1e7).round() as i32,
-        longitude: (home.lon_deg * 1e7).round() as i32,
-        altitude: (home.alt_m * 1e3).round() as i32,
-        x: 0.0,
-        y: 0.0,
-        z: 0.0,
-        q: [1.0, 0.0, 0.0, 0.0],
-        approach_x: 0.0,
-        approach_y: 0.0,
-        approach_z: 0.0,
-        time_usec: 0,
-    })
+    MavMessage::HOME_POSITION(policy_wire::home::encode(&home, 0))
 }
 
-/// A level, still vehicle at `ned` around HOME.
+/// A level, still vehicle at `ned` around HOME (drifting 1 m/s north, 0.5 m/s west).
 fn state_msg(time_usec: u64, ned: [f64; 3]) -> MavMessage {
-    let geo = HOME.from_ned(&Vector3::new(ned[0], ned[1], ned[2]));
-    MavMessage::HIL_STATE_QUATERNION(HIL_STATE_QUATERNION_DATA {
-        time_usec,
-        attitude_quaternion: [1.0, 0.0, 0.0, 0.0],
-        rollspeed: 0.0,
-        pitchspeed: 0.0,
-        yawspeed: 0.0,
-        lat: (geo.lat_deg * 1e7).round() as i32,
-        lon: (geo.lon_deg * 1e7).round() as i32,
-        alt: (geo.alt_m * 1e3).round() as i32,
-        vx: 100,
-        vy: -50,
-        vz: 0,
-        ind_airspeed: 0,
-        true_airspeed: 0,
-        xacc: 0,
-        yacc: 0,
-        zacc: -1000,
-    })
+    MavMessage::HIL_STATE_QUATERNION(policy_wire::state::encode(
+        &HOME,
+        &policy_wire::VehicleState {
+            time_us: time_usec,
+            q_wxyz: [1.0, 0.0, 0.0, 0.0],
+            omega_frd_rad_s: [0.0; 3],
+            pos_ned_m: ned,
+            vel_ned_m_s: [1.0, -0.5, 0.0],
+            specific_force_frd_m_s2: [0.0, 0.0, -policy_wire::units::STANDARD_GRAVITY_M_S2],
+        },
+    ))
 }
 
 fn vehicle_heartbeat() -> MavMessage {
