@@ -1,22 +1,20 @@
-//! The thin driver around [`PolicyLink`]: a MAVLink connection (the mavlink crate's address
-//! syntax) read by one thread, one loop that moves messages and time into the link and its
-//! commands out, the fixed-rate timer of real-time mode, Ctrl-C, and the latency figures. Also
-//! the `--bench` loop, which runs the same tick on synthetic states without a connection.
+//! The thin driver around [`PolicyLink`]: a MAVLink connection per vehicle (the mavlink
+//! crate's address syntax) read by one thread each, one loop that moves messages and time into
+//! the links and their commands out, the fixed-rate timer of real-time mode, Ctrl-C, and the
+//! latency figures.
 //!
 //! Time: the link gets milliseconds since the start of the run (a monotonic clock); latency is
 //! measured with `Instant` around the parts named in [`RunReport`].
 
 use crate::contract::{ACT_DIM, OBS_DIM};
-use crate::latency::LatencyHistogram;
-use crate::link::{Actor, LinkConfig, LinkCounters, PolicyLink, VEHICLE_COMPID, Waiting};
+use crate::encoder::Encoder;
+use crate::link::{LinkConfig, PolicyLink, Waiting};
+use crate::recorder::Recorder;
+use crate::report::{ExitReason, RunReport};
 use crate::runtime::{Policy, RuntimeError};
-use mavlink::dialects::common::{
-    HIL_STATE_QUATERNION_DATA, HOME_POSITION_DATA, MavMessage, MavMissionType,
-};
+use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
-use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavConnection, MavHeader};
-use mission::Geo;
-use mission::protocol::MissionServer;
+use mavlink::{MAVLinkMessageRaw, MavConnection, MavHeader};
 use std::sync::Arc;
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::{Duration, Instant};
@@ -35,9 +33,6 @@ pub enum DriverError {
     /// Ctrl-C handling could not be set up.
     #[error("installing the Ctrl-C handler: {0}")]
     Signal(String),
-    /// The bench's synthetic vehicle did not get the link ready (a bug, reported).
-    #[error("bench: {0}")]
-    Bench(String),
     /// The policy failed.
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
@@ -49,30 +44,6 @@ pub enum DriverError {
         /// What went wrong.
         message: String,
     },
-}
-
-/// How a run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ExitReason {
-    /// Ctrl-C (SIGINT) or SIGTERM.
-    Interrupted,
-    /// The vehicle had been heard and then was silent for 3 s.
-    VehicleLost,
-    /// `--duration-s` elapsed.
-    Duration,
-    /// The connection was closed (TCP end of stream).
-    Closed,
-}
-
-impl std::fmt::Display for ExitReason {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            ExitReason::Interrupted => "interrupted",
-            ExitReason::VehicleLost => "vehicle_lost",
-            ExitReason::Duration => "duration",
-            ExitReason::Closed => "connection_closed",
-        })
-    }
 }
 
 /// Options of a run.
@@ -89,128 +60,6 @@ pub struct RunOptions {
     pub verbose: bool,
     /// Write every tick's observation and action here as CSV (`--record`).
     pub record: Option<std::path::PathBuf>,
-}
-
-/// The figures of a run or a bench.
-#[derive(Debug, Clone)]
-pub struct RunReport {
-    /// The link's counters.
-    pub counters: LinkCounters,
-    /// Real-time mode: timer slots with a state to answer whose command was not sent before
-    /// the slot ended (including slots skipped because the loop was late while a state was
-    /// waiting). Always 0 in lockstep.
-    pub missed_deadlines: u64,
-    /// Timer slots in real-time mode.
-    pub timer_slots: u64,
-    /// Malformed frames dropped by the reader.
-    pub malformed: u64,
-    /// Messages that could not be sent.
-    pub send_errors: u64,
-    /// ONNX Runtime's `Run` with the copy in and out.
-    pub inference: LatencyHistogram,
-    /// The control tick: observation, inference, checks, HIL_ACTUATOR_CONTROLS encoding (and,
-    /// in a run, handing the datagram to the OS).
-    pub tick: LatencyHistogram,
-    /// Why the run ended (None for a bench).
-    pub exit: Option<ExitReason>,
-    /// Vehicles served (links).
-    pub links: usize,
-}
-
-impl RunReport {
-    fn new() -> Self {
-        RunReport {
-            counters: LinkCounters::default(),
-            missed_deadlines: 0,
-            timer_slots: 0,
-            malformed: 0,
-            send_errors: 0,
-            inference: LatencyHistogram::new(),
-            tick: LatencyHistogram::new(),
-            exit: None,
-            links: 1,
-        }
-    }
-
-    /// The `name: value` lines printed at exit.
-    pub fn figures(&self) -> String {
-        let c = &self.counters;
-        let mut s = String::new();
-        let mut line = |k: &str, v: String| {
-            s.push_str(k);
-            s.push_str(": ");
-            s.push_str(&v);
-            s.push('\n');
-        };
-        line("links", self.links.to_string());
-        line("ticks", c.ticks.to_string());
-        // One per tick with one link; with several, one batched run serves them all.
-        line("inferences", self.inference.count().to_string());
-        line("missed_deadlines", self.missed_deadlines.to_string());
-        line("faults", c.faults.to_string());
-        line("states_received", c.states_received.to_string());
-        line("inference_p50_us", self.inference.figure(50.0));
-        line("inference_p99_us", self.inference.figure(99.0));
-        line("tick_p50_us", self.tick.figure(50.0));
-        line("tick_p99_us", self.tick.figure(99.0));
-        line("timer_slots", self.timer_slots.to_string());
-        line("non_finite_outputs", c.non_finite.to_string());
-        line("out_of_range_outputs", c.out_of_range.to_string());
-        line("inference_errors", c.inference_errors.to_string());
-        line("sensors_received", c.sensors_received.to_string());
-        line("missions_loaded", c.missions_loaded.to_string());
-        line("malformed_frames", self.malformed.to_string());
-        line("send_errors", self.send_errors.to_string());
-        if let Some(e) = self.exit {
-            line("exit", e.to_string());
-        }
-        s
-    }
-}
-
-/// The policy with its inference timed into a histogram.
-struct Timed<'a> {
-    policy: &'a mut Policy,
-    hist: &'a mut LatencyHistogram,
-}
-
-impl Actor for Timed<'_> {
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
-        let t0 = Instant::now();
-        let r = self.policy.run(obs);
-        self.hist.record(t0.elapsed());
-        r
-    }
-}
-
-/// Serialises messages as MAVLink 2 frames with our own sequence numbers (one buffer, reused).
-#[derive(Debug)]
-pub struct Encoder {
-    header: MavHeader,
-    seq: u8,
-    raw: MAVLinkV2MessageRaw,
-}
-
-impl Encoder {
-    /// An encoder for messages from `header`'s system and component.
-    pub fn new(header: MavHeader) -> Self {
-        Encoder {
-            header,
-            seq: 0,
-            raw: MAVLinkV2MessageRaw::new(),
-        }
-    }
-
-    /// Encodes `msg` into the reused buffer and returns the frame.
-    pub fn encode(&mut self, msg: &MavMessage) -> &MAVLinkV2MessageRaw {
-        let h = MavHeader {
-            sequence: self.seq,
-            ..self.header
-        };
-        self.seq = self.seq.wrapping_add(1);
-        self.raw.serialize_message(h, msg);
-        &self.raw
-    }
 }
 
 // Messages are moved through the channel once each; boxing them would allocate per message.
@@ -253,100 +102,6 @@ fn spawn_reader(link: usize, conn: Conn, tx: mpsc::Sender<Event>) {
             }
         }
     });
-}
-
-/// Registers SIGINT and SIGTERM now (so a signal arriving during start-up is not lost) and
-/// forwards the first one as [`Event::Interrupt`].
-fn spawn_signal_watch(tx: mpsc::Sender<Event>) -> Result<(), DriverError> {
-    use tokio::signal::unix::{SignalKind, signal};
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| DriverError::Signal(e.to_string()))?;
-    let (mut int, mut term) = {
-        let _guard = rt.enter();
-        let int =
-            signal(SignalKind::interrupt()).map_err(|e| DriverError::Signal(e.to_string()))?;
-        let term =
-            signal(SignalKind::terminate()).map_err(|e| DriverError::Signal(e.to_string()))?;
-        (int, term)
-    };
-    std::thread::spawn(move || {
-        rt.block_on(async {
-            tokio::select! {
-                _ = int.recv() => {}
-                _ = term.recv() => {}
-            }
-        });
-        let _ = tx.send(Event::Interrupt);
-    });
-    Ok(())
-}
-
-/// `--record`: one CSV row per tick, `time_usec` of the answered state, the observation
-/// (contract slot names as the header) and the checked action. Buffered; a write error stops
-/// the recording and is reported once at the end, it never stops the control loop.
-struct Recorder {
-    out: std::io::BufWriter<std::fs::File>,
-    line: String,
-    path: std::path::PathBuf,
-    error: Option<std::io::Error>,
-}
-
-impl Recorder {
-    fn create(path: &std::path::Path) -> Result<Self, DriverError> {
-        use std::io::Write;
-        let err = |e: std::io::Error| DriverError::Record {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        };
-        let f = std::fs::File::create(path).map_err(err)?;
-        let mut out = std::io::BufWriter::new(f);
-        let mut head = String::from("time_usec");
-        for n in crate::contract::OBS_SLOTS {
-            head.push(',');
-            head.push_str(n);
-        }
-        for i in 0..crate::contract::ACT_DIM {
-            head.push_str(&format!(",action_{i}"));
-        }
-        writeln!(out, "{head}").map_err(err)?;
-        Ok(Recorder {
-            out,
-            line: String::with_capacity(512),
-            path: path.to_path_buf(),
-            error: None,
-        })
-    }
-
-    fn row(&mut self, time_usec: u64, obs: &[f32], act: &[f32]) {
-        use std::fmt::Write as _;
-        use std::io::Write as _;
-        if self.error.is_some() {
-            return;
-        }
-        self.line.clear();
-        let _ = write!(self.line, "{time_usec}");
-        for v in obs.iter().chain(act) {
-            let _ = write!(self.line, ",{v}");
-        }
-        self.line.push('\n');
-        if let Err(e) = self.out.write_all(self.line.as_bytes()) {
-            self.error = Some(e);
-        }
-    }
-}
-
-impl Drop for Recorder {
-    fn drop(&mut self) {
-        use std::io::Write as _;
-        if let Err(e) = self.out.flush() {
-            self.error.get_or_insert(e);
-        }
-        if let Some(e) = &self.error {
-            eprintln!("autopilot: warning: --record {}: {e}", self.path.display());
-        }
-    }
 }
 
 fn ms_since(start: Instant, t: Instant) -> u64 {
@@ -489,7 +244,11 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         });
     }
     let (tx, rx) = mpsc::channel();
-    spawn_signal_watch(tx.clone())?;
+    let interrupt = tx.clone();
+    crate::signals::watch_interrupt(move || {
+        let _ = interrupt.send(Event::Interrupt);
+    })
+    .map_err(|e| DriverError::Signal(e.to_string()))?;
     let mut slots = Vec::with_capacity(n);
     for (k, address) in opts.connect.iter().enumerate() {
         let sysid = u8::try_from(usize::from(opts.link.sysid) + k)
@@ -547,7 +306,10 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         act: vec![0.0; n * ACT_DIM],
         members: Vec::with_capacity(n),
         recorder: match &opts.record {
-            Some(p) => Some(Recorder::create(p)?),
+            Some(p) => Some(Recorder::create(p).map_err(|e| DriverError::Record {
+                path: p.display().to_string(),
+                message: e.to_string(),
+            })?),
             None => None,
         },
     };
@@ -700,184 +462,4 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
     report.links = n;
     report.exit = Some(exit);
     Ok(report)
-}
-
-/// A synthetic vehicle state at tick `k` of a bench: a slow climbing circle around home with a
-/// rocking, turning attitude, so every observation differs.
-fn synthetic_state(home: &Geo, k: u64, rate_hz: f64) -> HIL_STATE_QUATERNION_DATA {
-    let t = k as f64 / rate_hz;
-    let ned = nalgebra::Vector3::new(
-        5.0 * (0.3 * t).cos(),
-        5.0 * (0.3 * t).sin(),
-        -2.0 - 0.05 * t,
-    );
-    let geo = home.from_ned(&ned);
-    let (roll, pitch, yaw) = (0.1 * (2.0 * t).sin(), 0.1 * (1.7 * t).cos(), 0.3 * t);
-    let (sr, cr) = (roll / 2.0).sin_cos();
-    let (sp, cp) = (pitch / 2.0).sin_cos();
-    let (sy, cy) = (yaw / 2.0).sin_cos();
-    // ZYX Euler angles to a quaternion (e.g. PX4 `matrix::Quaternion(Eulerf)`).
-    let q = [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ];
-    HIL_STATE_QUATERNION_DATA {
-        time_usec: (t * 1e6) as u64 + 1,
-        attitude_quaternion: q.map(|c| c as f32),
-        rollspeed: (0.2 * (2.0 * t).cos()) as f32,
-        pitchspeed: (-0.17 * (1.7 * t).sin()) as f32,
-        yawspeed: 0.3,
-        lat: (geo.lat_deg * 1e7).round() as i32,
-        lon: (geo.lon_deg * 1e7).round() as i32,
-        alt: (geo.alt_m * 1e3).round() as i32,
-        vx: (-150.0 * (0.3 * t).sin()) as i16,
-        vy: (150.0 * (0.3 * t).cos()) as i16,
-        vz: -5,
-        ind_airspeed: 0,
-        true_airspeed: 0,
-        xacc: 0,
-        yacc: 0,
-        zacc: -1000,
-    }
-}
-
-/// `autopilot --bench`: `ticks` control ticks (after 100 warm-up ticks that are not counted)
-/// on synthetic states, through the same [`PolicyLink::tick`] and [`Encoder`] as a run, with
-/// the mission downloaded from an in-process `MissionServer` over the real protocol.
-pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, DriverError> {
-    const WARMUP: u64 = 100;
-    let rate_hz = policy.metadata().control_rate_hz;
-    let name = policy
-        .path()
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_default();
-    let sysid = 1;
-    let mut link = PolicyLink::new(LinkConfig {
-        sysid,
-        rate_hz,
-        lockstep: true,
-        policy_name: name,
-    });
-    let home = mission::PX4_SITL_HOME;
-    let vehicle = MavHeader {
-        system_id: sysid.into(),
-        component_id: VEHICLE_COMPID,
-        sequence: 0,
-    };
-    // A square of four gates 10 m from home at 3 m altitude.
-    let gates: Vec<mission::Gate> = (0..4)
-        .map(|i| {
-            let a = f64::from(i) * std::f64::consts::FRAC_PI_2;
-            mission::Gate::new(
-                nalgebra::Vector3::new(10.0 * a.cos(), 10.0 * a.sin(), -3.0),
-                a + std::f64::consts::FRAC_PI_2,
-            )
-        })
-        .collect();
-    let mut server = MissionServer::new(sysid, VEHICLE_COMPID);
-    server.set_items(
-        MavMissionType::MAV_MISSION_TYPE_MISSION,
-        mission::mission_to_items(&mission::Mission::new(home, gates)),
-    );
-    link.handle_timeout(0);
-    link.handle_message(
-        0,
-        &vehicle,
-        &MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-            latitude: (home.lat_deg * 1e7).round() as i32,
-            longitude: (home.lon_deg * 1e7).round() as i32,
-            altitude: (home.alt_m * 1e3).round() as i32,
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            q: [1.0, 0.0, 0.0, 0.0],
-            approach_x: 0.0,
-            approach_y: 0.0,
-            approach_z: 0.0,
-            time_usec: 0,
-        }),
-    );
-    link.handle_message(0, &vehicle, &server.current_message());
-    for _ in 0..1000 {
-        let mut moved = false;
-        while let Some(m) = link.poll_transmit() {
-            moved = true;
-            server.handle_message(0, sysid, crate::link::AUTOPILOT_COMPID, &m);
-        }
-        while let Some(m) = server.poll_transmit() {
-            moved = true;
-            link.handle_message(0, &vehicle, &m);
-        }
-        if !moved {
-            break;
-        }
-    }
-    if link.gate_count() != Some(4) {
-        return Err(DriverError::Bench(format!(
-            "the synthetic mission did not load (gates: {:?})",
-            link.gate_count()
-        )));
-    }
-    let mut enc = Encoder::new(link.header());
-    let mut report = RunReport::new();
-    let mut scratch = LatencyHistogram::new();
-    let mut bytes = 0usize;
-    for k in 0..(WARMUP + ticks) {
-        let state = MavMessage::HIL_STATE_QUATERNION(synthetic_state(&home, k, rate_hz));
-        link.handle_message(0, &vehicle, &state);
-        let counted = k >= WARMUP;
-        let hist = if counted {
-            &mut report.inference
-        } else {
-            &mut scratch
-        };
-        let t0 = Instant::now();
-        let out = link.tick(0, &mut Timed { policy, hist });
-        let Some(out) = out else {
-            if link.is_stopped() {
-                return Err(DriverError::Bench(format!(
-                    "the policy's output was faulty {} ticks in a row (tick {k}; {} NaN/inf and \
-                     {} out-of-range values so far): nothing to measure",
-                    crate::link::FAULT_RUN_LIMIT,
-                    link.counters().non_finite,
-                    link.counters().out_of_range
-                )));
-            }
-            return Err(DriverError::Bench(format!(
-                "tick {k} produced no command ({})",
-                link.waiting(0).map(|w| w.to_string()).unwrap_or_default()
-            )));
-        };
-        let frame = enc.encode(&MavMessage::HIL_ACTUATOR_CONTROLS(out.command));
-        bytes += frame.raw_bytes().len();
-        let dt = t0.elapsed();
-        if counted {
-            report.tick.record(dt);
-        }
-    }
-    std::hint::black_box(bytes);
-    // Discard the link's own messages (start text, heartbeat) and keep its counters.
-    while link.poll_transmit().is_some() {}
-    report.counters = *link.counters();
-    Ok(report)
-}
-
-impl RunReport {
-    /// The `name: value` lines of a bench (only the measured ticks are counted).
-    pub fn bench_figures(&self) -> String {
-        let c = &self.counters;
-        format!(
-            "ticks: {}\nfaults: {}\ninference_p50_us: {}\ninference_p99_us: {}\ntick_p50_us: {}\ntick_p99_us: {}\ntick_max_us: {:.1}\n",
-            self.tick.count(),
-            c.faults,
-            self.inference.figure(50.0),
-            self.inference.figure(99.0),
-            self.tick.figure(50.0),
-            self.tick.figure(99.0),
-            self.tick.max_us(),
-        )
-    }
 }

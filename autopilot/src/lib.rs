@@ -6,9 +6,14 @@
 //! Does not own: the vehicle (`sitl` or a real flight controller), missions (`mission`),
 //! training and export (`training`).
 
+pub mod bench;
 pub mod contract;
 pub mod driver;
+pub mod encoder;
 pub mod latency;
 pub mod link;
 pub mod realtime;
+pub mod recorder;
+pub mod report;
 pub mod runtime;
+pub mod signals;

@@ -113,7 +113,7 @@ fn real_main() -> Result<()> {
     };
     let meta = policy.metadata().clone();
     if cli.bench {
-        let report = driver::bench(&mut policy, cli.ticks)?;
+        let report = autopilot::bench::bench(&mut policy, cli.ticks)?;
         print!("{}", report.bench_figures());
         return Ok(());
     }

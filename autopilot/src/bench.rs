@@ -1,0 +1,204 @@
+//! `autopilot --bench`: the control tick measured on a synthetic vehicle, without a
+//! connection. The synthetic vehicle serves a mission over the real mission protocol and sends
+//! states of a slow climbing circle.
+
+use crate::contract::{ACT_DIM, OBS_DIM};
+use crate::encoder::Encoder;
+use crate::latency::LatencyHistogram;
+use crate::link::{Actor, LinkConfig, PolicyLink, VEHICLE_COMPID};
+use crate::report::RunReport;
+use crate::runtime::{Policy, RuntimeError};
+use mavlink::MavHeader;
+use mavlink::dialects::common::{
+    HIL_STATE_QUATERNION_DATA, HOME_POSITION_DATA, MavMessage, MavMissionType,
+};
+use mission::Geo;
+use mission::protocol::MissionServer;
+use std::time::Instant;
+
+/// Why the bench could not measure.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// The synthetic vehicle did not get the link ready, or the policy's output stopped the
+    /// command stream.
+    #[error("bench: {0}")]
+    Vehicle(String),
+}
+
+/// The policy with its inference timed into a histogram.
+struct Timed<'a> {
+    policy: &'a mut Policy,
+    hist: &'a mut LatencyHistogram,
+}
+
+impl Actor for Timed<'_> {
+    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
+        let t0 = Instant::now();
+        let r = self.policy.run(obs);
+        self.hist.record(t0.elapsed());
+        r
+    }
+}
+
+/// A synthetic vehicle state at tick `k` of a bench: a slow climbing circle around home with a
+/// rocking, turning attitude, so every observation differs.
+fn synthetic_state(home: &Geo, k: u64, rate_hz: f64) -> HIL_STATE_QUATERNION_DATA {
+    let t = k as f64 / rate_hz;
+    let ned = nalgebra::Vector3::new(
+        5.0 * (0.3 * t).cos(),
+        5.0 * (0.3 * t).sin(),
+        -2.0 - 0.05 * t,
+    );
+    let geo = home.from_ned(&ned);
+    let (roll, pitch, yaw) = (0.1 * (2.0 * t).sin(), 0.1 * (1.7 * t).cos(), 0.3 * t);
+    let (sr, cr) = (roll / 2.0).sin_cos();
+    let (sp, cp) = (pitch / 2.0).sin_cos();
+    let (sy, cy) = (yaw / 2.0).sin_cos();
+    // ZYX Euler angles to a quaternion (e.g. PX4 `matrix::Quaternion(Eulerf)`).
+    let q = [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ];
+    HIL_STATE_QUATERNION_DATA {
+        time_usec: (t * 1e6) as u64 + 1,
+        attitude_quaternion: q.map(|c| c as f32),
+        rollspeed: (0.2 * (2.0 * t).cos()) as f32,
+        pitchspeed: (-0.17 * (1.7 * t).sin()) as f32,
+        yawspeed: 0.3,
+        lat: (geo.lat_deg * 1e7).round() as i32,
+        lon: (geo.lon_deg * 1e7).round() as i32,
+        alt: (geo.alt_m * 1e3).round() as i32,
+        vx: (-150.0 * (0.3 * t).sin()) as i16,
+        vy: (150.0 * (0.3 * t).cos()) as i16,
+        vz: -5,
+        ind_airspeed: 0,
+        true_airspeed: 0,
+        xacc: 0,
+        yacc: 0,
+        zacc: -1000,
+    }
+}
+
+/// `autopilot --bench`: `ticks` control ticks (after 100 warm-up ticks that are not counted)
+/// on synthetic states, through the same [`PolicyLink::tick`] and [`Encoder`] as a run, with
+/// the mission downloaded from an in-process `MissionServer` over the real protocol.
+pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, BenchError> {
+    const WARMUP: u64 = 100;
+    let rate_hz = policy.metadata().control_rate_hz;
+    let name = policy
+        .path()
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let sysid = 1;
+    let mut link = PolicyLink::new(LinkConfig {
+        sysid,
+        rate_hz,
+        lockstep: true,
+        policy_name: name,
+    });
+    let home = mission::PX4_SITL_HOME;
+    let vehicle = MavHeader {
+        system_id: sysid.into(),
+        component_id: VEHICLE_COMPID,
+        sequence: 0,
+    };
+    // A square of four gates 10 m from home at 3 m altitude.
+    let gates: Vec<mission::Gate> = (0..4)
+        .map(|i| {
+            let a = f64::from(i) * std::f64::consts::FRAC_PI_2;
+            mission::Gate::new(
+                nalgebra::Vector3::new(10.0 * a.cos(), 10.0 * a.sin(), -3.0),
+                a + std::f64::consts::FRAC_PI_2,
+            )
+        })
+        .collect();
+    let mut server = MissionServer::new(sysid, VEHICLE_COMPID);
+    server.set_items(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        mission::mission_to_items(&mission::Mission::new(home, gates)),
+    );
+    link.handle_timeout(0);
+    link.handle_message(
+        0,
+        &vehicle,
+        &MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: (home.lat_deg * 1e7).round() as i32,
+            longitude: (home.lon_deg * 1e7).round() as i32,
+            altitude: (home.alt_m * 1e3).round() as i32,
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            q: [1.0, 0.0, 0.0, 0.0],
+            approach_x: 0.0,
+            approach_y: 0.0,
+            approach_z: 0.0,
+            time_usec: 0,
+        }),
+    );
+    link.handle_message(0, &vehicle, &server.current_message());
+    for _ in 0..1000 {
+        let mut moved = false;
+        while let Some(m) = link.poll_transmit() {
+            moved = true;
+            server.handle_message(0, sysid, crate::link::AUTOPILOT_COMPID, &m);
+        }
+        while let Some(m) = server.poll_transmit() {
+            moved = true;
+            link.handle_message(0, &vehicle, &m);
+        }
+        if !moved {
+            break;
+        }
+    }
+    if link.gate_count() != Some(4) {
+        return Err(BenchError::Vehicle(format!(
+            "the synthetic mission did not load (gates: {:?})",
+            link.gate_count()
+        )));
+    }
+    let mut enc = Encoder::new(link.header());
+    let mut report = RunReport::new();
+    let mut scratch = LatencyHistogram::new();
+    let mut bytes = 0usize;
+    for k in 0..(WARMUP + ticks) {
+        let state = MavMessage::HIL_STATE_QUATERNION(synthetic_state(&home, k, rate_hz));
+        link.handle_message(0, &vehicle, &state);
+        let counted = k >= WARMUP;
+        let hist = if counted {
+            &mut report.inference
+        } else {
+            &mut scratch
+        };
+        let t0 = Instant::now();
+        let out = link.tick(0, &mut Timed { policy, hist });
+        let Some(out) = out else {
+            if link.is_stopped() {
+                return Err(BenchError::Vehicle(format!(
+                    "the policy's output was faulty {} ticks in a row (tick {k}; {} NaN/inf and \
+                     {} out-of-range values so far): nothing to measure",
+                    crate::link::FAULT_RUN_LIMIT,
+                    link.counters().non_finite,
+                    link.counters().out_of_range
+                )));
+            }
+            return Err(BenchError::Vehicle(format!(
+                "tick {k} produced no command ({})",
+                link.waiting(0).map(|w| w.to_string()).unwrap_or_default()
+            )));
+        };
+        let frame = enc.encode(&MavMessage::HIL_ACTUATOR_CONTROLS(out.command));
+        bytes += frame.raw_bytes().len();
+        let dt = t0.elapsed();
+        if counted {
+            report.tick.record(dt);
+        }
+    }
+    std::hint::black_box(bytes);
+    // Discard the link's own messages (start text, heartbeat) and keep its counters.
+    while link.poll_transmit().is_some() {}
+    report.counters = *link.counters();
+    Ok(report)
+}

@@ -1,0 +1,123 @@
+//! What a run or a bench reports: the `name: value` figures printed at exit (counters, latency
+//! percentiles, missed deadlines) and why the run ended.
+
+use crate::latency::LatencyHistogram;
+use crate::link::LinkCounters;
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExitReason {
+    /// Ctrl-C (SIGINT) or SIGTERM.
+    Interrupted,
+    /// The vehicle had been heard and then was silent for 3 s.
+    VehicleLost,
+    /// `--duration-s` elapsed.
+    Duration,
+    /// The connection was closed (TCP end of stream).
+    Closed,
+}
+
+impl std::fmt::Display for ExitReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ExitReason::Interrupted => "interrupted",
+            ExitReason::VehicleLost => "vehicle_lost",
+            ExitReason::Duration => "duration",
+            ExitReason::Closed => "connection_closed",
+        })
+    }
+}
+
+/// The figures of a run or a bench.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    /// The link's counters.
+    pub counters: LinkCounters,
+    /// Real-time mode: timer slots with a state to answer whose command was not sent before
+    /// the slot ended (including slots skipped because the loop was late while a state was
+    /// waiting). Always 0 in lockstep.
+    pub missed_deadlines: u64,
+    /// Timer slots in real-time mode.
+    pub timer_slots: u64,
+    /// Malformed frames dropped by the reader.
+    pub malformed: u64,
+    /// Messages that could not be sent.
+    pub send_errors: u64,
+    /// ONNX Runtime's `Run` with the copy in and out.
+    pub inference: LatencyHistogram,
+    /// The control tick: observation, inference, checks, HIL_ACTUATOR_CONTROLS encoding (and,
+    /// in a run, handing the datagram to the OS).
+    pub tick: LatencyHistogram,
+    /// Why the run ended (None for a bench).
+    pub exit: Option<ExitReason>,
+    /// Vehicles served (links).
+    pub links: usize,
+}
+
+impl RunReport {
+    pub(crate) fn new() -> Self {
+        RunReport {
+            counters: LinkCounters::default(),
+            missed_deadlines: 0,
+            timer_slots: 0,
+            malformed: 0,
+            send_errors: 0,
+            inference: LatencyHistogram::new(),
+            tick: LatencyHistogram::new(),
+            exit: None,
+            links: 1,
+        }
+    }
+
+    /// The `name: value` lines printed at exit.
+    pub fn figures(&self) -> String {
+        let c = &self.counters;
+        let mut s = String::new();
+        let mut line = |k: &str, v: String| {
+            s.push_str(k);
+            s.push_str(": ");
+            s.push_str(&v);
+            s.push('\n');
+        };
+        line("links", self.links.to_string());
+        line("ticks", c.ticks.to_string());
+        // One per tick with one link; with several, one batched run serves them all.
+        line("inferences", self.inference.count().to_string());
+        line("missed_deadlines", self.missed_deadlines.to_string());
+        line("faults", c.faults.to_string());
+        line("states_received", c.states_received.to_string());
+        line("inference_p50_us", self.inference.figure(50.0));
+        line("inference_p99_us", self.inference.figure(99.0));
+        line("tick_p50_us", self.tick.figure(50.0));
+        line("tick_p99_us", self.tick.figure(99.0));
+        line("timer_slots", self.timer_slots.to_string());
+        line("non_finite_outputs", c.non_finite.to_string());
+        line("out_of_range_outputs", c.out_of_range.to_string());
+        line("inference_errors", c.inference_errors.to_string());
+        line("sensors_received", c.sensors_received.to_string());
+        line("missions_loaded", c.missions_loaded.to_string());
+        line("malformed_frames", self.malformed.to_string());
+        line("send_errors", self.send_errors.to_string());
+        if let Some(e) = self.exit {
+            line("exit", e.to_string());
+        }
+        s
+    }
+}
+
+impl RunReport {
+    /// The `name: value` lines of a bench (only the measured ticks are counted).
+    pub fn bench_figures(&self) -> String {
+        let c = &self.counters;
+        format!(
+            "ticks: {}\nfaults: {}\ninference_p50_us: {}\ninference_p99_us: {}\ntick_p50_us: {}\ntick_p99_us: {}\ntick_max_us: {:.1}\n",
+            self.tick.count(),
+            c.faults,
+            self.inference.figure(50.0),
+            self.inference.figure(99.0),
+            self.tick.figure(50.0),
+            self.tick.figure(99.0),
+            self.tick.max_us(),
+        )
+    }
+}
