@@ -1,7 +1,7 @@
 //! The thin driver around [`PolicyLink`]: a MAVLink connection per vehicle (the mavlink
 //! crate's address syntax) read by one thread each, one loop that moves messages and time into
-//! the links and their commands out, the fixed-rate timer of real-time mode, Ctrl-C, and the
-//! latency figures.
+//! the links and their commands out, Ctrl-C, and the latency figures. When to run a batch, and
+//! for whom, is the [`Scheduler`]'s decision; the driver passes it the time.
 //!
 //! Time: the link gets milliseconds since the start of the run (a monotonic clock); latency is
 //! measured with `Instant` around the parts named in [`RunReport`].
@@ -12,6 +12,7 @@ use crate::link::{LinkConfig, PolicyLink, Waiting};
 use crate::recorder::Recorder;
 use crate::report::{ExitReason, RunReport};
 use crate::runtime::{Policy, RuntimeError};
+use crate::scheduler::{Scheduler, Step};
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
 use mavlink::{MAVLinkMessageRaw, MavConnection, MavHeader};
@@ -108,11 +109,7 @@ fn ms_since(start: Instant, t: Instant) -> u64 {
     u64::try_from(t.saturating_duration_since(start).as_millis()).unwrap_or(u64::MAX)
 }
 
-/// In lockstep with several links, how long a batch waits for the states of the vehicles it
-/// answered last time before it runs without them. `sitl --vehicles N` steps its vehicles
-/// together and sends their states in one burst, so they arrive within tens of microseconds;
-/// a vehicle that stops asking (mission done, crashed) costs this once.
-pub const BATCH_GATHER: Duration = Duration::from_millis(1);
+pub use crate::scheduler::BATCH_GATHER;
 
 /// One vehicle the run serves: its connection, its link state machine, its frame encoder.
 struct Slot {
@@ -120,8 +117,6 @@ struct Slot {
     link: PolicyLink,
     enc: Encoder,
     closed: bool,
-    /// Answered in the last batch: in lockstep its next state is due now.
-    expected: bool,
 }
 
 impl Slot {
@@ -141,27 +136,33 @@ struct Ticker {
     start: Instant,
     obs: Vec<f32>,
     act: Vec<f32>,
+    /// The links of the tick in progress whose observation was built.
     members: Vec<usize>,
+    /// The members whose command went out in the last tick.
+    answered: Vec<usize>,
     recorder: Option<Recorder>,
 }
 
 impl Ticker {
-    /// Ticks at `t0`; returns when the last command went out, if any did.
+    /// Ticks the links `due` (those the scheduler put in the batch) at `t0`; returns when the
+    /// last command went out, if any did (`answered` says whose).
     fn tick(
         &mut self,
         slots: &mut [Slot],
+        due: &[usize],
         report: &mut RunReport,
         policy: &mut Policy,
         t0: Instant,
     ) -> Option<Instant> {
         let now_ms = ms_since(self.start, t0);
         self.members.clear();
+        self.answered.clear();
         // Vehicle i is always row i of a batch of all N (a row without a new state keeps its
         // last observation, and its output is dropped): ONNX Runtime may round a row
         // differently with another batch size or position, and a fleet's flight should not
         // depend on which states happened to arrive together.
-        for (i, s) in slots.iter_mut().enumerate() {
-            s.expected = false;
+        for &i in due {
+            let s = &mut slots[i];
             if s.link.prepare(now_ms) {
                 self.obs[i * OBS_DIM..(i + 1) * OBS_DIM].copy_from_slice(s.link.last_observation());
                 self.members.push(i);
@@ -182,7 +183,6 @@ impl Ticker {
             policy.run_batch(&self.obs, n, &mut self.act)
         };
         report.inference.record(t_inf.elapsed());
-        let mut sent = false;
         for &i in &self.members {
             let s = &mut slots[i];
             let raw = match &res {
@@ -200,10 +200,9 @@ impl Ticker {
                 continue;
             };
             s.send(report, &MavMessage::HIL_ACTUATOR_CONTROLS(out.command));
-            s.expected = true;
-            sent = true;
+            self.answered.push(i);
         }
-        if !sent {
+        if self.answered.is_empty() {
             return None;
         }
         let done = Instant::now();
@@ -280,7 +279,6 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             link,
             enc,
             closed: false,
-            expected: false,
         });
     }
     drop(tx);
@@ -288,10 +286,13 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
     let mut report = RunReport::new();
     let start = Instant::now();
     let end = opts.duration.map(|d| start + d);
-    let period = Duration::from_secs_f64(1.0 / opts.link.rate_hz);
-    let mut next_slot = start + period;
+    let mut sched = if opts.link.lockstep {
+        Scheduler::lockstep(n)
+    } else {
+        Scheduler::fixed_rate(n, start, Duration::from_secs_f64(1.0 / opts.link.rate_hz))
+    };
+    let mut ready = vec![false; n];
     let mut last_waiting: Vec<Option<Option<Waiting>>> = vec![None; n];
-    let lockstep = opts.link.lockstep;
     let verbose = opts.verbose;
     let prefix = |s: &Slot| -> String {
         if n > 1 {
@@ -305,6 +306,7 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         obs: vec![0.0; n * OBS_DIM],
         act: vec![0.0; n * ACT_DIM],
         members: Vec::with_capacity(n),
+        answered: Vec::with_capacity(n),
         recorder: match &opts.record {
             Some(p) => Some(Recorder::create(p).map_err(|e| DriverError::Record {
                 path: p.display().to_string(),
@@ -356,8 +358,8 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             .min()
             .unwrap_or(0);
         let mut wake = start + Duration::from_millis(first_timeout);
-        if !lockstep {
-            wake = wake.min(next_slot);
+        if let Some(t) = sched.poll_timeout() {
+            wake = wake.min(t);
         }
         if let Some(e) = end {
             wake = wake.min(e);
@@ -374,57 +376,35 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             }
             ev = rx.try_recv().ok();
         }
-        if lockstep {
-            // Answer every state that waits, in one batch; with a fleet, first give the
-            // vehicles answered last time a moment to send theirs.
-            let ready = |s: &Slot, now_ms: u64| s.link.waiting(now_ms).is_none();
-            let now_ms = ms_since(start, Instant::now());
-            if slots.iter().any(|s| ready(s, now_ms)) {
-                let gather_end = Instant::now() + BATCH_GATHER;
-                while n > 1 && Instant::now() < gather_end {
-                    let now_ms = ms_since(start, Instant::now());
-                    if !slots.iter().any(|s| s.expected && !ready(s, now_ms)) {
-                        break;
-                    }
-                    let left = gather_end.saturating_duration_since(Instant::now());
-                    if left.is_zero() {
-                        break;
-                    }
-                    match rx.recv_timeout(left) {
+        // Run a batch when the scheduler says so: in lockstep for every state that waits (a
+        // fleet's after gathering the states of the vehicles answered last time), in real
+        // time once per timer slot.
+        let mut now = Instant::now();
+        loop {
+            let now_ms = ms_since(start, now);
+            for (r, s) in ready.iter_mut().zip(&slots) {
+                *r = s.link.waiting(now_ms).is_none();
+            }
+            match sched.poll(now, &ready) {
+                Step::Idle => break,
+                Step::Gather(until) => {
+                    match rx.recv_timeout(until.saturating_duration_since(Instant::now())) {
                         Ok(e) => {
                             if let Some(x) = handle(&mut slots, &mut report, e) {
                                 break 'run x;
                             }
                         }
-                        Err(RecvTimeoutError::Timeout) => break,
+                        Err(RecvTimeoutError::Timeout) => {}
                         Err(RecvTimeoutError::Disconnected) => break 'run ExitReason::Closed,
                     }
+                    now = Instant::now();
                 }
-                ticker.tick(&mut slots, &mut report, policy, Instant::now());
-            }
-        }
-        let now = Instant::now();
-        if !lockstep && now >= next_slot {
-            // Slots that ended while we were not ticking count as missed.
-            let behind = now.saturating_duration_since(next_slot);
-            let skipped = (behind.as_nanos() / period.as_nanos().max(1)) as u64;
-            if skipped > 0 {
-                // Missed only if a state was there to answer (else there was nothing to do).
-                let now_ms = ms_since(start, now);
-                if slots.iter().any(|s| s.link.waiting(now_ms).is_none()) {
-                    report.missed_deadlines += skipped;
+                Step::Run(due) => {
+                    let done = ticker.tick(&mut slots, due, &mut report, policy, now);
+                    sched.batch_done(done, &ticker.answered);
+                    break;
                 }
-                report.timer_slots += skipped;
-                next_slot += period * u32::try_from(skipped).unwrap_or(u32::MAX);
             }
-            report.timer_slots += 1;
-            let slot_end = next_slot + period;
-            if let Some(done) = ticker.tick(&mut slots, &mut report, policy, now)
-                && done > slot_end
-            {
-                report.missed_deadlines += 1;
-            }
-            next_slot += period;
         }
         let now_ms = ms_since(start, Instant::now());
         for (s, last) in slots.iter_mut().zip(last_waiting.iter_mut()) {
@@ -459,6 +439,8 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         }
         report.counters += *s.link.counters();
     }
+    report.missed_deadlines = sched.missed_deadlines();
+    report.timer_slots = sched.timer_slots();
     report.links = n;
     report.exit = Some(exit);
     Ok(report)

@@ -16,4 +16,5 @@ pub mod realtime;
 pub mod recorder;
 pub mod report;
 pub mod runtime;
+pub mod scheduler;
 pub mod signals;

@@ -1,0 +1,337 @@
+//! When the driver runs a control batch, and for which vehicles: the fleet's batching in
+//! lockstep (wait a moment for the vehicles answered last time) and the fixed-rate timer of
+//! real-time mode (slots, skipped slots, missed deadlines). Sans-IO: it never reads a clock;
+//! the driver passes the time in, and the tests advance it by hand.
+//!
+//! The driver calls [`Scheduler::poll`] with the time and which links have a command due; on
+//! [`Step::Run`] it runs one batch for the members and reports what went out with
+//! [`Scheduler::batch_done`]; on [`Step::Gather`] it waits for a message until the instant
+//! given and polls again.
+
+use std::time::{Duration, Instant};
+
+/// In lockstep with several links, how long a batch waits for the states of the vehicles it
+/// answered last time before it runs without them. `sitl --vehicles N` steps its vehicles
+/// together and sends their states in one burst, so they arrive within tens of microseconds;
+/// a vehicle that stops asking (mission done, crashed) costs this once.
+pub const BATCH_GATHER: Duration = Duration::from_millis(1);
+
+/// What the driver does next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step<'a> {
+    /// Nothing to run now.
+    Idle,
+    /// Lockstep fleet: a batch is due but vehicles answered last time have not sent their
+    /// state yet; hand messages in until this instant at the latest, then poll again.
+    Gather(Instant),
+    /// Run one batch now for these vehicles (indices of links, ascending): those with a
+    /// command due.
+    Run(&'a [usize]),
+}
+
+#[derive(Debug)]
+enum Mode {
+    /// Answer every state as it comes (the vehicle waits for the answer).
+    Lockstep {
+        /// When the gather in progress ends.
+        gather_end: Option<Instant>,
+    },
+    /// One batch per timer slot of `period`.
+    FixedRate {
+        period: Duration,
+        /// Start of the next slot to run.
+        next_slot: Instant,
+        /// End of the slot of the batch in progress: a command sent after it missed.
+        slot_end: Option<Instant>,
+    },
+}
+
+/// The schedule of the batches of a run over `n` links.
+#[derive(Debug)]
+pub struct Scheduler {
+    mode: Mode,
+    /// Link i was answered in the last batch: in lockstep its next state is due now.
+    expected: Vec<bool>,
+    members: Vec<usize>,
+    missed_deadlines: u64,
+    timer_slots: u64,
+}
+
+impl Scheduler {
+    /// Lockstep over `n` links: a batch whenever a state waits (with a fleet, after gathering
+    /// the states of the vehicles answered last time for up to [`BATCH_GATHER`]).
+    pub fn lockstep(n: usize) -> Self {
+        Self::with_mode(n, Mode::Lockstep { gather_end: None })
+    }
+
+    /// Real time over `n` links: one batch per slot of `period`, the first slot starting at
+    /// `start + period`.
+    pub fn fixed_rate(n: usize, start: Instant, period: Duration) -> Self {
+        Self::with_mode(
+            n,
+            Mode::FixedRate {
+                period,
+                next_slot: start + period,
+                slot_end: None,
+            },
+        )
+    }
+
+    fn with_mode(n: usize, mode: Mode) -> Self {
+        Scheduler {
+            mode,
+            expected: vec![false; n],
+            members: Vec::with_capacity(n),
+            missed_deadlines: 0,
+            timer_slots: 0,
+        }
+    }
+
+    /// When [`Self::poll`] must be called again at the latest even if no message arrives
+    /// (`None`: only when one does).
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        match self.mode {
+            Mode::Lockstep { gather_end } => gather_end,
+            Mode::FixedRate { next_slot, .. } => Some(next_slot),
+        }
+    }
+
+    /// What to do at `now`; `ready[i]`: link i has a command due (a state to answer).
+    pub fn poll(&mut self, now: Instant, ready: &[bool]) -> Step<'_> {
+        let n = self.expected.len();
+        match &mut self.mode {
+            Mode::Lockstep { gather_end } => {
+                let end = match *gather_end {
+                    Some(end) => end,
+                    None => {
+                        if !ready.iter().any(|&r| r) {
+                            return Step::Idle;
+                        }
+                        let end = now + BATCH_GATHER;
+                        *gather_end = Some(end);
+                        end
+                    }
+                };
+                // With a fleet, give the vehicles answered last time until `end` to send
+                // their states; once a gather began it always ends in a batch.
+                let waiting_for_expected = self.expected.iter().zip(ready).any(|(&e, &r)| e && !r);
+                if n > 1 && now < end && waiting_for_expected {
+                    return Step::Gather(end);
+                }
+                *gather_end = None;
+            }
+            Mode::FixedRate {
+                period,
+                next_slot,
+                slot_end,
+            } => {
+                if now < *next_slot {
+                    return Step::Idle;
+                }
+                // Slots that ended while we were not ticking count as missed.
+                let behind = now.saturating_duration_since(*next_slot);
+                let skipped = (behind.as_nanos() / period.as_nanos().max(1)) as u64;
+                if skipped > 0 {
+                    // Missed only if a state was there to answer (else there was nothing to do).
+                    if ready.iter().any(|&r| r) {
+                        self.missed_deadlines += skipped;
+                    }
+                    self.timer_slots += skipped;
+                    *next_slot += *period * u32::try_from(skipped).unwrap_or(u32::MAX);
+                }
+                self.timer_slots += 1;
+                *slot_end = Some(*next_slot + *period);
+                *next_slot += *period;
+            }
+        }
+        self.members.clear();
+        self.members.extend(
+            ready
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| **r)
+                .map(|(i, _)| i),
+        );
+        Step::Run(&self.members)
+    }
+
+    /// The batch [`Self::poll`] asked for ran: `done` is when its last command went out (None:
+    /// none did), `answered` the links whose command went out.
+    pub fn batch_done(&mut self, done: Option<Instant>, answered: &[usize]) {
+        self.expected.iter_mut().for_each(|e| *e = false);
+        for &i in answered {
+            if let Some(e) = self.expected.get_mut(i) {
+                *e = true;
+            }
+        }
+        if let Mode::FixedRate { slot_end, .. } = &mut self.mode
+            && let (Some(done), Some(end)) = (done, slot_end.take())
+            && done > end
+        {
+            self.missed_deadlines += 1;
+        }
+    }
+
+    /// Real-time mode: timer slots with a state to answer whose command was not sent before
+    /// the slot ended (including slots skipped because the driver was late while a state was
+    /// waiting). Always 0 in lockstep.
+    pub fn missed_deadlines(&self) -> u64 {
+        self.missed_deadlines
+    }
+
+    /// Timer slots in real-time mode (0 in lockstep).
+    pub fn timer_slots(&self) -> u64 {
+        self.timer_slots
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ms(k: u64) -> Duration {
+        Duration::from_millis(k)
+    }
+
+    fn us(k: u64) -> Duration {
+        Duration::from_micros(k)
+    }
+
+    #[test]
+    fn lockstep_idles_until_a_state_waits() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::lockstep(2);
+        assert_eq!(s.poll(t0, &[false, false]), Step::Idle);
+        assert_eq!(s.poll_timeout(), None);
+        assert_eq!(s.poll(t0 + ms(5), &[false, true]), Step::Run(&[1]));
+        assert_eq!(s.poll_timeout(), None);
+    }
+
+    #[test]
+    fn lockstep_single_link_never_gathers() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::lockstep(1);
+        assert_eq!(s.poll(t0, &[true]), Step::Run(&[0]));
+        s.batch_done(Some(t0), &[0]);
+        assert_eq!(s.poll(t0 + us(10), &[true]), Step::Run(&[0]));
+    }
+
+    #[test]
+    fn first_batch_of_a_fleet_runs_at_once() {
+        // Nobody was answered yet, so nobody is expected.
+        let t0 = Instant::now();
+        let mut s = Scheduler::lockstep(3);
+        assert_eq!(s.poll(t0, &[true, false, false]), Step::Run(&[0]));
+    }
+
+    #[test]
+    fn fleet_gathers_the_vehicles_answered_last_time() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::lockstep(3);
+        assert_eq!(s.poll(t0, &[true, true, true]), Step::Run(&[0, 1, 2]));
+        s.batch_done(Some(t0), &[0, 1, 2]);
+        // Vehicle 1's state came first: wait for 0 and 2 until 1 ms later.
+        let t1 = t0 + ms(10);
+        assert_eq!(
+            s.poll(t1, &[false, true, false]),
+            Step::Gather(t1 + BATCH_GATHER)
+        );
+        assert_eq!(s.poll_timeout(), Some(t1 + BATCH_GATHER));
+        assert_eq!(
+            s.poll(t1 + us(20), &[true, true, false]),
+            Step::Gather(t1 + BATCH_GATHER)
+        );
+        // The last one arrives: run all three at once, before the window ends.
+        assert_eq!(
+            s.poll(t1 + us(40), &[true, true, true]),
+            Step::Run(&[0, 1, 2])
+        );
+        assert_eq!(s.poll_timeout(), None);
+    }
+
+    #[test]
+    fn fleet_runs_without_a_silent_vehicle_when_the_window_ends() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::lockstep(2);
+        assert_eq!(s.poll(t0, &[true, true]), Step::Run(&[0, 1]));
+        s.batch_done(Some(t0), &[0, 1]);
+        let t1 = t0 + ms(10);
+        assert_eq!(s.poll(t1, &[true, false]), Step::Gather(t1 + BATCH_GATHER));
+        assert_eq!(s.poll(t1 + BATCH_GATHER, &[true, false]), Step::Run(&[0]));
+        // Vehicle 1 was not answered: it is not waited for any more.
+        s.batch_done(Some(t1 + BATCH_GATHER), &[0]);
+        let t2 = t1 + ms(10);
+        assert_eq!(s.poll(t2, &[true, false]), Step::Run(&[0]));
+    }
+
+    #[test]
+    fn a_started_gather_ends_in_a_batch_even_if_nobody_is_ready_any_more() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::lockstep(2);
+        assert_eq!(s.poll(t0, &[true, true]), Step::Run(&[0, 1]));
+        s.batch_done(Some(t0), &[0, 1]);
+        assert_eq!(s.poll(t0 + ms(1), &[true, false]), Step::Gather(t0 + ms(2)));
+        assert_eq!(s.poll(t0 + ms(2), &[false, false]), Step::Run(&[]));
+        s.batch_done(None, &[]);
+        assert_eq!(s.poll(t0 + ms(3), &[false, false]), Step::Idle);
+    }
+
+    #[test]
+    fn lockstep_counts_no_slots() {
+        let t0 = Instant::now();
+        let mut s = Scheduler::lockstep(1);
+        for k in 0..100 {
+            assert_eq!(s.poll(t0 + ms(k * 50), &[true]), Step::Run(&[0]));
+            s.batch_done(Some(t0 + ms(k * 50 + 49)), &[0]);
+        }
+        assert_eq!((s.missed_deadlines(), s.timer_slots()), (0, 0));
+    }
+
+    #[test]
+    fn fixed_rate_runs_once_per_slot() {
+        let t0 = Instant::now();
+        let p = ms(10);
+        let mut s = Scheduler::fixed_rate(1, t0, p);
+        assert_eq!(s.poll_timeout(), Some(t0 + p));
+        assert_eq!(s.poll(t0 + ms(9), &[true]), Step::Idle);
+        assert_eq!(s.poll(t0 + ms(10), &[true]), Step::Run(&[0]));
+        s.batch_done(Some(t0 + ms(11)), &[0]);
+        assert_eq!(s.poll_timeout(), Some(t0 + ms(20)));
+        assert_eq!(s.poll(t0 + ms(15), &[true]), Step::Idle);
+        // A slot with nothing to answer still runs (and sends nothing).
+        assert_eq!(s.poll(t0 + ms(20), &[false]), Step::Run(&[]));
+        s.batch_done(None, &[]);
+        assert_eq!((s.missed_deadlines(), s.timer_slots()), (0, 2));
+    }
+
+    #[test]
+    fn fixed_rate_counts_a_late_command_as_missed() {
+        let t0 = Instant::now();
+        let p = ms(10);
+        let mut s = Scheduler::fixed_rate(1, t0, p);
+        assert_eq!(s.poll(t0 + ms(10), &[true]), Step::Run(&[0]));
+        // The slot [10, 20) ms: a command at 20 ms is in time, after it is not.
+        s.batch_done(Some(t0 + ms(20)), &[0]);
+        assert_eq!(s.missed_deadlines(), 0);
+        assert_eq!(s.poll(t0 + ms(20), &[true]), Step::Run(&[0]));
+        s.batch_done(Some(t0 + ms(30) + us(1)), &[0]);
+        assert_eq!(s.missed_deadlines(), 1);
+    }
+
+    #[test]
+    fn fixed_rate_skipped_slots_are_missed_only_with_a_state_waiting() {
+        let t0 = Instant::now();
+        let p = ms(10);
+        let mut s = Scheduler::fixed_rate(2, t0, p);
+        // 35 ms late for the slot at 10 ms: slots 10, 20 and 30 were skipped.
+        assert_eq!(s.poll(t0 + ms(45), &[false, false]), Step::Run(&[]));
+        s.batch_done(None, &[]);
+        assert_eq!((s.missed_deadlines(), s.timer_slots()), (0, 4));
+        assert_eq!(s.poll_timeout(), Some(t0 + ms(50)));
+        // Late again, with a state waiting: the 2 skipped slots are missed.
+        assert_eq!(s.poll(t0 + ms(75), &[false, true]), Step::Run(&[1]));
+        s.batch_done(Some(t0 + ms(76)), &[1]);
+        assert_eq!((s.missed_deadlines(), s.timer_slots()), (2, 7));
+        assert_eq!(s.poll_timeout(), Some(t0 + ms(80)));
+    }
+}
