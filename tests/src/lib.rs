@@ -132,6 +132,20 @@ impl Proc {
         }
     }
 
+    /// Waits up to `timeout` for the process to end by itself; returns its exit status, or an
+    /// error naming `what` was awaited if it is still running then (it is left running: the
+    /// drop kills it).
+    pub fn wait(&mut self, what: &str, timeout: Duration) -> Result<std::process::ExitStatus> {
+        let child = self.child.as_mut().context("already stopped")?;
+        let mut status = None;
+        wait_for(&format!("{} to end ({what})", self.name), timeout, || {
+            status = child.try_wait().ok().flatten();
+            status.is_some()
+        })?;
+        self.child = None;
+        status.context("exit status")
+    }
+
     /// Whether the process is still running.
     pub fn is_running(&mut self) -> bool {
         match self.child.as_mut() {
@@ -148,6 +162,30 @@ impl Drop for Proc {
             let _ = c.wait();
         }
     }
+}
+
+/// Waits until `cond` holds, checking it often (every millisecond at first, then less often,
+/// up to every 50 ms), for at most `timeout`; fails naming `what` was awaited if it does not
+/// hold by then. Tests wait for what they need this way, never for a fixed time: a slow
+/// machine only makes the wait longer.
+pub fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) -> Result<()> {
+    let t0 = Instant::now();
+    let mut pause = Duration::from_millis(1);
+    loop {
+        if cond() {
+            return Ok(());
+        }
+        if t0.elapsed() > timeout {
+            bail!("waited {timeout:?} for {what}");
+        }
+        std::thread::sleep(pause);
+        pause = (pause * 2).min(Duration::from_millis(50));
+    }
+}
+
+/// Whether the file at `path` exists and contains `needle` (a log a process is writing).
+pub fn file_contains(path: &Path, needle: &str) -> bool {
+    std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle))
 }
 
 /// Runs a command to completion with a time limit; returns its output (killed on timeout).

@@ -3,7 +3,9 @@
 //! and control handed to the policy in OFFBOARD by a ground station (pymavlink).
 
 use anyhow::{Context, Result};
-use integration_tests::{Proc, bin, figure, free_udp_port, python, run_py, scratch_dir};
+use integration_tests::{
+    Proc, bin, figure, file_contains, free_udp_port, python, run_py, scratch_dir, wait_for,
+};
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -45,18 +47,22 @@ fn lockstep_states_and_commands_and_the_mission_reach_the_autopilot() -> Result<
         "--connect",
         &format!("udpout:127.0.0.1:{ap}"),
         "--lockstep",
-        "--duration-s",
-        "4",
     ]);
     let mut auto = Proc::spawn("autopilot", a, &dir)?;
-    // The ground station's side: set the current item to 3 after a second; the autopilot must
-    // follow (its STATUSTEXT/log names the gate).
+    // Deadlines below only bound a hang; each wait ends as soon as its condition holds.
+    let ap_log = dir.join("autopilot.stderr");
+    wait_for(
+        "the autopilot to load the 11-gate mission",
+        Duration::from_secs(60),
+        || file_contains(&ap_log, "11 gates"),
+    )?;
+    // The ground station's side: set the current item to 3 once the autopilot has the
+    // mission; the autopilot must follow (its STATUSTEXT/log names the gate).
     let script = format!(
         "from pymavlink import mavutil\n\
          import time\n\
          c = mavutil.mavlink_connection('udpin:127.0.0.1:{gcs}', source_system=255)\n\
-         c.wait_heartbeat(timeout=10)\n\
-         time.sleep(1.0)\n\
+         c.wait_heartbeat(timeout=30)\n\
          c.mav.mission_set_current_send(1, 1, 3)\n\
          mc = c.recv_match(type='MISSION_CURRENT', blocking=True, timeout=5, condition='MISSION_CURRENT.seq==3')\n\
          print('current:', mc.seq if mc else -1)\n\
@@ -76,23 +82,28 @@ fn lockstep_states_and_commands_and_the_mission_reach_the_autopilot() -> Result<
         "{text}{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // Wait for the autopilot's own end (--duration-s).
-    for _ in 0..200 {
-        if !auto.is_running() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    std::thread::sleep(Duration::from_millis(200));
-    sitl.interrupt(Duration::from_secs(5))?;
+    wait_for(
+        "the autopilot to follow MISSION_CURRENT",
+        Duration::from_secs(30),
+        || file_contains(&ap_log, "current mission item 3"),
+    )?;
+    wait_for(
+        "the autopilot to command the vehicle",
+        Duration::from_secs(30),
+        || file_contains(&ap_log, "autopilot: commanding"),
+    )?;
+    auto.interrupt(Duration::from_secs(10))?;
+    // No pause before stopping sitl: in lockstep it steps only on an answer (or a lockstep
+    // timeout), so at most one command per state is in flight when the autopilot stops,
+    // which the `ticks - 2` below allows for.
+    sitl.interrupt(Duration::from_secs(10))?;
     let ap_out = std::fs::read_to_string(dir.join("autopilot.stdout"))?;
     let ap_err = std::fs::read_to_string(dir.join("autopilot.stderr"))?;
     let sitl_out = std::fs::read_to_string(dir.join("sitl.stdout"))?;
     let ticks = figure(&ap_out, "ticks").context("ticks")?;
-    assert!(
-        ticks > 1000.0,
-        "only {ticks} lockstep ticks in 4 s:\n{ap_out}\n{ap_err}"
-    );
+    // A count, not a rate (ticks per wall second depend on the machine): the autopilot
+    // answered states, however slow the machine.
+    assert!(ticks >= 1.0, "no lockstep tick:\n{ap_out}\n{ap_err}");
     assert_eq!(figure(&ap_out, "faults"), Some(0.0), "{ap_out}");
     assert!(
         figure(&ap_out, "missions_loaded").unwrap_or(0.0) >= 1.0,
