@@ -81,12 +81,10 @@ fn synthetic_state(home: &Geo, k: u64, rate_hz: f64) -> HIL_STATE_QUATERNION_DAT
     }
 }
 
-/// `autopilot --bench`: `ticks` control ticks (after 100 warm-up ticks that are not counted)
-/// on synthetic states, through the same [`PolicyLink::tick`] and [`Encoder`] as a run, with
-/// the mission downloaded from an in-process `MissionServer` over the real protocol.
-pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, BenchError> {
-    const WARMUP: u64 = 100;
-    let rate_hz = policy.metadata().control_rate_hz;
+/// A link that has the home and the mission of the synthetic vehicle (a square of four gates),
+/// downloaded from an in-process `MissionServer` over the real protocol; with the vehicle's
+/// header and its home.
+fn ready_link(policy: &Policy, rate_hz: f64) -> Result<(PolicyLink, MavHeader, Geo), BenchError> {
     let name = policy
         .path()
         .file_name()
@@ -159,6 +157,16 @@ pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, BenchError> {
             link.gate_count()
         )));
     }
+    Ok((link, vehicle, home))
+}
+
+/// `autopilot --bench`: `ticks` control ticks (after 100 warm-up ticks that are not counted)
+/// on synthetic states, through the same [`PolicyLink::tick`] and [`Encoder`] as a run, with
+/// the mission downloaded from an in-process `MissionServer` over the real protocol.
+pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, BenchError> {
+    const WARMUP: u64 = 100;
+    let rate_hz = policy.metadata().control_rate_hz;
+    let (mut link, vehicle, home) = ready_link(policy, rate_hz)?;
     let mut enc = Encoder::new(link.header());
     let mut report = RunReport::new();
     let mut scratch = LatencyHistogram::new();

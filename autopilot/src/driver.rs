@@ -221,34 +221,10 @@ impl Ticker {
     }
 }
 
-/// Runs the policy on the links of `opts.connect` (one vehicle each; link `k` has system id
-/// `opts.link.sysid + k`) until Ctrl-C, the loss of every vehicle, the end of every connection
-/// or `opts.duration`. With several links each control tick is one batched inference.
-pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverError> {
-    let n = opts.connect.len();
-    if n == 0 {
-        return Err(DriverError::Connect {
-            address: String::new(),
-            message: "no address given".into(),
-        });
-    }
-    if n > 1 && opts.record.is_some() {
-        return Err(DriverError::Record {
-            path: opts
-                .record
-                .as_ref()
-                .map(|p| p.display().to_string())
-                .unwrap_or_default(),
-            message: "records one vehicle: give a single --connect".into(),
-        });
-    }
-    let (tx, rx) = mpsc::channel();
-    let interrupt = tx.clone();
-    crate::signals::watch_interrupt(move || {
-        let _ = interrupt.send(Event::Interrupt);
-    })
-    .map_err(|e| DriverError::Signal(e.to_string()))?;
-    let mut slots = Vec::with_capacity(n);
+/// Opens the links of `opts.connect` (link `k` has system id `opts.link.sysid + k`), each with
+/// its reader thread sending to `tx`.
+fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, DriverError> {
+    let mut slots = Vec::with_capacity(opts.connect.len());
     for (k, address) in opts.connect.iter().enumerate() {
         let sysid = u8::try_from(usize::from(opts.link.sysid) + k)
             .ok()
@@ -281,27 +257,234 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             closed: false,
         });
     }
+    Ok(slots)
+}
+
+/// The state of a run: the links, the events from their readers, the schedule of the batches
+/// and the figures. Each method is one step of [`run`]'s loop.
+struct Driver {
+    slots: Vec<Slot>,
+    rx: mpsc::Receiver<Event>,
+    report: RunReport,
+    sched: Scheduler,
+    ticker: Ticker,
+    /// Scratch for the scheduler: `ready[i]`, link i has a command due.
+    ready: Vec<bool>,
+    /// The last waiting state logged per link (`--verbose`).
+    last_waiting: Vec<Option<Option<Waiting>>>,
+    start: Instant,
+    end: Option<Instant>,
+    verbose: bool,
+}
+
+impl Driver {
+    /// Hands one event to its link. `Some` ends the run.
+    fn handle(&mut self, ev: Event) -> Option<ExitReason> {
+        let slots = &mut self.slots;
+        match ev {
+            Event::Msg(i, t, h, m) => slots[i]
+                .link
+                .handle_message(ms_since(self.start, t), &h, &m),
+            Event::Malformed => self.report.malformed += 1,
+            Event::Closed(i) => {
+                slots[i].closed = true;
+                if slots.iter().all(|s| s.closed) {
+                    return Some(ExitReason::Closed);
+                }
+            }
+            Event::Interrupt => return Some(ExitReason::Interrupted),
+        }
+        None
+    }
+
+    /// Sends what the links queued, and logs their lines with `--verbose`.
+    fn flush(&mut self) {
+        let n = self.slots.len();
+        for s in self.slots.iter_mut() {
+            while let Some(m) = s.link.poll_transmit() {
+                s.send(&mut self.report, &m);
+            }
+            while let Some(line) = s.link.poll_log() {
+                if self.verbose {
+                    // The link's lines already start with "autopilot:"; a fleet's say whose.
+                    if n > 1 {
+                        eprintln!("[{}] {line}", s.link.config().sysid);
+                    } else {
+                        eprintln!("{line}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Waits for an event until the first link timeout, the scheduler's next slot or the end
+    /// of the run, then hands in everything that is queued, so that a tick sees the newest
+    /// states. `Some` ends the run.
+    fn receive(&mut self) -> Option<ExitReason> {
+        let now = Instant::now();
+        let first_timeout = self
+            .slots
+            .iter()
+            .map(|s| s.link.poll_timeout())
+            .min()
+            .unwrap_or(0);
+        let mut wake = self.start + Duration::from_millis(first_timeout);
+        if let Some(t) = self.sched.poll_timeout() {
+            wake = wake.min(t);
+        }
+        if let Some(e) = self.end {
+            wake = wake.min(e);
+        }
+        let mut ev = match self.rx.recv_timeout(wake.saturating_duration_since(now)) {
+            Ok(ev) => Some(ev),
+            Err(RecvTimeoutError::Timeout) => None,
+            Err(RecvTimeoutError::Disconnected) => return Some(ExitReason::Closed),
+        };
+        while let Some(e) = ev.take() {
+            if let Some(x) = self.handle(e) {
+                return Some(x);
+            }
+            ev = self.rx.try_recv().ok();
+        }
+        None
+    }
+
+    /// Runs a batch when the scheduler says so: in lockstep for every state that waits (a
+    /// fleet's after gathering the states of the vehicles answered last time), in real time
+    /// once per timer slot. `Some` ends the run.
+    fn batch(&mut self, policy: &mut Policy) -> Option<ExitReason> {
+        let mut now = Instant::now();
+        loop {
+            let now_ms = ms_since(self.start, now);
+            for (r, s) in self.ready.iter_mut().zip(&self.slots) {
+                *r = s.link.waiting(now_ms).is_none();
+            }
+            match self.sched.poll(now, &self.ready) {
+                Step::Idle => return None,
+                Step::Gather(until) => {
+                    match self
+                        .rx
+                        .recv_timeout(until.saturating_duration_since(Instant::now()))
+                    {
+                        Ok(e) => {
+                            if let Some(x) = self.handle(e) {
+                                return Some(x);
+                            }
+                        }
+                        Err(RecvTimeoutError::Timeout) => {}
+                        Err(RecvTimeoutError::Disconnected) => return Some(ExitReason::Closed),
+                    }
+                    now = Instant::now();
+                }
+                Step::Run(due) => {
+                    let done =
+                        self.ticker
+                            .tick(&mut self.slots, due, &mut self.report, policy, now);
+                    self.sched.batch_done(done, &self.ticker.answered);
+                    return None;
+                }
+            }
+        }
+    }
+
+    /// Hands the links their timeouts at `now_ms` and, with `--verbose`, logs each change of
+    /// what a link waits for.
+    fn timeouts(&mut self, now_ms: u64) {
+        let n = self.slots.len();
+        for (s, last) in self.slots.iter_mut().zip(self.last_waiting.iter_mut()) {
+            if now_ms >= s.link.poll_timeout() {
+                s.link.handle_timeout(now_ms);
+            }
+            if self.verbose {
+                // Between states the link always "waits for a state": not worth a line.
+                let w = match s.link.waiting(now_ms) {
+                    Some(Waiting::State) if s.link.counters().states_received > 0 => None,
+                    w => w,
+                };
+                if *last != Some(w) {
+                    let prefix = if n > 1 {
+                        format!("autopilot[{}]", s.link.config().sysid)
+                    } else {
+                        "autopilot".to_string()
+                    };
+                    match w {
+                        Some(w) => eprintln!("{prefix}: {w}"),
+                        None => eprintln!("{prefix}: commanding"),
+                    }
+                    *last = Some(w);
+                }
+            }
+        }
+    }
+
+    /// One turn of the loop. `Some` ends the run.
+    fn turn(&mut self, policy: &mut Policy) -> Option<ExitReason> {
+        self.flush();
+        if let Some(x) = self.receive() {
+            return Some(x);
+        }
+        if let Some(x) = self.batch(policy) {
+            return Some(x);
+        }
+        let now_ms = ms_since(self.start, Instant::now());
+        self.timeouts(now_ms);
+        if self.slots.iter().all(|s| s.link.vehicle_lost(now_ms)) {
+            return Some(ExitReason::VehicleLost);
+        }
+        if self.end.is_some_and(|e| Instant::now() >= e) {
+            return Some(ExitReason::Duration);
+        }
+        None
+    }
+
+    /// Sends what is left and returns the figures.
+    fn finish(mut self, exit: ExitReason) -> RunReport {
+        for s in self.slots.iter_mut() {
+            while let Some(m) = s.link.poll_transmit() {
+                s.send(&mut self.report, &m);
+            }
+            self.report.counters += *s.link.counters();
+        }
+        self.report.missed_deadlines = self.sched.missed_deadlines();
+        self.report.timer_slots = self.sched.timer_slots();
+        self.report.links = self.slots.len();
+        self.report.exit = Some(exit);
+        self.report
+    }
+}
+
+/// Runs the policy on the links of `opts.connect` (one vehicle each; link `k` has system id
+/// `opts.link.sysid + k`) until Ctrl-C, the loss of every vehicle, the end of every connection
+/// or `opts.duration`. With several links each control tick is one batched inference.
+pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverError> {
+    let n = opts.connect.len();
+    if n == 0 {
+        return Err(DriverError::Connect {
+            address: String::new(),
+            message: "no address given".into(),
+        });
+    }
+    if n > 1 && opts.record.is_some() {
+        return Err(DriverError::Record {
+            path: opts
+                .record
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+            message: "records one vehicle: give a single --connect".into(),
+        });
+    }
+    let (tx, rx) = mpsc::channel();
+    let interrupt = tx.clone();
+    crate::signals::watch_interrupt(move || {
+        let _ = interrupt.send(Event::Interrupt);
+    })
+    .map_err(|e| DriverError::Signal(e.to_string()))?;
+    let slots = open_links(opts, &tx)?;
     drop(tx);
 
-    let mut report = RunReport::new();
     let start = Instant::now();
-    let end = opts.duration.map(|d| start + d);
-    let mut sched = if opts.link.lockstep {
-        Scheduler::lockstep(n)
-    } else {
-        Scheduler::fixed_rate(n, start, Duration::from_secs_f64(1.0 / opts.link.rate_hz))
-    };
-    let mut ready = vec![false; n];
-    let mut last_waiting: Vec<Option<Option<Waiting>>> = vec![None; n];
-    let verbose = opts.verbose;
-    let prefix = |s: &Slot| -> String {
-        if n > 1 {
-            format!("autopilot[{}]", s.link.config().sysid)
-        } else {
-            "autopilot".to_string()
-        }
-    };
-    let mut ticker = Ticker {
+    let ticker = Ticker {
         start,
         obs: vec![0.0; n * OBS_DIM],
         act: vec![0.0; n * ACT_DIM],
@@ -315,133 +498,29 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
             None => None,
         },
     };
-
-    // Hands one event to its link. `Some` ends the run.
-    let handle = |slots: &mut [Slot], report: &mut RunReport, ev: Event| -> Option<ExitReason> {
-        match ev {
-            Event::Msg(i, t, h, m) => slots[i].link.handle_message(ms_since(start, t), &h, &m),
-            Event::Malformed => report.malformed += 1,
-            Event::Closed(i) => {
-                slots[i].closed = true;
-                if slots.iter().all(|s| s.closed) {
-                    return Some(ExitReason::Closed);
-                }
-            }
-            Event::Interrupt => return Some(ExitReason::Interrupted),
-        }
-        None
+    let mut d = Driver {
+        slots,
+        rx,
+        report: RunReport::new(),
+        sched: if opts.link.lockstep {
+            Scheduler::lockstep(n)
+        } else {
+            Scheduler::fixed_rate(n, start, Duration::from_secs_f64(1.0 / opts.link.rate_hz))
+        },
+        ticker,
+        ready: vec![false; n],
+        last_waiting: vec![None; n],
+        start,
+        end: opts.duration.map(|d| start + d),
+        verbose: opts.verbose,
     };
-
-    for s in slots.iter_mut() {
+    for s in d.slots.iter_mut() {
         s.link.handle_timeout(0);
     }
-    let exit = 'run: loop {
-        for s in slots.iter_mut() {
-            while let Some(m) = s.link.poll_transmit() {
-                s.send(&mut report, &m);
-            }
-            while let Some(line) = s.link.poll_log() {
-                if verbose {
-                    // The link's lines already start with "autopilot:"; a fleet's say whose.
-                    if n > 1 {
-                        eprintln!("[{}] {line}", s.link.config().sysid);
-                    } else {
-                        eprintln!("{line}");
-                    }
-                }
-            }
-        }
-        let now = Instant::now();
-        let first_timeout = slots
-            .iter()
-            .map(|s| s.link.poll_timeout())
-            .min()
-            .unwrap_or(0);
-        let mut wake = start + Duration::from_millis(first_timeout);
-        if let Some(t) = sched.poll_timeout() {
-            wake = wake.min(t);
-        }
-        if let Some(e) = end {
-            wake = wake.min(e);
-        }
-        let mut ev = match rx.recv_timeout(wake.saturating_duration_since(now)) {
-            Ok(ev) => Some(ev),
-            Err(RecvTimeoutError::Timeout) => None,
-            Err(RecvTimeoutError::Disconnected) => break 'run ExitReason::Closed,
-        };
-        // Take everything that is queued, so that a tick sees the newest states.
-        while let Some(e) = ev.take() {
-            if let Some(x) = handle(&mut slots, &mut report, e) {
-                break 'run x;
-            }
-            ev = rx.try_recv().ok();
-        }
-        // Run a batch when the scheduler says so: in lockstep for every state that waits (a
-        // fleet's after gathering the states of the vehicles answered last time), in real
-        // time once per timer slot.
-        let mut now = Instant::now();
-        loop {
-            let now_ms = ms_since(start, now);
-            for (r, s) in ready.iter_mut().zip(&slots) {
-                *r = s.link.waiting(now_ms).is_none();
-            }
-            match sched.poll(now, &ready) {
-                Step::Idle => break,
-                Step::Gather(until) => {
-                    match rx.recv_timeout(until.saturating_duration_since(Instant::now())) {
-                        Ok(e) => {
-                            if let Some(x) = handle(&mut slots, &mut report, e) {
-                                break 'run x;
-                            }
-                        }
-                        Err(RecvTimeoutError::Timeout) => {}
-                        Err(RecvTimeoutError::Disconnected) => break 'run ExitReason::Closed,
-                    }
-                    now = Instant::now();
-                }
-                Step::Run(due) => {
-                    let done = ticker.tick(&mut slots, due, &mut report, policy, now);
-                    sched.batch_done(done, &ticker.answered);
-                    break;
-                }
-            }
-        }
-        let now_ms = ms_since(start, Instant::now());
-        for (s, last) in slots.iter_mut().zip(last_waiting.iter_mut()) {
-            if now_ms >= s.link.poll_timeout() {
-                s.link.handle_timeout(now_ms);
-            }
-            if verbose {
-                // Between states the link always "waits for a state": not worth a line.
-                let w = match s.link.waiting(now_ms) {
-                    Some(Waiting::State) if s.link.counters().states_received > 0 => None,
-                    w => w,
-                };
-                if *last != Some(w) {
-                    match w {
-                        Some(w) => eprintln!("{}: {w}", prefix(s)),
-                        None => eprintln!("{}: commanding", prefix(s)),
-                    }
-                    *last = Some(w);
-                }
-            }
-        }
-        if slots.iter().all(|s| s.link.vehicle_lost(now_ms)) {
-            break 'run ExitReason::VehicleLost;
-        }
-        if end.is_some_and(|e| Instant::now() >= e) {
-            break 'run ExitReason::Duration;
+    let exit = loop {
+        if let Some(x) = d.turn(policy) {
+            break x;
         }
     };
-    for s in slots.iter_mut() {
-        while let Some(m) = s.link.poll_transmit() {
-            s.send(&mut report, &m);
-        }
-        report.counters += *s.link.counters();
-    }
-    report.missed_deadlines = sched.missed_deadlines();
-    report.timer_slots = sched.timer_slots();
-    report.links = n;
-    report.exit = Some(exit);
-    Ok(report)
+    Ok(d.finish(exit))
 }
