@@ -10,7 +10,6 @@ use crate::contract::{ACT_DIM, OBS_DIM};
 use crate::encoder::Encoder;
 use crate::link::{LinkConfig, PolicyLink, Waiting};
 use crate::recorder::Recorder;
-use crate::report::{ExitReason, RunReport};
 use crate::runtime::{Policy, RuntimeError};
 use crate::scheduler::{Scheduler, Step};
 use mavlink::dialects::common::MavMessage;
@@ -19,6 +18,10 @@ use mavlink::{MAVLinkMessageRaw, MavConnection, MavHeader};
 use std::sync::Arc;
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::{Duration, Instant};
+
+// At their old paths: they were declared here before the split.
+pub use crate::report::{ExitReason, RunReport};
+pub use crate::scheduler::BATCH_GATHER;
 
 /// Why the driver could not run.
 #[derive(Debug, thiserror::Error)]
@@ -108,8 +111,6 @@ fn spawn_reader(link: usize, conn: Conn, tx: mpsc::Sender<Event>) {
 fn ms_since(start: Instant, t: Instant) -> u64 {
     u64::try_from(t.saturating_duration_since(start).as_millis()).unwrap_or(u64::MAX)
 }
-
-pub use crate::scheduler::BATCH_GATHER;
 
 /// One vehicle the run serves: its connection, its link state machine, its frame encoder.
 struct Slot {
