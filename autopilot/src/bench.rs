@@ -9,11 +9,11 @@ use crate::link::{Actor, LinkConfig, PolicyLink, VEHICLE_COMPID};
 use crate::report::RunReport;
 use crate::runtime::{Policy, RuntimeError};
 use mavlink::MavHeader;
-use mavlink::dialects::common::{
-    HIL_STATE_QUATERNION_DATA, HOME_POSITION_DATA, MavMessage, MavMissionType,
-};
+use mavlink::dialects::common::{HIL_STATE_QUATERNION_DATA, MavMessage, MavMissionType};
 use mission::Geo;
 use mission::protocol::MissionServer;
+use policy_wire::VehicleState;
+use policy_wire::units::STANDARD_GRAVITY_M_S2;
 use std::time::Instant;
 
 /// Why the bench could not measure.
@@ -49,7 +49,6 @@ fn synthetic_state(home: &Geo, k: u64, rate_hz: f64) -> HIL_STATE_QUATERNION_DAT
         5.0 * (0.3 * t).sin(),
         -2.0 - 0.05 * t,
     );
-    let geo = home.from_ned(&ned);
     let (roll, pitch, yaw) = (0.1 * (2.0 * t).sin(), 0.1 * (1.7 * t).cos(), 0.3 * t);
     let (sr, cr) = (roll / 2.0).sin_cos();
     let (sp, cp) = (pitch / 2.0).sin_cos();
@@ -61,24 +60,17 @@ fn synthetic_state(home: &Geo, k: u64, rate_hz: f64) -> HIL_STATE_QUATERNION_DAT
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
     ];
-    HIL_STATE_QUATERNION_DATA {
-        time_usec: (t * 1e6) as u64 + 1,
-        attitude_quaternion: q.map(|c| c as f32),
-        rollspeed: (0.2 * (2.0 * t).cos()) as f32,
-        pitchspeed: (-0.17 * (1.7 * t).sin()) as f32,
-        yawspeed: 0.3,
-        lat: (geo.lat_deg * 1e7).round() as i32,
-        lon: (geo.lon_deg * 1e7).round() as i32,
-        alt: (geo.alt_m * 1e3).round() as i32,
-        vx: (-150.0 * (0.3 * t).sin()) as i16,
-        vy: (150.0 * (0.3 * t).cos()) as i16,
-        vz: -5,
-        ind_airspeed: 0,
-        true_airspeed: 0,
-        xacc: 0,
-        yacc: 0,
-        zacc: -1000,
-    }
+    policy_wire::state::encode(
+        home,
+        &VehicleState {
+            time_us: (t * 1e6) as u64 + 1,
+            q_wxyz: q,
+            omega_frd_rad_s: [0.2 * (2.0 * t).cos(), -0.17 * (1.7 * t).sin(), 0.3],
+            pos_ned_m: ned.into(),
+            vel_ned_m_s: [-1.5 * (0.3 * t).sin(), 1.5 * (0.3 * t).cos(), -0.05],
+            specific_force_frd_m_s2: [0.0, 0.0, -STANDARD_GRAVITY_M_S2],
+        },
+    )
 }
 
 /// A link that has the home and the mission of the synthetic vehicle (a square of four gates),
@@ -122,19 +114,7 @@ fn ready_link(policy: &Policy, rate_hz: f64) -> Result<(PolicyLink, MavHeader, G
     link.handle_message(
         0,
         &vehicle,
-        &MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-            latitude: (home.lat_deg * 1e7).round() as i32,
-            longitude: (home.lon_deg * 1e7).round() as i32,
-            altitude: (home.alt_m * 1e3).round() as i32,
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            q: [1.0, 0.0, 0.0, 0.0],
-            approach_x: 0.0,
-            approach_y: 0.0,
-            approach_z: 0.0,
-            time_usec: 0,
-        }),
+        &MavMessage::HOME_POSITION(policy_wire::home::encode(&home, 0)),
     );
     link.handle_message(0, &vehicle, &server.current_message());
     for _ in 0..1000 {

@@ -253,27 +253,12 @@ pub fn figure(text: &str, name: &str) -> Option<f64> {
         .and_then(|(_, v)| v.split_whitespace().next()?.parse().ok())
 }
 
-/// Waits until `cond` holds, looking every 20 ms, for at most `timeout` (a deadline for a
-/// slow machine, not a timing assertion); the error names `what` was awaited.
-pub fn wait_until(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) -> Result<()> {
-    let t0 = Instant::now();
-    loop {
-        if cond() {
-            return Ok(());
-        }
-        if t0.elapsed() > timeout {
-            bail!("{what}: not within {timeout:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 /// Waits until the file at `path` exists and contains `needle`.
 pub fn wait_for_text(path: &Path, needle: &str, timeout: Duration) -> Result<()> {
-    wait_until(
+    wait_for(
         &format!("{:?} in {}", needle, path.display()),
         timeout,
-        || std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle)),
+        || file_contains(path, needle),
     )
 }
 

@@ -333,7 +333,7 @@ fn ctrl_c_saves_the_checkpoint_policy_and_record() -> Result<()> {
     let mut p = integration_tests::Proc::spawn("train", c, &dir)?;
     // Until the first update is done: with this checkpoint period the checkpoint appears
     // after it (written by rename, so it is there whole), and the handler is installed.
-    integration_tests::wait_until("the first checkpoint", Duration::from_secs(300), || {
+    integration_tests::wait_for("the first checkpoint", Duration::from_secs(300), || {
         dir.join("hover.ckpt.json").exists() || !p.is_running()
     })?;
     assert!(p.is_running(), "train learn ended before the signal");
