@@ -1,13 +1,13 @@
 //! The measurements behind the tensor choice (README, "Training"): one dense layer of the
 //! policy (`[batch, 64] x [64, 64]`) as a naive loop and as matrixmultiply's SGEMM; the layer
 //! products of training at their shapes on SGEMM (`_sgemm`) and on the kernels of
-//! `training::gemm` (`_kernel`); and the whole actor's forward + backward at the rollout and
+//! `training::nn::gemm` (`_kernel`); and the whole actor's forward + backward at the rollout and
 //! minibatch-shard sizes.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
-use training::gemm::{Path, gemm, gemm_nt};
-use training::mlp::{Mlp, matmul, matmul_naive};
+use training::nn::gemm::{Path, gemm, gemm_nt};
+use training::nn::mlp::{Mlp, matmul, matmul_naive};
 use training::rng::Rng;
 
 fn layer(c: &mut Criterion) {

@@ -2,7 +2,7 @@
 //! Unknown fields are rejected and every bound is checked, with the field and the bound named
 //! in the message (`reward.alpha_pt: 0.07 is outside [0, 0.05) (seed paper eq. 16)`).
 
-use crate::ppo::PpoConfig;
+use crate::rl::ppo::PpoConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

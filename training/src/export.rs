@@ -7,7 +7,7 @@
 //! from IR 8, ONNX `docs/Versioning.md`). Protobuf types are `tract-onnx`'s prost-generated
 //! `pb` module (onnx.proto3), so no hand-written encoder is involved.
 
-use crate::policy::ActorCritic;
+use crate::rl::policy::ActorCritic;
 use autopilot::contract::{INPUT_NAME, ModelMetadata, OUTPUT_NAME};
 use prost::Message;
 use std::path::Path;
@@ -103,8 +103,8 @@ pub fn policy_model(
     let mut init = vec![
         tensor_f32("obs_mean", &[d], &ac.obs_norm.mean_f32()),
         tensor_f32("obs_std", &[d], &ac.obs_norm.std_f32()),
-        tensor_f32("obs_clip_lo", &[], &[-crate::normalizer::CLIP]),
-        tensor_f32("obs_clip_hi", &[], &[crate::normalizer::CLIP]),
+        tensor_f32("obs_clip_lo", &[], &[-crate::nn::normalizer::CLIP]),
+        tensor_f32("obs_clip_hi", &[], &[crate::nn::normalizer::CLIP]),
         tensor_f32("act_lo", &[], &[-1.0]),
         tensor_f32("act_hi", &[], &[1.0]),
     ];
@@ -202,7 +202,7 @@ pub fn write_policy(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policy::PolicyShape;
+    use crate::rl::policy::PolicyShape;
     use crate::rng::Rng;
     use tract_onnx::prelude::*;
 

@@ -5,19 +5,20 @@
 //! contract's metadata, and the training record. Does not own: physics (`sitl`), checkpoints,
 //! gate crossing and worlds (`mission`), the observation layout and action mapping
 //! (`autopilot::contract`).
+//!
+//! Layers (`nn` and `env` do not use each other; `rl` builds on both, `export` on `rl`):
+//! - [`nn`]: numbers only: the GEMM kernels, the MLP, Adam and the observation normaliser.
+//! - [`env`]: the environment: the vectorised environment, its courses, the rewards and the
+//!   evaluation of exported policies.
+//! - [`rl`]: learning: the actor-critic, PPO/MAPPO, the training loop and its record.
+//! - [`export`]: the ONNX file of a trained actor-critic.
+//!
+//! [`config`] (the TOML configuration, with `rl`'s PPO section) and [`rng`] (the seeded
+//! streams) serve all of them.
 
-pub mod adam;
 pub mod config;
-pub mod course;
 pub mod env;
-pub mod eval;
 pub mod export;
-pub mod gemm;
-pub mod mlp;
-pub mod normalizer;
-pub mod policy;
-pub mod ppo;
-pub mod record;
-pub mod reward;
+pub mod nn;
+pub mod rl;
 pub mod rng;
-pub mod trainer;

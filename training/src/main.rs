@@ -7,9 +7,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use training::config::TrainConfig;
-use training::eval::{Evaluation, Policy, evaluate_with_events};
-use training::trainer::{Budget, Checkpoint, Trainer, recent};
-use training::{export, record};
+use training::env::eval::{Evaluation, Policy, evaluate_with_events};
+use training::export;
+use training::rl::record;
+use training::rl::trainer::{Budget, Checkpoint, Trainer, recent};
 
 #[derive(Parser)]
 #[command(

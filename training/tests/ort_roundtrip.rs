@@ -4,9 +4,9 @@
 //! metadata the runtime checks.
 
 use autopilot::contract::{ACT_DIM, ModelMetadata, OBS_DIM};
-use training::eval::Policy;
+use training::env::eval::Policy;
 use training::export::write_policy;
-use training::policy::{ActorCritic, PolicyShape};
+use training::rl::policy::{ActorCritic, PolicyShape};
 use training::rng::Rng;
 
 #[test]

@@ -3,8 +3,8 @@
 //! observation: MAPPO's centralised critic, decentralised actor (Yu et al. 2022, "The Surprising
 //! Effectiveness of PPO in Cooperative Multi-Agent Games"; seed paper sec. 4.1).
 
-use crate::mlp::{Mlp, MlpCache};
-use crate::normalizer::RunningNorm;
+use crate::nn::mlp::{Mlp, MlpCache};
+use crate::nn::normalizer::RunningNorm;
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 

@@ -6,9 +6,9 @@
 //! clipping and Adam. All buffers are allocated when the trainer is made; a rollout step and an
 //! update do not allocate.
 
-use crate::adam::Adam;
-use crate::mlp::MlpCache;
-use crate::policy::{ActorCritic, PolicyShape, log_prob};
+use crate::nn::adam::Adam;
+use crate::nn::mlp::MlpCache;
+use crate::rl::policy::{ActorCritic, PolicyShape, log_prob};
 use crate::rng::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};

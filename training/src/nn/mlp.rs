@@ -1,5 +1,5 @@
 //! A multilayer perceptron over f32 slices: tanh hidden layers, linear output, batched forward
-//! and backward passes on the kernels of [`crate::gemm`] (AVX-512F, or AVX2 + FMA, written for
+//! and backward passes on the kernels of [`crate::nn::gemm`] (AVX-512F, or AVX2 + FMA, written for
 //! these shapes; `matrixmultiply`'s SGEMM on other CPUs).
 //!
 //! Why hand-written: the networks are 2 x 64 wide; at this size a tensor library's dispatch and
@@ -10,7 +10,7 @@
 //! in one flat parameter vector (so Adam, gradient clipping and checkpoints see one slice).
 //! Forward: `Z_l = A_{l-1} W_l + b_l`, `A_l = tanh(Z_l)` for hidden layers, `A_L = Z_L`.
 
-use crate::gemm::{Path, gemm, gemm_nt, sgemm};
+use crate::nn::gemm::{Path, gemm, gemm_nt, sgemm};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -548,7 +548,7 @@ mod tests {
     fn kernel_paths_match_sgemm() {
         let mut rng = Rng::new(5, 0);
         let od = autopilot::contract::OBS_DIM;
-        let cd = crate::env::CRITIC_DIM;
+        let cd = crate::env::vec_env::CRITIC_DIM;
         for sizes in [vec![od, 64, 64, 4], vec![cd, 64, 64, 1], vec![5, 8, 6, 3]] {
             let net = Mlp::new(&sizes, 0.5, &mut rng);
             for batch in [1usize, 7, 130] {

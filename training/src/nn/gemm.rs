@@ -676,7 +676,7 @@ mod tests {
                 close(&c, &want, k, &format!("{path:?} {m}x{k}x{n}"));
                 // Against the naive loop too (the oracle the MLP tests use).
                 let mut naive = vec![0.0; m * n];
-                crate::mlp::matmul_naive(m, k, n, &a, &b, &mut naive);
+                crate::nn::mlp::matmul_naive(m, k, n, &a, &b, &mut naive);
                 let naive: Vec<f64> = naive.iter().map(|&x| x as f64).collect();
                 close(&c, &naive, k, &format!("{path:?} {m}x{k}x{n} vs naive"));
             }

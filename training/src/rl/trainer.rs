@@ -4,9 +4,9 @@
 
 use crate::config::TrainConfig;
 use crate::env::{CRITIC_DIM, EnvError, EpisodeEnd, ResetMode, VecEnv};
-use crate::policy::PolicyShape;
-use crate::ppo::{Ppo, PpoState, UpdateStats};
-use crate::record::Row;
+use crate::rl::policy::PolicyShape;
+use crate::rl::ppo::{Ppo, PpoState, UpdateStats};
+use crate::rl::record::Row;
 use autopilot::contract::{ACT_DIM, OBS_DIM};
 use serde::{Deserialize, Serialize};
 use std::path::Path;

@@ -10,8 +10,8 @@
 //! splits the work.
 
 use crate::config::{RewardKind, TaskKind, TrainConfig};
-use crate::course::Course;
-use crate::reward::{self, Attempt, Outcome};
+use crate::env::course::Course;
+use crate::env::reward::{self, Attempt, Outcome};
 use crate::rng::Rng;
 use autopilot::contract::{
     ACT_DIM, GateView, OBS_DIM, ObservationInput, VehicleView, action_to_motor_command,
