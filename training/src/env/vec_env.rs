@@ -910,6 +910,9 @@ fn step_agent(
 }
 
 #[cfg(test)]
+mod digest;
+
+#[cfg(test)]
 mod tests {
     use super::*;
 
