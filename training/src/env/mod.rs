@@ -10,7 +10,9 @@
 
 pub mod course;
 pub mod eval;
+pub mod events;
 pub mod reward;
+mod task;
 pub mod vec_env;
 
 pub use vec_env::{
