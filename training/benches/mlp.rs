@@ -5,13 +5,13 @@
 //! minibatch-shard sizes.
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use mission::rng::Pcg64;
 use std::hint::black_box;
 use training::nn::gemm::{Path, gemm, gemm_nt};
 use training::nn::mlp::{Mlp, matmul, matmul_naive};
-use training::rng::Rng;
 
 fn layer(c: &mut Criterion) {
-    let mut rng = Rng::new(1, 0);
+    let mut rng = Pcg64::new(1, 0);
     for batch in [256usize, 4096] {
         let (k, n) = (64, 64);
         let a: Vec<f32> = (0..batch * k).map(|_| rng.normal() as f32).collect();
@@ -30,7 +30,7 @@ fn layer(c: &mut Criterion) {
 /// a minibatch shard's 1024 rows; inputs of the actor (OBS_DIM), the critic (CRITIC_DIM) and a
 /// hidden layer (64); outputs 64 (hidden) and 4 (the action means).
 fn kernels(c: &mut Criterion) {
-    let mut rng = Rng::new(3, 0);
+    let mut rng = Pcg64::new(3, 0);
     let od = autopilot::contract::OBS_DIM;
     let cd = training::env::CRITIC_DIM;
     let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal() as f32).collect() };
@@ -124,7 +124,7 @@ fn kernels(c: &mut Criterion) {
 }
 
 fn actor(c: &mut Criterion) {
-    let mut rng = Rng::new(2, 0);
+    let mut rng = Pcg64::new(2, 0);
     let od = autopilot::contract::OBS_DIM;
     let net = Mlp::new(&[od, 64, 64, 4], 0.01, &mut rng);
     for batch in [128usize, 1024] {

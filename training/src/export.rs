@@ -203,11 +203,11 @@ pub fn write_policy(
 mod tests {
     use super::*;
     use crate::rl::policy::PolicyShape;
-    use crate::rng::Rng;
+    use mission::rng::Pcg64;
     use tract_onnx::prelude::*;
 
     fn policy(obs_dim: usize) -> ActorCritic {
-        let mut rng = Rng::new(9, 0);
+        let mut rng = Pcg64::new(9, 0);
         let shape = PolicyShape {
             obs_dim,
             critic_dim: obs_dim + 2,
@@ -234,7 +234,7 @@ mod tests {
         let meta = ModelMetadata::new("px4_quad", 100.0, 100.0, 1000.0);
         let bytes = policy_bytes(&ac, &meta, od, 4).unwrap();
         let n = 5;
-        let mut rng = Rng::new(1, 1);
+        let mut rng = Pcg64::new(1, 1);
         let obs: Vec<f32> = (0..n * od).map(|_| 3.0 * rng.normal() as f32).collect();
         let model = tract_onnx::onnx()
             .model_for_read(&mut &bytes[..])

@@ -13,12 +13,11 @@
 //! - [`rl`]: learning: the actor-critic, PPO/MAPPO, the training loop and its record.
 //! - [`export`]: the ONNX file of a trained actor-critic.
 //!
-//! [`config`] (the TOML configuration, with `rl`'s PPO section) and [`rng`] (the seeded
-//! streams) serve all of them.
+//! [`config`] (the TOML configuration, with `rl`'s PPO section) serves all of them; the seeded
+//! random streams are `mission::rng::Pcg64`, the workspace's one generator module.
 
 pub mod config;
 pub mod env;
 pub mod export;
 pub mod nn;
 pub mod rl;
-pub mod rng;

@@ -4,14 +4,14 @@
 //! metadata the runtime checks.
 
 use autopilot::contract::{ACT_DIM, ModelMetadata, OBS_DIM};
+use mission::rng::Pcg64;
 use training::env::eval::Policy;
 use training::export::write_policy;
 use training::rl::policy::{ActorCritic, PolicyShape};
-use training::rng::Rng;
 
 #[test]
 fn ort_matches_trainer_forward_to_1e_5() {
-    let mut rng = Rng::new(42, 0);
+    let mut rng = Pcg64::new(42, 0);
     let shape = PolicyShape {
         obs_dim: OBS_DIM,
         critic_dim: OBS_DIM + 9,

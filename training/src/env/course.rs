@@ -251,14 +251,14 @@ impl Course {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::Rng;
+    use mission::rng::Pcg64;
 
     #[test]
     fn the_building_grid_answers_as_the_world_does() {
         // Points near the buildings' faces, edges and corners, and anywhere in the field, for
         // the radii the training tests (px4_quad 0.373 m, crazyflie 0.0685 m, the grid's
         // reach, and one past it that takes the world's own path).
-        let mut rng = Rng::new(5, 0);
+        let mut rng = Pcg64::new(5, 0);
         let mut hits = 0;
         for seed in 1..=5 {
             let c = Course::for_world(WorldKind::Urban, seed, 11).unwrap();

@@ -13,10 +13,10 @@ use super::task::{self, Moved, Task};
 use crate::config::{TaskKind, TrainConfig};
 use crate::env::course::Course;
 use crate::env::reward::Attempt;
-use crate::rng::Rng;
 use autopilot::contract::{
     ACT_DIM, OBS_DIM, ObservationInput, VehicleView, action_to_motor_command, write_observation,
 };
+use mission::rng::Pcg64;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 use sitl::physics::{ModelKind, Preset, Quadcopter, State};
@@ -104,7 +104,7 @@ pub(super) struct Agent {
     pub(super) attempt: Attempt,
     pub(super) prev_dist_m: f64,
     pub(super) first_episode: bool,
-    pub(super) rng: Rng,
+    pub(super) rng: Pcg64,
     pub(super) ended: Option<EpisodeEnd>,
     pub(super) target: Vector3<f64>,
     pub(super) course: usize,
@@ -194,7 +194,7 @@ impl VecEnv {
             TaskKind::Hover => vec![(Course::empty(), cfg.task.mission_seed)],
         };
         let (courses, course_seeds): (Vec<Course>, Vec<u64>) = courses.into_iter().unzip();
-        let mut vr = Rng::new(seed, 7);
+        let mut vr = Pcg64::new(seed, 7);
         let r = cfg.task.randomize;
         let mut quads = vec![Quadcopter::new(preset.clone(), ModelKind::RigidBody)];
         if r.iter().any(|&x| x > 0.0) {
@@ -223,7 +223,7 @@ impl VecEnv {
                 attempt: Attempt::default(),
                 prev_dist_m: 0.0,
                 first_episode: true,
-                rng: Rng::new(seed, 1000 + i as u64),
+                rng: Pcg64::new(seed, 1000 + i as u64),
                 ended: None,
                 target: Vector3::zeros(),
                 course: i % courses_len,
@@ -419,7 +419,7 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
     ctx.task.reset(ctx, a, failed);
 }
 
-fn noisy(v: Vector3<f64>, sd: f64, r: &mut Rng) -> [f64; 3] {
+fn noisy(v: Vector3<f64>, sd: f64, r: &mut Pcg64) -> [f64; 3] {
     if sd > 0.0 {
         [
             v.x + sd * r.normal(),

@@ -603,7 +603,7 @@ mod x86 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::Rng;
+    use mission::rng::Pcg64;
 
     fn paths() -> Vec<Path> {
         [Path::Avx512, Path::Avx2Fma, Path::Portable]
@@ -612,7 +612,7 @@ mod tests {
             .collect()
     }
 
-    fn rand(rng: &mut Rng, n: usize) -> Vec<f32> {
+    fn rand(rng: &mut Pcg64, n: usize) -> Vec<f32> {
         (0..n).map(|_| rng.normal() as f32).collect()
     }
 
@@ -665,7 +665,7 @@ mod tests {
 
     #[test]
     fn gemm_matches_reference() {
-        let mut rng = Rng::new(11, 0);
+        let mut rng = Pcg64::new(11, 0);
         for path in paths() {
             for &(m, k, n) in &SHAPES {
                 let a = rand(&mut rng, m * k);
@@ -687,7 +687,7 @@ mod tests {
     /// multiple of it, and a C that is not zero before.
     #[test]
     fn gemm_transposed_accumulates() {
-        let mut rng = Rng::new(12, 0);
+        let mut rng = Pcg64::new(12, 0);
         for path in paths() {
             for &(rows, fan_in, fan_out) in &[
                 (1024, 64, 64),
@@ -730,7 +730,7 @@ mod tests {
 
     #[test]
     fn gemm_nt_matches_reference() {
-        let mut rng = Rng::new(13, 0);
+        let mut rng = Pcg64::new(13, 0);
         for path in paths() {
             for &(m, k, n) in &[
                 (1, 64, 4),
@@ -760,7 +760,7 @@ mod tests {
     /// A row's result does not depend on the rows around it (the rollout splits its batch).
     #[test]
     fn rows_do_not_depend_on_the_batch() {
-        let mut rng = Rng::new(14, 0);
+        let mut rng = Pcg64::new(14, 0);
         let (m, k, n) = (23, 42, 64);
         let a = rand(&mut rng, m * k);
         let b = rand(&mut rng, k * n);

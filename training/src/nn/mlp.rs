@@ -11,7 +11,7 @@
 //! Forward: `Z_l = A_{l-1} W_l + b_l`, `A_l = tanh(Z_l)` for hidden layers, `A_L = Z_L`.
 
 use crate::nn::gemm::{Path, gemm, gemm_nt, sgemm};
-use crate::rng::Rng;
+use mission::rng::Pcg64;
 use serde::{Deserialize, Serialize};
 
 /// Clamp of [`tanh_fast`]: beyond it the rational form is 1 to within f32 rounding (Eigen).
@@ -159,7 +159,7 @@ impl Mlp {
     /// A network with layer sizes `[in, hidden.., out]`, initialised orthogonally as in
     /// Stable-Baselines3's PPO (gain sqrt(2) on hidden layers, `out_gain` on the last layer, zero
     /// biases; Saxe et al. 2014 "Exact solutions to the nonlinear dynamics of learning").
-    pub fn new(sizes: &[usize], out_gain: f32, rng: &mut Rng) -> Self {
+    pub fn new(sizes: &[usize], out_gain: f32, rng: &mut Pcg64) -> Self {
         assert!(
             sizes.len() >= 2 && sizes.iter().all(|&s| s > 0),
             "bad sizes {sizes:?}"
@@ -421,7 +421,7 @@ fn tanh_grad(da: &mut [f32], a: &[f32]) {
 /// A `rows x cols` matrix (row-major) with orthonormal rows or columns (whichever are fewer),
 /// from the QR decomposition of a Gaussian matrix (sign-corrected so it is Haar distributed;
 /// Mezzadri 2007, "How to generate random matrices from the classical compact groups").
-fn orthogonal(rows: usize, cols: usize, rng: &mut Rng) -> Vec<f32> {
+fn orthogonal(rows: usize, cols: usize, rng: &mut Pcg64) -> Vec<f32> {
     let (r, c) = if rows >= cols {
         (rows, cols)
     } else {
@@ -476,7 +476,7 @@ mod tests {
 
     #[test]
     fn sgemm_matches_naive_with_transposes() {
-        let mut rng = Rng::new(1, 0);
+        let mut rng = Pcg64::new(1, 0);
         let (m, k, n) = (7, 5, 3);
         let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
         let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
@@ -491,7 +491,7 @@ mod tests {
 
     #[test]
     fn orthogonal_columns() {
-        let mut rng = Rng::new(2, 0);
+        let mut rng = Pcg64::new(2, 0);
         for (r, c) in [(10, 4), (4, 10), (6, 6)] {
             let q = orthogonal(r, c, &mut rng);
             // Q^T Q = I (cols <= rows) or Q Q^T = I (rows < cols).
@@ -514,7 +514,7 @@ mod tests {
     /// network, hence the loose tolerance).
     #[test]
     fn backward_matches_finite_differences() {
-        let mut rng = Rng::new(3, 0);
+        let mut rng = Pcg64::new(3, 0);
         let net = Mlp::new(&[5, 8, 6, 3], 1.0, &mut rng);
         let batch = 4;
         let x: Vec<f32> = (0..batch * 5).map(|_| rng.normal() as f32).collect();
@@ -546,7 +546,7 @@ mod tests {
     /// multiples of 8; their outputs, 4 and 1, take the narrow-output paths) and odd batches.
     #[test]
     fn kernel_paths_match_sgemm() {
-        let mut rng = Rng::new(5, 0);
+        let mut rng = Pcg64::new(5, 0);
         let od = autopilot::contract::OBS_DIM;
         let cd = crate::env::vec_env::CRITIC_DIM;
         for sizes in [vec![od, 64, 64, 4], vec![cd, 64, 64, 1], vec![5, 8, 6, 3]] {
@@ -582,7 +582,7 @@ mod tests {
     /// The vector copies of `bias_act` give the portable copy's bits.
     #[test]
     fn bias_act_copies_agree_bitwise() {
-        let mut rng = Rng::new(6, 0);
+        let mut rng = Pcg64::new(6, 0);
         let bias: Vec<f32> = (0..64).map(|_| rng.normal() as f32).collect();
         let z0: Vec<f32> = (0..64 * 37).map(|_| 3.0 * rng.normal() as f32).collect();
         for tanh in [true, false] {
@@ -595,7 +595,7 @@ mod tests {
 
     #[test]
     fn backward_accumulates() {
-        let mut rng = Rng::new(4, 0);
+        let mut rng = Pcg64::new(4, 0);
         let net = Mlp::new(&[3, 4, 2], 1.0, &mut rng);
         let x = [0.1, -0.2, 0.3, 0.5, 0.0, -1.0];
         let d = [1.0, 0.5, -0.3, 0.2];

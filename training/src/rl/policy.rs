@@ -5,7 +5,7 @@
 
 use crate::nn::mlp::{Mlp, MlpCache};
 use crate::nn::normalizer::RunningNorm;
-use crate::rng::Rng;
+use mission::rng::Pcg64;
 use serde::{Deserialize, Serialize};
 
 /// ln(2 pi) / 2.
@@ -44,7 +44,12 @@ pub struct ActorCritic {
 impl ActorCritic {
     /// Fresh networks. `action_bias` initialises the actor's output bias (e.g. the action that
     /// hovers, so that the untrained policy starts near hover rather than at mid-throttle).
-    pub fn new(shape: PolicyShape, init_log_std: f32, action_bias: &[f32], rng: &mut Rng) -> Self {
+    pub fn new(
+        shape: PolicyShape,
+        init_log_std: f32,
+        action_bias: &[f32],
+        rng: &mut Pcg64,
+    ) -> Self {
         let mut a_sizes = vec![shape.obs_dim];
         a_sizes.extend(&shape.hidden);
         a_sizes.push(shape.act_dim);
@@ -117,7 +122,7 @@ mod tests {
 
     #[test]
     fn action_bias_sets_initial_mean() {
-        let mut rng = Rng::new(0, 0);
+        let mut rng = Pcg64::new(0, 0);
         let shape = PolicyShape {
             obs_dim: 3,
             critic_dim: 5,

@@ -9,7 +9,7 @@
 use crate::nn::adam::Adam;
 use crate::nn::mlp::MlpCache;
 use crate::rl::policy::{ActorCritic, PolicyShape, log_prob};
-use crate::rng::Rng;
+use mission::rng::Pcg64;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -243,7 +243,7 @@ pub struct Ppo {
     mu: Vec<f32>,
     idx: Vec<u32>,
     /// Sampling and shuffling stream.
-    pub rng: Rng,
+    pub rng: Pcg64,
 }
 
 /// Everything a checkpoint needs to continue training bit-for-bit.
@@ -264,7 +264,7 @@ impl Ppo {
         action_bias: &[f32],
         seed: u64,
     ) -> Self {
-        let mut init_rng = Rng::new(seed, 1);
+        let mut init_rng = Pcg64::new(seed, 1);
         let ac = ActorCritic::new(shape, cfg.init_log_std, action_bias, &mut init_rng);
         Self::from_actor_critic(cfg, ac, n_envs, seed)
     }
@@ -299,7 +299,7 @@ impl Ppo {
             roll_cache_c: ac.critic.cache(n),
             mu: vec![0.0; n * s.act_dim],
             idx: (0..tn as u32).collect(),
-            rng: Rng::new(seed, 2),
+            rng: Pcg64::new(seed, 2),
             cfg,
             ac,
             opt,
@@ -651,7 +651,7 @@ mod tests {
             hidden: cfg.hidden.clone(),
         };
         let mut ppo = Ppo::new(cfg, shape, n, &[0.0, 0.0], 5);
-        let mut env_rng = Rng::new(5, 9);
+        let mut env_rng = Pcg64::new(5, 9);
         let mut obs = vec![0.0f32; n * 2];
         let mut act = vec![0.0f32; n * 2];
         let mut rew = vec![0.0f32; n];

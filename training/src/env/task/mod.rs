@@ -11,8 +11,8 @@ pub mod hover;
 
 use super::vec_env::{Agent, Ctx};
 use crate::config::TaskKind;
-use crate::rng::Rng;
 use autopilot::contract::GateView;
+use mission::rng::Pcg64;
 use nalgebra::{UnitQuaternion, Vector3};
 
 /// What one control step did to the vehicle, for the task to judge.
@@ -71,7 +71,7 @@ pub(super) fn of_kind(kind: TaskKind) -> &'static dyn Task {
 }
 
 /// A vector with components uniform in `[-h, h]` (drawn x, y, z in that order).
-fn uniform3(r: &mut Rng, h: f64) -> Vector3<f64> {
+fn uniform3(r: &mut Pcg64, h: f64) -> Vector3<f64> {
     let x = r.range(-h, h);
     let y = r.range(-h, h);
     let z = r.range(-h, h);
@@ -79,7 +79,7 @@ fn uniform3(r: &mut Rng, h: f64) -> Vector3<f64> {
 }
 
 /// A tilt about a random horizontal axis by an angle uniform in `[0, tilt]`.
-fn random_tilt(r: &mut Rng, tilt: f64) -> UnitQuaternion<f64> {
+fn random_tilt(r: &mut Pcg64, tilt: f64) -> UnitQuaternion<f64> {
     let axis_angle = r.range(0.0, std::f64::consts::TAU);
     let angle = r.range(0.0, tilt);
     let axis = nalgebra::Unit::new_normalize(Vector3::new(axis_angle.cos(), axis_angle.sin(), 0.0));
