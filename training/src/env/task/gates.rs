@@ -11,6 +11,7 @@ use crate::env::reward::{self, Attempt, Outcome};
 use crate::env::vec_env::{Agent, Ctx, ResetMode};
 use autopilot::contract::GateView;
 use mission::Crossing;
+use mission::angle::wrap_pi;
 use nalgebra::{UnitQuaternion, Vector3};
 use sitl::physics::{Preset, State};
 
@@ -265,23 +266,20 @@ fn failure_reward(ctx: &Ctx, crash: bool, elapsed_s: f64) -> f64 {
     }
 }
 
-fn wrap_pi(x: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let y = (x + std::f64::consts::PI).rem_euclid(t) - std::f64::consts::PI;
-    if y.is_finite() { y } else { 0.0 }
-}
-
 fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
     q.euler_angles().2
 }
 
-/// Heading deviation Delta_psi of eq. 15: vehicle yaw minus the bearing of the gate centre.
+/// Heading deviation Delta_psi of eq. 15: vehicle yaw minus the bearing of the gate centre,
+/// in (-pi, pi] (`mission::angle`; eq. 15 squares it, so -pi and pi pay the same), and 0 for
+/// a diverged state (so that its penalty stays finite, as it always has).
 fn heading_deviation(state: &State, target: &Vector3<f64>) -> f64 {
     let d = target - state.pos_ned_m;
     if d.x.abs() + d.y.abs() < 1e-9 {
         return 0.0;
     }
-    wrap_pi(yaw_of(&state.att) - d.y.atan2(d.x))
+    let dpsi = wrap_pi(yaw_of(&state.att) - d.y.atan2(d.x));
+    if dpsi.is_finite() { dpsi } else { 0.0 }
 }
 
 /// The shaped reward's distance to go from `p` to gate `gate`: straight to its centre from in
@@ -297,4 +295,26 @@ pub(crate) fn to_go(course: &Course, gate: usize, p: &Vector3<f64>, approach_m: 
         }
     }
     (g.center_ned_m - p).norm()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::reward::direction_penalty;
+
+    #[test]
+    fn the_heading_deviation_is_wrapped_and_finite() {
+        // Facing north with the gate due south: exactly half a turn off, which wraps to pi,
+        // and eq. 15 pays the same for -pi.
+        let s = State::landed(Vector3::zeros(), 0.0);
+        let behind = Vector3::new(-5.0, 0.0, 0.0);
+        assert_eq!(heading_deviation(&s, &behind), std::f64::consts::PI);
+        let a = std::f64::consts::FRAC_PI_2;
+        let pi = std::f64::consts::PI;
+        assert_eq!(direction_penalty(a, pi), direction_penalty(a, -pi));
+        // A diverged state reads as no deviation.
+        let mut bad = s;
+        bad.pos_ned_m.x = f64::NAN;
+        assert_eq!(heading_deviation(&bad, &behind), 0.0);
+    }
 }
