@@ -6,6 +6,8 @@ use autopilot::contract::GateView;
 use mission::Gate;
 use mission::World;
 use nalgebra::Vector3;
+use sitl::physics::State;
+use sitl::physics::contact::{self, Contact};
 
 /// An ordered list of gates, a start pose and a world.
 #[derive(Debug, Clone)]
@@ -232,6 +234,34 @@ impl Course {
         self.pass_gates.get(i).is_some_and(|g| g.crossed(p0, p1))
     }
 
+    /// The vehicle's contact with the ground and this course's buildings after a step
+    /// (`sitl::physics::contact`'s one classification), the buildings from the grid near it
+    /// as in [`Course::collides`]. `was_on_ground`: `state.on_ground` before the step; `r`:
+    /// the preset's collision radius.
+    pub fn contact(&self, state: &State, was_on_ground: bool, r: f64) -> Contact {
+        let Some(w) = &self.world else {
+            return contact::classify_among(state, was_on_ground, [], r);
+        };
+        match &self.grid {
+            Some(g) if r <= GRID_REACH_M => {
+                let near = g.near(&state.pos_ned_m).iter();
+                contact::classify_among(
+                    state,
+                    was_on_ground,
+                    near.map(|&k| &w.buildings[k as usize]),
+                    r,
+                )
+            }
+            _ => contact::classify(state, was_on_ground, w, r),
+        }
+    }
+
+    /// Whether `p` is at or below this course's ground plane ([`Course::collides`] counts it
+    /// a collision even in the air, as the world's test does); false without a world.
+    pub fn below_ground(&self, p: &Vector3<f64>) -> bool {
+        self.world.is_some() && p.z >= 0.0
+    }
+
     /// Whether a sphere at `p` of radius `r` hits the world (buildings, or the centre at or
     /// below the ground); false without a world.
     pub fn collides(&self, p: &Vector3<f64>, r: f64) -> bool {
@@ -276,9 +306,16 @@ mod tests {
                     let h = w.half_extent_m + 20.0;
                     Vector3::new(rng.range(-h, h), rng.range(-h, h), rng.range(-40.0, 1.0))
                 };
+                // The same point as a vehicle in the air: its contact is a crash, or its centre
+                // below the ground plane, exactly where the world's test collides.
+                let mut s = State::landed(p, 0.0);
+                s.pos_ned_m = p;
+                s.on_ground = false;
                 for r in [0.0685, 0.373, GRID_REACH_M, 1.7] {
                     let want = w.collides(&p, r);
                     assert_eq!(c.collides(&p, r), want, "seed {seed}, {p:?}, r {r}");
+                    let hit = c.contact(&s, false, r).is_crash() || c.below_ground(&p);
+                    assert_eq!(hit, want, "contact: seed {seed}, {p:?}, r {r}");
                     hits += want as u32;
                 }
             }

@@ -492,6 +492,7 @@ fn step_agent(
     let cmd = checked.motor_command.map(f64::from);
     let quad = &ctx.quads[a.variant];
     let p0 = a.state.pos_ned_m;
+    let was_on_ground = a.state.on_ground;
     for _ in 0..ctx.cfg.task.physics_substeps {
         quad.step(&mut a.state, &cmd, ctx.dt_phys_s);
     }
@@ -511,6 +512,11 @@ fn step_agent(
         finite: a.state.is_finite(),
         rate: a.state.omega_frd_rad_s.norm(),
         da,
+        contact: ctx.courses[a.course].contact(
+            &a.state,
+            was_on_ground,
+            quad.preset().collision_radius_m,
+        ),
     };
     let v = ctx.task.step(ctx, a, &moved);
     a.ret += v.r;

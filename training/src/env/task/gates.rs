@@ -3,7 +3,7 @@
 //! penalty, and training restarts from a random checkpoint. The reward is the paper's
 //! (eqs. 14-19) or the shaped one (`reward::shaped_step`, progress to the gate).
 
-use super::{Moved, Task, Verdict, random_tilt, uniform3};
+use super::{Moved, Task, Verdict, crashed, random_tilt, uniform3};
 use crate::config::RewardKind;
 use crate::env::course::Course;
 use crate::env::events::GateEvent;
@@ -95,10 +95,11 @@ impl Task for GatesTask {
         let missed = rcfg.miss_radius_m > 0.0
             && matches!(crossing, Some(Crossing::OutsideFrame | Crossing::WrongWay))
             && dist <= rcfg.miss_radius_m;
-        v.crash = !m.finite
-            || a.state.on_ground
+        // Besides the contacts: leaving the course, and the world's ground plane in the air
+        // (the centre at or below it while not on the ground, as `Course::collides` counts it).
+        v.crash = crashed(&m.contact)
             || dist > COURSE_BOUND_M + ctx.cfg.task.start_spread_m
-            || course.collides(&m.p1, ctx.quads[a.variant].preset().collision_radius_m);
+            || course.below_ground(&m.p1);
         if missed && !rcfg.miss_ends_attempt && !v.crash {
             // A miss that does not end the attempt costs once; tau_max still applies,
             // from the miss on with `miss_restarts_clock`.

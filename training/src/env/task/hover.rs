@@ -2,7 +2,7 @@
 //! from a random initial state; the episode ends after `episode_s` (a truncation) or at a
 //! crash.
 
-use super::{Moved, Task, Verdict, random_tilt, uniform3};
+use super::{Moved, Task, Verdict, crashed, random_tilt, uniform3};
 use crate::env::reward;
 use crate::env::vec_env::{Agent, Ctx};
 use autopilot::contract::GateView;
@@ -42,7 +42,7 @@ impl Task for HoverTask {
         let s = &a.state;
         let mut v = Verdict::default();
         let err = (m.p1 - a.target).norm();
-        v.crash = !m.finite || s.on_ground || err > ctx.cfg.task.hover_bound_m;
+        v.crash = crashed(&m.contact) || err > ctx.cfg.task.hover_bound_m;
         if v.crash {
             v.r = reward::HOVER_CRASH;
             v.done = true;

@@ -5,6 +5,10 @@
 //! target, the reward of a step and when the episode ends. The environment
 //! ([`super::vec_env`]) owns what both share: the physics, the observations, the episode record
 //! and the restarts.
+//!
+//! Crashes are `sitl::physics::contact`'s: every task ends an episode at a
+//! [`Contact::Crash`], and, as the seed paper's episodes do, at any ground contact
+//! ([`Contact::Touchdown`] and [`Contact::Resting`] too): a racing policy never lands.
 
 pub mod gates;
 pub mod hover;
@@ -14,6 +18,7 @@ use crate::config::TaskKind;
 use autopilot::contract::GateView;
 use mission::rng::Pcg64;
 use nalgebra::{UnitQuaternion, Vector3};
+use sitl::physics::Contact;
 
 /// What one control step did to the vehicle, for the task to judge.
 pub(super) struct Moved {
@@ -27,6 +32,8 @@ pub(super) struct Moved {
     pub rate: f64,
     /// Squared change of the action over the step.
     pub da: f64,
+    /// The vehicle's contact with the ground and the course's buildings after the step.
+    pub contact: Contact,
 }
 
 /// What a task decided about one step.
@@ -60,6 +67,14 @@ pub(super) trait Task: Sync {
     /// For the critic: the fraction of time left (of the attempt or the episode, unclamped)
     /// and of the course still to fly.
     fn left(&self, ctx: &Ctx, a: &Agent) -> (f64, f64);
+}
+
+/// Whether a step's contact ends the episode as a crash: a crash, or any ground contact.
+fn crashed(contact: &Contact) -> bool {
+    match contact {
+        Contact::Free => false,
+        Contact::Resting | Contact::Touchdown { .. } | Contact::Crash(_) => true,
+    }
 }
 
 /// The task of a configuration.
