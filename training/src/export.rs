@@ -7,7 +7,7 @@
 //! from IR 8, ONNX `docs/Versioning.md`). Protobuf types are `tract-onnx`'s prost-generated
 //! `pb` module (onnx.proto3), so no hand-written encoder is involved.
 
-use crate::policy::ActorCritic;
+use crate::rl::policy::ActorCritic;
 use autopilot::contract::{INPUT_NAME, ModelMetadata, OUTPUT_NAME};
 use prost::Message;
 use std::path::Path;
@@ -103,8 +103,8 @@ pub fn policy_model(
     let mut init = vec![
         tensor_f32("obs_mean", &[d], &ac.obs_norm.mean_f32()),
         tensor_f32("obs_std", &[d], &ac.obs_norm.std_f32()),
-        tensor_f32("obs_clip_lo", &[], &[-crate::normalizer::CLIP]),
-        tensor_f32("obs_clip_hi", &[], &[crate::normalizer::CLIP]),
+        tensor_f32("obs_clip_lo", &[], &[-crate::nn::normalizer::CLIP]),
+        tensor_f32("obs_clip_hi", &[], &[crate::nn::normalizer::CLIP]),
         tensor_f32("act_lo", &[], &[-1.0]),
         tensor_f32("act_hi", &[], &[1.0]),
     ];
@@ -202,12 +202,12 @@ pub fn write_policy(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policy::PolicyShape;
-    use crate::rng::Rng;
+    use crate::rl::policy::PolicyShape;
+    use mission::rng::Pcg64;
     use tract_onnx::prelude::*;
 
     fn policy(obs_dim: usize) -> ActorCritic {
-        let mut rng = Rng::new(9, 0);
+        let mut rng = Pcg64::new(9, 0);
         let shape = PolicyShape {
             obs_dim,
             critic_dim: obs_dim + 2,
@@ -234,7 +234,7 @@ mod tests {
         let meta = ModelMetadata::new("px4_quad", 100.0, 100.0, 1000.0);
         let bytes = policy_bytes(&ac, &meta, od, 4).unwrap();
         let n = 5;
-        let mut rng = Rng::new(1, 1);
+        let mut rng = Pcg64::new(1, 1);
         let obs: Vec<f32> = (0..n * od).map(|_| 3.0 * rng.normal() as f32).collect();
         let model = tract_onnx::onnx()
             .model_for_read(&mut &bytes[..])

@@ -1,0 +1,550 @@
+//! The vectorised environment: many agents, each a `sitl` quadcopter (the same `Quadcopter::step`
+//! the simulator runs), flying the paper's task (ordered checkpoints of a `mission` course,
+//! tau_max per checkpoint, crash and timeout end the attempt with the maximum penalty, restart
+//! from a random checkpoint: seed paper sec. 3.2 and 4.2) or the hover task. Observation and
+//! action are `autopilot::contract`'s, the one definition the deployed runtime uses.
+//!
+//! One step of all agents is one parallel pass (rayon over chunks of agents): action mapping,
+//! physics sub-steps, gate crossing, collision, reward, reset and the next observation, with no
+//! allocation. Every agent has its own random stream, so results do not depend on how rayon
+//! splits the work.
+
+use super::task::{self, Moved, Task};
+use crate::config::{TaskKind, TrainConfig};
+use crate::env::course::Course;
+use crate::env::reward::Attempt;
+use autopilot::contract::{
+    ACT_DIM, OBS_DIM, ObservationInput, VehicleView, action_to_motor_command, write_observation,
+};
+use mission::rng::Pcg64;
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use sitl::physics::{ModelKind, Preset, Quadcopter, State};
+
+/// Extra (privileged) inputs of the centralised critic, after the actor's observation:
+/// noise-free position error to the current target in NED (3), rotor speeds / max (4),
+/// remaining time of the attempt or episode as a fraction (1), fraction of the course still to
+/// fly (1).
+pub const CRITIC_EXTRA: usize = 9;
+/// Critic input width.
+pub const CRITIC_DIM: usize = OBS_DIM + CRITIC_EXTRA;
+/// Number of randomised vehicle variants drawn at start (parameter randomisation picks one per
+/// episode, so that resets do not allocate).
+const VARIANTS: usize = 64;
+/// Evaluation flies at most this many different missions (one per episode).
+pub const EVAL_MISSIONS: usize = 100;
+/// Agents per rayon task.
+const CHUNK: usize = 16;
+pub use super::events::{GateEvent, GateEventKind};
+pub use super::task::gates::COURSE_BOUND_M;
+pub use super::task::hover::{HOVER_ALTITUDE_M, HOVER_SUCCESS_POS_M, HOVER_SUCCESS_SPEED_M_S};
+
+/// Why an environment could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The vehicle preset.
+    #[error("task.preset: {0}")]
+    Preset(#[from] sitl::physics::PresetError),
+    /// The course.
+    #[error("course: {0}")]
+    Course(String),
+}
+
+/// How one episode ended (for the record and the evaluation).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EpisodeEnd {
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Control steps.
+    pub steps: u32,
+    /// Duration, s.
+    pub time_s: f64,
+    /// Checkpoints passed.
+    pub gates: u32,
+    /// Mission complete (gates) / holding the point at the end (hover).
+    pub success: bool,
+    /// Ended by a crash.
+    pub crash: bool,
+    /// Ended by tau_max (gates).
+    pub timeout: bool,
+    /// Ended by crossing the gate's plane outside the frame (shaped `miss_radius_m`).
+    pub missed: bool,
+    /// The checkpoint index the episode started before.
+    pub start_gate: u32,
+    /// Distance to the target (hover point, or the current gate's centre) at the end, m.
+    pub final_error_m: f64,
+    /// Speed at the end, m/s.
+    pub final_speed_m_s: f64,
+}
+
+/// How agents restart.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ResetMode {
+    /// Training: the paper's rule (first episode at the start, then a random checkpoint after a
+    /// crash or timeout), with small perturbations of the initial state.
+    Train,
+    /// Evaluation: every episode starts at the mission's start, at rest, unperturbed (hover:
+    /// the same random initial-state distribution as training).
+    Eval,
+}
+
+/// One agent: its vehicle, its episode so far and its random stream (the tasks read and
+/// write the fields of their episode rules).
+#[derive(Debug, Clone)]
+pub(super) struct Agent {
+    pub(super) state: State,
+    pub(super) variant: usize,
+    pub(super) last_action: [f32; ACT_DIM],
+    pub(super) t_s: f64,
+    pub(super) steps: u32,
+    pub(super) ret: f64,
+    pub(super) gate: usize,
+    pub(super) start_gate: usize,
+    pub(super) gates: u32,
+    pub(super) attempt: Attempt,
+    pub(super) prev_dist_m: f64,
+    pub(super) first_episode: bool,
+    pub(super) rng: Pcg64,
+    pub(super) ended: Option<EpisodeEnd>,
+    pub(super) target: Vector3<f64>,
+    pub(super) course: usize,
+    /// Evaluation: the current episode's gate events (see [`VecEnv::take_events`]).
+    pub(super) events: Vec<GateEvent>,
+}
+
+/// Read-only context of a step.
+pub(super) struct Ctx<'a> {
+    pub(super) cfg: &'a TrainConfig,
+    /// The task's rules.
+    pub(super) task: &'a dyn Task,
+    pub(super) quads: &'a [Quadcopter],
+    pub(super) courses: &'a [Course],
+    pub(super) dt_ctrl_s: f64,
+    pub(super) dt_phys_s: f64,
+    pub(super) mode: ResetMode,
+    pub(super) hover_action: f32,
+}
+
+/// One agent's output rows.
+struct Rows<'a> {
+    obs: &'a mut [f32],
+    cobs: &'a mut [f32],
+    final_cobs: &'a mut [f32],
+}
+
+/// The vectorised environment.
+pub struct VecEnv {
+    cfg: TrainConfig,
+    quads: Vec<Quadcopter>,
+    courses: Vec<Course>,
+    /// The mission seed of each course.
+    course_seeds: Vec<u64>,
+    agents: Vec<Agent>,
+    mode: ResetMode,
+    hover_action: f32,
+    /// Current actor observations `[n, OBS_DIM]`.
+    pub obs: Vec<f32>,
+    /// Current critic observations `[n, CRITIC_DIM]`.
+    pub cobs: Vec<f32>,
+    /// Critic observation after the last step, before any reset `[n, CRITIC_DIM]`.
+    pub final_cobs: Vec<f32>,
+    /// Rewards of the last step.
+    pub reward: Vec<f32>,
+    /// Episode ended at the last step.
+    pub done: Vec<bool>,
+    /// The end was a time limit, not a failure (bootstrap its value).
+    pub truncated: Vec<bool>,
+}
+
+/// The action that holds hover: the contract maps `a` to command `(a + 1) / 2`.
+pub fn hover_action(preset: &Preset) -> f32 {
+    (2.0 * preset.hover_command() - 1.0).clamp(-1.0, 1.0) as f32
+}
+
+impl VecEnv {
+    /// `n` agents on `cfg`'s task, seeded.
+    pub fn new(cfg: &TrainConfig, n: usize, seed: u64, mode: ResetMode) -> Result<Self, EnvError> {
+        let preset = Preset::load(&cfg.task.preset)?;
+        let courses = match cfg.task.kind {
+            TaskKind::Gates => {
+                // Evaluation: one mission per episode (seeds mission_seed, mission_seed + 1, ...,
+                // up to 100), so that 100 episodes are 100 different courses, most of them
+                // never trained on, not 100 repeats of one deterministic flight.
+                let (k, first) = match mode {
+                    ResetMode::Train => (
+                        cfg.task.missions,
+                        cfg.task.train_mission_seed.unwrap_or(cfg.task.mission_seed),
+                    ),
+                    ResetMode::Eval => (n.clamp(1, EVAL_MISSIONS), cfg.task.mission_seed),
+                };
+                // Evaluation measures passes through the true frame.
+                let margin = match mode {
+                    ResetMode::Train => cfg.task.pass_margin_m,
+                    ResetMode::Eval => 0.0,
+                };
+                (0..k as u64)
+                    .map(|i| {
+                        let seed = first.wrapping_add(i);
+                        Course::for_world(cfg.task.world, seed, cfg.reward.n_check)
+                            .map(|c| (c.with_pass_margin(margin), seed))
+                            .map_err(|e| EnvError::Course(format!("mission seed {seed}: {e}")))
+                    })
+                    .collect::<Result<Vec<_>, _>>()?
+            }
+            TaskKind::Hover => vec![(Course::empty(), cfg.task.mission_seed)],
+        };
+        let (courses, course_seeds): (Vec<Course>, Vec<u64>) = courses.into_iter().unzip();
+        let mut vr = Pcg64::new(seed, 7);
+        let r = cfg.task.randomize;
+        let mut quads = vec![Quadcopter::new(preset.clone(), ModelKind::RigidBody)];
+        if r.iter().any(|&x| x > 0.0) {
+            for _ in 1..VARIANTS {
+                let mut p = preset.clone();
+                p.mass_kg *= 1.0 + vr.range(-r[0], r[0]);
+                p.thrust_coef *= 1.0 + vr.range(-r[1], r[1]);
+                let k = 1.0 + vr.range(-r[2], r[2]);
+                p.motor_time_constant_s *= k;
+                p.motor_time_constant_down_s = p.motor_time_constant_down_s.map(|t| t * k);
+                quads.push(Quadcopter::new(p, ModelKind::RigidBody));
+            }
+        }
+        let courses_len = courses.len();
+        let agents = (0..n)
+            .map(|i| Agent {
+                state: State::hovering(&preset, Vector3::zeros(), 0.0),
+                variant: 0,
+                last_action: [0.0; ACT_DIM],
+                t_s: 0.0,
+                steps: 0,
+                ret: 0.0,
+                gate: 0,
+                start_gate: 0,
+                gates: 0,
+                attempt: Attempt::default(),
+                prev_dist_m: 0.0,
+                first_episode: true,
+                rng: Pcg64::new(seed, 1000 + i as u64),
+                ended: None,
+                target: Vector3::zeros(),
+                course: i % courses_len,
+                events: Vec::new(),
+            })
+            .collect();
+        let mut env = VecEnv {
+            hover_action: hover_action(&preset),
+            cfg: cfg.clone(),
+            quads,
+            courses,
+            course_seeds,
+            agents,
+            mode,
+            obs: vec![0.0; n * OBS_DIM],
+            cobs: vec![0.0; n * CRITIC_DIM],
+            final_cobs: vec![0.0; n * CRITIC_DIM],
+            reward: vec![0.0; n],
+            done: vec![false; n],
+            truncated: vec![false; n],
+        };
+        env.reset_all();
+        Ok(env)
+    }
+
+    /// Number of agents.
+    pub fn len(&self) -> usize {
+        self.agents.len()
+    }
+
+    /// Whether there are no agents.
+    pub fn is_empty(&self) -> bool {
+        self.agents.is_empty()
+    }
+
+    /// The courses flown (one empty course for hover).
+    pub fn courses(&self) -> &[Course] {
+        &self.courses
+    }
+
+    /// The action that holds hover for the nominal vehicle.
+    pub fn hover_action(&self) -> f32 {
+        self.hover_action
+    }
+
+    /// Control period, s.
+    pub fn dt_s(&self) -> f64 {
+        1.0 / self.cfg.task.control_rate_hz
+    }
+
+    /// Restarts every agent (as at the first episode) and writes the observations.
+    pub fn reset_all(&mut self) {
+        let ctx = Ctx {
+            cfg: &self.cfg,
+            task: task::of_kind(self.cfg.task.kind),
+            quads: &self.quads,
+            courses: &self.courses,
+            dt_ctrl_s: 1.0 / self.cfg.task.control_rate_hz,
+            dt_phys_s: 1.0 / self.cfg.task.control_rate_hz / self.cfg.task.physics_substeps as f64,
+            mode: self.mode,
+            hover_action: self.hover_action,
+        };
+        for (i, a) in self.agents.iter_mut().enumerate() {
+            a.first_episode = true;
+            reset(&ctx, a, false);
+            let rows = Rows {
+                obs: &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM],
+                cobs: &mut self.cobs[i * CRITIC_DIM..(i + 1) * CRITIC_DIM],
+                final_cobs: &mut [],
+            };
+            observe(&ctx, a, rows.obs, rows.cobs);
+        }
+    }
+
+    /// Applies one action per agent (`[n, ACT_DIM]`, checked and mapped by the contract) and
+    /// advances every agent by one control period; ended episodes restart at once.
+    pub fn step(&mut self, actions: &[f32]) {
+        // Built from disjoint field borrows (not `self.ctx()`) so the buffers below can be
+        // borrowed mutably at the same time.
+        let dt_ctrl_s = 1.0 / self.cfg.task.control_rate_hz;
+        let ctx = Ctx {
+            cfg: &self.cfg,
+            task: task::of_kind(self.cfg.task.kind),
+            quads: &self.quads,
+            courses: &self.courses,
+            dt_ctrl_s,
+            dt_phys_s: dt_ctrl_s / self.cfg.task.physics_substeps as f64,
+            mode: self.mode,
+            hover_action: self.hover_action,
+        };
+        let n = self.agents.len();
+        assert!(actions.len() >= n * ACT_DIM);
+        self.agents
+            .par_chunks_mut(CHUNK)
+            .zip(actions[..n * ACT_DIM].par_chunks(CHUNK * ACT_DIM))
+            .zip(self.obs.par_chunks_mut(CHUNK * OBS_DIM))
+            .zip(self.cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
+            .zip(self.final_cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
+            .zip(self.reward.par_chunks_mut(CHUNK))
+            .zip(self.done.par_chunks_mut(CHUNK))
+            .zip(self.truncated.par_chunks_mut(CHUNK))
+            .for_each(
+                |(((((((ag, act), obs), cobs), fcobs), rew), done), trunc)| {
+                    for k in 0..ag.len() {
+                        let a: [f32; ACT_DIM] = [
+                            act[k * ACT_DIM],
+                            act[k * ACT_DIM + 1],
+                            act[k * ACT_DIM + 2],
+                            act[k * ACT_DIM + 3],
+                        ];
+                        let mut rows = Rows {
+                            obs: &mut obs[k * OBS_DIM..(k + 1) * OBS_DIM],
+                            cobs: &mut cobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
+                            final_cobs: &mut fcobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
+                        };
+                        let (r, d, t) = step_agent(&ctx, &mut ag[k], &a, &mut rows);
+                        rew[k] = r;
+                        done[k] = d;
+                        trunc[k] = t;
+                    }
+                },
+            );
+    }
+
+    /// Moves the records of episodes that ended since the last call into `out`.
+    pub fn drain_ended(&mut self, out: &mut Vec<EpisodeEnd>) {
+        for a in &mut self.agents {
+            if let Some(e) = a.ended.take() {
+                out.push(e);
+            }
+        }
+    }
+
+    /// Like [`VecEnv::drain_ended`], with the agent index.
+    pub fn drain_ended_indexed(&mut self, out: &mut Vec<(usize, EpisodeEnd)>) {
+        for (i, a) in self.agents.iter_mut().enumerate() {
+            if let Some(e) = a.ended.take() {
+                out.push((i, e));
+            }
+        }
+    }
+
+    /// The record of agent `i`'s episode as it stands, for an episode cut short by the caller
+    /// (an evaluation's time limit): not a success, not a crash, a timeout.
+    pub fn unfinished(&self, i: usize) -> EpisodeEnd {
+        let a = &self.agents[i];
+        EpisodeEnd {
+            ret: a.ret,
+            steps: a.steps,
+            time_s: a.t_s,
+            gates: a.gates,
+            success: false,
+            crash: false,
+            timeout: true,
+            missed: false,
+            start_gate: a.start_gate as u32,
+            final_error_m: (a.target - a.state.pos_ned_m).norm(),
+            final_speed_m_s: a.state.vel_ned_m_s.norm(),
+        }
+    }
+
+    /// The seed of the mission agent `i` flies now (hover: the config's `mission_seed`).
+    pub fn mission_seed(&self, i: usize) -> u64 {
+        self.course_seeds[self.agents[i].course]
+    }
+
+    /// Evaluation: the gate events of agent `i` since the last call, in order (none in
+    /// training). Taken right after an episode ends, they are that episode's.
+    pub fn take_events(&mut self, i: usize) -> Vec<GateEvent> {
+        std::mem::take(&mut self.agents[i].events)
+    }
+
+    /// Vehicle states (for tests and figures).
+    pub fn states(&self) -> impl Iterator<Item = &State> {
+        self.agents.iter().map(|a| &a.state)
+    }
+}
+
+/// Restarts one agent. `failed`: the episode that just ended was a crash or a timeout.
+fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
+    a.variant = if ctx.quads.len() > 1 {
+        a.rng.below(ctx.quads.len())
+    } else {
+        0
+    };
+    a.t_s = 0.0;
+    a.steps = 0;
+    a.ret = 0.0;
+    a.gates = 0;
+    a.attempt = Attempt::default();
+    let h = ctx.hover_action;
+    a.last_action = [h; ACT_DIM];
+    ctx.task.reset(ctx, a, failed);
+}
+
+fn noisy(v: Vector3<f64>, sd: f64, r: &mut Pcg64) -> [f64; 3] {
+    if sd > 0.0 {
+        [
+            v.x + sd * r.normal(),
+            v.y + sd * r.normal(),
+            v.z + sd * r.normal(),
+        ]
+    } else {
+        [v.x, v.y, v.z]
+    }
+}
+
+/// Writes the actor's (contract) and the critic's observation of agent `a`.
+fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
+    let s = &a.state;
+    let [sp, sv, sw] = ctx.cfg.task.obs_noise;
+    let q = s.att.quaternion();
+    let vehicle = VehicleView {
+        pos_ned_m: noisy(s.pos_ned_m, sp, &mut a.rng),
+        vel_ned_m_s: noisy(s.vel_ned_m_s, sv, &mut a.rng),
+        q_wxyz: [q.w, q.i, q.j, q.k],
+        omega_frd_rad_s: noisy(s.omega_frd_rad_s, sw, &mut a.rng),
+    };
+    let (current, next) = ctx.task.targets(ctx, a);
+    let input = ObservationInput {
+        vehicle,
+        current,
+        next,
+        last_action: a.last_action,
+    };
+    let mut o = [0.0f32; OBS_DIM];
+    write_observation(&input, &mut o);
+    obs.copy_from_slice(&o);
+    write_critic(ctx, a, &o, cobs);
+}
+
+fn write_critic(ctx: &Ctx, a: &Agent, o: &[f32; OBS_DIM], cobs: &mut [f32]) {
+    cobs[..OBS_DIM].copy_from_slice(o);
+    let e = a.target - a.state.pos_ned_m;
+    let wmax = ctx.quads[a.variant].preset().rotor_speed_max_rad_s;
+    let mut i = OBS_DIM;
+    for c in [e.x, e.y, e.z] {
+        cobs[i] = if c.is_finite() {
+            c.clamp(-20.0, 20.0) as f32
+        } else {
+            0.0
+        };
+        i += 1;
+    }
+    for w in a.state.rotor_speed_rad_s {
+        cobs[i] = if w.is_finite() {
+            (w / wmax).clamp(0.0, 2.0) as f32
+        } else {
+            0.0
+        };
+        i += 1;
+    }
+    let (left, course_left) = ctx.task.left(ctx, a);
+    cobs[i] = left.clamp(0.0, 1.0) as f32;
+    cobs[i + 1] = course_left as f32;
+}
+
+/// One control step of one agent: returns (reward, done, truncated).
+fn step_agent(
+    ctx: &Ctx,
+    a: &mut Agent,
+    raw: &[f32; ACT_DIM],
+    rows: &mut Rows,
+) -> (f32, bool, bool) {
+    let checked = action_to_motor_command(raw, &a.last_action);
+    let cmd = checked.motor_command.map(f64::from);
+    let quad = &ctx.quads[a.variant];
+    let p0 = a.state.pos_ned_m;
+    let was_on_ground = a.state.on_ground;
+    for _ in 0..ctx.cfg.task.physics_substeps {
+        quad.step(&mut a.state, &cmd, ctx.dt_phys_s);
+    }
+    let p1 = a.state.pos_ned_m;
+    a.t_s += ctx.dt_ctrl_s;
+    a.steps += 1;
+    let da: f64 = checked
+        .action
+        .iter()
+        .zip(&a.last_action)
+        .map(|(x, y)| ((x - y) as f64).powi(2))
+        .sum();
+    a.last_action = checked.action;
+    let moved = Moved {
+        p0,
+        p1,
+        finite: a.state.is_finite(),
+        rate: a.state.omega_frd_rad_s.norm(),
+        da,
+        contact: ctx.courses[a.course].contact(
+            &a.state,
+            was_on_ground,
+            quad.preset().collision_radius_m,
+        ),
+    };
+    let v = ctx.task.step(ctx, a, &moved);
+    a.ret += v.r;
+    // The critic's view of the state the step reached (before any reset), for bootstrapping.
+    if v.done {
+        let mut o = [0.0f32; OBS_DIM];
+        observe(ctx, a, &mut o, rows.final_cobs);
+        a.ended = Some(EpisodeEnd {
+            ret: a.ret,
+            steps: a.steps,
+            time_s: a.t_s,
+            gates: a.gates,
+            success: v.success,
+            crash: v.crash,
+            timeout: v.timeout,
+            missed: v.missed,
+            start_gate: a.start_gate as u32,
+            final_error_m: (a.target - a.state.pos_ned_m).norm(),
+            final_speed_m_s: a.state.vel_ned_m_s.norm(),
+        });
+        reset(ctx, a, v.crash || v.timeout);
+    }
+    observe(ctx, a, rows.obs, rows.cobs);
+    (v.r as f32, v.done, v.truncated)
+}
+
+#[cfg(test)]
+mod digest;
+
+#[cfg(test)]
+mod tests;
