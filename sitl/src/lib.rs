@@ -5,7 +5,6 @@
 //! controller (`Vehicle`, a sans-IO MAVLink state machine) with its cascaded controller and
 //! failsafes. Does not own: missions and worlds (`mission`), the policy (`autopilot`).
 
-pub mod bench;
 pub mod driver;
 pub mod fleet;
 pub mod physics;

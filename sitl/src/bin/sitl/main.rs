@@ -1,3 +1,5 @@
+mod bench;
+
 use std::path::PathBuf;
 
 use anyhow::{Context, bail};
@@ -20,7 +22,7 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Batched physics throughput (vehicle-steps per second).
-    Bench(sitl::bench::BenchArgs),
+    Bench(bench::BenchArgs),
 }
 
 #[derive(Debug, Args)]
@@ -181,7 +183,7 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     if let Some(Command::Bench(args)) = cli.command {
-        for line in sitl::bench::run(&args)? {
+        for line in bench::run(&args)? {
             println!("{line}");
         }
         return Ok(());

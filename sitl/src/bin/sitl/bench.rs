@@ -1,4 +1,5 @@
-//! `sitl bench`: batched physics throughput, printed as `name: value unit` lines.
+//! `sitl bench` (a module of the binary; the library has no bench mode): batched physics
+//! throughput, printed as `name: value unit` lines.
 //!
 //! What is measured is the training path: [`step_batch`] over `--vehicles` vehicles (RK4, motor
 //! lag, ground contact, all cores through rayon), the same configuration as the reference in
@@ -12,7 +13,7 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use nalgebra::Vector3;
 
-use crate::physics::{ModelKind, Preset, Quadcopter, State, step_batch, step_batch_serial};
+use sitl::physics::{ModelKind, Preset, Quadcopter, State, step_batch, step_batch_serial};
 
 /// Flags of `sitl bench`.
 #[derive(Debug, Clone, Args)]
