@@ -21,7 +21,7 @@ use mavlink::MessageData;
 use mavlink::dialects::common::*;
 use mission::items::vehicle_check;
 use mission::{Geo, Mission, MissionServer, Progress, ServerEvent, StepOutcome, World};
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 
 use super::battery::Battery;
 use super::controller::{Controller, Gains, Output, Setpoint, preset_tuning, yaw_of};
@@ -1157,7 +1157,7 @@ impl Vehicle {
         // mission before it can answer).
         if self.policy_present(wall_us) && wall_us >= self.next_policy_slow_us {
             self.next_policy_slow_us = wall_us + 1_000_000;
-            self.send(Link::Policy, telemetry::heartbeat(self));
+            self.send(Link::Policy, telemetry::heartbeat(&self.view()));
             self.send_home(Link::Policy);
             let mc = self.policy_mission.current_message();
             self.send(Link::Policy, mc);
@@ -1623,7 +1623,7 @@ impl Vehicle {
     }
 
     fn send_home(&mut self, link: Link) {
-        let m = telemetry::home_position(self);
+        let m = telemetry::home_position(&self.view());
         self.send(link, m);
     }
 
@@ -1632,7 +1632,7 @@ impl Vehicle {
         let imu = self.sensors.imu(&self.quad, &self.state, period_s);
         let baro = self.sensors.baro(&self.state);
         let t = self.sim_us;
-        let hs = telemetry::hil_state_quaternion(self, t);
+        let hs = telemetry::hil_state_quaternion(&self.view(), t);
         self.send(Link::Policy, hs);
         let sensor = telemetry::hil_sensor(t, &imu, &baro);
         self.send(Link::Policy, sensor);
@@ -1643,7 +1643,7 @@ impl Vehicle {
     fn send_requested(&mut self, link: Link, id: u32, p2: f32) -> bool {
         let msgs: Vec<MavMessage> = match id {
             AUTOPILOT_VERSION_DATA::ID => vec![telemetry::autopilot_version(self.uid)],
-            HOME_POSITION_DATA::ID => vec![telemetry::home_position(self)],
+            HOME_POSITION_DATA::ID => vec![telemetry::home_position(&self.view())],
             AVAILABLE_MODES_DATA::ID => {
                 let which = p2 as usize;
                 telemetry::available_modes()
@@ -1669,21 +1669,21 @@ impl Vehicle {
 
     fn telemetry_message(&mut self, id: u32) -> Option<MavMessage> {
         Some(match id {
-            HEARTBEAT_DATA::ID => telemetry::heartbeat(self),
-            SYS_STATUS_DATA::ID => telemetry::sys_status(self),
-            ATTITUDE_DATA::ID => telemetry::attitude(self),
-            ATTITUDE_QUATERNION_DATA::ID => telemetry::attitude_quaternion(self),
-            GLOBAL_POSITION_INT_DATA::ID => telemetry::global_position_int(self),
-            LOCAL_POSITION_NED_DATA::ID => telemetry::local_position_ned(self),
+            HEARTBEAT_DATA::ID => telemetry::heartbeat(&self.view()),
+            SYS_STATUS_DATA::ID => telemetry::sys_status(&self.view()),
+            ATTITUDE_DATA::ID => telemetry::attitude(&self.view()),
+            ATTITUDE_QUATERNION_DATA::ID => telemetry::attitude_quaternion(&self.view()),
+            GLOBAL_POSITION_INT_DATA::ID => telemetry::global_position_int(&self.view()),
+            LOCAL_POSITION_NED_DATA::ID => telemetry::local_position_ned(&self.view()),
             GPS_RAW_INT_DATA::ID => {
                 let dt = 0.2;
                 let gps = self.sensors.gps(&self.state, dt);
-                telemetry::gps_raw_int(self, &gps)
+                telemetry::gps_raw_int(&self.view(), &gps)
             }
-            VFR_HUD_DATA::ID => telemetry::vfr_hud(self),
-            EXTENDED_SYS_STATE_DATA::ID => telemetry::extended_sys_state(self),
-            BATTERY_STATUS_DATA::ID => telemetry::battery_status(self),
-            HOME_POSITION_DATA::ID => telemetry::home_position(self),
+            VFR_HUD_DATA::ID => telemetry::vfr_hud(&self.view()),
+            EXTENDED_SYS_STATE_DATA::ID => telemetry::extended_sys_state(&self.view()),
+            BATTERY_STATUS_DATA::ID => telemetry::battery_status(&self.view()),
+            HOME_POSITION_DATA::ID => telemetry::home_position(&self.view()),
             MISSION_CURRENT_DATA::ID => self.gcs_mission.current_message(),
             CURRENT_MODE_DATA::ID => telemetry::current_mode(self.mode),
             AVAILABLE_MODES_MONITOR_DATA::ID => telemetry::available_modes_monitor(),
@@ -1691,36 +1691,33 @@ impl Vehicle {
         })
     }
 
-    // Read-only views for the telemetry builders.
-    pub(crate) fn battery_reading(&self) -> super::battery::BatteryReading {
-        self.battery.last()
-    }
-    pub(crate) fn gps_failed(&self) -> bool {
-        self.gps_failed
-    }
-    pub(crate) fn critical(&self) -> bool {
-        self.failsafe.critical() || self.crashed
-    }
-    pub(crate) fn attitude(&self) -> UnitQuaternion<f64> {
-        self.state.att
-    }
-    pub(crate) fn thrust_fraction(&self) -> f64 {
+    /// What the telemetry builders read.
+    fn view(&self) -> telemetry::View<'_> {
         let c = if self.policy_flying {
             self.policy.cmd
         } else {
             self.ctrl_out.cmd
         };
-        if self.armed {
-            c.iter().sum::<f64>() / 4.0
-        } else {
-            0.0
+        telemetry::View {
+            sim_us: self.sim_us,
+            state: &self.state,
+            quad: &self.quad,
+            params: &self.params,
+            home: self.home,
+            home_set: self.home_set,
+            mode: self.mode,
+            armed: self.armed,
+            landed: self.landed,
+            critical: self.failsafe.critical() || self.crashed,
+            gps_failed: self.gps_failed,
+            prearm_failure: self.prearm_failure(),
+            battery: self.battery.last(),
+            thrust_fraction: if self.armed {
+                c.iter().sum::<f64>() / 4.0
+            } else {
+                0.0
+            },
         }
-    }
-    pub(crate) fn specific_force_frd(&self) -> Vector3<f64> {
-        self.quad.specific_force_frd(&self.state)
-    }
-    pub(crate) fn is_home_set(&self) -> bool {
-        self.home_set
     }
 }
 

@@ -7,9 +7,82 @@ use mavlink::MessageData;
 use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
-use super::core::Vehicle;
+use mission::Geo;
+
+use super::battery::BatteryReading;
 use super::modes::FlightMode;
-use crate::physics::{BaroSample, GpsSample, ImuSample};
+use super::params::ParamStore;
+use crate::physics::{BaroSample, GpsSample, ImuSample, Quadcopter, State};
+
+/// What the builders read of the vehicle: a read-only view it lends for one message, so that
+/// telemetry depends on the values and not on the vehicle (no import cycle).
+pub struct View<'a> {
+    pub sim_us: u64,
+    pub state: &'a State,
+    pub quad: &'a Quadcopter,
+    pub params: &'a ParamStore,
+    pub home: Geo,
+    pub home_set: bool,
+    pub mode: FlightMode,
+    pub armed: bool,
+    pub landed: bool,
+    /// A failsafe at its critical stage, or crashed.
+    pub critical: bool,
+    pub gps_failed: bool,
+    /// The commander's pre-arm refusal, if any.
+    pub prearm_failure: Option<String>,
+    pub battery: BatteryReading,
+    /// Mean motor command (0..1) of whoever flies, 0 when disarmed.
+    pub thrust_fraction: f64,
+}
+
+impl View<'_> {
+    fn sim_us(&self) -> u64 {
+        self.sim_us
+    }
+    fn state(&self) -> &State {
+        self.state
+    }
+    fn params(&self) -> &ParamStore {
+        self.params
+    }
+    fn home(&self) -> Geo {
+        self.home
+    }
+    fn is_home_set(&self) -> bool {
+        self.home_set
+    }
+    fn mode(&self) -> FlightMode {
+        self.mode
+    }
+    fn armed(&self) -> bool {
+        self.armed
+    }
+    fn landed(&self) -> bool {
+        self.landed
+    }
+    fn critical(&self) -> bool {
+        self.critical
+    }
+    fn gps_failed(&self) -> bool {
+        self.gps_failed
+    }
+    fn prearm_failure(&self) -> Option<&str> {
+        self.prearm_failure.as_deref()
+    }
+    fn battery_reading(&self) -> BatteryReading {
+        self.battery
+    }
+    fn attitude(&self) -> nalgebra::UnitQuaternion<f64> {
+        self.state.att
+    }
+    fn thrust_fraction(&self) -> f64 {
+        self.thrust_fraction
+    }
+    fn specific_force_frd(&self) -> Vector3<f64> {
+        self.quad.specific_force_frd(self.state)
+    }
+}
 
 /// One periodic message.
 #[derive(Debug, Clone, Copy)]
@@ -118,11 +191,11 @@ fn sat_i16(v: f64) -> i16 {
     }
 }
 
-fn boot_ms(v: &Vehicle) -> u32 {
+fn boot_ms(v: &View<'_>) -> u32 {
     (v.sim_us() / 1000) as u32
 }
 
-pub fn heartbeat(v: &Vehicle) -> MavMessage {
+pub fn heartbeat(v: &View<'_>) -> MavMessage {
     let status = if v.critical() {
         MavState::MAV_STATE_CRITICAL
     } else if v.armed() {
@@ -143,7 +216,7 @@ pub fn heartbeat(v: &Vehicle) -> MavMessage {
 /// SYS_STATUS with the sensor bits PX4 reports for a healthy multicopter in SITL, including
 /// MAV_SYS_STATUS_PREARM_CHECK (health set when the pre-arm checks pass), which MAVSDK's
 /// `health.is_armable` reads.
-pub fn sys_status(v: &Vehicle) -> MavMessage {
+pub fn sys_status(v: &View<'_>) -> MavMessage {
     use MavSysStatusSensor as S;
     let present = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
         | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -179,7 +252,7 @@ pub fn sys_status(v: &Vehicle) -> MavMessage {
     })
 }
 
-pub fn attitude(v: &Vehicle) -> MavMessage {
+pub fn attitude(v: &View<'_>) -> MavMessage {
     let (r, p, y) = v.attitude().euler_angles();
     let w = v.state().omega_frd_rad_s;
     MavMessage::ATTITUDE(ATTITUDE_DATA {
@@ -193,7 +266,7 @@ pub fn attitude(v: &Vehicle) -> MavMessage {
     })
 }
 
-pub fn attitude_quaternion(v: &Vehicle) -> MavMessage {
+pub fn attitude_quaternion(v: &View<'_>) -> MavMessage {
     let q = v.attitude();
     let w = v.state().omega_frd_rad_s;
     MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
@@ -209,13 +282,13 @@ pub fn attitude_quaternion(v: &Vehicle) -> MavMessage {
     })
 }
 
-fn heading_cdeg(v: &Vehicle) -> u16 {
+fn heading_cdeg(v: &View<'_>) -> u16 {
     let (_, _, y) = v.attitude().euler_angles();
     let d = y.to_degrees().rem_euclid(360.0);
     ((d * 100.0).round() as u32 % 36000) as u16
 }
 
-pub fn global_position_int(v: &Vehicle) -> MavMessage {
+pub fn global_position_int(v: &View<'_>) -> MavMessage {
     let s = v.state();
     let g = v.home().from_ned(&s.pos_ned_m);
     MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
@@ -231,7 +304,7 @@ pub fn global_position_int(v: &Vehicle) -> MavMessage {
     })
 }
 
-pub fn local_position_ned(v: &Vehicle) -> MavMessage {
+pub fn local_position_ned(v: &View<'_>) -> MavMessage {
     let s = v.state();
     MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
         time_boot_ms: boot_ms(v),
@@ -244,7 +317,7 @@ pub fn local_position_ned(v: &Vehicle) -> MavMessage {
     })
 }
 
-pub fn gps_raw_int(v: &Vehicle, gps: &GpsSample) -> MavMessage {
+pub fn gps_raw_int(v: &View<'_>, gps: &GpsSample) -> MavMessage {
     let g = v.home().from_ned(&gps.pos_ned_m);
     let vel = gps.vel_ned_m_s;
     let ground = vel.x.hypot(vel.y);
@@ -274,7 +347,7 @@ pub fn gps_raw_int(v: &Vehicle, gps: &GpsSample) -> MavMessage {
     })
 }
 
-pub fn vfr_hud(v: &Vehicle) -> MavMessage {
+pub fn vfr_hud(v: &View<'_>) -> MavMessage {
     let s = v.state();
     let g = v.home().from_ned(&s.pos_ned_m);
     let ground = s.vel_ned_m_s.x.hypot(s.vel_ned_m_s.y);
@@ -288,7 +361,7 @@ pub fn vfr_hud(v: &Vehicle) -> MavMessage {
     })
 }
 
-pub fn extended_sys_state(v: &Vehicle) -> MavMessage {
+pub fn extended_sys_state(v: &View<'_>) -> MavMessage {
     let landed = if v.landed() {
         MavLandedState::MAV_LANDED_STATE_ON_GROUND
     } else if v.mode() == FlightMode::Takeoff {
@@ -304,7 +377,7 @@ pub fn extended_sys_state(v: &Vehicle) -> MavMessage {
     })
 }
 
-pub fn battery_status(v: &Vehicle) -> MavMessage {
+pub fn battery_status(v: &View<'_>) -> MavMessage {
     let b = v.battery_reading();
     let cells = v.params().i("BAT1_N_CELLS").clamp(1, 10) as usize;
     let mut voltages = [u16::MAX; 10];
@@ -330,7 +403,7 @@ pub fn battery_status(v: &Vehicle) -> MavMessage {
     })
 }
 
-pub fn home_position(v: &Vehicle) -> MavMessage {
+pub fn home_position(v: &View<'_>) -> MavMessage {
     let h = v.home();
     MavMessage::HOME_POSITION(HOME_POSITION_DATA {
         latitude: deg_e7(h.lat_deg),
@@ -434,7 +507,7 @@ pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
 
 /// HIL_STATE_QUATERNION of the policy link (units of the MAVLink definition: degE7, mm,
 /// cm/s, mG; attitude body FRD -> NED).
-pub fn hil_state_quaternion(v: &Vehicle, time_us: u64) -> MavMessage {
+pub fn hil_state_quaternion(v: &View<'_>, time_us: u64) -> MavMessage {
     let s = v.state();
     let g = v.home().from_ned(&s.pos_ned_m);
     let q = s.att;
