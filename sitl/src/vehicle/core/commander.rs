@@ -1,0 +1,198 @@
+//! The commander (PX4 `src/modules/commander`): arming and its pre-arm checks, the flight
+//! modes and their transitions, and what a failsafe's action does to them. The failsafe's
+//! decision itself is the pure `failsafe::Failsafe::update`.
+
+use super::*;
+
+/// The commander's state.
+#[derive(Debug, Clone)]
+pub(super) struct Commander {
+    pub(super) mode: FlightMode,
+    pub(super) armed: bool,
+    /// Simulation time of the latest arming.
+    pub(super) armed_at_us: u64,
+    /// Simulation time since which the vehicle is landed, if it is.
+    pub(super) landed_since_us: Option<u64>,
+    pub(super) crashed: bool,
+    /// GPS failure injected (MAV_CMD_INJECT_FAILURE).
+    pub(super) gps_failed: bool,
+    pub(super) failsafe: Failsafe,
+}
+
+impl Commander {
+    /// Disarmed in Hold, nothing failed.
+    pub(super) fn new() -> Commander {
+        Commander {
+            mode: FlightMode::Hold,
+            armed: false,
+            armed_at_us: 0,
+            landed_since_us: None,
+            crashed: false,
+            gps_failed: false,
+            failsafe: Failsafe::default(),
+        }
+    }
+}
+
+impl Vehicle {
+    /// Pre-arm checks, as PX4's commander reports them ("Arming denied: ...").
+    pub(super) fn prearm_failure(&self) -> Option<String> {
+        if self.commander.gps_failed {
+            return Some("Arming denied: GPS fix missing (position estimate invalid)".into());
+        }
+        if self.commander.crashed {
+            return Some("Arming denied: vehicle crashed, reset required".into());
+        }
+        let rem = self.battery.last().remaining;
+        if rem <= f64::from(self.params.f("BAT_CRIT_THR")) {
+            return Some(format!(
+                "Arming denied: battery {:.0} % below BAT_CRIT_THR",
+                rem * 100.0
+            ));
+        }
+        if !self.landed {
+            return Some("Arming denied: not landed".into());
+        }
+        None
+    }
+
+    pub(super) fn arm(&mut self, force: bool) -> MavResult {
+        if self.commander.armed {
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        if !force && let Some(why) = self.prearm_failure() {
+            self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &why);
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        self.commander.armed = true;
+        self.commander.armed_at_us = self.sim_us;
+        self.commander.landed_since_us = Some(self.sim_us);
+        self.ctrl.reset();
+        self.commander.failsafe = Failsafe::default();
+        self.nav = Nav::Idle;
+        if self.commander.mode != FlightMode::Mission && !self.commander.mode.policy_flies() {
+            self.commander.mode = FlightMode::Hold;
+        }
+        self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Armed by external command");
+        if self.commander.mode == FlightMode::Mission {
+            self.start_mission();
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    pub(super) fn disarm(&mut self, force: bool, why: &str) -> MavResult {
+        if !self.commander.armed {
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        if !force && !self.landed {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Disarming denied: not landed",
+            );
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        self.commander.armed = false;
+        self.policy_flying = false;
+        self.missions.running = false;
+        self.nav = Nav::Idle;
+        self.statustext(MavSeverity::MAV_SEVERITY_INFO, why);
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// A mode asked for by the operator (or the autopilot); PX4's rules for OFFBOARD.
+    pub(super) fn request_mode(&mut self, mode: FlightMode) -> MavResult {
+        if mode.policy_flies() && !self.policy_steady() {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Switching to Offboard denied: no steady policy command stream",
+            );
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if mode == FlightMode::Mission && self.missions.mission.is_none() {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Mission mode denied: no mission",
+            );
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if matches!(mode, FlightMode::Takeoff) && !self.commander.armed {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if mode == FlightMode::Takeoff {
+            self.takeoff_to(f64::from(self.params.f("MIS_TAKEOFF_ALT")));
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        self.set_mode(mode);
+        match mode {
+            FlightMode::Mission if self.commander.armed => self.start_mission(),
+            FlightMode::Land => self.begin_land(),
+            FlightMode::Rtl => self.begin_rtl(),
+            FlightMode::Hold | FlightMode::Position => self.begin_hold(),
+            _ => {}
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    pub(super) fn policy_steady(&self) -> bool {
+        let loss = self.hot.of_loss_t_us.max(50_000);
+        self.policy.steady(self.sim_us, loss)
+    }
+
+    pub(super) fn set_mode(&mut self, mode: FlightMode) {
+        if mode != self.commander.mode {
+            self.commander.mode = mode;
+            if !mode.policy_flies() && mode != FlightMode::Mission {
+                self.missions.running = false;
+            }
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!("Mode: {}", mode.name()),
+            );
+            let cm = telemetry::current_mode(mode);
+            self.send(Link::Gcs, cm);
+        }
+    }
+
+    pub(super) fn apply_failsafe(&mut self, reason: Reason, action: Action) {
+        let sev = match action {
+            Action::Warn => MavSeverity::MAV_SEVERITY_WARNING,
+            _ => MavSeverity::MAV_SEVERITY_CRITICAL,
+        };
+        self.statustext(sev, reason.text());
+        if matches!(
+            reason,
+            Reason::PolicyLinkLost | Reason::PolicyCommandsFaulty
+        ) {
+            self.policy_flying = false;
+            self.policy.reset_runs();
+            self.ctrl.reset();
+        }
+        match action {
+            Action::Warn => {}
+            Action::Hold | Action::Position => {
+                let m = if action == Action::Hold {
+                    FlightMode::Hold
+                } else {
+                    FlightMode::Position
+                };
+                self.missions.running = false;
+                self.set_mode(m);
+                self.begin_hold();
+            }
+            Action::Rtl => {
+                self.set_mode(FlightMode::Rtl);
+                self.begin_rtl();
+            }
+            Action::Land => {
+                self.set_mode(FlightMode::Land);
+                self.begin_land();
+            }
+            Action::Terminate | Action::Disarm => {
+                self.commander.armed = false;
+                self.policy_flying = false;
+                self.missions.running = false;
+                self.nav = Nav::Idle;
+            }
+        }
+    }
+}

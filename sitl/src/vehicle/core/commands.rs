@@ -1,0 +1,333 @@
+//! The command and parameter protocols both links serve: PARAM_*, COMMAND_LONG/INT (one
+//! handler per command family) and SET_MODE.
+
+use super::navigator::AfterGoto;
+use super::*;
+
+/// Arguments of COMMAND_LONG / COMMAND_INT (x, y as integers for COMMAND_INT).
+pub(super) struct CmdArgs {
+    p: [f32; 7],
+    x: Option<i32>,
+    y: Option<i32>,
+}
+
+/// The 16 bytes of a param_id field, whatever array type the dialect uses.
+fn param_id_bytes(id: &mavlink::types::CharArray<16>) -> [u8; 16] {
+    **id
+}
+
+impl Vehicle {
+    /// Messages both links serve: parameters, commands, modes.
+    pub(super) fn handle_common(&mut self, link: Link, sys: u8, comp: u8, msg: &MavMessage) {
+        match msg {
+            MavMessage::PARAM_REQUEST_LIST(m)
+                if self.for_us(m.target_system, m.target_component) =>
+            {
+                for i in 0..DEFS.len() {
+                    if let Some(v) = self.params.param_value(i) {
+                        self.send(link, MavMessage::PARAM_VALUE(v));
+                    }
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(m)
+                if self.for_us(m.target_system, m.target_component) =>
+            {
+                let idx = if m.param_index >= 0 {
+                    Some(m.param_index as usize)
+                } else {
+                    index_of(&id_to_str(&param_id_bytes(&m.param_id)))
+                };
+                if let Some(v) = idx.and_then(|i| self.params.param_value(i)) {
+                    self.send(link, MavMessage::PARAM_VALUE(v));
+                }
+            }
+            MavMessage::PARAM_SET(m) if self.for_us(m.target_system, m.target_component) => {
+                let name = id_to_str(&param_id_bytes(&m.param_id));
+                match self.params.set(&name, m.param_value) {
+                    Ok(i) => {
+                        self.params_changed();
+                        if let Some(v) = self.params.param_value(i) {
+                            self.send(link, MavMessage::PARAM_VALUE(v));
+                        }
+                    }
+                    Err(e) => {
+                        // The spec: PARAM_SET is always answered with the current value.
+                        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &format!("{e}"));
+                        if let Some(v) = index_of(&name).and_then(|i| self.params.param_value(i)) {
+                            self.send(link, MavMessage::PARAM_VALUE(v));
+                        }
+                    }
+                }
+            }
+            MavMessage::COMMAND_LONG(c) if self.for_us(c.target_system, c.target_component) => {
+                let args = CmdArgs {
+                    p: [
+                        c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                    ],
+                    x: None,
+                    y: None,
+                };
+                let at = self.out.len();
+                let res = self.command(link, c.command, &args);
+                self.ack_at(at, link, sys, comp, c.command, res);
+            }
+            MavMessage::COMMAND_INT(c) if self.for_us(c.target_system, c.target_component) => {
+                let args = CmdArgs {
+                    p: [
+                        c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                    ],
+                    x: Some(c.x),
+                    y: Some(c.y),
+                };
+                let at = self.out.len();
+                let res = self.command(link, c.command, &args);
+                self.ack_at(at, link, sys, comp, c.command, res);
+            }
+            MavMessage::SET_MODE(m) if m.target_system == self.sysid => {
+                if let Some(mode) = FlightMode::from_custom_mode(m.custom_mode) {
+                    let _ = self.request_mode(mode);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    pub(super) fn for_us(&self, sys: u8, comp: u8) -> bool {
+        (sys == self.sysid || sys == 0) && (comp == COMP_ID || comp == 0)
+    }
+
+    /// COMMAND_ACK, queued before whatever the command itself sent (PX4 acknowledges first,
+    /// then sends the requested message; clients wait for the ACK before reading on).
+    pub(super) fn ack_at(
+        &mut self,
+        at: usize,
+        link: Link,
+        sys: u8,
+        comp: u8,
+        command: MavCmd,
+        result: MavResult,
+    ) {
+        self.send(
+            link,
+            MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command,
+                result,
+                progress: 0,
+                result_param2: 0,
+                target_system: sys,
+                target_component: comp,
+            }),
+        );
+        if let Some(ack) = self.out.pop_back() {
+            self.out.insert(at.min(self.out.len()), ack);
+        }
+    }
+
+    pub(super) fn command(&mut self, link: Link, cmd: MavCmd, a: &CmdArgs) -> MavResult {
+        use MavResult::*;
+        match cmd {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                let force = (a.p[1] - 21196.0).abs() < 0.5;
+                if a.p[0] > 0.5 {
+                    self.arm(force)
+                } else {
+                    self.disarm(force, "Disarmed by command")
+                }
+            }
+            MavCmd::MAV_CMD_NAV_TAKEOFF => {
+                if !self.commander.armed {
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Takeoff denied: disarmed",
+                    );
+                    return MAV_RESULT_DENIED;
+                }
+                let rel = if a.p[6].is_finite() {
+                    f64::from(a.p[6]) - self.home.alt_m
+                } else {
+                    f64::from(self.params.f("MIS_TAKEOFF_ALT"))
+                };
+                self.takeoff_to(rel.max(0.5));
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_NAV_LAND => self.request_mode(FlightMode::Land),
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.request_mode(FlightMode::Rtl),
+            MavCmd::MAV_CMD_MISSION_START => {
+                if self.missions.mission.is_none() {
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Mission start denied: no mission",
+                    );
+                    return MAV_RESULT_DENIED;
+                }
+                let first = a.p[0];
+                if first.is_finite() && first > 0.0 {
+                    self.set_current_item(first as u16);
+                }
+                self.request_mode(FlightMode::Mission)
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                let base = a.p[0] as u32;
+                if base & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as u32 == 0 {
+                    return MAV_RESULT_UNSUPPORTED;
+                }
+                match FlightMode::from_main_sub(a.p[1] as u8, a.p[2] as u8) {
+                    Some(m) => self.request_mode(m),
+                    None => {
+                        self.statustext(MavSeverity::MAV_SEVERITY_WARNING, "Mode not supported");
+                        MAV_RESULT_UNSUPPORTED
+                    }
+                }
+            }
+            MavCmd::MAV_CMD_DO_SET_STANDARD_MODE => {
+                match FlightMode::from_standard_mode(a.p[0] as u32) {
+                    Some(m) => self.request_mode(m),
+                    None => MAV_RESULT_UNSUPPORTED,
+                }
+            }
+            MavCmd::MAV_CMD_DO_REPOSITION => {
+                if !self.commander.armed || self.landed {
+                    return MAV_RESULT_DENIED;
+                }
+                let (lat, lon) = match (a.x, a.y) {
+                    (Some(x), Some(y)) => (f64::from(x) * 1e-7, f64::from(y) * 1e-7),
+                    _ => (f64::from(a.p[4]), f64::from(a.p[5])),
+                };
+                let here = self.home.from_ned(&self.state.pos_ned_m);
+                let lat = if lat.is_finite() && lat != 0.0 {
+                    lat
+                } else {
+                    here.lat_deg
+                };
+                let lon = if lon.is_finite() && lon != 0.0 {
+                    lon
+                } else {
+                    here.lon_deg
+                };
+                let alt = if a.p[6].is_finite() {
+                    f64::from(a.p[6])
+                } else {
+                    here.alt_m
+                };
+                let target = self.home.to_ned(&Geo::new(lat, lon, alt));
+                if !target.iter().all(|c| c.is_finite()) {
+                    return MAV_RESULT_DENIED;
+                }
+                let yaw = if a.p[3].is_finite() {
+                    f64::from(a.p[3]).to_radians()
+                } else {
+                    yaw_of(&self.state.att)
+                };
+                self.set_mode(FlightMode::Hold);
+                self.nav = Nav::Goto {
+                    pos: target,
+                    yaw,
+                    then: AfterGoto::Hold,
+                };
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_DO_SET_HOME => {
+                let g = if a.p[0] > 0.5 {
+                    self.home.from_ned(&self.state.pos_ned_m)
+                } else {
+                    let (lat, lon) = match (a.x, a.y) {
+                        (Some(x), Some(y)) => (f64::from(x) * 1e-7, f64::from(y) * 1e-7),
+                        _ => (f64::from(a.p[4]), f64::from(a.p[5])),
+                    };
+                    Geo::new(lat, lon, f64::from(a.p[6]))
+                };
+                if !g.is_valid() {
+                    return MAV_RESULT_DENIED;
+                }
+                // Keep the local frame; the new home is a point in it.
+                let ned = self.home.to_ned(&g);
+                self.home = g;
+                self.state.pos_ned_m -= ned;
+                self.prev_pos -= ned;
+                self.home_set = true;
+                self.send_home(Link::Gcs);
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let id = a.p[0] as u32;
+                let interval = a.p[1];
+                if link == Link::Policy && id == HIL_STATE_QUATERNION_DATA::ID {
+                    if interval > 0.0 {
+                        let hz = (1e6 / f64::from(interval)).round() as u32;
+                        self.control_period_us = control_period_us(hz, self.step_us);
+                        self.policy = PolicyLink::new(self.control_period_us);
+                    }
+                    return MAV_RESULT_ACCEPTED;
+                }
+                if self.streams.set_interval(id, interval) {
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    MAV_RESULT_UNSUPPORTED
+                }
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                let id = a.p[0] as u32;
+                if self.send_requested(link, id, a.p[1]) {
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    MAV_RESULT_UNSUPPORTED
+                }
+            }
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                self.send_requested(link, AUTOPILOT_VERSION_DATA::ID, 0.0);
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_INJECT_FAILURE => {
+                if self.params.i("SYS_FAILURE_EN") != 1 {
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Failure injection disabled (SYS_FAILURE_EN)",
+                    );
+                    return MAV_RESULT_DENIED;
+                }
+                // FAILURE_UNIT_SENSOR_GPS = 3; FAILURE_TYPE_OK = 0, FAILURE_TYPE_OFF = 1.
+                if a.p[0] as u32 == 3 {
+                    self.commander.gps_failed = a.p[1] as u32 == 1;
+                    let t = if self.commander.gps_failed {
+                        "GPS failure injected"
+                    } else {
+                        "GPS restored"
+                    };
+                    self.statustext(MavSeverity::MAV_SEVERITY_WARNING, t);
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    MAV_RESULT_UNSUPPORTED
+                }
+            }
+            _ => MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    /// Answers REQUEST_MESSAGE; false for a message we cannot send.
+    pub(super) fn send_requested(&mut self, link: Link, id: u32, p2: f32) -> bool {
+        let msgs: Vec<MavMessage> = match id {
+            AUTOPILOT_VERSION_DATA::ID => vec![telemetry::autopilot_version(self.uid)],
+            HOME_POSITION_DATA::ID => vec![telemetry::home_position(&self.view())],
+            AVAILABLE_MODES_DATA::ID => {
+                let which = p2 as usize;
+                telemetry::available_modes()
+                    .into_iter()
+                    .enumerate()
+                    .filter(|(i, _)| which == 0 || which == i + 1)
+                    .map(|(_, m)| m)
+                    .collect()
+            }
+            CURRENT_MODE_DATA::ID => vec![telemetry::current_mode(self.commander.mode)],
+            MISSION_CURRENT_DATA::ID => vec![self.missions.gcs.current_message()],
+            PROTOCOL_VERSION_DATA::ID => vec![telemetry::protocol_version()],
+            _ => match self.telemetry_message(id) {
+                Some(m) => vec![m],
+                None => return false,
+            },
+        };
+        for m in msgs {
+            self.send(link, m);
+        }
+        true
+    }
+}

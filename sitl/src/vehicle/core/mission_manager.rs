@@ -1,0 +1,227 @@
+//! The mission manager (PX4 `src/modules/navigator/mission*` and the mavlink mission
+//! manager): both links' mission servers (the mission crate's protocol), kept equal, and the
+//! flown mission with its progress through the gates.
+
+use super::*;
+
+/// The mission manager's state.
+pub(super) struct MissionManager {
+    /// The mission server of the GCS link.
+    pub(super) gcs: MissionServer,
+    /// The mission server of the policy link.
+    pub(super) policy: MissionServer,
+    /// The flown mission, parsed from the plan.
+    pub(super) mission: Option<Mission>,
+    /// Item index of each gate of `mission`.
+    pub(super) gate_items: Vec<u16>,
+    pub(super) progress: Progress,
+    /// The mission is being flown (Mission mode, or the policy flying its gates).
+    pub(super) running: bool,
+    /// Simulation time of the mission's start.
+    pub(super) started_us: u64,
+}
+
+impl MissionManager {
+    /// No mission; both servers answer as `sysid`/`compid` and check items as a vehicle does.
+    pub(super) fn new(sysid: u8, compid: u8) -> MissionManager {
+        MissionManager {
+            gcs: MissionServer::new(sysid, compid).with_item_check(vehicle_check),
+            policy: MissionServer::new(sysid, compid).with_item_check(vehicle_check),
+            mission: None,
+            gate_items: Vec::new(),
+            progress: Progress::new(),
+            running: false,
+            started_us: 0,
+        }
+    }
+
+    /// A mission loaded at start (`--mission`) is served on both links; every item is a gate.
+    pub(super) fn load_at_start(&mut self, m: Mission) {
+        let items = mission::mission_to_items(&m);
+        self.gate_items = (0..items.len() as u16).collect();
+        self.gcs
+            .set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items.clone());
+        self.policy
+            .set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items);
+        self.mission = Some(m);
+    }
+}
+
+impl Vehicle {
+    /// Events of the mission servers: keep both links' copies and the flown mission equal.
+    pub(super) fn drain_mission(&mut self, from: Link) {
+        loop {
+            let (ev, msgs) = {
+                let srv = match from {
+                    Link::Gcs => &mut self.missions.gcs,
+                    Link::Policy => &mut self.missions.policy,
+                };
+                let mut msgs = Vec::new();
+                while let Some(m) = srv.poll_transmit() {
+                    msgs.push(m);
+                }
+                (srv.poll_event(), msgs)
+            };
+            for m in msgs {
+                self.send(from, m);
+            }
+            let Some(ev) = ev else { break };
+            match ev {
+                ServerEvent::Replaced { mission_type, .. }
+                | ServerEvent::Cleared { mission_type } => {
+                    if mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION {
+                        let items = match from {
+                            Link::Gcs => self.missions.gcs.plan(mission_type).to_vec(),
+                            Link::Policy => self.missions.policy.plan(mission_type).to_vec(),
+                        };
+                        self.load_mission_items(from, items);
+                    }
+                }
+                ServerEvent::CurrentSet(seq) => {
+                    self.set_current_item(seq);
+                }
+                ServerEvent::UploadFailed { .. } => {}
+            }
+        }
+        self.flush_mission_tx();
+    }
+
+    pub(super) fn flush_mission_tx(&mut self) {
+        while let Some(m) = self.missions.gcs.poll_transmit() {
+            self.send(Link::Gcs, m);
+        }
+        while let Some(m) = self.missions.policy.poll_transmit() {
+            self.send(Link::Policy, m);
+        }
+    }
+
+    /// A new flight plan arrived on `from`: parse its gates, copy it to the other link.
+    pub(super) fn load_mission_items(&mut self, from: Link, items: Vec<MISSION_ITEM_INT_DATA>) {
+        let other = match from {
+            Link::Gcs => &mut self.missions.policy,
+            Link::Policy => &mut self.missions.gcs,
+        };
+        other.set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items.clone());
+        self.missions.running = false;
+        self.missions.progress = Progress::new();
+        if items.is_empty() {
+            self.missions.mission = None;
+            self.missions.gate_items.clear();
+            return;
+        }
+        match mission::items_to_mission(self.home, &items) {
+            Ok(m) => {
+                self.missions.gate_items = items
+                    .iter()
+                    .filter(|it| it.command as u16 == mission::items::CMD_NAV_WAYPOINT)
+                    .map(|it| it.seq)
+                    .collect();
+                let n = m.gates.len();
+                self.missions.mission = Some(m);
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("Mission loaded: {} items, {n} gates", items.len()),
+                );
+            }
+            Err(e) => {
+                self.missions.mission = None;
+                self.missions.gate_items.clear();
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("Mission not flyable: {e}"),
+                );
+            }
+        }
+        self.missions.gcs.set_current(0);
+        self.missions.policy.set_current(0);
+        self.flush_mission_tx();
+    }
+
+    pub(super) fn set_current_item(&mut self, seq: u16) {
+        let gate = self
+            .missions
+            .gate_items
+            .iter()
+            .position(|&s| s >= seq)
+            .unwrap_or(self.missions.gate_items.len());
+        self.missions.progress = Progress::starting_at(gate);
+        self.missions.gcs.set_current(seq);
+        self.missions.policy.set_current(seq);
+        self.flush_mission_tx();
+    }
+
+    pub(super) fn account_gates(&mut self) {
+        let Some(m) = &self.missions.mission else {
+            return;
+        };
+        let p0 = self.prev_pos;
+        let p1 = self.state.pos_ned_m;
+        // A step can only cross the next gate's rectangle if it ends within the gate's
+        // half-diagonal plus the step's length of its centre: skip the exact test otherwise.
+        if let Some(g) = m.gates.get(self.missions.progress.next_gate()) {
+            let half_diag = 0.5 * (g.width_m * g.width_m + g.height_m * g.height_m).sqrt();
+            let reach = half_diag + (p1 - p0).norm() + 0.01;
+            if (p1 - g.center_ned_m).norm_squared() > reach * reach {
+                return;
+            }
+        }
+        match self.missions.progress.step(m, &p0, &p1) {
+            StepOutcome::Passed { index } => {
+                self.stats.gates_passed += 1;
+                if self.policy_flying {
+                    self.stats.gates_passed_by_policy += 1;
+                }
+                let seq = self
+                    .missions
+                    .gate_items
+                    .get(index)
+                    .copied()
+                    .unwrap_or(index as u16);
+                let n = m.gates.len();
+                let who = if self.policy_flying {
+                    "policy"
+                } else {
+                    "own controller"
+                };
+                let done = index + 1 >= n;
+                self.missions.gcs.item_reached(seq);
+                self.missions.policy.item_reached(seq);
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("Checkpoint {} of {n} passed ({who})", index + 1),
+                );
+                if done {
+                    self.missions.running = false;
+                    self.stats.missions_completed += 1;
+                    self.stats.last_mission_time_s =
+                        (self.sim_us - self.missions.started_us) as f64 * 1e-6;
+                    self.missions
+                        .gcs
+                        .set_mission_state(MissionState::MISSION_STATE_COMPLETE);
+                    self.missions
+                        .policy
+                        .set_mission_state(MissionState::MISSION_STATE_COMPLETE);
+                    let mc = self.missions.gcs.current_message();
+                    self.send(Link::Gcs, mc);
+                    let mc = self.missions.policy.current_message();
+                    self.send(Link::Policy, mc);
+                    self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Mission finished, holding");
+                    // PX4 loiters at the end of a mission.
+                    self.policy_flying = false;
+                    self.set_mode(FlightMode::Hold);
+                    self.begin_hold();
+                } else if let Some(next) = self.missions.gate_items.get(index + 1).copied() {
+                    // item_reached already advanced by one item; skip non-gate items.
+                    if next != seq + 1 {
+                        self.missions.gcs.set_current(next);
+                        self.missions.policy.set_current(next);
+                    }
+                }
+                self.flush_mission_tx();
+            }
+            // Crossing the plane the wrong way or outside the frame is not a pass (assumption
+            // 5): the gate stays the next one.
+            StepOutcome::WrongWay { .. } | StepOutcome::Missed { .. } | StepOutcome::None => {}
+        }
+    }
+}

@@ -1,0 +1,262 @@
+//! The navigator (PX4 `src/modules/navigator`): what the own controller flies in the auto
+//! modes, as the sub-states [`Nav`] and the setpoint of each.
+
+use super::*;
+
+/// Take-off point of a mission flown from the ground: the mission crate's
+/// [`mission::mission::TAKEOFF_POINT_NED_M`] height above home.
+const MISSION_TAKEOFF_HEIGHT_M: f64 = 2.0;
+/// A mission's climb ends (and the gates begin) below this speed, m/s (design choice: a
+/// calm hand-over to the policy; the own controller settles within about a second).
+const CLIMB_SETTLED_SPEED_M_S: f64 = 0.5;
+/// ... and below this body rate, rad/s.
+const CLIMB_SETTLED_RATE_RAD_S: f64 = 0.5;
+
+/// What the navigator of the own controller is doing (the sub-states of the auto modes).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Nav {
+    /// Hold a position and yaw.
+    Hold { pos: Vector3<f64>, yaw: f64 },
+    /// Climb vertically to `z` (NED down, m), then `then`.
+    Climb {
+        xy: [f64; 2],
+        z: f64,
+        yaw: f64,
+        then: AfterClimb,
+    },
+    /// Fly to a point at its height, then `then`.
+    Goto {
+        pos: Vector3<f64>,
+        yaw: f64,
+        then: AfterGoto,
+    },
+    /// Descend to the ground at the landing speed.
+    Descend { xy: [f64; 2], yaw: f64 },
+    /// Fly the mission's gates (own controller) from the next one on.
+    Gates,
+    /// On the ground, disarmed or idling.
+    Idle,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum AfterClimb {
+    Hold,
+    Gates,
+    RtlGoHome,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum AfterGoto {
+    Hold,
+    Land,
+}
+
+impl Vehicle {
+    /// The own controller's setpoint for this control step; `None` = motors idle.
+    pub(super) fn navigate(&mut self) -> Option<Setpoint> {
+        let g = self.gains;
+        let p = self.state.pos_ned_m;
+        match self.nav {
+            Nav::Idle => {
+                if self.landed {
+                    None
+                } else {
+                    // Airborne with nothing to do: hold here.
+                    self.nav = Nav::Hold {
+                        pos: p,
+                        yaw: yaw_of(&self.state.att),
+                    };
+                    self.navigate()
+                }
+            }
+            Nav::Hold { pos, yaw } => Some(Setpoint::hold(pos, yaw, &g)),
+            Nav::Climb { xy, z, yaw, then } => {
+                let mut sp = Setpoint::hold(Vector3::new(xy[0], xy[1], z), yaw, &g);
+                sp.speed_up_m_s = self.hot.tko_speed;
+                // A mission's gates start once the vehicle has also settled (slow, not
+                // turning), so that a policy taking over is handed a calm vehicle.
+                let settled = self.state.vel_ned_m_s.norm() < CLIMB_SETTLED_SPEED_M_S
+                    && self.state.omega_frd_rad_s.norm() < CLIMB_SETTLED_RATE_RAD_S;
+                if (p.z - z).abs() < 0.3 && (settled || !matches!(then, AfterClimb::Gates)) {
+                    match then {
+                        AfterClimb::Hold => {
+                            if self.commander.mode == FlightMode::Takeoff {
+                                self.set_mode(FlightMode::Hold);
+                            }
+                            self.nav = Nav::Hold {
+                                pos: Vector3::new(xy[0], xy[1], z),
+                                yaw,
+                            };
+                        }
+                        AfterClimb::Gates => self.nav = Nav::Gates,
+                        AfterClimb::RtlGoHome => {
+                            self.nav = Nav::Goto {
+                                pos: Vector3::new(0.0, 0.0, z),
+                                yaw,
+                                then: AfterGoto::Land,
+                            }
+                        }
+                    }
+                }
+                Some(sp)
+            }
+            Nav::Goto { pos, yaw, then } => {
+                let mut sp = Setpoint::hold(pos, yaw, &g);
+                sp.speed_xy_m_s = self.hot.xy_cruise;
+                let d = pos - p;
+                if d.norm() < self.hot.acc_rad.min(1.0) && self.state.vel_ned_m_s.norm() < 0.5 {
+                    match then {
+                        AfterGoto::Hold => self.nav = Nav::Hold { pos, yaw },
+                        AfterGoto::Land => {
+                            self.nav = Nav::Descend {
+                                xy: [pos.x, pos.y],
+                                yaw,
+                            }
+                        }
+                    }
+                }
+                Some(sp)
+            }
+            Nav::Descend { xy, yaw } => {
+                if self.landed {
+                    return None;
+                }
+                let speed = self.hot.land_speed;
+                Some(Setpoint {
+                    xy_m: Some(xy),
+                    z_m: None,
+                    vel_m_s: Vector3::new(0.0, 0.0, speed),
+                    yaw_rad: yaw,
+                    speed_xy_m_s: g.xy_vel_max,
+                    speed_up_m_s: g.z_vel_max_up,
+                    speed_down_m_s: speed,
+                })
+            }
+            Nav::Gates => {
+                let next = self.missions.progress.next_gate();
+                let gate = self
+                    .missions
+                    .mission
+                    .as_ref()
+                    .and_then(|m| m.gates.get(next))
+                    .copied();
+                match gate {
+                    Some(gate) => {
+                        let speed = self.hot.xy_cruise;
+                        Some(guidance::gate_setpoint(&gate, &p, speed, &g))
+                    }
+                    None => {
+                        self.nav = Nav::Hold {
+                            pos: p,
+                            yaw: yaw_of(&self.state.att),
+                        };
+                        self.navigate()
+                    }
+                }
+            }
+        }
+    }
+
+    pub(super) fn takeoff_to(&mut self, rel_alt_m: f64) {
+        self.set_mode(FlightMode::Takeoff);
+        let p = self.state.pos_ned_m;
+        // Heights are above home, whose down coordinate is 0 in the local frame.
+        self.nav = Nav::Climb {
+            xy: [p.x, p.y],
+            z: -rel_alt_m,
+            yaw: yaw_of(&self.state.att),
+            then: AfterClimb::Hold,
+        };
+    }
+
+    pub(super) fn begin_hold(&mut self) {
+        if self.commander.armed && !self.landed {
+            self.nav = Nav::Hold {
+                pos: self.state.pos_ned_m,
+                yaw: yaw_of(&self.state.att),
+            };
+        } else {
+            self.nav = Nav::Idle;
+        }
+    }
+
+    pub(super) fn begin_land(&mut self) {
+        let p = self.state.pos_ned_m;
+        self.nav = if self.landed {
+            Nav::Idle
+        } else {
+            Nav::Descend {
+                xy: [p.x, p.y],
+                yaw: yaw_of(&self.state.att),
+            }
+        };
+    }
+
+    pub(super) fn begin_rtl(&mut self) {
+        if self.landed {
+            self.nav = Nav::Idle;
+            return;
+        }
+        let p = self.state.pos_ned_m;
+        let ret = f64::from(self.params.f("RTL_RETURN_ALT"));
+        // PX4: climb to RTL_RETURN_ALT unless already higher, unless close to home.
+        let z = if p.x.hypot(p.y) < f64::from(self.params.f("NAV_ACC_RAD")) {
+            p.z
+        } else {
+            p.z.min(-ret)
+        };
+        self.nav = Nav::Climb {
+            xy: [p.x, p.y],
+            z,
+            yaw: yaw_of(&self.state.att),
+            then: AfterClimb::RtlGoHome,
+        };
+    }
+
+    pub(super) fn start_mission(&mut self) {
+        let Some(m) = &self.missions.mission else {
+            return;
+        };
+        if self.missions.progress.is_complete(m) {
+            self.missions.progress = Progress::new();
+            self.missions.gcs.set_current(0);
+            self.missions.policy.set_current(0);
+        }
+        self.missions.running = true;
+        self.missions.started_us = self.sim_us;
+        self.missions
+            .gcs
+            .set_mission_state(MissionState::MISSION_STATE_ACTIVE);
+        self.missions
+            .policy
+            .set_mission_state(MissionState::MISSION_STATE_ACTIVE);
+        let p = self.state.pos_ned_m;
+        self.nav = if self.landed || -p.z < 0.5 * MISSION_TAKEOFF_HEIGHT_M {
+            Nav::Climb {
+                xy: [p.x, p.y],
+                z: -MISSION_TAKEOFF_HEIGHT_M,
+                yaw: self.first_gate_yaw(),
+                then: AfterClimb::Gates,
+            }
+        } else {
+            Nav::Gates
+        };
+        self.flush_mission_tx();
+    }
+
+    pub(super) fn first_gate_yaw(&self) -> f64 {
+        self.missions
+            .mission
+            .as_ref()
+            .and_then(|m| m.gates.get(self.missions.progress.next_gate()))
+            .map(|g| {
+                let d = g.center_ned_m - self.state.pos_ned_m;
+                if d.x.hypot(d.y) > 0.5 {
+                    d.y.atan2(d.x)
+                } else {
+                    g.yaw_rad
+                }
+            })
+            .unwrap_or(0.0)
+    }
+}
