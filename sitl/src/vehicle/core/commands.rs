@@ -11,6 +11,46 @@ pub(super) struct CmdArgs {
     y: Option<i32>,
 }
 
+/// MAV_CMD_COMPONENT_ARM_DISARM's param 2 that forces (arms without the pre-arm checks,
+/// disarms in the air): the MAVLink definition's magic number.
+const FORCE_ARM_DISARM: f32 = 21196.0;
+
+impl CmdArgs {
+    fn from_long(c: &COMMAND_LONG_DATA) -> CmdArgs {
+        CmdArgs {
+            p: [
+                c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+            ],
+            x: None,
+            y: None,
+        }
+    }
+
+    fn from_int(c: &COMMAND_INT_DATA) -> CmdArgs {
+        CmdArgs {
+            p: [
+                c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+            ],
+            x: Some(c.x),
+            y: Some(c.y),
+        }
+    }
+
+    /// Latitude and longitude (deg) of params 5 and 6: degE7 integers in COMMAND_INT, degrees
+    /// in COMMAND_LONG.
+    fn lat_lon_deg(&self) -> (f64, f64) {
+        match (self.x, self.y) {
+            (Some(x), Some(y)) => (f64::from(x) * 1e-7, f64::from(y) * 1e-7),
+            _ => (f64::from(self.p[4]), f64::from(self.p[5])),
+        }
+    }
+
+    /// ARM_DISARM's force flag.
+    fn force(&self) -> bool {
+        (self.p[1] - FORCE_ARM_DISARM).abs() < 0.5
+    }
+}
+
 /// The 16 bytes of a param_id field, whatever array type the dialect uses.
 fn param_id_bytes(id: &mavlink::types::CharArray<16>) -> [u8; 16] {
     **id
@@ -19,6 +59,33 @@ fn param_id_bytes(id: &mavlink::types::CharArray<16>) -> [u8; 16] {
 impl Vehicle {
     /// Messages both links serve: parameters, commands, modes.
     pub(super) fn handle_common(&mut self, link: Link, sys: u8, comp: u8, msg: &MavMessage) {
+        match msg {
+            MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_SET(_) => self.handle_param(link, msg),
+            MavMessage::COMMAND_LONG(c) if self.for_us(c.target_system, c.target_component) => {
+                let args = CmdArgs::from_long(c);
+                let at = self.out.len();
+                let res = self.command(link, c.command, &args);
+                self.ack_at(at, link, sys, comp, c.command, res);
+            }
+            MavMessage::COMMAND_INT(c) if self.for_us(c.target_system, c.target_component) => {
+                let args = CmdArgs::from_int(c);
+                let at = self.out.len();
+                let res = self.command(link, c.command, &args);
+                self.ack_at(at, link, sys, comp, c.command, res);
+            }
+            MavMessage::SET_MODE(m) if m.target_system == self.sysid => {
+                if let Some(mode) = FlightMode::from_custom_mode(m.custom_mode) {
+                    let _ = self.request_mode(mode);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// The parameter protocol (PX4 `src/modules/mavlink/mavlink_parameters.cpp`).
+    fn handle_param(&mut self, link: Link, msg: &MavMessage) {
         match msg {
             MavMessage::PARAM_REQUEST_LIST(m)
                 if self.for_us(m.target_system, m.target_component) =>
@@ -59,35 +126,6 @@ impl Vehicle {
                     }
                 }
             }
-            MavMessage::COMMAND_LONG(c) if self.for_us(c.target_system, c.target_component) => {
-                let args = CmdArgs {
-                    p: [
-                        c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
-                    ],
-                    x: None,
-                    y: None,
-                };
-                let at = self.out.len();
-                let res = self.command(link, c.command, &args);
-                self.ack_at(at, link, sys, comp, c.command, res);
-            }
-            MavMessage::COMMAND_INT(c) if self.for_us(c.target_system, c.target_component) => {
-                let args = CmdArgs {
-                    p: [
-                        c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
-                    ],
-                    x: Some(c.x),
-                    y: Some(c.y),
-                };
-                let at = self.out.len();
-                let res = self.command(link, c.command, &args);
-                self.ack_at(at, link, sys, comp, c.command, res);
-            }
-            MavMessage::SET_MODE(m) if m.target_system == self.sysid => {
-                if let Some(mode) = FlightMode::from_custom_mode(m.custom_mode) {
-                    let _ = self.request_mode(mode);
-                }
-            }
             _ => {}
         }
     }
@@ -123,11 +161,33 @@ impl Vehicle {
         }
     }
 
+    /// COMMAND_LONG / COMMAND_INT: one handler per command family (PX4 splits them the same
+    /// way between commander, navigator and the mavlink module).
     pub(super) fn command(&mut self, link: Link, cmd: MavCmd, a: &CmdArgs) -> MavResult {
+        use MavCmd::*;
+        match cmd {
+            MAV_CMD_COMPONENT_ARM_DISARM | MAV_CMD_NAV_TAKEOFF => self.cmd_arming(cmd, a),
+            MAV_CMD_NAV_LAND
+            | MAV_CMD_NAV_RETURN_TO_LAUNCH
+            | MAV_CMD_MISSION_START
+            | MAV_CMD_DO_SET_MODE
+            | MAV_CMD_DO_SET_STANDARD_MODE => self.cmd_mode(cmd, a),
+            MAV_CMD_DO_REPOSITION => self.cmd_reposition(a),
+            MAV_CMD_DO_SET_HOME => self.cmd_set_home(a),
+            MAV_CMD_SET_MESSAGE_INTERVAL
+            | MAV_CMD_REQUEST_MESSAGE
+            | MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => self.cmd_messages(link, cmd, a),
+            MAV_CMD_INJECT_FAILURE => self.cmd_inject_failure(a),
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    /// Arming, disarming and takeoff (commander).
+    fn cmd_arming(&mut self, cmd: MavCmd, a: &CmdArgs) -> MavResult {
         use MavResult::*;
         match cmd {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                let force = (a.p[1] - 21196.0).abs() < 0.5;
+                let force = a.force();
                 if a.p[0] > 0.5 {
                     self.arm(force)
                 } else {
@@ -150,6 +210,14 @@ impl Vehicle {
                 self.takeoff_to(rel.max(0.5));
                 MAV_RESULT_ACCEPTED
             }
+            _ => MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    /// Mode changes: land, return, mission start, DO_SET_MODE and standard modes.
+    fn cmd_mode(&mut self, cmd: MavCmd, a: &CmdArgs) -> MavResult {
+        use MavResult::*;
+        match cmd {
             MavCmd::MAV_CMD_NAV_LAND => self.request_mode(FlightMode::Land),
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.request_mode(FlightMode::Rtl),
             MavCmd::MAV_CMD_MISSION_START => {
@@ -185,69 +253,77 @@ impl Vehicle {
                     None => MAV_RESULT_UNSUPPORTED,
                 }
             }
-            MavCmd::MAV_CMD_DO_REPOSITION => {
-                if !self.commander.armed || self.landed {
-                    return MAV_RESULT_DENIED;
-                }
-                let (lat, lon) = match (a.x, a.y) {
-                    (Some(x), Some(y)) => (f64::from(x) * 1e-7, f64::from(y) * 1e-7),
-                    _ => (f64::from(a.p[4]), f64::from(a.p[5])),
-                };
-                let here = self.home.from_ned(&self.state.pos_ned_m);
-                let lat = if lat.is_finite() && lat != 0.0 {
-                    lat
-                } else {
-                    here.lat_deg
-                };
-                let lon = if lon.is_finite() && lon != 0.0 {
-                    lon
-                } else {
-                    here.lon_deg
-                };
-                let alt = if a.p[6].is_finite() {
-                    f64::from(a.p[6])
-                } else {
-                    here.alt_m
-                };
-                let target = self.home.to_ned(&Geo::new(lat, lon, alt));
-                if !target.iter().all(|c| c.is_finite()) {
-                    return MAV_RESULT_DENIED;
-                }
-                let yaw = if a.p[3].is_finite() {
-                    f64::from(a.p[3]).to_radians()
-                } else {
-                    yaw_of(&self.state.att)
-                };
-                self.set_mode(FlightMode::Hold);
-                self.nav = Nav::Goto {
-                    pos: target,
-                    yaw,
-                    then: AfterGoto::Hold,
-                };
-                MAV_RESULT_ACCEPTED
-            }
-            MavCmd::MAV_CMD_DO_SET_HOME => {
-                let g = if a.p[0] > 0.5 {
-                    self.home.from_ned(&self.state.pos_ned_m)
-                } else {
-                    let (lat, lon) = match (a.x, a.y) {
-                        (Some(x), Some(y)) => (f64::from(x) * 1e-7, f64::from(y) * 1e-7),
-                        _ => (f64::from(a.p[4]), f64::from(a.p[5])),
-                    };
-                    Geo::new(lat, lon, f64::from(a.p[6]))
-                };
-                if !g.is_valid() {
-                    return MAV_RESULT_DENIED;
-                }
-                // Keep the local frame; the new home is a point in it.
-                let ned = self.home.to_ned(&g);
-                self.home = g;
-                self.state.pos_ned_m -= ned;
-                self.prev_pos -= ned;
-                self.home_set = true;
-                self.send_home(Link::Gcs);
-                MAV_RESULT_ACCEPTED
-            }
+            _ => MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    /// DO_REPOSITION: fly to a point and hold there (navigator).
+    fn cmd_reposition(&mut self, a: &CmdArgs) -> MavResult {
+        use MavResult::*;
+        if !self.commander.armed || self.landed {
+            return MAV_RESULT_DENIED;
+        }
+        let (lat, lon) = a.lat_lon_deg();
+        let here = self.home.from_ned(&self.state.pos_ned_m);
+        let lat = if lat.is_finite() && lat != 0.0 {
+            lat
+        } else {
+            here.lat_deg
+        };
+        let lon = if lon.is_finite() && lon != 0.0 {
+            lon
+        } else {
+            here.lon_deg
+        };
+        let alt = if a.p[6].is_finite() {
+            f64::from(a.p[6])
+        } else {
+            here.alt_m
+        };
+        let target = self.home.to_ned(&Geo::new(lat, lon, alt));
+        if !target.iter().all(|c| c.is_finite()) {
+            return MAV_RESULT_DENIED;
+        }
+        let yaw = if a.p[3].is_finite() {
+            f64::from(a.p[3]).to_radians()
+        } else {
+            yaw_of(&self.state.att)
+        };
+        self.set_mode(FlightMode::Hold);
+        self.nav = Nav::Goto {
+            pos: target,
+            yaw,
+            then: AfterGoto::Hold,
+        };
+        MAV_RESULT_ACCEPTED
+    }
+
+    /// DO_SET_HOME: here (param 1 = 1) or the given point.
+    fn cmd_set_home(&mut self, a: &CmdArgs) -> MavResult {
+        use MavResult::*;
+        let g = if a.p[0] > 0.5 {
+            self.home.from_ned(&self.state.pos_ned_m)
+        } else {
+            let (lat, lon) = a.lat_lon_deg();
+            Geo::new(lat, lon, f64::from(a.p[6]))
+        };
+        if !g.is_valid() {
+            return MAV_RESULT_DENIED;
+        }
+        // Keep the local frame; the new home is a point in it.
+        let ned = self.home.to_ned(&g);
+        self.home = g;
+        self.state.pos_ned_m -= ned;
+        self.prev_pos -= ned;
+        self.home_set = true;
+        self.send_home(Link::Gcs);
+        MAV_RESULT_ACCEPTED
+    }
+
+    /// Message rates and one-off messages (mavlink module).
+    fn cmd_messages(&mut self, link: Link, cmd: MavCmd, a: &CmdArgs) -> MavResult {
+        use MavResult::*;
+        match cmd {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let id = a.p[0] as u32;
                 let interval = a.p[1];
@@ -277,29 +353,32 @@ impl Vehicle {
                 self.send_requested(link, AUTOPILOT_VERSION_DATA::ID, 0.0);
                 MAV_RESULT_ACCEPTED
             }
-            MavCmd::MAV_CMD_INJECT_FAILURE => {
-                if self.params.i("SYS_FAILURE_EN") != 1 {
-                    self.statustext(
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        "Failure injection disabled (SYS_FAILURE_EN)",
-                    );
-                    return MAV_RESULT_DENIED;
-                }
-                // FAILURE_UNIT_SENSOR_GPS = 3; FAILURE_TYPE_OK = 0, FAILURE_TYPE_OFF = 1.
-                if a.p[0] as u32 == 3 {
-                    self.commander.gps_failed = a.p[1] as u32 == 1;
-                    let t = if self.commander.gps_failed {
-                        "GPS failure injected"
-                    } else {
-                        "GPS restored"
-                    };
-                    self.statustext(MavSeverity::MAV_SEVERITY_WARNING, t);
-                    MAV_RESULT_ACCEPTED
-                } else {
-                    MAV_RESULT_UNSUPPORTED
-                }
-            }
             _ => MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    /// INJECT_FAILURE (GPS off/on), only with SYS_FAILURE_EN = 1 as in PX4.
+    fn cmd_inject_failure(&mut self, a: &CmdArgs) -> MavResult {
+        use MavResult::*;
+        if self.params.i("SYS_FAILURE_EN") != 1 {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Failure injection disabled (SYS_FAILURE_EN)",
+            );
+            return MAV_RESULT_DENIED;
+        }
+        // FAILURE_UNIT_SENSOR_GPS = 3; FAILURE_TYPE_OK = 0, FAILURE_TYPE_OFF = 1.
+        if a.p[0] as u32 == 3 {
+            self.commander.gps_failed = a.p[1] as u32 == 1;
+            let t = if self.commander.gps_failed {
+                "GPS failure injected"
+            } else {
+                "GPS restored"
+            };
+            self.statustext(MavSeverity::MAV_SEVERITY_WARNING, t);
+            MAV_RESULT_ACCEPTED
+        } else {
+            MAV_RESULT_UNSUPPORTED
         }
     }
 

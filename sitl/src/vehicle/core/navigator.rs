@@ -70,53 +70,8 @@ impl Vehicle {
                 }
             }
             Nav::Hold { pos, yaw } => Some(Setpoint::hold(pos, yaw, &g)),
-            Nav::Climb { xy, z, yaw, then } => {
-                let mut sp = Setpoint::hold(Vector3::new(xy[0], xy[1], z), yaw, &g);
-                sp.speed_up_m_s = self.hot.tko_speed;
-                // A mission's gates start once the vehicle has also settled (slow, not
-                // turning), so that a policy taking over is handed a calm vehicle.
-                let settled = self.state.vel_ned_m_s.norm() < CLIMB_SETTLED_SPEED_M_S
-                    && self.state.omega_frd_rad_s.norm() < CLIMB_SETTLED_RATE_RAD_S;
-                if (p.z - z).abs() < 0.3 && (settled || !matches!(then, AfterClimb::Gates)) {
-                    match then {
-                        AfterClimb::Hold => {
-                            if self.commander.mode == FlightMode::Takeoff {
-                                self.set_mode(FlightMode::Hold);
-                            }
-                            self.nav = Nav::Hold {
-                                pos: Vector3::new(xy[0], xy[1], z),
-                                yaw,
-                            };
-                        }
-                        AfterClimb::Gates => self.nav = Nav::Gates,
-                        AfterClimb::RtlGoHome => {
-                            self.nav = Nav::Goto {
-                                pos: Vector3::new(0.0, 0.0, z),
-                                yaw,
-                                then: AfterGoto::Land,
-                            }
-                        }
-                    }
-                }
-                Some(sp)
-            }
-            Nav::Goto { pos, yaw, then } => {
-                let mut sp = Setpoint::hold(pos, yaw, &g);
-                sp.speed_xy_m_s = self.hot.xy_cruise;
-                let d = pos - p;
-                if d.norm() < self.hot.acc_rad.min(1.0) && self.state.vel_ned_m_s.norm() < 0.5 {
-                    match then {
-                        AfterGoto::Hold => self.nav = Nav::Hold { pos, yaw },
-                        AfterGoto::Land => {
-                            self.nav = Nav::Descend {
-                                xy: [pos.x, pos.y],
-                                yaw,
-                            }
-                        }
-                    }
-                }
-                Some(sp)
-            }
+            Nav::Climb { xy, z, yaw, then } => self.climb(xy, z, yaw, then),
+            Nav::Goto { pos, yaw, then } => self.goto(pos, yaw, then),
             Nav::Descend { xy, yaw } => {
                 if self.landed {
                     return None;
@@ -155,6 +110,61 @@ impl Vehicle {
                 }
             }
         }
+    }
+
+    /// Climb: the take-off setpoint, and what follows once at height (and settled).
+    fn climb(&mut self, xy: [f64; 2], z: f64, yaw: f64, then: AfterClimb) -> Option<Setpoint> {
+        let g = self.gains;
+        let p = self.state.pos_ned_m;
+        let mut sp = Setpoint::hold(Vector3::new(xy[0], xy[1], z), yaw, &g);
+        sp.speed_up_m_s = self.hot.tko_speed;
+        // A mission's gates start once the vehicle has also settled (slow, not
+        // turning), so that a policy taking over is handed a calm vehicle.
+        let settled = self.state.vel_ned_m_s.norm() < CLIMB_SETTLED_SPEED_M_S
+            && self.state.omega_frd_rad_s.norm() < CLIMB_SETTLED_RATE_RAD_S;
+        if (p.z - z).abs() < 0.3 && (settled || !matches!(then, AfterClimb::Gates)) {
+            match then {
+                AfterClimb::Hold => {
+                    if self.commander.mode == FlightMode::Takeoff {
+                        self.set_mode(FlightMode::Hold);
+                    }
+                    self.nav = Nav::Hold {
+                        pos: Vector3::new(xy[0], xy[1], z),
+                        yaw,
+                    };
+                }
+                AfterClimb::Gates => self.nav = Nav::Gates,
+                AfterClimb::RtlGoHome => {
+                    self.nav = Nav::Goto {
+                        pos: Vector3::new(0.0, 0.0, z),
+                        yaw,
+                        then: AfterGoto::Land,
+                    }
+                }
+            }
+        }
+        Some(sp)
+    }
+
+    /// Goto: hold the target at cruise speed, then what follows once there and slow.
+    fn goto(&mut self, pos: Vector3<f64>, yaw: f64, then: AfterGoto) -> Option<Setpoint> {
+        let g = self.gains;
+        let p = self.state.pos_ned_m;
+        let mut sp = Setpoint::hold(pos, yaw, &g);
+        sp.speed_xy_m_s = self.hot.xy_cruise;
+        let d = pos - p;
+        if d.norm() < self.hot.acc_rad.min(1.0) && self.state.vel_ned_m_s.norm() < 0.5 {
+            match then {
+                AfterGoto::Hold => self.nav = Nav::Hold { pos, yaw },
+                AfterGoto::Land => {
+                    self.nav = Nav::Descend {
+                        xy: [pos.x, pos.y],
+                        yaw,
+                    }
+                }
+            }
+        }
+        Some(sp)
     }
 
     pub(super) fn takeoff_to(&mut self, rel_alt_m: f64) {
