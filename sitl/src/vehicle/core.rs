@@ -520,51 +520,10 @@ impl Vehicle {
             self.send(Link::Policy, m);
         }
 
-        // Who flies.
-        let policy_wanted = self.commander.armed
-            && (self.commander.mode.policy_flies()
-                || (self.commander.mode == FlightMode::Mission
-                    && self.missions.running
-                    && self.nav == Nav::Gates
-                    && self.policy_present(wall)));
-        let policy_ok = policy_wanted && self.policy_flying_allowed();
-        if policy_ok != self.policy_flying {
-            self.policy_flying = policy_ok;
-            let t = if policy_ok {
-                "Policy in control (autopilot link)"
-            } else {
-                "Own controller in control"
-            };
-            self.statustext(MavSeverity::MAV_SEVERITY_INFO, t);
-            if !policy_ok {
-                self.ctrl.reset();
-                if self.commander.mode.policy_flies() {
-                    self.begin_hold();
-                }
-            }
-        }
+        self.update_who_flies(wall);
 
         // Motor commands.
-        let cmd = if !self.commander.armed || self.commander.crashed {
-            [0.0; 4]
-        } else if self.policy_flying {
-            self.stats.steps_flown_by_policy += 1;
-            self.policy.cmd
-        } else {
-            if self.step_count.is_multiple_of(CONTROLLER_DECIMATION) {
-                let sp = self.navigate();
-                let cdt = dt * CONTROLLER_DECIMATION as f64;
-                self.ctrl_out = match sp {
-                    Some(sp) => self.ctrl.update(&self.state, &sp, &self.gains, cdt),
-                    None => Output {
-                        cmd: [0.0; 4],
-                        thrust_n: 0.0,
-                        thrust_over_hover: 0.0,
-                    },
-                };
-            }
-            self.ctrl_out.cmd
-        };
+        let cmd = self.motor_command(dt);
 
         // Physics.
         self.prev_pos = self.state.pos_ned_m;
@@ -603,6 +562,57 @@ impl Vehicle {
             .is_multiple_of((20_000 / self.step_us).max(1))
         {
             self.slow_update(20_000.0 * 1e-6);
+        }
+    }
+
+    /// Who flies this step, the policy or the own controller (and the messages of a change).
+    fn update_who_flies(&mut self, wall: u64) {
+        let policy_wanted = self.commander.armed
+            && (self.commander.mode.policy_flies()
+                || (self.commander.mode == FlightMode::Mission
+                    && self.missions.running
+                    && self.nav == Nav::Gates
+                    && self.policy_present(wall)));
+        let policy_ok = policy_wanted && self.policy_flying_allowed();
+        if policy_ok != self.policy_flying {
+            self.policy_flying = policy_ok;
+            let t = if policy_ok {
+                "Policy in control (autopilot link)"
+            } else {
+                "Own controller in control"
+            };
+            self.statustext(MavSeverity::MAV_SEVERITY_INFO, t);
+            if !policy_ok {
+                self.ctrl.reset();
+                if self.commander.mode.policy_flies() {
+                    self.begin_hold();
+                }
+            }
+        }
+    }
+
+    /// The motor commands of this step: none disarmed or crashed, else the policy's or the
+    /// own controller's (run every [`CONTROLLER_DECIMATION`] steps).
+    fn motor_command(&mut self, dt: f64) -> [f64; 4] {
+        if !self.commander.armed || self.commander.crashed {
+            [0.0; 4]
+        } else if self.policy_flying {
+            self.stats.steps_flown_by_policy += 1;
+            self.policy.cmd
+        } else {
+            if self.step_count.is_multiple_of(CONTROLLER_DECIMATION) {
+                let sp = self.navigate();
+                let cdt = dt * CONTROLLER_DECIMATION as f64;
+                self.ctrl_out = match sp {
+                    Some(sp) => self.ctrl.update(&self.state, &sp, &self.gains, cdt),
+                    None => Output {
+                        cmd: [0.0; 4],
+                        thrust_n: 0.0,
+                        thrust_over_hover: 0.0,
+                    },
+                };
+            }
+            self.ctrl_out.cmd
         }
     }
 
@@ -667,46 +677,9 @@ impl Vehicle {
                 self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Landing detected");
             }
         }
-        // Auto-disarm: COM_DISARM_LAND after landing, COM_DISARM_PRFLT if never taken off.
-        if self.commander.armed && self.landed {
-            let flew = self.commander.armed_at_us < self.commander.landed_since_us.unwrap_or(0);
-            let wait = if flew || matches!(self.nav, Nav::Descend { .. }) {
-                self.params.f("COM_DISARM_LAND")
-            } else {
-                self.params.f("COM_DISARM_PRFLT")
-            };
-            let since = self.commander.landed_since_us.unwrap_or(self.sim_us);
-            let in_descent = matches!(self.nav, Nav::Descend { .. } | Nav::Idle);
-            if wait > 0.0
-                && in_descent
-                && (self.sim_us - since) as f64 * 1e-6 > f64::from(wait)
-                && !self.policy_flying
-            {
-                self.disarm(true, "Disarmed by auto disarm on land");
-            }
-        }
+        self.auto_disarm();
 
-        // Failsafes.
-        let p = self.state.pos_ned_m;
-        let inputs = failsafe::Inputs {
-            armed: self.commander.armed,
-            in_air: !self.landed,
-            gcs_silence_s: self
-                .gcs_heard_wall_us
-                .map(|t| self.wall_us.saturating_sub(t) as f64 * 1e-6),
-            policy_in_control: self.policy_flying
-                || (self.commander.armed && self.commander.mode.policy_flies()),
-            policy_silence_s: self.policy.silence_s(self.sim_us),
-            policy_fault_run: self.policy.fault_run,
-            battery_remaining: self.battery.last().remaining,
-            dist_home_hor_m: p.x.hypot(p.y),
-            height_above_home_m: -p.z,
-            crashed: self.commander.crashed,
-        };
-        let fp = self.hot.failsafe;
-        for (reason, action) in self.commander.failsafe.update(&inputs, &fp) {
-            self.apply_failsafe(reason, action);
-        }
+        self.run_failsafes();
     }
 
     // --------------------------------------------------------------------------------

@@ -195,4 +195,49 @@ impl Vehicle {
             }
         }
     }
+
+    /// Auto-disarm: COM_DISARM_LAND after landing, COM_DISARM_PRFLT if never taken off.
+    pub(super) fn auto_disarm(&mut self) {
+        if self.commander.armed && self.landed {
+            let flew = self.commander.armed_at_us < self.commander.landed_since_us.unwrap_or(0);
+            let wait = if flew || matches!(self.nav, Nav::Descend { .. }) {
+                self.params.f("COM_DISARM_LAND")
+            } else {
+                self.params.f("COM_DISARM_PRFLT")
+            };
+            let since = self.commander.landed_since_us.unwrap_or(self.sim_us);
+            let in_descent = matches!(self.nav, Nav::Descend { .. } | Nav::Idle);
+            if wait > 0.0
+                && in_descent
+                && (self.sim_us - since) as f64 * 1e-6 > f64::from(wait)
+                && !self.policy_flying
+            {
+                self.disarm(true, "Disarmed by auto disarm on land");
+            }
+        }
+    }
+
+    /// The failsafe's decision on this slow step (the pure `Failsafe::update`), applied.
+    pub(super) fn run_failsafes(&mut self) {
+        let p = self.state.pos_ned_m;
+        let inputs = failsafe::Inputs {
+            armed: self.commander.armed,
+            in_air: !self.landed,
+            gcs_silence_s: self
+                .gcs_heard_wall_us
+                .map(|t| self.wall_us.saturating_sub(t) as f64 * 1e-6),
+            policy_in_control: self.policy_flying
+                || (self.commander.armed && self.commander.mode.policy_flies()),
+            policy_silence_s: self.policy.silence_s(self.sim_us),
+            policy_fault_run: self.policy.fault_run,
+            battery_remaining: self.battery.last().remaining,
+            dist_home_hor_m: p.x.hypot(p.y),
+            height_above_home_m: -p.z,
+            crashed: self.commander.crashed,
+        };
+        let fp = self.hot.failsafe;
+        for (reason, action) in self.commander.failsafe.update(&inputs, &fp) {
+            self.apply_failsafe(reason, action);
+        }
+    }
 }
