@@ -630,16 +630,6 @@ impl Vehicle {
         }
     }
 
-    fn on_crash(&mut self, why: &str) {
-        self.commander.crashed = true;
-        self.stats.crashes += 1;
-        self.statustext(MavSeverity::MAV_SEVERITY_EMERGENCY, why);
-        self.commander.armed = false;
-        self.policy_flying = false;
-        self.missions.running = false;
-        self.nav = Nav::Idle;
-    }
-
     /// Battery, land detector, auto-disarm and failsafes (50 Hz of simulation time).
     fn slow_update(&mut self, dt: f64) {
         // Shaft power: torque k_m w^2 times w per rotor (the preset's torque coefficient).

@@ -32,28 +32,41 @@ impl Commander {
             failsafe: Failsafe::default(),
         }
     }
-}
 
-impl Vehicle {
-    /// Pre-arm checks, as PX4's commander reports them ("Arming denied: ...").
-    pub(super) fn prearm_failure(&self) -> Option<String> {
-        if self.commander.gps_failed {
+    /// Pre-arm checks, as PX4's commander reports them ("Arming denied: ..."), with the
+    /// battery's remaining fraction, BAT_CRIT_THR and the land detector's verdict.
+    pub(super) fn prearm_failure(
+        &self,
+        battery_remaining: f64,
+        bat_crit_thr: f64,
+        landed: bool,
+    ) -> Option<String> {
+        if self.gps_failed {
             return Some("Arming denied: GPS fix missing (position estimate invalid)".into());
         }
-        if self.commander.crashed {
+        if self.crashed {
             return Some("Arming denied: vehicle crashed, reset required".into());
         }
-        let rem = self.battery.last().remaining;
-        if rem <= f64::from(self.params.f("BAT_CRIT_THR")) {
+        let rem = battery_remaining;
+        if rem <= bat_crit_thr {
             return Some(format!(
                 "Arming denied: battery {:.0} % below BAT_CRIT_THR",
                 rem * 100.0
             ));
         }
-        if !self.landed {
+        if !landed {
             return Some("Arming denied: not landed".into());
         }
         None
+    }
+}
+
+impl Vehicle {
+    /// Pre-arm checks, as PX4's commander reports them ("Arming denied: ...").
+    pub(super) fn prearm_failure(&self) -> Option<String> {
+        let rem = self.battery.last().remaining;
+        let crit = f64::from(self.params.f("BAT_CRIT_THR"));
+        self.commander.prearm_failure(rem, crit, self.landed)
     }
 
     pub(super) fn arm(&mut self, force: bool) -> MavResult {
@@ -239,5 +252,15 @@ impl Vehicle {
         for (reason, action) in self.commander.failsafe.update(&inputs, &fp) {
             self.apply_failsafe(reason, action);
         }
+    }
+
+    pub(super) fn on_crash(&mut self, why: &str) {
+        self.commander.crashed = true;
+        self.stats.crashes += 1;
+        self.statustext(MavSeverity::MAV_SEVERITY_EMERGENCY, why);
+        self.commander.armed = false;
+        self.policy_flying = false;
+        self.missions.running = false;
+        self.nav = Nav::Idle;
     }
 }

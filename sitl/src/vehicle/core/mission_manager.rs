@@ -45,6 +45,14 @@ impl MissionManager {
             .set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items);
         self.mission = Some(m);
     }
+
+    /// The first gate at or after mission item `seq` (the gate count past the last).
+    pub(super) fn gate_from_item(&self, seq: u16) -> usize {
+        self.gate_items
+            .iter()
+            .position(|&s| s >= seq)
+            .unwrap_or(self.gate_items.len())
+    }
 }
 
 impl Vehicle {
@@ -138,12 +146,7 @@ impl Vehicle {
     }
 
     pub(super) fn set_current_item(&mut self, seq: u16) {
-        let gate = self
-            .missions
-            .gate_items
-            .iter()
-            .position(|&s| s >= seq)
-            .unwrap_or(self.missions.gate_items.len());
+        let gate = self.missions.gate_from_item(seq);
         self.missions.progress = Progress::starting_at(gate);
         self.missions.gcs.set_current(seq);
         self.missions.policy.set_current(seq);

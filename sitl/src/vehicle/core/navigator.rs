@@ -209,12 +209,7 @@ impl Vehicle {
         }
         let p = self.state.pos_ned_m;
         let ret = f64::from(self.params.f("RTL_RETURN_ALT"));
-        // PX4: climb to RTL_RETURN_ALT unless already higher, unless close to home.
-        let z = if p.x.hypot(p.y) < f64::from(self.params.f("NAV_ACC_RAD")) {
-            p.z
-        } else {
-            p.z.min(-ret)
-        };
+        let z = rtl_climb_z(&p, ret, f64::from(self.params.f("NAV_ACC_RAD")));
         self.nav = Nav::Climb {
             xy: [p.x, p.y],
             z,
@@ -259,14 +254,27 @@ impl Vehicle {
             .mission
             .as_ref()
             .and_then(|m| m.gates.get(self.missions.progress.next_gate()))
-            .map(|g| {
-                let d = g.center_ned_m - self.state.pos_ned_m;
-                if d.x.hypot(d.y) > 0.5 {
-                    d.y.atan2(d.x)
-                } else {
-                    g.yaw_rad
-                }
-            })
+            .map(|g| yaw_towards(g, &self.state.pos_ned_m))
             .unwrap_or(0.0)
+    }
+}
+
+/// The height (NED down, m) RTL climbs to from `p`: PX4 climbs to RTL_RETURN_ALT unless
+/// already higher, unless within NAV_ACC_RAD of home.
+fn rtl_climb_z(p: &Vector3<f64>, return_alt_m: f64, acc_rad_m: f64) -> f64 {
+    if p.x.hypot(p.y) < acc_rad_m {
+        p.z
+    } else {
+        p.z.min(-return_alt_m)
+    }
+}
+
+/// The heading from `pos` to the gate's centre, or the gate's own yaw when right below it.
+fn yaw_towards(g: &mission::Gate, pos: &Vector3<f64>) -> f64 {
+    let d = g.center_ned_m - pos;
+    if d.x.hypot(d.y) > 0.5 {
+        d.y.atan2(d.x)
+    } else {
+        g.yaw_rad
     }
 }
