@@ -40,6 +40,8 @@ mod commander;
 mod commands;
 mod mission_manager;
 mod navigator;
+#[cfg(test)]
+pub(super) mod test_sim;
 
 use commander::Commander;
 use mission_manager::MissionManager;

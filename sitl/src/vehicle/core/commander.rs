@@ -264,3 +264,180 @@ impl Vehicle {
         self.nav = Nav::Idle;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_sim::*;
+    use super::*;
+
+    #[test]
+    fn arming_is_refused_with_the_reason_when_a_check_fails() {
+        let mut s = Sim::new();
+        // Enable failure injection, fail the GPS (PX4's `failure gps off`).
+        s.gcs(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 1.0,
+            target_system: 1,
+            target_component: 1,
+            param_id: "SYS_FAILURE_EN".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+        }));
+        let r = s.command(
+            MavCmd::MAV_CMD_INJECT_FAILURE,
+            [3.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+        let r = s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        assert_eq!(r, MavResult::MAV_RESULT_DENIED);
+        assert!(
+            s.texts().iter().any(|t| t.contains("Arming denied")),
+            "{:?}",
+            s.texts()
+        );
+        assert!(!s.v.armed());
+    }
+
+    #[test]
+    fn offboard_needs_a_steady_policy_stream_and_falls_back_when_it_stops() {
+        let mut s = Sim::new();
+        s.run(0.2);
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        // No stream: refused.
+        let r = s.command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_DENIED);
+        // A policy that answers every state with the hover command.
+        let hover = s.v.params().f("MPC_THR_HOVER");
+        let answer = |s: &mut Sim| {
+            let states: Vec<u64> = s
+                .policy_rx
+                .drain(..)
+                .filter_map(|m| match m {
+                    MavMessage::HIL_STATE_QUATERNION(h) => Some(h.time_usec),
+                    _ => None,
+                })
+                .collect();
+            for t in states {
+                let mut controls = [0.0f32; 16];
+                controls[..4].fill(hover);
+                s.send(
+                    Link::Policy,
+                    1,
+                    191,
+                    MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+                        time_usec: t,
+                        controls,
+                        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                        flags: HilActuatorControlsFlags::empty(),
+                    }),
+                );
+            }
+        };
+        s.send(Link::Policy, 1, 191, heartbeat_gcs());
+        for _ in 0..50 {
+            s.run(0.01);
+            answer(&mut s);
+        }
+        let r = s.command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+        for _ in 0..20 {
+            s.run(0.01);
+            answer(&mut s);
+        }
+        assert!(s.v.policy_flying());
+        // Stream stops: after COM_OF_LOSS_T (1 s) the own controller flies again.
+        s.run(1.5);
+        assert!(!s.v.policy_flying());
+        assert_ne!(s.v.mode(), FlightMode::Offboard);
+        assert!(s.v.armed() && !s.v.crashed());
+        // Out-of-range commands are rejected and counted.
+        let before = s.v.stats().policy_rejected;
+        let mut controls = [0.0f32; 16];
+        controls[0] = 7.0;
+        s.send(
+            Link::Policy,
+            1,
+            191,
+            MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+                time_usec: s.v.sim_us(),
+                controls,
+                mode: MavModeFlag::empty(),
+                flags: HilActuatorControlsFlags::empty(),
+            }),
+        );
+        assert_eq!(s.v.stats().policy_rejected, before + 1);
+    }
+
+    #[test]
+    fn prearm_checks_report_the_first_failure_in_px4_order() {
+        let mut c = Commander::new();
+        assert_eq!(c.prearm_failure(1.0, 0.07, true), None);
+        let not_landed = c.prearm_failure(1.0, 0.07, false).unwrap();
+        assert!(not_landed.contains("not landed"), "{not_landed}");
+        let low = c.prearm_failure(0.05, 0.07, false).unwrap();
+        assert!(low.contains("battery 5 % below BAT_CRIT_THR"), "{low}");
+        // At the threshold is refused too (PX4: remaining <= critical).
+        assert!(c.prearm_failure(0.07, 0.07, true).is_some());
+        c.crashed = true;
+        assert!(
+            c.prearm_failure(0.05, 0.07, false)
+                .unwrap()
+                .contains("crashed")
+        );
+        c.gps_failed = true;
+        assert!(c.prearm_failure(0.05, 0.07, false).unwrap().contains("GPS"));
+    }
+
+    #[test]
+    fn disarming_in_the_air_is_refused_unless_forced() {
+        let mut s = Sim::new();
+        s.run(0.5);
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args()),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(s.v.mode(), FlightMode::Takeoff);
+        s.run(5.0);
+        assert!(!s.v.landed());
+        let disarm = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, disarm),
+            MavResult::MAV_RESULT_DENIED
+        );
+        assert!(
+            s.texts()
+                .iter()
+                .any(|t| t.contains("Disarming denied: not landed"))
+        );
+        assert!(s.v.armed());
+        let force = [0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, force),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert!(!s.v.armed());
+    }
+
+    #[test]
+    fn mission_mode_without_a_mission_is_denied_and_the_mode_kept() {
+        let mut s = Sim::new();
+        let mission = FlightMode::Mission.custom_mode();
+        s.gcs(MavMessage::SET_MODE(SET_MODE_DATA {
+            custom_mode: mission,
+            target_system: 1,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        }));
+        assert_eq!(s.v.mode(), FlightMode::Hold);
+        assert!(s.texts().iter().any(|t| t.contains("Mission mode denied")));
+    }
+}

@@ -410,3 +410,133 @@ impl Vehicle {
         true
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_sim::*;
+    use super::*;
+
+    #[test]
+    fn param_list_serves_every_index_and_set_is_always_answered() {
+        let mut s = Sim::new();
+        s.gcs(MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+        }));
+        let vals: Vec<_> = s
+            .gcs_rx
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::PARAM_VALUE(p) => Some(p.clone()),
+                _ => None,
+            })
+            .collect();
+        let n = vals[0].param_count as usize;
+        assert_eq!(vals.len(), n);
+        let mut idx: Vec<u16> = vals.iter().map(|p| p.param_index).collect();
+        idx.sort();
+        assert_eq!(idx, (0..n as u16).collect::<Vec<_>>());
+
+        // Out of range: refused, answered with the unchanged value.
+        s.gcs_rx.clear();
+        s.gcs(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 5000.0,
+            target_system: 1,
+            target_component: 1,
+            param_id: "MIS_TAKEOFF_ALT".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+        let pv = s
+            .gcs_rx
+            .iter()
+            .find_map(|m| match m {
+                MavMessage::PARAM_VALUE(p) => Some(p.clone()),
+                _ => None,
+            })
+            .unwrap();
+        assert_eq!(pv.param_value, 2.5);
+    }
+
+    #[test]
+    fn unsupported_command_is_answered_unsupported() {
+        let mut s = Sim::new();
+        let r = s.command(
+            MavCmd::MAV_CMD_DO_SET_SERVO,
+            [1.0, 1500.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_UNSUPPORTED);
+    }
+
+    #[test]
+    fn command_int_carries_lat_lon_in_deg_e7_command_long_in_degrees() {
+        let long = CmdArgs::from_long(&COMMAND_LONG_DATA {
+            param5: 47.25,
+            param6: 8.5,
+            ..Default::default()
+        });
+        assert_eq!(long.lat_lon_deg(), (47.25, 8.5));
+        let int = CmdArgs::from_int(&COMMAND_INT_DATA {
+            x: 473_977_420,
+            y: 85_455_940,
+            ..Default::default()
+        });
+        assert_eq!(
+            int.lat_lon_deg(),
+            (473_977_420.0 * 1e-7, 85_455_940.0 * 1e-7)
+        );
+    }
+
+    #[test]
+    fn only_the_magic_number_forces_arming() {
+        let with = |p2: f32| CmdArgs {
+            p: [1.0, p2, 0.0, 0.0, 0.0, 0.0, 0.0],
+            x: None,
+            y: None,
+        };
+        assert!(with(21196.0).force());
+        assert!(!with(21195.0).force());
+        assert!(!with(0.0).force());
+        assert!(!with(f32::NAN).force());
+    }
+
+    #[test]
+    fn the_ack_comes_before_the_requested_message() {
+        let mut s = Sim::new();
+        let id = AUTOPILOT_VERSION_DATA::ID as f32;
+        assert_eq!(
+            s.command(
+                MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                [id, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            ),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        let ack = s
+            .gcs_rx
+            .iter()
+            .position(|m| matches!(m, MavMessage::COMMAND_ACK(_)));
+        let ver = s
+            .gcs_rx
+            .iter()
+            .position(|m| matches!(m, MavMessage::AUTOPILOT_VERSION(_)));
+        assert!(ack.unwrap() < ver.unwrap(), "{:?}", s.gcs_rx);
+    }
+
+    #[test]
+    fn unknown_parameters_are_not_answered_on_read() {
+        let mut s = Sim::new();
+        s.gcs_rx.clear();
+        s.gcs(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: 1,
+            target_component: 1,
+            param_id: "NO_SUCH_PARAM".into(),
+        }));
+        assert!(
+            !s.gcs_rx
+                .iter()
+                .any(|m| matches!(m, MavMessage::PARAM_VALUE(_))),
+            "{:?}",
+            s.gcs_rx
+        );
+    }
+}

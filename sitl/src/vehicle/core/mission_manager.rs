@@ -228,3 +228,88 @@ impl Vehicle {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_sim::*;
+    use super::*;
+
+    #[test]
+    fn own_controller_flies_the_default_mission_through_every_gate() {
+        let mut s = Sim::new();
+        let world = World::generate(WorldKind::Open, 1);
+        let m = world.default_mission().unwrap();
+        let mut c = Config::new(
+            1,
+            Preset::builtin("px4_quad").unwrap(),
+            world,
+            PX4_SITL_HOME,
+        );
+        c.noise = SensorNoise::ideal();
+        c.mission = Some(m.clone());
+        s.v = Vehicle::new(c);
+        s.run(0.2);
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args()),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        let mut t = 0.0;
+        while t < 240.0 && s.v.next_gate() < m.gates.len() {
+            s.run(1.0);
+            t += 1.0;
+            assert!(!s.v.crashed(), "crashed at {t} s: {:?}", s.texts());
+        }
+        assert_eq!(
+            s.v.next_gate(),
+            m.gates.len(),
+            "after {t} s at {:?}",
+            s.v.state().pos_ned_m
+        );
+        assert_eq!(s.v.stats().gates_passed_by_policy, 0);
+        eprintln!("mission flown in {t} s, {} gates", s.v.stats().gates_passed);
+    }
+
+    #[test]
+    fn an_item_maps_to_the_first_gate_at_or_after_it() {
+        let mut m = MissionManager::new(1, COMP_ID);
+        // Items 0 and 3 are not gates (a takeoff, a speed change).
+        m.gate_items = vec![1, 2, 4];
+        let gates: Vec<usize> = (0..6).map(|seq| m.gate_from_item(seq)).collect();
+        assert_eq!(gates, [0, 0, 1, 2, 2, 3]);
+    }
+
+    #[test]
+    fn a_mission_loaded_at_start_is_served_on_both_links() {
+        let world = World::generate(WorldKind::Open, 1);
+        let m = world.default_mission().unwrap();
+        let n = mission::mission_to_items(&m).len();
+        let mut c = Config::new(
+            1,
+            Preset::builtin("px4_quad").unwrap(),
+            world,
+            PX4_SITL_HOME,
+        );
+        c.mission = Some(m);
+        let mut s = Sim::new();
+        s.v = Vehicle::new(c);
+        let list = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        });
+        s.gcs(list.clone());
+        s.send(Link::Policy, 1, 191, list);
+        let count = |rx: &[MavMessage]| {
+            rx.iter().find_map(|m| match m {
+                MavMessage::MISSION_COUNT(c) => Some(usize::from(c.count)),
+                _ => None,
+            })
+        };
+        assert_eq!(count(&s.gcs_rx), Some(n));
+        assert_eq!(count(&s.policy_rx), Some(n));
+    }
+}

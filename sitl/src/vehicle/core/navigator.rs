@@ -278,3 +278,85 @@ fn yaw_towards(g: &mission::Gate, pos: &Vector3<f64>) -> f64 {
         g.yaw_rad
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_sim::*;
+    use super::*;
+
+    #[test]
+    fn takeoff_hold_land_and_auto_disarm() {
+        let mut s = Sim::new();
+        s.run(0.5);
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args()),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert!(s.v.armed());
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        s.run(8.0);
+        let h = s.height();
+        assert!((h - 2.5).abs() < 0.3, "height {h}");
+        assert_eq!(s.v.mode(), FlightMode::Hold);
+        assert!(!s.v.landed());
+        // Holds.
+        s.run(3.0);
+        assert!((s.height() - 2.5).abs() < 0.3, "height {}", s.height());
+        let p = s.v.state().pos_ned_m;
+        assert!(p.x.hypot(p.y) < 0.3, "drift {p:?}");
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_NAV_LAND, NAN7),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        s.run(10.0);
+        assert!(s.v.landed(), "height {}", s.height());
+        assert!(!s.v.armed(), "auto-disarm after landing");
+        assert!(!s.v.crashed(), "{:?}", s.texts());
+    }
+
+    #[test]
+    fn rtl_climbs_to_the_return_altitude_unless_higher_or_near_home() {
+        // NED: 10 m up is z = -10.
+        assert_eq!(
+            rtl_climb_z(&Vector3::new(50.0, 0.0, -10.0), 60.0, 2.0),
+            -60.0
+        );
+        assert_eq!(
+            rtl_climb_z(&Vector3::new(50.0, 0.0, -80.0), 60.0, 2.0),
+            -80.0
+        );
+        assert_eq!(
+            rtl_climb_z(&Vector3::new(1.0, 1.0, -10.0), 60.0, 2.0),
+            -10.0
+        );
+    }
+
+    #[test]
+    fn the_first_heading_points_at_the_gate_or_takes_its_yaw_right_below_it() {
+        let g = mission::Gate::new(Vector3::new(10.0, 10.0, -2.0), 0.3);
+        let yaw = yaw_towards(&g, &Vector3::zeros());
+        assert!((yaw - std::f64::consts::FRAC_PI_4).abs() < 1e-12, "{yaw}");
+        assert_eq!(yaw_towards(&g, &Vector3::new(10.0, 10.2, 0.0)), 0.3);
+    }
+
+    #[test]
+    fn rtl_from_the_air_returns_home_and_lands() {
+        let mut s = Sim::new();
+        s.run(0.5);
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, NAN7),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(s.v.mode(), FlightMode::Rtl);
+        // Near home, RTL does not climb to RTL_RETURN_ALT: it descends where it is.
+        s.run(12.0);
+        assert!(s.v.landed(), "height {}", s.height());
+        assert!(!s.v.crashed(), "{:?}", s.texts());
+    }
+}

@@ -1,0 +1,132 @@
+//! The test harness of the vehicle and its parts: a [`Vehicle`] driven by hand, datagrams in,
+//! steps and wall time, what it sends decoded.
+
+use super::*;
+use crate::vehicle::wire::{LinkStats, decode_datagram, encode_v2};
+// What the tests of the vehicle's parts use besides their module's names (`use test_sim::*`).
+pub(crate) use crate::physics::{Preset, SensorNoise};
+pub(crate) use mission::{PX4_SITL_HOME, World, WorldKind};
+
+pub(crate) const GCS_SYS: u8 = 255;
+pub(crate) const GCS_COMP: u8 = 190;
+
+pub(crate) struct Sim {
+    pub(crate) v: Vehicle,
+    pub(crate) wall_us: u64,
+    pub(crate) gcs_rx: Vec<MavMessage>,
+    pub(crate) policy_rx: Vec<MavMessage>,
+    pub(crate) seq: u8,
+}
+
+impl Sim {
+    pub(crate) fn new() -> Sim {
+        let mut c = Config::new(
+            1,
+            Preset::builtin("px4_quad").unwrap(),
+            World::generate(WorldKind::Open, 1),
+            PX4_SITL_HOME,
+        );
+        c.noise = SensorNoise::ideal();
+        Sim {
+            v: Vehicle::new(c),
+            wall_us: 0,
+            gcs_rx: Vec::new(),
+            policy_rx: Vec::new(),
+            seq: 0,
+        }
+    }
+
+    pub(crate) fn send(&mut self, link: Link, sys: u8, comp: u8, msg: MavMessage) {
+        let b = encode_v2(sys, comp, self.seq, &msg);
+        self.seq = self.seq.wrapping_add(1);
+        self.v.handle_datagram(link, self.wall_us, &b);
+        self.collect();
+    }
+
+    pub(crate) fn gcs(&mut self, msg: MavMessage) {
+        self.send(Link::Gcs, GCS_SYS, GCS_COMP, msg);
+    }
+
+    pub(crate) fn collect(&mut self) {
+        let mut st = LinkStats::default();
+        while let Some((link, bytes)) = self.v.poll_transmit() {
+            for f in decode_datagram(&bytes, &mut st) {
+                match link {
+                    Link::Gcs => self.gcs_rx.push(f.msg),
+                    Link::Policy => self.policy_rx.push(f.msg),
+                }
+            }
+        }
+        assert_eq!(st.malformed_datagrams, 0);
+    }
+
+    /// Runs `s` seconds of simulation in real time (wall = sim), with a GCS heartbeat
+    /// every second.
+    pub(crate) fn run(&mut self, s: f64) {
+        let steps = (s * 1e6 / self.v.step_us() as f64) as u64;
+        for _ in 0..steps {
+            self.v.step();
+            self.wall_us = self.v.sim_us();
+            if self.wall_us.is_multiple_of(1_000_000) {
+                self.gcs(heartbeat_gcs());
+            }
+            self.v.handle_wall_time(self.wall_us);
+            self.collect();
+        }
+    }
+
+    pub(crate) fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
+        self.gcs_rx.clear();
+        self.gcs(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        }));
+        self.gcs_rx
+            .iter()
+            .find_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+                _ => None,
+            })
+            .expect("every command is answered")
+    }
+
+    pub(crate) fn texts(&self) -> Vec<String> {
+        self.gcs_rx
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => t.text.to_str().ok().map(str::to_string),
+                _ => None,
+            })
+            .collect()
+    }
+
+    pub(crate) fn height(&self) -> f64 {
+        -self.v.state().pos_ned_m.z
+    }
+}
+
+pub(crate) fn heartbeat_gcs() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_GCS,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+pub(crate) const NAN7: [f32; 7] = [f32::NAN; 7];
+
+pub(crate) fn arm_args() -> [f32; 7] {
+    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+}
