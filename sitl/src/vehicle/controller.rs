@@ -19,7 +19,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 use crate::physics::{GRAVITY_M_S2, Mixer, Preset, State, rotor_speed_to_command};
 
-use super::params::ParamStore;
+use super::params::{Param, ParamStore};
 
 /// Integrator limit of the rate loop (PX4 MC_RR_INT_LIM, MC_PR_INT_LIM 0.3, normalised torque).
 const RATE_INT_LIM: f64 = 0.3;
@@ -55,30 +55,42 @@ pub struct Gains {
 
 impl Gains {
     pub fn from_params(p: &ParamStore) -> Gains {
-        let f = |n: &str| f64::from(p.f(n));
+        let f = |n: Param| f64::from(p.f(n));
         Gains {
-            xy_p: f("MPC_XY_P"),
-            z_p: f("MPC_Z_P"),
-            xy_vel_p: f("MPC_XY_VEL_P_ACC"),
-            xy_vel_i: f("MPC_XY_VEL_I_ACC"),
-            xy_vel_d: f("MPC_XY_VEL_D_ACC"),
-            z_vel_p: f("MPC_Z_VEL_P_ACC"),
-            z_vel_i: f("MPC_Z_VEL_I_ACC"),
-            z_vel_d: f("MPC_Z_VEL_D_ACC"),
-            xy_vel_max: f("MPC_XY_VEL_MAX"),
-            z_vel_max_up: f("MPC_Z_VEL_MAX_UP"),
-            z_vel_max_dn: f("MPC_Z_VEL_MAX_DN"),
-            tilt_max_rad: f("MPC_TILTMAX_AIR").to_radians(),
-            att_p: Vector3::new(f("MC_ROLL_P"), f("MC_PITCH_P"), f("MC_YAW_P")),
-            rate_p: Vector3::new(f("MC_ROLLRATE_P"), f("MC_PITCHRATE_P"), f("MC_YAWRATE_P")),
-            rate_i: Vector3::new(f("MC_ROLLRATE_I"), f("MC_PITCHRATE_I"), f("MC_YAWRATE_I")),
-            rate_d: Vector3::new(f("MC_ROLLRATE_D"), f("MC_PITCHRATE_D"), 0.0),
-            rate_max_rad_s: Vector3::new(
-                f("MC_ROLLRATE_MAX").to_radians(),
-                f("MC_PITCHRATE_MAX").to_radians(),
-                f("MC_YAWRATE_MAX").to_radians(),
+            xy_p: f(Param::MPC_XY_P),
+            z_p: f(Param::MPC_Z_P),
+            xy_vel_p: f(Param::MPC_XY_VEL_P_ACC),
+            xy_vel_i: f(Param::MPC_XY_VEL_I_ACC),
+            xy_vel_d: f(Param::MPC_XY_VEL_D_ACC),
+            z_vel_p: f(Param::MPC_Z_VEL_P_ACC),
+            z_vel_i: f(Param::MPC_Z_VEL_I_ACC),
+            z_vel_d: f(Param::MPC_Z_VEL_D_ACC),
+            xy_vel_max: f(Param::MPC_XY_VEL_MAX),
+            z_vel_max_up: f(Param::MPC_Z_VEL_MAX_UP),
+            z_vel_max_dn: f(Param::MPC_Z_VEL_MAX_DN),
+            tilt_max_rad: f(Param::MPC_TILTMAX_AIR).to_radians(),
+            att_p: Vector3::new(
+                f(Param::MC_ROLL_P),
+                f(Param::MC_PITCH_P),
+                f(Param::MC_YAW_P),
             ),
-            thr_hover: f("MPC_THR_HOVER"),
+            rate_p: Vector3::new(
+                f(Param::MC_ROLLRATE_P),
+                f(Param::MC_PITCHRATE_P),
+                f(Param::MC_YAWRATE_P),
+            ),
+            rate_i: Vector3::new(
+                f(Param::MC_ROLLRATE_I),
+                f(Param::MC_PITCHRATE_I),
+                f(Param::MC_YAWRATE_I),
+            ),
+            rate_d: Vector3::new(f(Param::MC_ROLLRATE_D), f(Param::MC_PITCHRATE_D), 0.0),
+            rate_max_rad_s: Vector3::new(
+                f(Param::MC_ROLLRATE_MAX).to_radians(),
+                f(Param::MC_PITCHRATE_MAX).to_radians(),
+                f(Param::MC_YAWRATE_MAX).to_radians(),
+            ),
+            thr_hover: f(Param::MPC_THR_HOVER),
         }
     }
 }
@@ -87,39 +99,42 @@ impl Gains {
 /// (x500) keeps PX4's multicopter defaults, which PX4 ships tuned for the x500 in Gazebo;
 /// MPC_THR_HOVER is the preset's hover command. The Crazyflie's 0.15 s motor lag (its preset)
 /// needs a slower attitude loop: gains found by the step-response tests below.
-pub fn preset_tuning(preset: &Preset) -> Vec<(&'static str, f32)> {
+pub fn preset_tuning(preset: &Preset) -> Vec<(Param, f32)> {
     let mut t = vec![
         (
-            "MPC_THR_HOVER",
+            Param::MPC_THR_HOVER,
             preset.hover_command().clamp(0.1, 0.8) as f32,
         ),
-        ("BAT1_N_CELLS", preset.battery_cells.clamp(1, 14) as f32),
         (
-            "BAT1_CAPACITY",
+            Param::BAT1_N_CELLS,
+            preset.battery_cells.clamp(1, 14) as f32,
+        ),
+        (
+            Param::BAT1_CAPACITY,
             preset.battery_capacity_mah.clamp(50.0, 100_000.0) as f32,
         ),
     ];
     if preset.name == "crazyflie" {
         t.extend_from_slice(&[
-            ("MC_ROLL_P", 4.0),
-            ("MC_PITCH_P", 4.0),
-            ("MC_YAW_P", 1.5),
-            ("MC_ROLLRATE_P", 0.08),
-            ("MC_PITCHRATE_P", 0.08),
-            ("MC_ROLLRATE_I", 0.1),
-            ("MC_PITCHRATE_I", 0.1),
-            ("MC_ROLLRATE_D", 0.002),
-            ("MC_PITCHRATE_D", 0.002),
-            ("MC_YAWRATE_P", 0.15),
-            ("MPC_XY_P", 0.8),
-            ("MPC_XY_VEL_P_ACC", 1.5),
-            ("MPC_Z_VEL_P_ACC", 3.0),
-            ("MPC_XY_VEL_MAX", 3.0),
-            ("MPC_XY_CRUISE", 2.0),
-            ("MPC_TILTMAX_AIR", 30.0),
-            ("MIS_TAKEOFF_ALT", 1.0),
-            ("RTL_RETURN_ALT", 5.0),
-            ("RTL_DESCEND_ALT", 3.0),
+            (Param::MC_ROLL_P, 4.0),
+            (Param::MC_PITCH_P, 4.0),
+            (Param::MC_YAW_P, 1.5),
+            (Param::MC_ROLLRATE_P, 0.08),
+            (Param::MC_PITCHRATE_P, 0.08),
+            (Param::MC_ROLLRATE_I, 0.1),
+            (Param::MC_PITCHRATE_I, 0.1),
+            (Param::MC_ROLLRATE_D, 0.002),
+            (Param::MC_PITCHRATE_D, 0.002),
+            (Param::MC_YAWRATE_P, 0.15),
+            (Param::MPC_XY_P, 0.8),
+            (Param::MPC_XY_VEL_P_ACC, 1.5),
+            (Param::MPC_Z_VEL_P_ACC, 3.0),
+            (Param::MPC_XY_VEL_MAX, 3.0),
+            (Param::MPC_XY_CRUISE, 2.0),
+            (Param::MPC_TILTMAX_AIR, 30.0),
+            (Param::MIS_TAKEOFF_ALT, 1.0),
+            (Param::RTL_RETURN_ALT, 5.0),
+            (Param::RTL_DESCEND_ALT, 3.0),
         ]);
     }
     t

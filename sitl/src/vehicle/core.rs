@@ -29,7 +29,7 @@ use super::failsafe::{self, Action, Failsafe, Reason};
 use super::guidance;
 use super::land_detector::{LandDetector, Sample};
 use super::modes::FlightMode;
-use super::params::{DEFS, ParamStore, id_to_str, index_of};
+use super::params::{DEFS, Param, ParamStore, id_to_str, index_of};
 use super::policy_link::PolicyLink;
 use super::telemetry::{self, Streams};
 use super::wire::{LinkStats, decode_datagram, encode_v2};
@@ -207,12 +207,12 @@ impl Vehicle {
         state.pos_ned_m.z = 0.0;
         let sensors = Sensors::new(cfg.noise, cfg.seed, cfg.home.alt_m);
         let mut battery = Battery::new(
-            params.i("BAT1_N_CELLS").max(1) as u32,
-            f64::from(params.f("BAT1_CAPACITY")),
-            f64::from(params.f("BAT1_V_CHARGED")),
-            f64::from(params.f("BAT1_V_EMPTY")),
+            params.i(Param::BAT1_N_CELLS).max(1) as u32,
+            f64::from(params.f(Param::BAT1_CAPACITY)),
+            f64::from(params.f(Param::BAT1_V_CHARGED)),
+            f64::from(params.f(Param::BAT1_V_EMPTY)),
         );
-        battery.min_remaining = f64::from(params.f("SIM_BAT_MIN_PCT")) / 100.0;
+        battery.min_remaining = f64::from(params.f(Param::SIM_BAT_MIN_PCT)) / 100.0;
         let physics_rate = cfg.physics_rate_hz.clamp(50, 10_000);
         let step_us = 1_000_000 / u64::from(physics_rate);
         let control_period_us = control_period_us(cfg.control_rate_hz, step_us);
@@ -462,7 +462,7 @@ impl Vehicle {
     fn params_changed(&mut self) {
         self.gains = Gains::from_params(&self.params);
         self.hot = Hot::from(&self.params);
-        self.battery.min_remaining = f64::from(self.params.f("SIM_BAT_MIN_PCT")) / 100.0;
+        self.battery.min_remaining = f64::from(self.params.f(Param::SIM_BAT_MIN_PCT)) / 100.0;
     }
 
     // --------------------------------------------------------------------------------
@@ -774,8 +774,8 @@ impl Vehicle {
     }
 }
 
-/// The parameters read every step, cached (a lookup by name costs a binary search over
-/// strings; `params_changed` refreshes them after every PARAM_SET).
+/// The parameters read every step, cached in the units the loops use (`params_changed`
+/// refreshes them after every PARAM_SET).
 #[derive(Debug, Clone, Copy)]
 struct Hot {
     of_loss_t_us: u64,
@@ -788,13 +788,13 @@ struct Hot {
 
 impl Hot {
     fn from(p: &ParamStore) -> Hot {
-        let f = |n: &str| f64::from(p.f(n));
+        let f = |n: Param| f64::from(p.f(n));
         Hot {
-            of_loss_t_us: (f("COM_OF_LOSS_T") * 1e6) as u64,
-            tko_speed: f("MPC_TKO_SPEED"),
-            xy_cruise: f("MPC_XY_CRUISE"),
-            acc_rad: f("NAV_ACC_RAD"),
-            land_speed: f("MPC_LAND_SPEED"),
+            of_loss_t_us: (f(Param::COM_OF_LOSS_T) * 1e6) as u64,
+            tko_speed: f(Param::MPC_TKO_SPEED),
+            xy_cruise: f(Param::MPC_XY_CRUISE),
+            acc_rad: f(Param::NAV_ACC_RAD),
+            land_speed: f(Param::MPC_LAND_SPEED),
             failsafe: failsafe_params(p),
         }
     }
@@ -808,18 +808,18 @@ fn control_period_us(hz: u32, step_us: u64) -> u64 {
 }
 
 fn failsafe_params(p: &ParamStore) -> failsafe::Params {
-    let f = |n: &str| f64::from(p.f(n));
+    let f = |n: Param| f64::from(p.f(n));
     failsafe::Params {
-        nav_dll_act: p.i("NAV_DLL_ACT"),
-        com_dl_loss_t_s: f("COM_DL_LOSS_T"),
-        com_of_loss_t_s: f("COM_OF_LOSS_T"),
-        com_obl_rc_act: p.i("COM_OBL_RC_ACT"),
-        gf_action: p.i("GF_ACTION"),
-        gf_max_hor_m: f("GF_MAX_HOR_DIST"),
-        gf_max_ver_m: f("GF_MAX_VER_DIST"),
-        low_bat_act: p.i("COM_LOW_BAT_ACT"),
-        bat_low: f("BAT_LOW_THR"),
-        bat_crit: f("BAT_CRIT_THR"),
-        bat_emerg: f("BAT_EMERGEN_THR"),
+        nav_dll_act: p.i(Param::NAV_DLL_ACT),
+        com_dl_loss_t_s: f(Param::COM_DL_LOSS_T),
+        com_of_loss_t_s: f(Param::COM_OF_LOSS_T),
+        com_obl_rc_act: p.i(Param::COM_OBL_RC_ACT),
+        gf_action: p.i(Param::GF_ACTION),
+        gf_max_hor_m: f(Param::GF_MAX_HOR_DIST),
+        gf_max_ver_m: f(Param::GF_MAX_VER_DIST),
+        low_bat_act: p.i(Param::COM_LOW_BAT_ACT),
+        bat_low: f(Param::BAT_LOW_THR),
+        bat_crit: f(Param::BAT_CRIT_THR),
+        bat_emerg: f(Param::BAT_EMERGEN_THR),
     }
 }

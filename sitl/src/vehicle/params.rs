@@ -73,79 +73,102 @@ const fn int(name: &'static str, default: i32, min: i32, max: i32) -> ParamDef {
     }
 }
 
-/// The parameter table with PX4's defaults; [`ParamStore::new`] overrides the airframe ones.
-/// Sorted by name so that indices are stable and QGroundControl's list reads in order.
-pub const DEFS: &[ParamDef] = &[
+/// Defines the parameter table and its typed handles from one list: [`Param`] has one variant
+/// per row, named as the parameter and in the table's order, so `Param::X as usize` is the row
+/// of `X` in [`DEFS`] and a misspelt name in code does not compile.
+macro_rules! params {
+    ($($kind:ident $name:ident = ($default:expr, $min:expr, $max:expr);)*) => {
+        /// A parameter the code reads (a handle into [`DEFS`]); the wire looks parameters up by
+        /// name with [`index_of`] and [`ParamStore::get`] instead, which can fail.
+        #[allow(non_camel_case_types)]
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        pub enum Param {
+            $($name,)*
+        }
+
+        impl Param {
+            /// Every parameter, in the table's order.
+            pub const ALL: &[Param] = &[$(Param::$name,)*];
+        }
+
+        /// The parameter table with PX4's defaults; [`ParamStore::new`] overrides the airframe
+        /// ones. Sorted by name so that indices are stable and QGroundControl's list reads in
+        /// order.
+        pub const DEFS: &[ParamDef] = &[$($kind(stringify!($name), $default, $min, $max),)*];
+    };
+}
+
+params! {
     // Battery (PX4 battery_status / battery params; SITL keeps BAT1 as the simulated pack).
-    real("BAT1_CAPACITY", 5000.0, 50.0, 100_000.0),
-    int("BAT1_N_CELLS", 4, 1, 14),
-    real("BAT1_V_CHARGED", 4.05, 3.5, 4.35),
-    real("BAT1_V_EMPTY", 3.6, 2.5, 4.0),
-    real("BAT_CRIT_THR", 0.07, 0.05, 0.5),
-    real("BAT_EMERGEN_THR", 0.05, 0.03, 0.5),
-    real("BAT_LOW_THR", 0.15, 0.12, 0.5),
+    real BAT1_CAPACITY = (5000.0, 50.0, 100_000.0);
+    int BAT1_N_CELLS = (4, 1, 14);
+    real BAT1_V_CHARGED = (4.05, 3.5, 4.35);
+    real BAT1_V_EMPTY = (3.6, 2.5, 4.0);
+    real BAT_CRIT_THR = (0.07, 0.05, 0.5);
+    real BAT_EMERGEN_THR = (0.05, 0.03, 0.5);
+    real BAT_LOW_THR = (0.15, 0.12, 0.5);
     // Commander: arming, disarming, link loss.
-    real("COM_DISARM_LAND", 2.0, -1.0, 20.0),
-    real("COM_DISARM_PRFLT", 10.0, -1.0, 20.0),
-    real("COM_DL_LOSS_T", 10.0, 5.0, 300.0),
+    real COM_DISARM_LAND = (2.0, -1.0, 20.0);
+    real COM_DISARM_PRFLT = (10.0, -1.0, 20.0);
+    real COM_DL_LOSS_T = (10.0, 5.0, 300.0);
     // 0 warning, 2 land, 3 return at critical level then land at emergency (PX4 values).
-    int("COM_LOW_BAT_ACT", 0, 0, 3),
+    int COM_LOW_BAT_ACT = (0, 0, 3);
     // Offboard loss action: 0 position, 1 altitude, 2 manual, 3 return, 4 land, 5 hold,
     // 6 terminate, 7 disarm (PX4 COM_OBL_RC_ACT).
-    int("COM_OBL_RC_ACT", 0, 0, 7),
-    real("COM_OF_LOSS_T", 1.0, 0.0, 60.0),
+    int COM_OBL_RC_ACT = (0, 0, 7);
+    real COM_OF_LOSS_T = (1.0, 0.0, 60.0);
     // Geofence: 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land (PX4 GF_ACTION).
-    int("GF_ACTION", 2, 0, 5),
-    real("GF_MAX_HOR_DIST", 0.0, 0.0, 10_000.0),
-    real("GF_MAX_VER_DIST", 0.0, 0.0, 10_000.0),
+    int GF_ACTION = (2, 0, 5);
+    real GF_MAX_HOR_DIST = (0.0, 0.0, 10_000.0);
+    real GF_MAX_VER_DIST = (0.0, 0.0, 10_000.0);
     // Attitude and rate control (PX4 mc_att_control, mc_rate_control); rate gains act on
     // normalised torque as in PX4.
-    real("MC_PITCHRATE_D", 0.003, 0.0, 0.1),
-    real("MC_PITCHRATE_I", 0.2, 0.0, 1.5),
-    real("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0),
-    real("MC_PITCHRATE_P", 0.15, 0.01, 1.5),
-    real("MC_PITCH_P", 6.5, 0.0, 12.0),
-    real("MC_ROLLRATE_D", 0.003, 0.0, 0.1),
-    real("MC_ROLLRATE_I", 0.2, 0.0, 1.5),
-    real("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0),
-    real("MC_ROLLRATE_P", 0.15, 0.01, 1.5),
-    real("MC_ROLL_P", 6.5, 0.0, 12.0),
-    real("MC_YAWRATE_I", 0.1, 0.0, 1.5),
-    real("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0),
-    real("MC_YAWRATE_P", 0.2, 0.0, 1.5),
-    real("MC_YAW_P", 2.8, 0.0, 5.0),
+    real MC_PITCHRATE_D = (0.003, 0.0, 0.1);
+    real MC_PITCHRATE_I = (0.2, 0.0, 1.5);
+    real MC_PITCHRATE_MAX = (220.0, 0.0, 1800.0);
+    real MC_PITCHRATE_P = (0.15, 0.01, 1.5);
+    real MC_PITCH_P = (6.5, 0.0, 12.0);
+    real MC_ROLLRATE_D = (0.003, 0.0, 0.1);
+    real MC_ROLLRATE_I = (0.2, 0.0, 1.5);
+    real MC_ROLLRATE_MAX = (220.0, 0.0, 1800.0);
+    real MC_ROLLRATE_P = (0.15, 0.01, 1.5);
+    real MC_ROLL_P = (6.5, 0.0, 12.0);
+    real MC_YAWRATE_I = (0.1, 0.0, 1.5);
+    real MC_YAWRATE_MAX = (200.0, 0.0, 1800.0);
+    real MC_YAWRATE_P = (0.2, 0.0, 1.5);
+    real MC_YAW_P = (2.8, 0.0, 5.0);
     // Takeoff altitude above home (PX4 navigator).
-    real("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0),
+    real MIS_TAKEOFF_ALT = (2.5, 0.0, 1000.0);
     // Position control (PX4 mc_pos_control).
-    real("MPC_LAND_SPEED", 0.7, 0.3, 3.0),
-    real("MPC_THR_HOVER", 0.5, 0.1, 0.8),
-    real("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0),
-    real("MPC_TKO_SPEED", 1.5, 1.0, 5.0),
-    real("MPC_XY_CRUISE", 5.0, 0.5, 20.0),
-    real("MPC_XY_P", 0.95, 0.0, 2.0),
-    real("MPC_XY_VEL_D_ACC", 0.2, 0.1, 2.0),
-    real("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0),
-    real("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0),
-    real("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0),
-    real("MPC_Z_P", 1.0, 0.1, 1.5),
-    real("MPC_Z_VEL_D_ACC", 0.0, 0.0, 2.0),
-    real("MPC_Z_VEL_I_ACC", 2.0, 0.2, 3.0),
-    real("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0),
-    real("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0),
-    real("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0),
+    real MPC_LAND_SPEED = (0.7, 0.3, 3.0);
+    real MPC_THR_HOVER = (0.5, 0.1, 0.8);
+    real MPC_TILTMAX_AIR = (45.0, 20.0, 89.0);
+    real MPC_TKO_SPEED = (1.5, 1.0, 5.0);
+    real MPC_XY_CRUISE = (5.0, 0.5, 20.0);
+    real MPC_XY_P = (0.95, 0.0, 2.0);
+    real MPC_XY_VEL_D_ACC = (0.2, 0.1, 2.0);
+    real MPC_XY_VEL_I_ACC = (0.4, 0.0, 60.0);
+    real MPC_XY_VEL_MAX = (12.0, 0.0, 20.0);
+    real MPC_XY_VEL_P_ACC = (1.8, 1.2, 5.0);
+    real MPC_Z_P = (1.0, 0.1, 1.5);
+    real MPC_Z_VEL_D_ACC = (0.0, 0.0, 2.0);
+    real MPC_Z_VEL_I_ACC = (2.0, 0.2, 3.0);
+    real MPC_Z_VEL_MAX_DN = (1.5, 0.5, 4.0);
+    real MPC_Z_VEL_MAX_UP = (3.0, 0.5, 8.0);
+    real MPC_Z_VEL_P_ACC = (4.0, 2.0, 15.0);
     // Acceptance radius of a plain waypoint (PX4 NAV_ACC_RAD); gates pass by crossing.
-    real("NAV_ACC_RAD", 2.0, 0.05, 200.0),
+    real NAV_ACC_RAD = (2.0, 0.05, 200.0);
     // Data link loss action: 0 disabled, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm
     // (PX4 NAV_DLL_ACT).
-    int("NAV_DLL_ACT", 0, 0, 6),
-    real("RTL_DESCEND_ALT", 30.0, 0.0, 500.0),
-    real("RTL_LAND_DELAY", 0.0, -1.0, 300.0),
-    real("RTL_RETURN_ALT", 60.0, 0.0, 500.0),
+    int NAV_DLL_ACT = (0, 0, 6);
+    real RTL_DESCEND_ALT = (30.0, 0.0, 500.0);
+    real RTL_LAND_DELAY = (0.0, -1.0, 300.0);
+    real RTL_RETURN_ALT = (60.0, 0.0, 500.0);
     // PX4 SITL's simulated battery never drains below this (SIM_BAT_MIN_PCT, default 50 %).
-    real("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0),
+    real SIM_BAT_MIN_PCT = (50.0, 0.0, 100.0);
     // Failure injection (MAV_CMD_INJECT_FAILURE) is refused unless enabled (PX4).
-    int("SYS_FAILURE_EN", 0, 0, 1),
-];
+    int SYS_FAILURE_EN = (0, 0, 1);
+}
 
 /// Parameter values, indexed as [`DEFS`].
 #[derive(Debug, Clone)]
@@ -160,16 +183,11 @@ impl Default for ParamStore {
 }
 
 impl ParamStore {
-    /// Defaults, with `overrides` (name, value) replacing them (airframe tuning). An override
-    /// naming no parameter is a programming error in the preset table and is ignored in
-    /// release builds.
-    pub fn new(overrides: &[(&str, f32)]) -> Self {
+    /// Defaults, with `overrides` replacing them (airframe tuning).
+    pub fn new(overrides: &[(Param, f32)]) -> Self {
         let mut values: Vec<f32> = DEFS.iter().map(|d| d.default).collect();
-        for (name, v) in overrides {
-            match index_of(name) {
-                Some(i) => values[i] = *v,
-                None => debug_assert!(false, "override of unknown parameter {name}"),
-            }
+        for &(p, v) in overrides {
+            values[p as usize] = v;
         }
         ParamStore { values }
     }
@@ -178,23 +196,23 @@ impl ParamStore {
         DEFS.len()
     }
 
-    /// Value of `name`; `None` if there is no such parameter.
+    /// Value of `name` as the wire names it; `None` if there is no such parameter.
     pub fn get(&self, name: &str) -> Option<f32> {
         index_of(name).map(|i| self.values[i])
     }
 
-    /// Value of a parameter this crate knows exists (names used in code). Falls back to 0.0
-    /// rather than panicking if a name were misspelt; the unit tests check every name used.
-    pub fn f(&self, name: &str) -> f32 {
-        self.get(name).unwrap_or(0.0)
+    /// Value of a parameter the code reads.
+    pub fn f(&self, p: Param) -> f32 {
+        self.values[p as usize]
     }
 
     /// Integer value (C-cast).
-    pub fn i(&self, name: &str) -> i32 {
-        self.f(name) as i32
+    pub fn i(&self, p: Param) -> i32 {
+        self.f(p) as i32
     }
 
-    /// Sets `name` after checking type and range; returns the stored index.
+    /// Sets `name` (as the wire names it) after checking type and range; returns the stored
+    /// index, or [`ParamError::Unknown`] for a name that is not in the table.
     pub fn set(&mut self, name: &str, value: f32) -> Result<usize, ParamError> {
         let i = index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
         let d = &DEFS[i];
@@ -263,12 +281,12 @@ mod tests {
         let mut p = ParamStore::default();
         assert_eq!(p.get("MIS_TAKEOFF_ALT"), Some(2.5));
         assert!(p.set("MIS_TAKEOFF_ALT", 7.0).is_ok());
-        assert_eq!(p.f("MIS_TAKEOFF_ALT"), 7.0);
+        assert_eq!(p.f(Param::MIS_TAKEOFF_ALT), 7.0);
         assert!(matches!(
             p.set("MIS_TAKEOFF_ALT", -1.0),
             Err(ParamError::OutOfRange { .. })
         ));
-        assert_eq!(p.f("MIS_TAKEOFF_ALT"), 7.0);
+        assert_eq!(p.f(Param::MIS_TAKEOFF_ALT), 7.0);
         assert!(matches!(
             p.set("NAV_DLL_ACT", 1.5),
             Err(ParamError::NotInteger { .. })
@@ -278,6 +296,31 @@ mod tests {
             Err(ParamError::NotFinite { .. })
         ));
         assert!(matches!(p.set("NOPE", 1.0), Err(ParamError::Unknown(_))));
+    }
+
+    #[test]
+    fn each_handle_names_its_row() {
+        assert_eq!(Param::ALL.len(), DEFS.len());
+        for (i, &p) in Param::ALL.iter().enumerate() {
+            assert_eq!(p as usize, i);
+            assert_eq!(format!("{p:?}"), DEFS[i].name);
+            assert_eq!(index_of(DEFS[i].name), Some(i));
+        }
+        let p = ParamStore::new(&[(Param::MPC_XY_P, 0.5)]);
+        assert_eq!(p.f(Param::MPC_XY_P), 0.5);
+        assert_eq!(p.get("MPC_XY_P"), Some(0.5));
+        assert_eq!(p.i(Param::BAT1_N_CELLS), 4);
+    }
+
+    #[test]
+    fn unknown_names_from_the_wire_are_none_or_an_error() {
+        let mut p = ParamStore::default();
+        assert_eq!(p.get("MPC_XY_Q"), None);
+        assert_eq!(index_of(""), None);
+        assert_eq!(
+            p.set("MPC_XY_Q", 1.0),
+            Err(ParamError::Unknown("MPC_XY_Q".into()))
+        );
     }
 
     #[test]

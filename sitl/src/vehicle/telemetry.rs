@@ -11,7 +11,7 @@ use mission::Geo;
 
 use super::battery::BatteryReading;
 use super::modes::FlightMode;
-use super::params::ParamStore;
+use super::params::{Param, ParamStore};
 use crate::physics::{BaroSample, GpsSample, ImuSample, Quadcopter, State};
 
 /// What the builders read of the vehicle: a read-only view it lends for one message, so that
@@ -379,7 +379,7 @@ pub fn extended_sys_state(v: &View<'_>) -> MavMessage {
 
 pub fn battery_status(v: &View<'_>) -> MavMessage {
     let b = v.battery_reading();
-    let cells = v.params().i("BAT1_N_CELLS").clamp(1, 10) as usize;
+    let cells = v.params().i(Param::BAT1_N_CELLS).clamp(1, 10) as usize;
     let mut voltages = [u16::MAX; 10];
     let per_cell = (b.voltage_v / cells as f64 * 1000.0)
         .round()

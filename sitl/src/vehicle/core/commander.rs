@@ -65,7 +65,7 @@ impl Vehicle {
     /// Pre-arm checks, as PX4's commander reports them ("Arming denied: ...").
     pub(super) fn prearm_failure(&self) -> Option<String> {
         let rem = self.battery.last().remaining;
-        let crit = f64::from(self.params.f("BAT_CRIT_THR"));
+        let crit = f64::from(self.params.f(Param::BAT_CRIT_THR));
         self.commander.prearm_failure(rem, crit, self.landed)
     }
 
@@ -132,7 +132,7 @@ impl Vehicle {
             return MavResult::MAV_RESULT_DENIED;
         }
         if mode == FlightMode::Takeoff {
-            self.takeoff_to(f64::from(self.params.f("MIS_TAKEOFF_ALT")));
+            self.takeoff_to(f64::from(self.params.f(Param::MIS_TAKEOFF_ALT)));
             return MavResult::MAV_RESULT_ACCEPTED;
         }
         self.set_mode(mode);
@@ -214,9 +214,9 @@ impl Vehicle {
         if self.commander.armed && self.landed {
             let flew = self.commander.armed_at_us < self.commander.landed_since_us.unwrap_or(0);
             let wait = if flew || matches!(self.nav, Nav::Descend { .. }) {
-                self.params.f("COM_DISARM_LAND")
+                self.params.f(Param::COM_DISARM_LAND)
             } else {
-                self.params.f("COM_DISARM_PRFLT")
+                self.params.f(Param::COM_DISARM_PRFLT)
             };
             let since = self.commander.landed_since_us.unwrap_or(self.sim_us);
             let in_descent = matches!(self.nav, Nav::Descend { .. } | Nav::Idle);
@@ -310,7 +310,7 @@ mod tests {
         );
         assert_eq!(r, MavResult::MAV_RESULT_DENIED);
         // A policy that answers every state with the hover command.
-        let hover = s.v.params().f("MPC_THR_HOVER");
+        let hover = s.v.params().f(Param::MPC_THR_HOVER);
         let answer = |s: &mut Sim| {
             let states: Vec<u64> = s
                 .policy_rx

@@ -104,6 +104,7 @@ impl Vehicle {
                 } else {
                     index_of(&id_to_str(&param_id_bytes(&m.param_id)))
                 };
+                // An unknown name or index is not answered (PX4 the same).
                 if let Some(v) = idx.and_then(|i| self.params.param_value(i)) {
                     self.send(link, MavMessage::PARAM_VALUE(v));
                 }
@@ -118,7 +119,9 @@ impl Vehicle {
                         }
                     }
                     Err(e) => {
-                        // The spec: PARAM_SET is always answered with the current value.
+                        // The spec: PARAM_SET is always answered with the current value. An
+                        // unknown name has none: as PX4 (`mavlink_parameters.cpp`, "[pm] unknown
+                        // param"), only a STATUSTEXT says so.
                         self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &format!("{e}"));
                         if let Some(v) = index_of(&name).and_then(|i| self.params.param_value(i)) {
                             self.send(link, MavMessage::PARAM_VALUE(v));
@@ -205,7 +208,7 @@ impl Vehicle {
                 let rel = if a.p[6].is_finite() {
                     f64::from(a.p[6]) - self.home.alt_m
                 } else {
-                    f64::from(self.params.f("MIS_TAKEOFF_ALT"))
+                    f64::from(self.params.f(Param::MIS_TAKEOFF_ALT))
                 };
                 self.takeoff_to(rel.max(0.5));
                 MAV_RESULT_ACCEPTED
@@ -360,7 +363,7 @@ impl Vehicle {
     /// INJECT_FAILURE (GPS off/on), only with SYS_FAILURE_EN = 1 as in PX4.
     fn cmd_inject_failure(&mut self, a: &CmdArgs) -> MavResult {
         use MavResult::*;
-        if self.params.i("SYS_FAILURE_EN") != 1 {
+        if self.params.i(Param::SYS_FAILURE_EN) != 1 {
             self.statustext(
                 MavSeverity::MAV_SEVERITY_WARNING,
                 "Failure injection disabled (SYS_FAILURE_EN)",

@@ -208,8 +208,8 @@ impl Vehicle {
             return;
         }
         let p = self.state.pos_ned_m;
-        let ret = f64::from(self.params.f("RTL_RETURN_ALT"));
-        let z = rtl_climb_z(&p, ret, f64::from(self.params.f("NAV_ACC_RAD")));
+        let ret = f64::from(self.params.f(Param::RTL_RETURN_ALT));
+        let z = rtl_climb_z(&p, ret, f64::from(self.params.f(Param::NAV_ACC_RAD)));
         self.nav = Nav::Climb {
             xy: [p.x, p.y],
             z,
