@@ -1,5 +1,3 @@
-#![allow(deprecated)] // SET_MODE, REQUEST_AUTOPILOT_CAPABILITIES, PROTOCOL_VERSION: still sent by ground stations
-
 //! The emulated flight controller as a sans-IO state machine ([`Vehicle`]).
 //!
 //! The driver (`sitl` binary, tests) moves bytes and time in and out:

@@ -1,5 +1,3 @@
-#![allow(deprecated)] // PROTOCOL_VERSION: deprecated in the spec, still requested by older ground stations
-
 //! What the vehicle tells a ground station: the telemetry streams with their rates, and one
 //! builder per message. Builders are pure functions of the vehicle's state.
 
@@ -448,6 +446,8 @@ pub fn autopilot_version(uid: u64) -> MavMessage {
     })
 }
 
+/// PROTOCOL_VERSION: deprecated in the spec (2025), still requested by older ground stations.
+#[allow(deprecated)]
 pub fn protocol_version() -> MavMessage {
     MavMessage::PROTOCOL_VERSION(PROTOCOL_VERSION_DATA {
         version: 200,

@@ -429,6 +429,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(deprecated)] // SET_MODE, as ground stations still send it
     fn mission_mode_without_a_mission_is_denied_and_the_mode_kept() {
         let mut s = Sim::new();
         let mission = FlightMode::Mission.custom_mode();

@@ -75,6 +75,8 @@ impl Vehicle {
                 let res = self.command(link, c.command, &args);
                 self.ack_at(at, link, sys, comp, c.command, res);
             }
+            // SET_MODE: superseded by DO_SET_MODE (2015), still sent by ground stations.
+            #[allow(deprecated)]
             MavMessage::SET_MODE(m) if m.target_system == self.sysid => {
                 if let Some(mode) = FlightMode::from_custom_mode(m.custom_mode) {
                     let _ = self.request_mode(mode);
@@ -177,6 +179,9 @@ impl Vehicle {
             | MAV_CMD_DO_SET_STANDARD_MODE => self.cmd_mode(cmd, a),
             MAV_CMD_DO_REPOSITION => self.cmd_reposition(a),
             MAV_CMD_DO_SET_HOME => self.cmd_set_home(a),
+            // REQUEST_AUTOPILOT_CAPABILITIES: superseded by REQUEST_MESSAGE (2019), still sent
+            // by older ground stations.
+            #[allow(deprecated)]
             MAV_CMD_SET_MESSAGE_INTERVAL
             | MAV_CMD_REQUEST_MESSAGE
             | MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => self.cmd_messages(link, cmd, a),
@@ -352,6 +357,7 @@ impl Vehicle {
                     MAV_RESULT_UNSUPPORTED
                 }
             }
+            #[allow(deprecated)] // see `command`
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 self.send_requested(link, AUTOPILOT_VERSION_DATA::ID, 0.0);
                 MAV_RESULT_ACCEPTED
@@ -401,6 +407,7 @@ impl Vehicle {
             }
             CURRENT_MODE_DATA::ID => vec![telemetry::current_mode(self.commander.mode)],
             MISSION_CURRENT_DATA::ID => vec![self.missions.gcs.current_message()],
+            #[allow(deprecated)] // see `telemetry::protocol_version`
             PROTOCOL_VERSION_DATA::ID => vec![telemetry::protocol_version()],
             _ => match self.telemetry_message(id) {
                 Some(m) => vec![m],
