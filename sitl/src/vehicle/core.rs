@@ -17,17 +17,15 @@ use std::collections::VecDeque;
 
 use mavlink::MessageData;
 use mavlink::dialects::common::*;
-use mission::items::vehicle_check;
-use mission::{Geo, Mission, MissionServer, Progress, ServerEvent, StepOutcome, World};
+use mission::{Geo, Mission, World};
 use nalgebra::Vector3;
 
 use super::battery::Battery;
-use super::controller::{Controller, Gains, Output, Setpoint, preset_tuning, yaw_of};
-use super::failsafe::{self, Action, Failsafe, Reason};
-use super::guidance;
+use super::controller::{Controller, Gains, Output, preset_tuning};
+use super::failsafe;
 use super::land_detector::{LandDetector, Sample};
 use super::modes::FlightMode;
-use super::params::{DEFS, Param, ParamStore, id_to_str, index_of};
+use super::params::{Param, ParamStore};
 use super::policy_link::PolicyLink;
 use super::telemetry::{self, Streams};
 use super::wire::{LinkStats, decode_datagram, encode_v2};

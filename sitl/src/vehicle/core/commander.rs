@@ -2,7 +2,14 @@
 //! modes and their transitions, and what a failsafe's action does to them. The failsafe's
 //! decision itself is the pure `failsafe::Failsafe::update`.
 
-use super::*;
+use mavlink::dialects::common::*;
+
+use super::navigator::Nav;
+use super::{Link, Vehicle};
+use crate::vehicle::failsafe::{self, Action, Failsafe, Reason};
+use crate::vehicle::modes::FlightMode;
+use crate::vehicle::params::Param;
+use crate::vehicle::telemetry;
 
 /// The commander's state.
 #[derive(Debug, Clone)]

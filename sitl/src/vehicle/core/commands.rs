@@ -1,8 +1,17 @@
 //! The command and parameter protocols both links serve: PARAM_*, COMMAND_LONG/INT (one
 //! handler per command family) and SET_MODE.
 
-use super::navigator::AfterGoto;
-use super::*;
+use mavlink::MessageData;
+use mavlink::dialects::common::*;
+use mission::Geo;
+
+use super::navigator::{AfterGoto, Nav};
+use super::{COMP_ID, Link, Vehicle, control_period_us};
+use crate::vehicle::controller::yaw_of;
+use crate::vehicle::modes::FlightMode;
+use crate::vehicle::params::{DEFS, Param, id_to_str, index_of};
+use crate::vehicle::policy_link::PolicyLink;
+use crate::vehicle::telemetry;
 
 /// Arguments of COMMAND_LONG / COMMAND_INT (x, y as integers for COMMAND_INT).
 pub(super) struct CmdArgs {

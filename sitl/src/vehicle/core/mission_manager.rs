@@ -2,7 +2,12 @@
 //! manager): both links' mission servers (the mission crate's protocol), kept equal, and the
 //! flown mission with its progress through the gates.
 
-use super::*;
+use mavlink::dialects::common::*;
+use mission::items::vehicle_check;
+use mission::{Mission, MissionServer, Progress, ServerEvent, StepOutcome};
+
+use super::{Link, Vehicle};
+use crate::vehicle::modes::FlightMode;
 
 /// The mission manager's state.
 pub(super) struct MissionManager {
@@ -232,6 +237,7 @@ impl Vehicle {
 #[cfg(test)]
 mod tests {
     use super::super::test_sim::*;
+    use super::super::{COMP_ID, Config};
     use super::*;
 
     #[test]

@@ -1,7 +1,15 @@
 //! The navigator (PX4 `src/modules/navigator`): what the own controller flies in the auto
 //! modes, as the sub-states [`Nav`] and the setpoint of each.
 
-use super::*;
+use mavlink::dialects::common::*;
+use mission::Progress;
+use nalgebra::Vector3;
+
+use super::Vehicle;
+use crate::vehicle::controller::{Setpoint, yaw_of};
+use crate::vehicle::guidance;
+use crate::vehicle::modes::FlightMode;
+use crate::vehicle::params::Param;
 
 /// Take-off point of a mission flown from the ground: the mission crate's
 /// [`mission::mission::TAKEOFF_POINT_NED_M`] height above home.

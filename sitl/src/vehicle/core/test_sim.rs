@@ -1,7 +1,9 @@
 //! The test harness of the vehicle and its parts: a [`Vehicle`] driven by hand, datagrams in,
 //! steps and wall time, what it sends decoded.
 
-use super::*;
+use mavlink::dialects::common::*;
+
+use super::{Config, Link, Vehicle};
 use crate::vehicle::wire::{LinkStats, decode_datagram, encode_v2};
 // What the tests of the vehicle's parts use besides their module's names (`use test_sim::*`).
 pub(crate) use crate::physics::{Preset, SensorNoise};
