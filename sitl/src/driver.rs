@@ -71,6 +71,82 @@ struct Sockets {
 /// Runs until Ctrl-C, SIGTERM or the configured duration; returns the exit report lines.
 pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Result<Vec<String>> {
     let (tx, mut rx) = mpsc::unbounded_channel::<Inbound>();
+    let mut socks = bind_links(&vehicles, &cfg, tx).await?;
+
+    let mut tlog = match &cfg.tlog {
+        Some(p) => Some(std::io::BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
+        )),
+        None => None,
+    };
+
+    let start = Instant::now();
+    let epoch_us = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0);
+    let step_us = vehicles.first().map(|v| v.step_us()).unwrap_or(1000);
+    let end_sim_us = cfg.duration_s.map(|s| (s * 1e6) as u64);
+    let mut stop = Box::pin(shutdown_signal());
+
+    loop {
+        let wall_us = start.elapsed().as_micros() as u64;
+
+        // Inbound.
+        while let Ok(m) = rx.try_recv() {
+            deliver(&mut vehicles, &mut socks, &mut tlog, epoch_us, wall_us, m);
+        }
+
+        // Physics.
+        step_vehicles(&mut vehicles, cfg.pacing, wall_us, step_us, end_sim_us);
+        for v in vehicles.iter_mut() {
+            v.handle_wall_time(wall_us);
+        }
+        flush(&mut vehicles, &mut socks, &mut tlog, epoch_us, wall_us);
+
+        if let Some(e) = end_sim_us
+            && vehicles.iter().all(|v| v.sim_us() >= e)
+        {
+            break;
+        }
+        if cfg.exit_when_done && vehicles.iter().all(|v| v.finished()) {
+            break;
+        }
+
+        // Wait: for a datagram, the next wall deadline or the next physics step.
+        let (busy, until) = next_wake(&mut vehicles, cfg.pacing, wall_us);
+        if busy {
+            tokio::task::yield_now().await;
+            continue;
+        }
+        let sleep = Duration::from_micros((until - wall_us).min(50_000));
+        tokio::select! {
+            biased;
+            _ = &mut stop => break,
+            m = rx.recv() => match m {
+                Some(m) => {
+                    let now = start.elapsed().as_micros() as u64;
+                    deliver(&mut vehicles, &mut socks, &mut tlog, epoch_us, now, m);
+                }
+                None => break,
+            },
+            _ = tokio::time::sleep(sleep) => {}
+        }
+    }
+
+    if let Some(t) = tlog.as_mut() {
+        t.flush().ok();
+    }
+    Ok(report(&vehicles, start.elapsed().as_secs_f64()))
+}
+
+/// Binds each vehicle's two sockets and spawns their receivers, which forward every datagram
+/// to `tx`.
+async fn bind_links(
+    vehicles: &[Vehicle],
+    cfg: &DriverConfig,
+    tx: mpsc::UnboundedSender<Inbound>,
+) -> anyhow::Result<Vec<Sockets>> {
     let mut socks = Vec::with_capacity(vehicles.len());
     for (i, v) in vehicles.iter().enumerate() {
         let gcs = match UdpSocket::bind(("127.0.0.1", 18570 + i as u16)).await {
@@ -119,126 +195,78 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             policy_peer: None,
         });
     }
-    drop(tx);
+    Ok(socks)
+}
 
-    let mut tlog = match &cfg.tlog {
-        Some(p) => Some(std::io::BufWriter::new(
-            std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
-        )),
-        None => None,
+/// Advances every vehicle by up to one chunk of steps, as far as the pacing, the duration and
+/// lockstep let it.
+fn step_vehicles(
+    vehicles: &mut [Vehicle],
+    pacing: Pacing,
+    wall_us: u64,
+    step_us: u64,
+    end_sim_us: Option<u64>,
+) {
+    let target = match pacing {
+        Pacing::Speed(s) => Some((wall_us as f64 * s) as u64),
+        Pacing::Lockstep => None,
     };
-
-    let start = Instant::now();
-    let epoch_us = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_micros() as u64)
-        .unwrap_or(0);
-    let step_us = vehicles.first().map(|v| v.step_us()).unwrap_or(1000);
-    let end_sim_us = cfg.duration_s.map(|s| (s * 1e6) as u64);
-    let mut stop = Box::pin(shutdown_signal());
-
-    loop {
-        let wall_us = start.elapsed().as_micros() as u64;
-
-        // Inbound.
-        while let Ok(m) = rx.try_recv() {
-            deliver(&mut vehicles, &mut socks, &mut tlog, epoch_us, wall_us, m);
-        }
-
-        // Physics.
-        let target = match cfg.pacing {
-            Pacing::Speed(s) => Some((wall_us as f64 * s) as u64),
-            Pacing::Lockstep => None,
-        };
-        // At most 20 ms of simulation per vehicle per turn (100 ms when running free in
-        // lockstep without autopilots), so that the links stay served.
-        let chunk_us = match cfg.pacing {
-            Pacing::Lockstep => 100_000,
-            Pacing::Speed(_) => 20_000,
-        };
-        let max_steps = (chunk_us / step_us).max(1) as usize;
-        let step_all = |v: &mut Vehicle| {
-            for _ in 0..max_steps {
-                if let Some(t) = target
-                    && v.sim_us() + v.step_us() > t
-                {
-                    break;
-                }
-                if let Some(e) = end_sim_us
-                    && v.sim_us() >= e
-                {
-                    break;
-                }
-                if !v.can_step(wall_us) {
-                    break;
-                }
-                v.step();
+    // At most 20 ms of simulation per vehicle per turn (100 ms when running free in
+    // lockstep without autopilots), so that the links stay served.
+    let chunk_us = match pacing {
+        Pacing::Lockstep => 100_000,
+        Pacing::Speed(_) => 20_000,
+    };
+    let max_steps = (chunk_us / step_us).max(1) as usize;
+    let step_all = |v: &mut Vehicle| {
+        for _ in 0..max_steps {
+            if let Some(t) = target
+                && v.sim_us() + v.step_us() > t
+            {
+                break;
             }
-        };
-        if vehicles.len() > 1 {
-            vehicles.par_iter_mut().for_each(step_all);
-        } else {
-            vehicles.iter_mut().for_each(step_all);
-        }
-        for v in vehicles.iter_mut() {
-            v.handle_wall_time(wall_us);
-        }
-        flush(&mut vehicles, &mut socks, &mut tlog, epoch_us, wall_us);
-
-        if let Some(e) = end_sim_us
-            && vehicles.iter().all(|v| v.sim_us() >= e)
-        {
-            break;
-        }
-        if cfg.exit_when_done && vehicles.iter().all(|v| v.finished()) {
-            break;
-        }
-
-        // Wait: for a datagram, the next wall deadline or the next physics step.
-        let busy = match cfg.pacing {
-            Pacing::Lockstep => vehicles.iter_mut().any(|v| v.can_step(wall_us)),
-            Pacing::Speed(_) => false,
-        };
-        let wall_next = vehicles
-            .iter()
-            .map(|v| v.next_wall_deadline_us())
-            .min()
-            .unwrap_or(u64::MAX);
-        let phys_next = match cfg.pacing {
-            Pacing::Speed(s) => {
-                let next_sim = vehicles
-                    .iter()
-                    .map(|v| v.sim_us() + v.step_us())
-                    .min()
-                    .unwrap_or(0);
-                (next_sim as f64 / s) as u64
+            if let Some(e) = end_sim_us
+                && v.sim_us() >= e
+            {
+                break;
             }
-            Pacing::Lockstep => wall_us + 1000,
-        };
-        let until = wall_next.min(phys_next).max(wall_us);
-        if busy {
-            tokio::task::yield_now().await;
-            continue;
+            if !v.can_step(wall_us) {
+                break;
+            }
+            v.step();
         }
-        let sleep = Duration::from_micros((until - wall_us).min(50_000));
-        tokio::select! {
-            biased;
-            _ = &mut stop => break,
-            m = rx.recv() => match m {
-                Some(m) => {
-                    let now = start.elapsed().as_micros() as u64;
-                    deliver(&mut vehicles, &mut socks, &mut tlog, epoch_us, now, m);
-                }
-                None => break,
-            },
-            _ = tokio::time::sleep(sleep) => {}
-        }
+    };
+    if vehicles.len() > 1 {
+        vehicles.par_iter_mut().for_each(step_all);
+    } else {
+        vehicles.iter_mut().for_each(step_all);
     }
+}
 
-    if let Some(t) = tlog.as_mut() {
-        t.flush().ok();
-    }
-    Ok(report(&vehicles, start.elapsed().as_secs_f64()))
+/// Whether a lockstep vehicle can step at once, and the wall time of the next work.
+fn next_wake(vehicles: &mut [Vehicle], pacing: Pacing, wall_us: u64) -> (bool, u64) {
+    let busy = match pacing {
+        Pacing::Lockstep => vehicles.iter_mut().any(|v| v.can_step(wall_us)),
+        Pacing::Speed(_) => false,
+    };
+    let wall_next = vehicles
+        .iter()
+        .map(|v| v.next_wall_deadline_us())
+        .min()
+        .unwrap_or(u64::MAX);
+    let phys_next = match pacing {
+        Pacing::Speed(s) => {
+            let next_sim = vehicles
+                .iter()
+                .map(|v| v.sim_us() + v.step_us())
+                .min()
+                .unwrap_or(0);
+            (next_sim as f64 / s) as u64
+        }
+        Pacing::Lockstep => wall_us + 1000,
+    };
+    let until = wall_next.min(phys_next).max(wall_us);
+    (busy, until)
 }
 
 fn deliver(

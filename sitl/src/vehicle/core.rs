@@ -12,6 +12,13 @@
 //! heartbeat-loss detection and its mission-protocol timeouts. With `--speed 50` or
 //! `--lockstep` a ground station therefore sees ordinary rates and timeouts, which is what
 //! PX4 achieves by scaling those timeouts with its speed factor.
+//!
+//! The vehicle is composed as PX4 composes its own: the `commander` (arming, pre-arm checks,
+//! modes, what a failsafe does), the `commands` both links serve (parameters, COMMAND_LONG/INT),
+//! the `navigator` (what the own controller flies in the auto modes) and the
+//! `mission_manager` (both links' mission servers and the flown mission). Each owns its state;
+//! `Vehicle` routes the datagrams and the time to them and runs the physics, the controller and
+//! the pure failsafe decision (`failsafe::Failsafe::update`).
 
 use std::collections::VecDeque;
 
