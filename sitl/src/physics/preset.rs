@@ -184,33 +184,30 @@ impl Preset {
         self.max_thrust_n() / (self.mass_kg * GRAVITY_M_S2)
     }
 
+    /// Every check of a loaded preset, in order; the first failure names its field.
     fn validate(&self, origin: &str) -> Result<(), PresetError> {
-        let bad = |field: &'static str, reason: String| {
-            Err(PresetError::Invalid {
-                origin: origin.to_owned(),
-                field,
-                reason,
-            })
-        };
-        let positive = |field: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                bad(field, format!("{v} must be a finite number > 0"))
-            }
-        };
+        self.validate_body(origin)?;
+        self.validate_motors(origin)?;
+        self.validate_drag_and_battery(origin)?;
+        self.validate_rotor_layout(origin)?;
+        self.validate_lift(origin)
+    }
+
+    /// Name, mass, inertia (a rigid body's) and arm length.
+    fn validate_body(&self, origin: &str) -> Result<(), PresetError> {
         if self.name.trim().is_empty() {
-            return bad("name", "must not be empty".into());
+            return invalid(origin, "name", "must not be empty".into());
         }
-        positive("mass_kg", self.mass_kg)?;
+        positive(origin, "mass_kg", self.mass_kg)?;
         for j in self.inertia_kg_m2 {
-            positive("inertia_kg_m2", j)?;
+            positive(origin, "inertia_kg_m2", j)?;
         }
         // Principal moments of a rigid body obey the triangle inequality (J_a + J_b >= J_c).
         let [jx, jy, jz] = self.inertia_kg_m2;
         if jx + jy < jz * (1.0 - 1e-9) || jx + jz < jy * (1.0 - 1e-9) || jy + jz < jx * (1.0 - 1e-9)
         {
-            return bad(
+            return invalid(
+                origin,
                 "inertia_kg_m2",
                 format!(
                     "{:?} violates J_a + J_b >= J_c (not a rigid body)",
@@ -218,19 +215,25 @@ impl Preset {
                 ),
             );
         }
-        positive("arm_length_m", self.arm_length_m)?;
-        positive("thrust_coef", self.thrust_coef)?;
-        positive("torque_coef", self.torque_coef)?;
-        positive("motor_time_constant_s", self.motor_time_constant_s)?;
+        positive(origin, "arm_length_m", self.arm_length_m)?;
+        Ok(())
+    }
+
+    /// Rotor coefficients, motor lag and speed range.
+    fn validate_motors(&self, origin: &str) -> Result<(), PresetError> {
+        positive(origin, "thrust_coef", self.thrust_coef)?;
+        positive(origin, "torque_coef", self.torque_coef)?;
+        positive(origin, "motor_time_constant_s", self.motor_time_constant_s)?;
         if let Some(t) = self.motor_time_constant_down_s {
-            positive("motor_time_constant_down_s", t)?;
+            positive(origin, "motor_time_constant_down_s", t)?;
         }
-        positive("rotor_speed_max_rad_s", self.rotor_speed_max_rad_s)?;
+        positive(origin, "rotor_speed_max_rad_s", self.rotor_speed_max_rad_s)?;
         if !(self.rotor_speed_min_rad_s.is_finite()
             && self.rotor_speed_min_rad_s >= 0.0
             && self.rotor_speed_min_rad_s < self.rotor_speed_max_rad_s)
         {
-            return bad(
+            return invalid(
+                origin,
                 "rotor_speed_min_rad_s",
                 format!(
                     "{} must be >= 0 and below rotor_speed_max_rad_s ({})",
@@ -238,40 +241,58 @@ impl Preset {
                 ),
             );
         }
+        Ok(())
+    }
+
+    /// Drag, collision radius and battery.
+    fn validate_drag_and_battery(&self, origin: &str) -> Result<(), PresetError> {
         for d in self.linear_drag {
             if !(d.is_finite() && d >= 0.0) {
-                return bad("linear_drag", format!("{d} must be a finite number >= 0"));
+                return invalid(
+                    origin,
+                    "linear_drag",
+                    format!("{d} must be a finite number >= 0"),
+                );
             }
         }
-        positive("collision_radius_m", self.collision_radius_m)?;
-        positive("battery_capacity_mah", self.battery_capacity_mah)?;
+        positive(origin, "collision_radius_m", self.collision_radius_m)?;
+        positive(origin, "battery_capacity_mah", self.battery_capacity_mah)?;
         if self.battery_cells == 0 {
-            return bad("battery_cells", "must be at least 1".into());
+            return invalid(origin, "battery_cells", "must be at least 1".into());
         }
+        Ok(())
+    }
+
+    /// Spin directions and rotor positions (PX4 quad X).
+    fn validate_rotor_layout(&self, origin: &str) -> Result<(), PresetError> {
         for (i, s) in self.rotor_spin.iter().enumerate() {
             if *s != 1.0 && *s != -1.0 {
-                return bad(
+                return invalid(
+                    origin,
                     "rotor_spin",
                     format!("motor {}: {s} must be +1 (CCW) or -1 (CW)", i + 1),
                 );
             }
         }
         if self.rotor_spin.iter().sum::<f64>() != 0.0 {
-            return bad(
+            return invalid(
+                origin,
                 "rotor_spin",
                 "two rotors must turn each way, or yaw cannot be balanced".into(),
             );
         }
         for (i, p) in self.rotor_pos_frd_m.iter().enumerate() {
             if p.iter().any(|c| !c.is_finite()) {
-                return bad(
+                return invalid(
+                    origin,
                     "rotor_pos_frd_m",
                     format!("motor {}: {p:?} is not finite", i + 1),
                 );
             }
             let r = p[0].hypot(p[1]);
             if (r - self.arm_length_m).abs() > 0.02 * self.arm_length_m {
-                return bad(
+                return invalid(
+                    origin,
                     "rotor_pos_frd_m",
                     format!(
                         "motor {}: distance {r:.4} m from the centre differs from arm_length_m {} by more than 2 %",
@@ -285,7 +306,8 @@ impl Preset {
         let expected = [(1.0, 1.0), (-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0)];
         for (i, (p, (sx, sy))) in self.rotor_pos_frd_m.iter().zip(expected).enumerate() {
             if p[0].signum() != sx || p[1].signum() != sy {
-                return bad(
+                return invalid(
+                    origin,
                     "rotor_pos_frd_m",
                     format!(
                         "motor {} at {p:?} is not where PX4 quad X puts it (1 front right, 2 rear left, 3 front left, 4 rear right; FRD)",
@@ -294,8 +316,14 @@ impl Preset {
                 );
             }
         }
+        Ok(())
+    }
+
+    /// Full thrust lifts the vehicle and idle does not.
+    fn validate_lift(&self, origin: &str) -> Result<(), PresetError> {
         if self.thrust_to_weight() <= 1.0 {
-            return bad(
+            return invalid(
+                origin,
                 "rotor_speed_max_rad_s",
                 format!(
                     "full thrust {:.3} N does not lift the weight {:.3} N",
@@ -305,12 +333,31 @@ impl Preset {
             );
         }
         if self.hover_rotor_speed_rad_s() <= self.rotor_speed_min_rad_s {
-            return bad(
+            return invalid(
+                origin,
                 "rotor_speed_min_rad_s",
                 "the idle rotor speed already lifts the vehicle".into(),
             );
         }
         Ok(())
+    }
+}
+
+/// A preset field's error.
+fn invalid(origin: &str, field: &'static str, reason: String) -> Result<(), PresetError> {
+    Err(PresetError::Invalid {
+        origin: origin.to_owned(),
+        field,
+        reason,
+    })
+}
+
+/// `v` must be a finite positive number.
+fn positive(origin: &str, field: &'static str, v: f64) -> Result<(), PresetError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        invalid(origin, field, format!("{v} must be a finite number > 0"))
     }
 }
 
