@@ -325,23 +325,6 @@ impl Vehicle {
         self.control_period_us
     }
 
-    /// Arms and starts the loaded mission, as a ground station's "arm, start mission" does
-    /// (`sitl --auto-start`, for unattended runs and benchmarks). Returns the refusal, if any.
-    pub fn arm_and_start_mission(&mut self) -> Result<(), String> {
-        if self.missions.mission.is_none() {
-            return Err("no mission loaded".into());
-        }
-        if self.arm(false) != MavResult::MAV_RESULT_ACCEPTED {
-            return Err(self
-                .prearm_failure()
-                .unwrap_or_else(|| "arming refused".into()));
-        }
-        match self.request_mode(FlightMode::Mission) {
-            MavResult::MAV_RESULT_ACCEPTED => Ok(()),
-            r => Err(format!("mission start refused: {r:?}")),
-        }
-    }
-
     /// Whether the mission has been flown to its last gate and the vehicle is holding, landed
     /// or crashed (nothing more will happen without a ground station).
     pub fn finished(&self) -> bool {
@@ -798,7 +781,7 @@ impl Hot {
             xy_cruise: f(Param::MPC_XY_CRUISE),
             acc_rad: f(Param::NAV_ACC_RAD),
             land_speed: f(Param::MPC_LAND_SPEED),
-            failsafe: failsafe_params(p),
+            failsafe: failsafe::Params::from_params(p),
         }
     }
 }
@@ -808,21 +791,4 @@ fn control_period_us(hz: u32, step_us: u64) -> u64 {
     let hz = hz.clamp(1, 1000);
     let raw = 1_000_000 / u64::from(hz);
     (raw / step_us).max(1) * step_us
-}
-
-fn failsafe_params(p: &ParamStore) -> failsafe::Params {
-    let f = |n: Param| f64::from(p.f(n));
-    failsafe::Params {
-        nav_dll_act: p.i(Param::NAV_DLL_ACT),
-        com_dl_loss_t_s: f(Param::COM_DL_LOSS_T),
-        com_of_loss_t_s: f(Param::COM_OF_LOSS_T),
-        com_obl_rc_act: p.i(Param::COM_OBL_RC_ACT),
-        gf_action: p.i(Param::GF_ACTION),
-        gf_max_hor_m: f(Param::GF_MAX_HOR_DIST),
-        gf_max_ver_m: f(Param::GF_MAX_VER_DIST),
-        low_bat_act: p.i(Param::COM_LOW_BAT_ACT),
-        bat_low: f(Param::BAT_LOW_THR),
-        bat_crit: f(Param::BAT_CRIT_THR),
-        bat_emerg: f(Param::BAT_EMERGEN_THR),
-    }
 }

@@ -6,6 +6,8 @@
 //! (link regained, back inside the fence). Battery levels escalate low -> critical ->
 //! emergency, each reported once. The caller applies the action (mode switch, disarm).
 
+use super::params::{Param, ParamStore};
+
 /// What the vehicle should do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Action {
@@ -81,6 +83,26 @@ pub struct Params {
     pub bat_low: f64,
     pub bat_crit: f64,
     pub bat_emerg: f64,
+}
+
+impl Params {
+    /// The failsafe parameters of `p`, in the units the checks use.
+    pub fn from_params(p: &ParamStore) -> Params {
+        let f = |n: Param| f64::from(p.f(n));
+        Params {
+            nav_dll_act: p.i(Param::NAV_DLL_ACT),
+            com_dl_loss_t_s: f(Param::COM_DL_LOSS_T),
+            com_of_loss_t_s: f(Param::COM_OF_LOSS_T),
+            com_obl_rc_act: p.i(Param::COM_OBL_RC_ACT),
+            gf_action: p.i(Param::GF_ACTION),
+            gf_max_hor_m: f(Param::GF_MAX_HOR_DIST),
+            gf_max_ver_m: f(Param::GF_MAX_VER_DIST),
+            low_bat_act: p.i(Param::COM_LOW_BAT_ACT),
+            bat_low: f(Param::BAT_LOW_THR),
+            bat_crit: f(Param::BAT_CRIT_THR),
+            bat_emerg: f(Param::BAT_EMERGEN_THR),
+        }
+    }
 }
 
 /// What the checks look at, assembled by the vehicle each tick.

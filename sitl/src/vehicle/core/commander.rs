@@ -69,6 +69,23 @@ impl Commander {
 }
 
 impl Vehicle {
+    /// Arms and starts the loaded mission, as a ground station's "arm, start mission" does
+    /// (`sitl --auto-start`, for unattended runs and benchmarks). Returns the refusal, if any.
+    pub fn arm_and_start_mission(&mut self) -> Result<(), String> {
+        if self.missions.mission.is_none() {
+            return Err("no mission loaded".into());
+        }
+        if self.arm(false) != MavResult::MAV_RESULT_ACCEPTED {
+            return Err(self
+                .prearm_failure()
+                .unwrap_or_else(|| "arming refused".into()));
+        }
+        match self.request_mode(FlightMode::Mission) {
+            MavResult::MAV_RESULT_ACCEPTED => Ok(()),
+            r => Err(format!("mission start refused: {r:?}")),
+        }
+    }
+
     /// Pre-arm checks, as PX4's commander reports them ("Arming denied: ...").
     pub(super) fn prearm_failure(&self) -> Option<String> {
         let rem = self.battery.last().remaining;
