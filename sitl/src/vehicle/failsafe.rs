@@ -147,7 +147,16 @@ impl Failsafe {
     /// last so that applying them in order leaves the most severe action in force.
     pub fn update(&mut self, i: &Inputs, p: &Params) -> Vec<(Reason, Action)> {
         let mut out = Vec::new();
+        self.check_gcs_link(i, p, &mut out);
+        self.check_policy_link(i, p, &mut out);
+        self.check_geofence(i, p, &mut out);
+        self.check_battery(i, p, &mut out);
+        self.check_crash(i, &mut out);
+        out
+    }
 
+    /// GCS data link loss and its return.
+    fn check_gcs_link(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
         // GCS data link loss (PX4 commander: datalink lost after COM_DL_LOSS_T; action
         // NAV_DLL_ACT only when armed; regained reported always).
         let gcs_lost = matches!(i.gcs_silence_s, Some(s) if s > p.com_dl_loss_t_s);
@@ -170,7 +179,10 @@ impl Failsafe {
             self.gcs_lost = false;
             out.push((Reason::GcsLinkRegained, Action::Warn));
         }
+    }
 
+    /// Policy link loss or faulty commands while the policy flies.
+    fn check_policy_link(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
         // Policy link: silence beyond COM_OF_LOSS_T, or a run of bad commands, while the
         // policy flies: the own controller takes over with COM_OBL_RC_ACT.
         if i.policy_in_control {
@@ -199,7 +211,10 @@ impl Failsafe {
         } else {
             self.policy_lost = false;
         }
+    }
 
+    /// Geofence breach while armed.
+    fn check_geofence(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
         // Geofence (PX4 geofence: max horizontal distance from home and max height).
         let breach = (p.gf_max_hor_m > 0.0 && i.dist_home_hor_m > p.gf_max_hor_m)
             || (p.gf_max_ver_m > 0.0 && i.height_above_home_m > p.gf_max_ver_m);
@@ -220,7 +235,10 @@ impl Failsafe {
         } else if !breach {
             self.fence = false;
         }
+    }
 
+    /// Battery levels, each reported once as it is reached.
+    fn check_battery(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
         // Battery (PX4 battery warning levels and COM_LOW_BAT_ACT).
         let level = if i.battery_remaining <= p.bat_emerg {
             3
@@ -257,7 +275,10 @@ impl Failsafe {
             // Battery swapped or recovered: re-arm the levels.
             self.battery_level = level;
         }
+    }
 
+    /// Crash: motors off.
+    fn check_crash(&mut self, i: &Inputs, out: &mut Vec<(Reason, Action)>) {
         // Crash: motors off (PX4 failure detector with lockdown).
         if i.crashed && i.armed && !self.crash {
             self.crash = true;
@@ -265,8 +286,6 @@ impl Failsafe {
         } else if !i.armed {
             self.crash = false;
         }
-
-        out
     }
 
     /// Whether a failsafe is currently active (HEARTBEAT system_status CRITICAL).
