@@ -6,6 +6,8 @@
 //! (link regained, back inside the fence). Battery levels escalate low -> critical ->
 //! emergency, each reported once. The caller applies the action (mode switch, disarm).
 
+use super::params::{Param, ParamStore};
+
 /// What the vehicle should do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Action {
@@ -83,6 +85,26 @@ pub struct Params {
     pub bat_emerg: f64,
 }
 
+impl Params {
+    /// The failsafe parameters of `p`, in the units the checks use.
+    pub fn from_params(p: &ParamStore) -> Params {
+        let f = |n: Param| f64::from(p.f(n));
+        Params {
+            nav_dll_act: p.i(Param::NAV_DLL_ACT),
+            com_dl_loss_t_s: f(Param::COM_DL_LOSS_T),
+            com_of_loss_t_s: f(Param::COM_OF_LOSS_T),
+            com_obl_rc_act: p.i(Param::COM_OBL_RC_ACT),
+            gf_action: p.i(Param::GF_ACTION),
+            gf_max_hor_m: f(Param::GF_MAX_HOR_DIST),
+            gf_max_ver_m: f(Param::GF_MAX_VER_DIST),
+            low_bat_act: p.i(Param::COM_LOW_BAT_ACT),
+            bat_low: f(Param::BAT_LOW_THR),
+            bat_crit: f(Param::BAT_CRIT_THR),
+            bat_emerg: f(Param::BAT_EMERGEN_THR),
+        }
+    }
+}
+
 /// What the checks look at, assembled by the vehicle each tick.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Inputs {
@@ -126,7 +148,16 @@ impl Failsafe {
     /// last so that applying them in order leaves the most severe action in force.
     pub fn update(&mut self, i: &Inputs, p: &Params) -> Vec<(Reason, Action)> {
         let mut out = Vec::new();
+        self.check_gcs_link(i, p, &mut out);
+        self.check_policy_link(i, p, &mut out);
+        self.check_geofence(i, p, &mut out);
+        self.check_battery(i, p, &mut out);
+        self.check_crash(i, &mut out);
+        out
+    }
 
+    /// GCS data link loss and its return.
+    fn check_gcs_link(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
         // GCS data link loss (PX4 commander: datalink lost after COM_DL_LOSS_T; action
         // NAV_DLL_ACT only when armed; regained reported always).
         let gcs_lost = matches!(i.gcs_silence_s, Some(s) if s > p.com_dl_loss_t_s);
@@ -149,7 +180,10 @@ impl Failsafe {
             self.gcs_lost = false;
             out.push((Reason::GcsLinkRegained, Action::Warn));
         }
+    }
 
+    /// Policy link loss or faulty commands while the policy flies.
+    fn check_policy_link(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
         // Policy link: silence beyond COM_OF_LOSS_T, or a run of bad commands, while the
         // policy flies: the own controller takes over with COM_OBL_RC_ACT.
         if i.policy_in_control {
@@ -178,7 +212,10 @@ impl Failsafe {
         } else {
             self.policy_lost = false;
         }
+    }
 
+    /// Geofence breach while armed.
+    fn check_geofence(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
         // Geofence (PX4 geofence: max horizontal distance from home and max height).
         let breach = (p.gf_max_hor_m > 0.0 && i.dist_home_hor_m > p.gf_max_hor_m)
             || (p.gf_max_ver_m > 0.0 && i.height_above_home_m > p.gf_max_ver_m);
@@ -199,7 +236,10 @@ impl Failsafe {
         } else if !breach {
             self.fence = false;
         }
+    }
 
+    /// Battery levels, each reported once as it is reached.
+    fn check_battery(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
         // Battery (PX4 battery warning levels and COM_LOW_BAT_ACT).
         let level = if i.battery_remaining <= p.bat_emerg {
             3
@@ -236,7 +276,10 @@ impl Failsafe {
             // Battery swapped or recovered: re-arm the levels.
             self.battery_level = level;
         }
+    }
 
+    /// Crash: motors off.
+    fn check_crash(&mut self, i: &Inputs, out: &mut Vec<(Reason, Action)>) {
         // Crash: motors off (PX4 failure detector with lockdown).
         if i.crashed && i.armed && !self.crash {
             self.crash = true;
@@ -244,8 +287,6 @@ impl Failsafe {
         } else if !i.armed {
             self.crash = false;
         }
-
-        out
     }
 
     /// Whether a failsafe is currently active (HEARTBEAT system_status CRITICAL).

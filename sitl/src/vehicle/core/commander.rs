@@ -1,0 +1,468 @@
+//! The commander (PX4 `src/modules/commander`): arming and its pre-arm checks, the flight
+//! modes and their transitions, and what a failsafe's action does to them. The failsafe's
+//! decision itself is the pure `failsafe::Failsafe::update`.
+
+use mavlink::dialects::common::*;
+
+use super::navigator::Nav;
+use super::{Link, Vehicle};
+use crate::vehicle::failsafe::{self, Action, Failsafe, Reason};
+use crate::vehicle::modes::FlightMode;
+use crate::vehicle::params::Param;
+use crate::vehicle::telemetry;
+
+/// The commander's state.
+#[derive(Debug, Clone)]
+pub(super) struct Commander {
+    pub(super) mode: FlightMode,
+    pub(super) armed: bool,
+    /// Simulation time of the latest arming.
+    pub(super) armed_at_us: u64,
+    /// Simulation time since which the vehicle is landed, if it is.
+    pub(super) landed_since_us: Option<u64>,
+    pub(super) crashed: bool,
+    /// GPS failure injected (MAV_CMD_INJECT_FAILURE).
+    pub(super) gps_failed: bool,
+    pub(super) failsafe: Failsafe,
+}
+
+impl Commander {
+    /// Disarmed in Hold, nothing failed.
+    pub(super) fn new() -> Commander {
+        Commander {
+            mode: FlightMode::Hold,
+            armed: false,
+            armed_at_us: 0,
+            landed_since_us: None,
+            crashed: false,
+            gps_failed: false,
+            failsafe: Failsafe::default(),
+        }
+    }
+
+    /// Pre-arm checks, as PX4's commander reports them ("Arming denied: ..."), with the
+    /// battery's remaining fraction, BAT_CRIT_THR and the land detector's verdict.
+    pub(super) fn prearm_failure(
+        &self,
+        battery_remaining: f64,
+        bat_crit_thr: f64,
+        landed: bool,
+    ) -> Option<String> {
+        if self.gps_failed {
+            return Some("Arming denied: GPS fix missing (position estimate invalid)".into());
+        }
+        if self.crashed {
+            return Some("Arming denied: vehicle crashed, reset required".into());
+        }
+        let rem = battery_remaining;
+        if rem <= bat_crit_thr {
+            return Some(format!(
+                "Arming denied: battery {:.0} % below BAT_CRIT_THR",
+                rem * 100.0
+            ));
+        }
+        if !landed {
+            return Some("Arming denied: not landed".into());
+        }
+        None
+    }
+}
+
+impl Vehicle {
+    /// Arms and starts the loaded mission, as a ground station's "arm, start mission" does
+    /// (`sitl --auto-start`, for unattended runs and benchmarks). Returns the refusal, if any.
+    pub fn arm_and_start_mission(&mut self) -> Result<(), String> {
+        if self.missions.mission.is_none() {
+            return Err("no mission loaded".into());
+        }
+        if self.arm(false) != MavResult::MAV_RESULT_ACCEPTED {
+            return Err(self
+                .prearm_failure()
+                .unwrap_or_else(|| "arming refused".into()));
+        }
+        match self.request_mode(FlightMode::Mission) {
+            MavResult::MAV_RESULT_ACCEPTED => Ok(()),
+            r => Err(format!("mission start refused: {r:?}")),
+        }
+    }
+
+    /// Pre-arm checks, as PX4's commander reports them ("Arming denied: ...").
+    pub(super) fn prearm_failure(&self) -> Option<String> {
+        let rem = self.battery.last().remaining;
+        let crit = f64::from(self.params.f(Param::BAT_CRIT_THR));
+        self.commander.prearm_failure(rem, crit, self.landed)
+    }
+
+    pub(super) fn arm(&mut self, force: bool) -> MavResult {
+        if self.commander.armed {
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        if !force && let Some(why) = self.prearm_failure() {
+            self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &why);
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        self.commander.armed = true;
+        self.commander.armed_at_us = self.sim_us;
+        self.commander.landed_since_us = Some(self.sim_us);
+        self.ctrl.reset();
+        self.commander.failsafe = Failsafe::default();
+        self.nav = Nav::Idle;
+        if self.commander.mode != FlightMode::Mission && !self.commander.mode.policy_flies() {
+            self.commander.mode = FlightMode::Hold;
+        }
+        self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Armed by external command");
+        if self.commander.mode == FlightMode::Mission {
+            self.start_mission();
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    pub(super) fn disarm(&mut self, force: bool, why: &str) -> MavResult {
+        if !self.commander.armed {
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        if !force && !self.landed {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Disarming denied: not landed",
+            );
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        self.commander.armed = false;
+        self.policy_flying = false;
+        self.missions.running = false;
+        self.nav = Nav::Idle;
+        self.statustext(MavSeverity::MAV_SEVERITY_INFO, why);
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// A mode asked for by the operator (or the autopilot); PX4's rules for OFFBOARD.
+    pub(super) fn request_mode(&mut self, mode: FlightMode) -> MavResult {
+        if mode.policy_flies() && !self.policy_steady() {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Switching to Offboard denied: no steady policy command stream",
+            );
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if mode == FlightMode::Mission && self.missions.mission.is_none() {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Mission mode denied: no mission",
+            );
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if matches!(mode, FlightMode::Takeoff) && !self.commander.armed {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if mode == FlightMode::Takeoff {
+            self.takeoff_to(f64::from(self.params.f(Param::MIS_TAKEOFF_ALT)));
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        self.set_mode(mode);
+        match mode {
+            FlightMode::Mission if self.commander.armed => self.start_mission(),
+            FlightMode::Land => self.begin_land(),
+            FlightMode::Rtl => self.begin_rtl(),
+            FlightMode::Hold | FlightMode::Position => self.begin_hold(),
+            _ => {}
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    pub(super) fn policy_steady(&self) -> bool {
+        let loss = self.hot.of_loss_t_us.max(50_000);
+        self.policy.steady(self.sim_us, loss)
+    }
+
+    pub(super) fn set_mode(&mut self, mode: FlightMode) {
+        if mode != self.commander.mode {
+            self.commander.mode = mode;
+            if !mode.policy_flies() && mode != FlightMode::Mission {
+                self.missions.running = false;
+            }
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!("Mode: {}", mode.name()),
+            );
+            let cm = telemetry::current_mode(mode);
+            self.send(Link::Gcs, cm);
+        }
+    }
+
+    pub(super) fn apply_failsafe(&mut self, reason: Reason, action: Action) {
+        let sev = match action {
+            Action::Warn => MavSeverity::MAV_SEVERITY_WARNING,
+            _ => MavSeverity::MAV_SEVERITY_CRITICAL,
+        };
+        self.statustext(sev, reason.text());
+        if matches!(
+            reason,
+            Reason::PolicyLinkLost | Reason::PolicyCommandsFaulty
+        ) {
+            self.policy_flying = false;
+            self.policy.reset_runs();
+            self.ctrl.reset();
+        }
+        match action {
+            Action::Warn => {}
+            Action::Hold | Action::Position => {
+                let m = if action == Action::Hold {
+                    FlightMode::Hold
+                } else {
+                    FlightMode::Position
+                };
+                self.missions.running = false;
+                self.set_mode(m);
+                self.begin_hold();
+            }
+            Action::Rtl => {
+                self.set_mode(FlightMode::Rtl);
+                self.begin_rtl();
+            }
+            Action::Land => {
+                self.set_mode(FlightMode::Land);
+                self.begin_land();
+            }
+            Action::Terminate | Action::Disarm => {
+                self.commander.armed = false;
+                self.policy_flying = false;
+                self.missions.running = false;
+                self.nav = Nav::Idle;
+            }
+        }
+    }
+
+    /// Auto-disarm: COM_DISARM_LAND after landing, COM_DISARM_PRFLT if never taken off.
+    pub(super) fn auto_disarm(&mut self) {
+        if self.commander.armed && self.landed {
+            let flew = self.commander.armed_at_us < self.commander.landed_since_us.unwrap_or(0);
+            let wait = if flew || matches!(self.nav, Nav::Descend { .. }) {
+                self.params.f(Param::COM_DISARM_LAND)
+            } else {
+                self.params.f(Param::COM_DISARM_PRFLT)
+            };
+            let since = self.commander.landed_since_us.unwrap_or(self.sim_us);
+            let in_descent = matches!(self.nav, Nav::Descend { .. } | Nav::Idle);
+            if wait > 0.0
+                && in_descent
+                && (self.sim_us - since) as f64 * 1e-6 > f64::from(wait)
+                && !self.policy_flying
+            {
+                self.disarm(true, "Disarmed by auto disarm on land");
+            }
+        }
+    }
+
+    /// The failsafe's decision on this slow step (the pure `Failsafe::update`), applied.
+    pub(super) fn run_failsafes(&mut self) {
+        let p = self.state.pos_ned_m;
+        let inputs = failsafe::Inputs {
+            armed: self.commander.armed,
+            in_air: !self.landed,
+            gcs_silence_s: self
+                .gcs_heard_wall_us
+                .map(|t| self.wall_us.saturating_sub(t) as f64 * 1e-6),
+            policy_in_control: self.policy_flying
+                || (self.commander.armed && self.commander.mode.policy_flies()),
+            policy_silence_s: self.policy.silence_s(self.sim_us),
+            policy_fault_run: self.policy.fault_run,
+            battery_remaining: self.battery.last().remaining,
+            dist_home_hor_m: p.x.hypot(p.y),
+            height_above_home_m: -p.z,
+            crashed: self.commander.crashed,
+        };
+        let fp = self.hot.failsafe;
+        for (reason, action) in self.commander.failsafe.update(&inputs, &fp) {
+            self.apply_failsafe(reason, action);
+        }
+    }
+
+    pub(super) fn on_crash(&mut self, why: &str) {
+        self.commander.crashed = true;
+        self.stats.crashes += 1;
+        self.statustext(MavSeverity::MAV_SEVERITY_EMERGENCY, why);
+        self.commander.armed = false;
+        self.policy_flying = false;
+        self.missions.running = false;
+        self.nav = Nav::Idle;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_sim::*;
+    use super::*;
+
+    #[test]
+    fn arming_is_refused_with_the_reason_when_a_check_fails() {
+        let mut s = Sim::new();
+        // Enable failure injection, fail the GPS (PX4's `failure gps off`).
+        s.gcs(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 1.0,
+            target_system: 1,
+            target_component: 1,
+            param_id: "SYS_FAILURE_EN".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+        }));
+        let r = s.command(
+            MavCmd::MAV_CMD_INJECT_FAILURE,
+            [3.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+        let r = s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        assert_eq!(r, MavResult::MAV_RESULT_DENIED);
+        assert!(
+            s.texts().iter().any(|t| t.contains("Arming denied")),
+            "{:?}",
+            s.texts()
+        );
+        assert!(!s.v.armed());
+    }
+
+    #[test]
+    fn offboard_needs_a_steady_policy_stream_and_falls_back_when_it_stops() {
+        let mut s = Sim::new();
+        s.run(0.2);
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        // No stream: refused.
+        let r = s.command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_DENIED);
+        // A policy that answers every state with the hover command.
+        let hover = s.v.params().f(Param::MPC_THR_HOVER);
+        let answer = |s: &mut Sim| {
+            let states: Vec<u64> = s
+                .policy_rx
+                .drain(..)
+                .filter_map(|m| match m {
+                    MavMessage::HIL_STATE_QUATERNION(h) => Some(h.time_usec),
+                    _ => None,
+                })
+                .collect();
+            for t in states {
+                let mut controls = [0.0f32; 16];
+                controls[..4].fill(hover);
+                s.send(
+                    Link::Policy,
+                    1,
+                    191,
+                    MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+                        time_usec: t,
+                        controls,
+                        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                        flags: HilActuatorControlsFlags::empty(),
+                    }),
+                );
+            }
+        };
+        s.send(Link::Policy, 1, 191, heartbeat_gcs());
+        for _ in 0..50 {
+            s.run(0.01);
+            answer(&mut s);
+        }
+        let r = s.command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+        for _ in 0..20 {
+            s.run(0.01);
+            answer(&mut s);
+        }
+        assert!(s.v.policy_flying());
+        // Stream stops: after COM_OF_LOSS_T (1 s) the own controller flies again.
+        s.run(1.5);
+        assert!(!s.v.policy_flying());
+        assert_ne!(s.v.mode(), FlightMode::Offboard);
+        assert!(s.v.armed() && !s.v.crashed());
+        // Out-of-range commands are rejected and counted.
+        let before = s.v.stats().policy_rejected;
+        let mut controls = [0.0f32; 16];
+        controls[0] = 7.0;
+        s.send(
+            Link::Policy,
+            1,
+            191,
+            MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+                time_usec: s.v.sim_us(),
+                controls,
+                mode: MavModeFlag::empty(),
+                flags: HilActuatorControlsFlags::empty(),
+            }),
+        );
+        assert_eq!(s.v.stats().policy_rejected, before + 1);
+    }
+
+    #[test]
+    fn prearm_checks_report_the_first_failure_in_px4_order() {
+        let mut c = Commander::new();
+        assert_eq!(c.prearm_failure(1.0, 0.07, true), None);
+        let not_landed = c.prearm_failure(1.0, 0.07, false).unwrap();
+        assert!(not_landed.contains("not landed"), "{not_landed}");
+        let low = c.prearm_failure(0.05, 0.07, false).unwrap();
+        assert!(low.contains("battery 5 % below BAT_CRIT_THR"), "{low}");
+        // At the threshold is refused too (PX4: remaining <= critical).
+        assert!(c.prearm_failure(0.07, 0.07, true).is_some());
+        c.crashed = true;
+        assert!(
+            c.prearm_failure(0.05, 0.07, false)
+                .unwrap()
+                .contains("crashed")
+        );
+        c.gps_failed = true;
+        assert!(c.prearm_failure(0.05, 0.07, false).unwrap().contains("GPS"));
+    }
+
+    #[test]
+    fn disarming_in_the_air_is_refused_unless_forced() {
+        let mut s = Sim::new();
+        s.run(0.5);
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args()),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(s.v.mode(), FlightMode::Takeoff);
+        s.run(5.0);
+        assert!(!s.v.landed());
+        let disarm = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, disarm),
+            MavResult::MAV_RESULT_DENIED
+        );
+        assert!(
+            s.texts()
+                .iter()
+                .any(|t| t.contains("Disarming denied: not landed"))
+        );
+        assert!(s.v.armed());
+        let force = [0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, force),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert!(!s.v.armed());
+    }
+
+    #[test]
+    #[allow(deprecated)] // SET_MODE, as ground stations still send it
+    fn mission_mode_without_a_mission_is_denied_and_the_mode_kept() {
+        let mut s = Sim::new();
+        let mission = FlightMode::Mission.custom_mode();
+        s.gcs(MavMessage::SET_MODE(SET_MODE_DATA {
+            custom_mode: mission,
+            target_system: 1,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        }));
+        assert_eq!(s.v.mode(), FlightMode::Hold);
+        assert!(s.texts().iter().any(|t| t.contains("Mission mode denied")));
+    }
+}
