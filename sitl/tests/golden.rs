@@ -5,12 +5,16 @@
 //! with a wall clock made by hand, plus a ground station that sends its heartbeat and asks for
 //! the parameters and the mission (so the protocol code is in the digest too).
 //!
+//! A second flight has a scripted autopilot on the policy link (lockstep, `--wait-for-policy`):
+//! it answers every state with equal rotor commands that hold a height, so the policy link's
+//! handshake, takeover and commands are in that digest.
+//!
 //! The digest covers the physical state after every step (every f64's bits) and every byte the
 //! vehicle transmits, on either link. A refactoring that keeps behaviour bit-for-bit keeps the
 //! digest; if a change of behaviour is intended, record the new value with the reason.
 
 use mavlink::dialects::common::*;
-use mavlink::{MavHeader, write_v2_msg};
+use mavlink::{MavHeader, MavlinkVersion, Message, write_v2_msg};
 use mission::{PX4_SITL_HOME, World, WorldKind};
 use sitl::physics::{DEFAULT_PRESET, Preset, State};
 use sitl::vehicle::{Config, Link, Vehicle};
@@ -53,10 +57,18 @@ impl Fnv1a {
 const GCS_SYS: u8 = 255;
 const GCS_COMP: u8 = 190;
 
+/// The scripted autopilot's ids (MAV_COMP_ID_ONBOARD_COMPUTER).
+const POLICY_SYS: u8 = 1;
+const POLICY_COMP: u8 = 191;
+
 fn gcs_frame(seq: u8, msg: &MavMessage) -> Vec<u8> {
+    frame(GCS_SYS, GCS_COMP, seq, msg)
+}
+
+fn frame(sys: u8, comp: u8, seq: u8, msg: &MavMessage) -> Vec<u8> {
     let h = MavHeader {
-        system_id: u32::from(GCS_SYS),
-        component_id: GCS_COMP,
+        system_id: u32::from(sys),
+        component_id: comp,
         sequence: seq,
     };
     let mut b = Vec::new();
@@ -146,6 +158,102 @@ fn fly() -> (u64, u64, u64) {
     (h.0, s.steps, s.gates_passed)
 }
 
+/// The one MAVLink 2 frame of a datagram the vehicle sent, decoded (its trailing zeros
+/// restored).
+fn decode(bytes: &[u8]) -> MavMessage {
+    let len = usize::from(bytes[1]);
+    let id = u32::from(bytes[7]) | u32::from(bytes[8]) << 8 | u32::from(bytes[9]) << 16;
+    let mut payload = bytes[10..10 + len].to_vec();
+    payload.resize(255, 0);
+    MavMessage::parse(MavlinkVersion::V2, id, &payload).unwrap()
+}
+
+/// The scripted autopilot's answer to a state: all four rotors alike (no torque, so the
+/// vehicle stays level), hover thrust plus a PD term holding 3 m above home.
+fn policy_answer(s: &HIL_STATE_QUATERNION_DATA, hover: f64) -> MavMessage {
+    let height_m = f64::from(s.alt) * 1e-3 - PX4_SITL_HOME.alt_m;
+    let climb_m_s = -f64::from(s.vz) * 1e-2;
+    let u = (hover + 0.05 * (3.0 - height_m) - 0.05 * climb_m_s).clamp(0.0, 1.0) as f32;
+    let mut controls = [0.0; 16];
+    controls[..4].fill(u);
+    MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+        time_usec: s.time_usec,
+        controls,
+        mode: MavModeFlag::empty(),
+        flags: HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
+    })
+}
+
+/// Flies 30 s of the default mission in lockstep with the scripted autopilot: the own
+/// controller climbs, then the policy holds its height. Returns the digest, the steps and
+/// the steps flown by the policy.
+fn fly_with_policy() -> (u64, u64, u64) {
+    let world = World::generate(WorldKind::Open, 1);
+    let mission = world.default_mission().unwrap();
+    let pad = sitl::fleet::start_positions(&world, 1).unwrap()[0];
+    let preset = Preset::load(DEFAULT_PRESET).unwrap();
+    let hover = preset.hover_command();
+    let mut c = Config::new(1, preset, world, PX4_SITL_HOME);
+    c.start_ned_m = pad;
+    c.seed = 1000;
+    c.mission = Some(mission);
+    c.lockstep = true;
+    c.wait_for_policy = true;
+    let mut v = Vehicle::new(c);
+    v.arm_and_start_mission().unwrap();
+    let mut h = Fnv1a::new();
+    let mut seq = 0u8;
+    let mut to_vehicle = |v: &mut Vehicle, wall_us: u64, msg: MavMessage| {
+        v.handle_datagram(
+            Link::Policy,
+            wall_us,
+            &frame(POLICY_SYS, POLICY_COMP, seq, &msg),
+        );
+        seq = seq.wrapping_add(1);
+    };
+    let mut answers = Vec::new();
+    let mut next_heartbeat_us = 0;
+    for _ in 0..200_000 {
+        if v.sim_us() >= 30_000_000 || v.finished() {
+            break;
+        }
+        let wall_us = v.sim_us();
+        if wall_us >= next_heartbeat_us {
+            next_heartbeat_us = wall_us + 1_000_000;
+            let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 0,
+                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            });
+            to_vehicle(&mut v, wall_us, hb);
+        }
+        for a in answers.drain(..) {
+            to_vehicle(&mut v, wall_us, a);
+        }
+        if v.can_step(wall_us) {
+            v.step();
+            h.state(v.state());
+        }
+        let wall_us = v.sim_us();
+        v.handle_wall_time(wall_us);
+        while let Some((link, bytes)) = v.poll_transmit() {
+            h.bytes(&[link as u8]);
+            h.bytes(&(bytes.len() as u32).to_le_bytes());
+            h.bytes(&bytes);
+            if link == Link::Policy
+                && let MavMessage::HIL_STATE_QUATERNION(s) = decode(&bytes)
+            {
+                answers.push(policy_answer(&s, hover));
+            }
+        }
+    }
+    let s = v.stats();
+    (h.0, s.steps, s.steps_flown_by_policy)
+}
+
 /// Recorded from the code before the vehicle's split (issue 14), commit of this test.
 const GOLDEN: (u64, u64, u64) = (0x8d4e_1db8_3f66_2e33, 49_142, 11);
 
@@ -155,6 +263,20 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
     eprintln!("digest {:#018x}, {} steps, {} gates", got.0, got.1, got.2);
     assert!(got.2 > 0, "no gate passed");
     assert_eq!(got, GOLDEN, "digest {:#018x}", got.0);
+}
+
+/// Recorded from the code before the vehicle's split (issue 14), commit 7a2ff26.
+const GOLDEN_POLICY: (u64, u64, u64) = (0xd7b3_b98a_81a4_9dce, 30_000, 27_847);
+
+#[test]
+fn lockstep_policy_flight_hashes_to_the_golden_digest() {
+    let got = fly_with_policy();
+    eprintln!(
+        "digest {:#018x}, {} steps, {} by the policy",
+        got.0, got.1, got.2
+    );
+    assert!(got.2 > 0, "the policy never flew");
+    assert_eq!(got, GOLDEN_POLICY, "digest {:#018x}", got.0);
 }
 
 #[test]
