@@ -130,6 +130,13 @@ pub struct TaskConfig {
     /// observations; 0 disables.
     #[serde(default)]
     pub obs_noise: [f64; 3],
+    /// Observe the state as the autopilot does through the policy link: encoded as
+    /// HIL_STATE_QUATERNION around sitl's default home (`mission::PX4_SITL_HOME`; degE7, mm,
+    /// cm/s, f32) and decoded by the autopilot's own `link::vehicle_view`, after the
+    /// observation noise. Off (the default, and how the shipped policy was trained): the
+    /// exact state.
+    #[serde(default)]
+    pub obs_wire_quantised: bool,
     /// Relative half-width of uniform randomisation of mass, thrust coefficient and motor time
     /// constant per episode (0 disables), for transfer to hardware.
     #[serde(default)]

@@ -431,17 +431,38 @@ fn noisy(v: Vector3<f64>, sd: f64, r: &mut Pcg64) -> [f64; 3] {
     }
 }
 
+/// `v` as the autopilot reads it off the policy link: sitl's encoder (policy-wire) around sitl's
+/// default home, then the autopilot's decoder. The specific force is not observed.
+fn through_the_link(v: &VehicleView) -> VehicleView {
+    let home = mission::PX4_SITL_HOME;
+    let sent = policy_wire::state::encode(
+        &home,
+        &policy_wire::VehicleState {
+            time_us: 0,
+            q_wxyz: v.q_wxyz,
+            omega_frd_rad_s: v.omega_frd_rad_s,
+            pos_ned_m: v.pos_ned_m,
+            vel_ned_m_s: v.vel_ned_m_s,
+            specific_force_frd_m_s2: [0.0; 3],
+        },
+    );
+    autopilot::link::vehicle_view(&home, &sent)
+}
+
 /// Writes the actor's (contract) and the critic's observation of agent `a`.
 fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
     let s = &a.state;
     let [sp, sv, sw] = ctx.cfg.task.obs_noise;
     let q = s.att.quaternion();
-    let vehicle = VehicleView {
+    let mut vehicle = VehicleView {
         pos_ned_m: noisy(s.pos_ned_m, sp, &mut a.rng),
         vel_ned_m_s: noisy(s.vel_ned_m_s, sv, &mut a.rng),
         q_wxyz: [q.w, q.i, q.j, q.k],
         omega_frd_rad_s: noisy(s.omega_frd_rad_s, sw, &mut a.rng),
     };
+    if ctx.cfg.task.obs_wire_quantised {
+        vehicle = through_the_link(&vehicle);
+    }
     let (current, next) = ctx.task.targets(ctx, a);
     let input = ObservationInput {
         vehicle,

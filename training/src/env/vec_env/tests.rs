@@ -324,3 +324,51 @@ fn start_spread_moves_first_starts_within_the_disc_and_clear_of_buildings() {
         assert!((a.state.pos_ned_m - home).norm() < 0.6);
     }
 }
+
+#[test]
+fn the_link_quantises_as_the_wire_does_and_only_that_much() {
+    let v = VehicleView {
+        pos_ned_m: [12.345_678, -3.210_987, -5.432_1],
+        vel_ned_m_s: [4.321_9, -0.123_4, 0.777_7],
+        q_wxyz: [0.9, 0.1, -0.2, 0.3],
+        omega_frd_rad_s: [0.123_456_789, -1.0, 2.5],
+    };
+    let w = through_the_link(&v);
+    for i in 0..3 {
+        // Position: 0.5 mm down, half a degE7 step (<= 5.6 mm) north and east; velocity
+        // 0.5 cm/s (policy_wire::state's documented quantisation).
+        assert!((w.pos_ned_m[i] - v.pos_ned_m[i]).abs() <= 6e-3, "{w:?}");
+        assert!(
+            (w.vel_ned_m_s[i] - v.vel_ned_m_s[i]).abs() <= 5e-3 + 1e-12,
+            "{w:?}"
+        );
+        assert_eq!(w.omega_frd_rad_s[i], f64::from(v.omega_frd_rad_s[i] as f32));
+    }
+    assert_ne!(w.pos_ned_m, v.pos_ned_m);
+    // The link's image is a fixed point: sending it again changes nothing.
+    let again = through_the_link(&w);
+    assert_eq!(again.pos_ned_m, w.pos_ned_m);
+    assert_eq!(again.vel_ned_m_s, w.vel_ned_m_s);
+}
+
+#[test]
+fn quantised_observations_differ_from_exact_ones_and_the_default_is_exact() {
+    let mut cfg = shaped(10.0);
+    assert!(!cfg.task.obs_wire_quantised);
+    let mut exact = VecEnv::new(&cfg, 1, 3, ResetMode::Eval).unwrap();
+    cfg.task.obs_wire_quantised = true;
+    let mut quant = VecEnv::new(&cfg, 1, 3, ResetMode::Eval).unwrap();
+    let act = [exact.hover_action(); ACT_DIM];
+    for _ in 0..50 {
+        exact.step(&act);
+        quant.step(&act);
+    }
+    let (a, b) = (exact.obs.clone(), quant.obs.clone());
+    assert_ne!(a, b);
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 0.05, "largest difference {worst}");
+}
