@@ -365,27 +365,38 @@ fn eval(
 
 /// `train eval --events`: one CSV row per gate event of each episode.
 fn write_events(path: &Path, e: &Evaluation) -> Result<()> {
-    use std::fmt::Write as _;
     let opt = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_default();
-    let mut csv =
-        String::from("episode,mission_seed,gate,event,t_s,speed_m_s,right_m,down_m,clearance_m\n");
+    let context = || format!("writing {}", path.display());
+    let mut w = csv::Writer::from_path(path).with_context(context)?;
+    w.write_record([
+        "episode",
+        "mission_seed",
+        "gate",
+        "event",
+        "t_s",
+        "speed_m_s",
+        "right_m",
+        "down_m",
+        "clearance_m",
+    ])
+    .with_context(context)?;
     for (k, ep) in e.episodes.iter().enumerate() {
         for ev in &ep.events {
-            writeln!(
-                csv,
-                "{k},{},{},{},{:.2},{:.2},{},{},{}",
-                ep.mission_seed,
-                ev.gate,
-                ev.kind.name(),
-                ev.t_s,
-                ev.speed_m_s,
+            w.write_record([
+                k.to_string(),
+                ep.mission_seed.to_string(),
+                ev.gate.to_string(),
+                ev.kind.name().to_string(),
+                format!("{:.2}", ev.t_s),
+                format!("{:.2}", ev.speed_m_s),
                 opt(ev.at_m.map(|a| a.0)),
                 opt(ev.at_m.map(|a| a.1)),
-                opt(ev.clearance_m)
-            )?;
+                opt(ev.clearance_m),
+            ])
+            .with_context(context)?;
         }
     }
-    std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))
+    w.flush().with_context(context)
 }
 
 fn bench(config: &Path, seconds: f64) -> Result<()> {

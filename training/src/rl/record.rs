@@ -2,7 +2,6 @@
 //! Figures 9 (cumulative reward per episode), 10 (loss) and 11 (episode length).
 
 use plotters::prelude::*;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// One row of the record (one PPO update).
@@ -54,31 +53,30 @@ pub struct Row {
 pub const HEADER: &str = "update,env_steps,wall_s,episodes,mean_return,mean_length,success_rate,crash_rate,gates_per_episode,loss,policy_loss,value_loss,entropy,approx_kl,clip_fraction,explained_variance,steps_per_s,rollout_s,update_s,miss_rate";
 
 impl Row {
-    /// The row as CSV.
-    pub fn csv(&self) -> String {
-        format!(
-            "{},{},{:.3},{},{:.6},{:.3},{:.4},{:.4},{:.4},{:.6},{:.6},{:.6},{:.5},{:.6},{:.4},{:.4},{:.0},{:.4},{:.4},{:.4}",
-            self.update,
-            self.env_steps,
-            self.wall_s,
-            self.episodes,
-            self.mean_return,
-            self.mean_length,
-            self.success_rate,
-            self.crash_rate,
-            self.gates_per_episode,
-            self.loss,
-            self.policy_loss,
-            self.value_loss,
-            self.entropy,
-            self.approx_kl,
-            self.clip_fraction,
-            self.explained_variance,
-            self.steps_per_s,
-            self.rollout_s,
-            self.update_s,
-            self.miss_rate
-        )
+    /// The row's fields, in [`HEADER`]'s order, as the record writes them.
+    pub fn fields(&self) -> [String; 20] {
+        [
+            self.update.to_string(),
+            self.env_steps.to_string(),
+            format!("{:.3}", self.wall_s),
+            self.episodes.to_string(),
+            format!("{:.6}", self.mean_return),
+            format!("{:.3}", self.mean_length),
+            format!("{:.4}", self.success_rate),
+            format!("{:.4}", self.crash_rate),
+            format!("{:.4}", self.gates_per_episode),
+            format!("{:.6}", self.loss),
+            format!("{:.6}", self.policy_loss),
+            format!("{:.6}", self.value_loss),
+            format!("{:.5}", self.entropy),
+            format!("{:.6}", self.approx_kl),
+            format!("{:.4}", self.clip_fraction),
+            format!("{:.4}", self.explained_variance),
+            format!("{:.0}", self.steps_per_s),
+            format!("{:.4}", self.rollout_s),
+            format!("{:.4}", self.update_s),
+            format!("{:.4}", self.miss_rate),
+        ]
     }
 }
 
@@ -101,13 +99,14 @@ pub fn paths(out: &Path) -> (PathBuf, [PathBuf; 3]) {
 }
 
 /// Writes the CSV.
-pub fn write_csv(path: &Path, rows: &[Row]) -> std::io::Result<()> {
-    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(f, "{HEADER}")?;
+pub fn write_csv(path: &Path, rows: &[Row]) -> csv::Result<()> {
+    let mut w = csv::Writer::from_path(path)?;
+    w.write_record(HEADER.split(','))?;
     for r in rows {
-        writeln!(f, "{}", r.csv())?;
+        w.write_record(r.fields())?;
     }
-    f.flush()
+    w.flush()?;
+    Ok(())
 }
 
 fn plot(
@@ -195,12 +194,45 @@ mod tests {
     use super::*;
 
     #[test]
-    fn csv_has_as_many_fields_as_the_header() {
+    fn the_csv_is_the_header_and_one_plain_line_per_row() {
         let r = Row {
             update: 3,
-            ..Default::default()
+            env_steps: 2048,
+            wall_s: 1.23456,
+            episodes: 7,
+            mean_return: -10.0664123,
+            mean_length: 51.5,
+            success_rate: 0.25,
+            crash_rate: 0.5,
+            gates_per_episode: 1.125,
+            loss: 0.1234567,
+            policy_loss: -0.01,
+            value_loss: 2.5,
+            entropy: 5.678901,
+            approx_kl: 0.00125,
+            clip_fraction: 0.1,
+            explained_variance: -0.5,
+            steps_per_s: 71458.4,
+            rollout_s: 0.5,
+            update_s: 0.25,
+            miss_rate: f64::NAN,
         };
-        assert_eq!(r.csv().split(',').count(), HEADER.split(',').count());
+        assert_eq!(r.fields().len(), HEADER.split(',').count());
+        let dir = std::env::temp_dir().join(format!("training-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("r.csv");
+        write_csv(&path, &[r, Row::default()]).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+        // Unquoted, `\n`-terminated: the bytes the record has always had.
+        let want = format!(
+            "{HEADER}\n\
+             3,2048,1.235,7,-10.066412,51.500,0.2500,0.5000,1.1250,0.123457,-0.010000,2.500000,\
+             5.67890,0.001250,0.1000,-0.5000,71458,0.5000,0.2500,NaN\n\
+             0,0,0.000,0,0.000000,0.000,0.0000,0.0000,0.0000,0.000000,0.000000,0.000000,\
+             0.00000,0.000000,0.0000,0.0000,0,0.0000,0.0000,0.0000\n"
+        );
+        assert_eq!(text, want);
     }
 
     #[test]
