@@ -1,6 +1,8 @@
 //! The environment layer: the vectorised environment over `sitl`'s physics ([`vec_env`]), the
+//! tasks it flies (`task`: hover and gates, each with its starts, reward and termination), the
 //! courses flown ([`course`]), the rewards of the seed paper and the shaped and hover variants
-//! ([`reward`]), and the evaluation of exported policies ([`eval`]).
+//! ([`reward`]), the gate events an evaluation records ([`events`]), and the evaluation of
+//! exported policies ([`eval`]).
 //!
 //! Owns the episode rules (seed paper sec. 3.2 and 4.2: tau_max per checkpoint, crash and
 //! timeout end the attempt, restart from a random checkpoint), observations for the actor and
