@@ -19,6 +19,8 @@ port=${POLICY_PORT:-24562}
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 field() { sed -n "s/^$1: //p" "$2"; }
+# shellcheck source=scripts/flights.sh
+source scripts/flights.sh
 
 for world in open urban; do
   n=0 p_ok=0 b_ok=0 faster=0 p_sum=0 b_sum=0
@@ -26,16 +28,7 @@ for world in open urban; do
     "$bin/sitl" --world "$world" --seed "$seed" --lockstep --default-mission --auto-start \
       --exit-when-done --duration-s 300 --udp "$gcs" --autopilot-port "$port" \
       >"$tmp/b.out" 2>/dev/null
-    "$bin/sitl" --world "$world" --seed "$seed" --lockstep --wait-for-policy --default-mission \
-      --auto-start --exit-when-done --duration-s 300 --udp "$gcs" --autopilot-port "$port" \
-      >"$tmp/p.out" 2>/dev/null &
-    sp=$!
-    "$bin/autopilot" --policy "$policy" --lockstep --connect "udpout:127.0.0.1:$port" \
-      --quiet >/dev/null 2>&1 &
-    ap=$!
-    wait "$sp" || true
-    kill -INT "$ap" 2>/dev/null || true
-    wait "$ap" 2>/dev/null || true
+    policy_flight "$world" "$seed" "$tmp/p.out"
     bt=$(field mission_time_s "$tmp/b.out")
     bdone=$(field missions_completed "$tmp/b.out")
     pt=$(field mission_time_s "$tmp/p.out")
