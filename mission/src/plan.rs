@@ -638,79 +638,12 @@ fn parse_item(v: &Value) -> FieldResult<PlanItem> {
             format!("expected an object, found {}", describe(v)),
         )
     })?;
-    match o.get("type") {
-        Some(Value::String(t)) if t == "SimpleItem" => {}
-        Some(Value::String(t)) if t == "ComplexItem" => {
-            let complex_type = match o.get("complexItemType") {
-                Some(Value::String(s)) => s.clone(),
-                _ => "?".to_string(),
-            };
-            return Ok(PlanItem::Complex(ComplexItem {
-                complex_type,
-                json: v.clone(),
-            }));
-        }
-        Some(t) => {
-            return Err((
-                "type".to_string(),
-                format!(
-                    "expected \"SimpleItem\" or \"ComplexItem\", found {}",
-                    describe(t)
-                ),
-            ));
-        }
-        None => {
-            return Err((
-                "type".to_string(),
-                "missing (expected \"SimpleItem\" or \"ComplexItem\")".to_string(),
-            ));
-        }
+    if let Some(complex) = complex_item(o, v)? {
+        return Ok(complex);
     }
-    let command = match get_int(o.get("command"), "command")? {
-        Some(c) if (0..=u16::MAX as i64).contains(&c) => c as u16,
-        Some(c) => {
-            return Err((
-                "command".to_string(),
-                format!("{c} is not a MAV_CMD number (0..65535)"),
-            ));
-        }
-        None => return Err(("command".to_string(), "missing".to_string())),
-    };
-    let frame = match get_int(o.get("frame"), "frame")? {
-        Some(f) if (0..=u8::MAX as i64).contains(&f) => f as u8,
-        Some(f) => {
-            return Err((
-                "frame".to_string(),
-                format!("{f} is not a MAV_FRAME number (0..255)"),
-            ));
-        }
-        None => return Err(("frame".to_string(), "missing".to_string())),
-    };
-    let params = match o.get("params") {
-        Some(Value::Array(a)) if a.len() == 7 => a,
-        Some(Value::Array(a)) => {
-            return Err((
-                "params".to_string(),
-                format!("expected 7 entries, found {}", a.len()),
-            ));
-        }
-        Some(v) => {
-            return Err((
-                "params".to_string(),
-                format!("expected an array of 7 numbers, found {}", describe(v)),
-            ));
-        }
-        None => return Err(("params".to_string(), "missing".to_string())),
-    };
-    let mut p = [0.0; 7];
-    for (k, v) in params.iter().enumerate() {
-        p[k] = as_number_or_null(v).ok_or_else(|| {
-            (
-                format!("params[{k}]"),
-                format!("expected a number or null, found {}", describe(v)),
-            )
-        })?;
-    }
+    let command = bounded_int(o, "command", u16::MAX.into(), "MAV_CMD")? as u16;
+    let frame = bounded_int(o, "frame", u8::MAX.into(), "MAV_FRAME")? as u8;
+    let p = item_params(o)?;
     let autocontinue = match o.get("autoContinue") {
         None => true,
         Some(Value::Bool(b)) => *b,
@@ -751,6 +684,82 @@ fn parse_item(v: &Value) -> FieldResult<PlanItem> {
         do_jump_id,
         qgc_altitude,
     }))
+}
+
+/// `None` for a "SimpleItem"; the item itself, kept whole, for a "ComplexItem"; an error for
+/// any other `type`.
+fn complex_item(o: &serde_json::Map<String, Value>, v: &Value) -> FieldResult<Option<PlanItem>> {
+    match o.get("type") {
+        Some(Value::String(t)) if t == "SimpleItem" => Ok(None),
+        Some(Value::String(t)) if t == "ComplexItem" => {
+            let complex_type = match o.get("complexItemType") {
+                Some(Value::String(s)) => s.clone(),
+                _ => "?".to_string(),
+            };
+            Ok(Some(PlanItem::Complex(ComplexItem {
+                complex_type,
+                json: v.clone(),
+            })))
+        }
+        Some(t) => Err((
+            "type".to_string(),
+            format!(
+                "expected \"SimpleItem\" or \"ComplexItem\", found {}",
+                describe(t)
+            ),
+        )),
+        None => Err((
+            "type".to_string(),
+            "missing (expected \"SimpleItem\" or \"ComplexItem\")".to_string(),
+        )),
+    }
+}
+
+/// The required integer field `name` in 0..=`max`; `what` names the numbering (MAV_CMD).
+fn bounded_int(
+    o: &serde_json::Map<String, Value>,
+    name: &str,
+    max: i64,
+    what: &str,
+) -> FieldResult<i64> {
+    match get_int(o.get(name), name)? {
+        Some(x) if (0..=max).contains(&x) => Ok(x),
+        Some(x) => Err((
+            name.to_string(),
+            format!("{x} is not a {what} number (0..{max})"),
+        )),
+        None => Err((name.to_string(), "missing".to_string())),
+    }
+}
+
+/// The item's 7 `params`, numbers or null (NaN).
+fn item_params(o: &serde_json::Map<String, Value>) -> FieldResult<[f64; 7]> {
+    let params = match o.get("params") {
+        Some(Value::Array(a)) if a.len() == 7 => a,
+        Some(Value::Array(a)) => {
+            return Err((
+                "params".to_string(),
+                format!("expected 7 entries, found {}", a.len()),
+            ));
+        }
+        Some(v) => {
+            return Err((
+                "params".to_string(),
+                format!("expected an array of 7 numbers, found {}", describe(v)),
+            ));
+        }
+        None => return Err(("params".to_string(), "missing".to_string())),
+    };
+    let mut p = [0.0; 7];
+    for (k, v) in params.iter().enumerate() {
+        p[k] = as_number_or_null(v).ok_or_else(|| {
+            (
+                format!("params[{k}]"),
+                format!("expected a number or null, found {}", describe(v)),
+            )
+        })?;
+    }
+    Ok(p)
 }
 
 /// A number as QGroundControl writes it: integral values without a fraction (`15`, not
