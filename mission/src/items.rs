@@ -135,14 +135,31 @@ pub fn deg_to_e7(deg: f64) -> Option<i32> {
 /// Check one flight-plan item (`index` for the message) and return its altitude above home
 /// if it has a position.
 pub fn check_item(index: usize, it: &RawItem, home: &Geo) -> Result<Option<f64>, ItemError> {
-    let err = |field: &'static str, problem: String, result| ItemError {
+    let err = |(field, problem, result): Problem| ItemError {
         index,
         field,
         problem,
         result,
     };
+    check_command_and_params(it).map_err(err)?;
+    let positional = matches!(
+        it.command,
+        CMD_NAV_WAYPOINT | CMD_NAV_LOITER_TIME | CMD_NAV_TAKEOFF | CMD_NAV_LAND
+    );
+    if !positional {
+        return Ok(None);
+    }
+    check_position(it, home).map(Some).map_err(err)
+}
+
+/// What is wrong with an item: the field, the problem, the MAVLink answer.
+type Problem = (&'static str, String, MavMissionResult);
+
+/// The command is one of a mission's, its params 1-4 are not infinite and a waypoint's gate
+/// size is in range.
+fn check_command_and_params(it: &RawItem) -> Result<(), Problem> {
     if !MISSION_COMMANDS.contains(&it.command) {
-        return Err(err(
+        return Err((
             "command",
             format!(
                 "MAV_CMD {} is not supported in a mission (supported: waypoint 16, loiter time 19, \
@@ -161,12 +178,12 @@ pub fn check_item(index: usize, it: &RawItem, home: &Geo) -> Result<Option<f64>,
                 MavMissionResult::MAV_MISSION_INVALID_PARAM3,
                 MavMissionResult::MAV_MISSION_INVALID_PARAM4,
             ][k];
-            return Err(err(NAMES[k], format!("{p} is not a finite number"), result));
+            return Err((NAMES[k], format!("{p} is not a finite number"), result));
         }
     }
     // A waypoint's acceptance radius is half its gate's width: a negative one is out of range.
     if it.command == CMD_NAV_WAYPOINT && it.params[1] < 0.0 {
-        return Err(err(
+        return Err((
             "param2",
             format!(
                 "acceptance radius (half the gate width) {} m is negative",
@@ -182,7 +199,7 @@ pub fn check_item(index: usize, it: &RawItem, home: &Geo) -> Result<Option<f64>,
             (2, "param3", MavMissionResult::MAV_MISSION_INVALID_PARAM3),
         ] {
             if it.params[k].abs() > MAX_GATE_HALF_SIZE_M {
-                return Err(err(
+                return Err((
                     name,
                     format!(
                         "{} m is out of range for half a gate's size (at most {MAX_GATE_HALF_SIZE_M} m)",
@@ -193,18 +210,16 @@ pub fn check_item(index: usize, it: &RawItem, home: &Geo) -> Result<Option<f64>,
             }
         }
     }
-    let positional = matches!(
-        it.command,
-        CMD_NAV_WAYPOINT | CMD_NAV_LOITER_TIME | CMD_NAV_TAKEOFF | CMD_NAV_LAND
-    );
-    if !positional {
-        return Ok(None);
-    }
+    Ok(())
+}
+
+/// A positional item's frame, latitude, longitude and altitude; its altitude above home, m.
+fn check_position(it: &RawItem, home: &Geo) -> Result<f64, Problem> {
     let rel_alt = match it.frame {
         FRAME_GLOBAL_RELATIVE_ALT | FRAME_GLOBAL_RELATIVE_ALT_INT => it.params[6],
         FRAME_GLOBAL | FRAME_GLOBAL_INT => it.params[6] - home.alt_m,
         f => {
-            return Err(err(
+            return Err((
                 "frame",
                 format!(
                     "MAV_FRAME {f} is not supported (supported: 0 global AMSL, 3 global relative \
@@ -220,7 +235,7 @@ pub fn check_item(index: usize, it: &RawItem, home: &Geo) -> Result<Option<f64>,
     let here = lat == 0.0 && lon == 0.0 && it.command != CMD_NAV_WAYPOINT;
     let lat_ok = lat.is_finite() && (-90.0..=90.0).contains(&lat);
     if !here && !lat_ok {
-        return Err(err(
+        return Err((
             "latitude (param5)",
             format!("{lat} is not a latitude in [-90, 90] deg"),
             MavMissionResult::MAV_MISSION_INVALID_PARAM5_X,
@@ -228,27 +243,27 @@ pub fn check_item(index: usize, it: &RawItem, home: &Geo) -> Result<Option<f64>,
     }
     let lon_ok = lon.is_finite() && (-180.0..=180.0).contains(&lon);
     if !here && !lon_ok {
-        return Err(err(
+        return Err((
             "longitude (param6)",
             format!("{lon} is not a longitude in [-180, 180] deg"),
             MavMissionResult::MAV_MISSION_INVALID_PARAM6_Y,
         ));
     }
     if !rel_alt.is_finite() {
-        return Err(err(
+        return Err((
             "altitude (param7)",
             format!("{} is not a finite altitude", it.params[6]),
             MavMissionResult::MAV_MISSION_INVALID_PARAM7,
         ));
     }
     if it.command != CMD_NAV_LAND && rel_alt < 0.0 {
-        return Err(err(
+        return Err((
             "altitude (param7)",
             format!("altitude {rel_alt} m is below ground (home)"),
             MavMissionResult::MAV_MISSION_INVALID_PARAM7,
         ));
     }
-    Ok(Some(rel_alt))
+    Ok(rel_alt)
 }
 
 /// The gates of a flight plan's items: every waypoint in order, with the field mapping of
