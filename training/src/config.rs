@@ -341,6 +341,13 @@ impl TrainConfig {
 
     /// Checks every bound.
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        self.validate_reward(origin)?;
+        self.validate_task(origin)?;
+        self.validate_ppo(origin)
+    }
+
+    /// The reward's bounds (seed paper eqs. 16-19, Table 2).
+    fn validate_reward(&self, origin: &str) -> Result<(), ConfigError> {
         let oor = |field: &'static str, value: String, bound: &'static str| {
             Err(ConfigError::OutOfRange {
                 origin: origin.to_string(),
@@ -350,8 +357,6 @@ impl TrainConfig {
             })
         };
         let r = &self.reward;
-        let t = &self.task;
-        let p = &self.ppo;
         if !(0.0..0.05).contains(&r.alpha_pt) {
             return oor(
                 "reward.alpha_pt",
@@ -403,6 +408,20 @@ impl TrainConfig {
                 return oor(f, v.to_string(), "[0, 1000]");
             }
         }
+        Ok(())
+    }
+
+    /// The task's bounds, and that the reward fits the task.
+    fn validate_task(&self, origin: &str) -> Result<(), ConfigError> {
+        let oor = |field: &'static str, value: String, bound: &'static str| {
+            Err(ConfigError::OutOfRange {
+                origin: origin.to_string(),
+                field,
+                value,
+                bound,
+            })
+        };
+        let (r, t) = (&self.reward, &self.task);
         if !(t.control_rate_hz >= 10.0 && t.control_rate_hz <= 2000.0) {
             return oor(
                 "task.control_rate_hz",
@@ -490,6 +509,20 @@ impl TrainConfig {
                 });
             }
         }
+        Ok(())
+    }
+
+    /// PPO's bounds.
+    fn validate_ppo(&self, origin: &str) -> Result<(), ConfigError> {
+        let oor = |field: &'static str, value: String, bound: &'static str| {
+            Err(ConfigError::OutOfRange {
+                origin: origin.to_string(),
+                field,
+                value,
+                bound,
+            })
+        };
+        let p = &self.ppo;
         if !(1..=100_000).contains(&p.n_steps) {
             return oor("ppo.n_steps", p.n_steps.to_string(), "[1, 100000]");
         }
