@@ -213,18 +213,7 @@ fn learn(
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let mut t = Trainer::new(&cfg, seed, ck)?;
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else if let Some(s) = budget.env_steps {
-        ProgressBar::new(s)
-    } else {
-        ProgressBar::new((budget.time_s.unwrap_or(0.0) * 1000.0) as u64)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
+    let bar = progress_bar(quiet, budget);
     let start = Instant::now();
     let start_steps = t.env_steps;
     let ck_path = checkpoint_path(out);
@@ -300,6 +289,38 @@ fn learn(
         eprintln!("train: warning: plots not written: {e}");
     }
     let steps = t.env_steps - start_steps;
+    print_report(&t, steps, interrupted, out, &csv, &ck_path, wall);
+    Ok(())
+}
+
+/// The progress bar of `train learn` (hidden with --quiet): environment steps, or elapsed ms
+/// of a time budget.
+fn progress_bar(quiet: bool, budget: Budget) -> ProgressBar {
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else if let Some(s) = budget.env_steps {
+        ProgressBar::new(s)
+    } else {
+        ProgressBar::new((budget.time_s.unwrap_or(0.0) * 1000.0) as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar
+}
+
+/// The `name: value` lines a finished (or interrupted) `train learn` prints.
+fn print_report(
+    t: &Trainer,
+    steps: u64,
+    interrupted: bool,
+    out: &Path,
+    csv: &Path,
+    ck_path: &Path,
+    wall: f64,
+) {
     if interrupted {
         println!("interrupted: true");
     }
@@ -318,7 +339,6 @@ fn learn(
         "train_mean_return: {:.4}",
         recent(&t.rows, 5, |r| r.mean_return)
     );
-    Ok(())
 }
 
 fn eval(
