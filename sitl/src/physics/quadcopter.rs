@@ -208,15 +208,6 @@ impl Quadcopter {
         }
         f / self.preset.mass_kg
     }
-
-    /// Acceleration of the centre of mass in NED (m/s^2).
-    pub fn acceleration_ned(&self, state: &State) -> Vector3<f64> {
-        if state.on_ground {
-            return Vector3::zeros();
-        }
-        state.att.transform_vector(&self.specific_force_frd(state))
-            + Vector3::new(0.0, 0.0, GRAVITY_M_S2)
-    }
 }
 
 #[cfg(test)]

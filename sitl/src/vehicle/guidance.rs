@@ -64,11 +64,6 @@ pub fn gate_setpoint(g: &Gate, p: &Vector3<f64>, speed_m_s: f64, gains: &Gains) 
     }
 }
 
-/// Horizontal distance (m).
-pub fn dist_xy(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
-    (a.x - b.x).hypot(a.y - b.y)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
