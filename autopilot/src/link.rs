@@ -36,8 +36,7 @@ use crate::runtime::RuntimeError;
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
     COMMAND_LONG_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, HIL_STATE_QUATERNION_DATA,
-    MavAutopilot, MavCmd, MavMessage, MavMissionType, MavModeFlag, MavResult, MavSeverity,
-    MavState, MavType, STATUSTEXT_DATA,
+    MavCmd, MavMessage, MavMissionType, MavResult, MavSeverity, STATUSTEXT_DATA,
 };
 use mission::items::CMD_NAV_WAYPOINT;
 use mission::protocol::{ClientEvent, Completed, MissionClient};
@@ -426,14 +425,7 @@ impl PolicyLink {
     }
 
     fn heartbeat(&self) -> MavMessage {
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        })
+        MavMessage::HEARTBEAT(policy_wire::heartbeat::autopilot())
     }
 
     fn set_interval(&self) -> MavMessage {

@@ -2,7 +2,7 @@
 //!
 //! Owns: the typed encode and decode of the four messages of the link
 //! (HIL_STATE_QUATERNION [`state`], HIL_SENSOR [`sensor`], HIL_ACTUATOR_CONTROLS
-//! [`actuator`], HOME_POSITION [`home`]), the unit conversions of their integer fields
+//! [`actuator`], HOME_POSITION [`home`]) and the autopilot's HEARTBEAT [`heartbeat`], the unit conversions of their integer fields
 //! ([`units`]: degE7, mm, cm/s, mG), the component ids ([`ids`]) and the fault limits both ends
 //! count against ([`limits`]). [`state::quantise`] runs a state through the wire's
 //! quantisation (encode then decode) for users that never touch a socket (training).
@@ -15,6 +15,7 @@
 //! saturates out-of-range values and sends non-finite ones as 0.
 
 pub mod actuator;
+pub mod heartbeat;
 pub mod home;
 pub mod ids;
 pub mod limits;

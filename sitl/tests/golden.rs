@@ -220,14 +220,7 @@ fn fly_with_policy() -> (u64, u64, u64) {
         let wall_us = v.sim_us();
         if wall_us >= next_heartbeat_us {
             next_heartbeat_us = wall_us + 1_000_000;
-            let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                custom_mode: 0,
-                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                base_mode: MavModeFlag::empty(),
-                system_status: MavState::MAV_STATE_ACTIVE,
-                mavlink_version: 3,
-            });
+            let hb = MavMessage::HEARTBEAT(policy_wire::heartbeat::autopilot());
             to_vehicle(&mut v, wall_us, hb);
         }
         for a in answers.drain(..) {

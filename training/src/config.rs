@@ -348,14 +348,7 @@ impl TrainConfig {
 
     /// The reward's bounds (seed paper eqs. 16-19, Table 2).
     fn validate_reward(&self, origin: &str) -> Result<(), ConfigError> {
-        let oor = |field: &'static str, value: String, bound: &'static str| {
-            Err(ConfigError::OutOfRange {
-                origin: origin.to_string(),
-                field,
-                value,
-                bound,
-            })
-        };
+        let oor = |field, value, bound| out_of_range(origin, field, value, bound);
         let r = &self.reward;
         if !(0.0..0.05).contains(&r.alpha_pt) {
             return oor(
@@ -413,14 +406,7 @@ impl TrainConfig {
 
     /// The task's bounds, and that the reward fits the task.
     fn validate_task(&self, origin: &str) -> Result<(), ConfigError> {
-        let oor = |field: &'static str, value: String, bound: &'static str| {
-            Err(ConfigError::OutOfRange {
-                origin: origin.to_string(),
-                field,
-                value,
-                bound,
-            })
-        };
+        let oor = |field, value, bound| out_of_range(origin, field, value, bound);
         let (r, t) = (&self.reward, &self.task);
         if !(t.control_rate_hz >= 10.0 && t.control_rate_hz <= 2000.0) {
             return oor(
@@ -514,14 +500,7 @@ impl TrainConfig {
 
     /// PPO's bounds.
     fn validate_ppo(&self, origin: &str) -> Result<(), ConfigError> {
-        let oor = |field: &'static str, value: String, bound: &'static str| {
-            Err(ConfigError::OutOfRange {
-                origin: origin.to_string(),
-                field,
-                value,
-                bound,
-            })
-        };
+        let oor = |field, value, bound| out_of_range(origin, field, value, bound);
         let p = &self.ppo;
         if !(1..=100_000).contains(&p.n_steps) {
             return oor("ppo.n_steps", p.n_steps.to_string(), "[1, 100000]");
@@ -582,6 +561,21 @@ impl TrainConfig {
         }
         Ok(())
     }
+}
+
+/// `field` = `value` is outside `bound` (in the file `origin`).
+fn out_of_range(
+    origin: &str,
+    field: &'static str,
+    value: String,
+    bound: &'static str,
+) -> Result<(), ConfigError> {
+    Err(ConfigError::OutOfRange {
+        origin: origin.to_string(),
+        field,
+        value,
+        bound,
+    })
 }
 
 #[cfg(test)]

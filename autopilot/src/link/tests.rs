@@ -3,9 +3,11 @@
 
 use super::*;
 use crate::contract::OBS_SLOTS;
-use mavlink::dialects::common::HilActuatorControlsFlags;
 use mavlink::dialects::common::{
     COMMAND_ACK_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MissionState,
+};
+use mavlink::dialects::common::{
+    HilActuatorControlsFlags, MavAutopilot, MavModeFlag, MavState, MavType,
 };
 use mission::items::{CMD_NAV_TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT, RawItem, raw_to_mavlink};
 use mission::protocol::MissionServer;
