@@ -247,8 +247,11 @@ fn fly_with_policy() -> (u64, u64, u64) {
     (h.0, s.steps, s.steps_flown_by_policy)
 }
 
-/// Recorded from the code before the vehicle's split (issue 14), commit of this test.
-const GOLDEN: (u64, u64, u64) = (0x8d4e_1db8_3f66_2e33, 49_142, 11);
+/// Recorded from the code before the vehicle's split (issue 14): 0x8d4e_1db8_3f66_2e33. The
+/// split kept it; then integer parameters went bytewise (issue 15: the PARAM_VALUEs of the int32
+/// parameters this ground station reads carry the int's bytes, as PX4 sends them), which changes
+/// only those bytes: the flight (steps, gates) is the same.
+const GOLDEN: (u64, u64, u64) = (0x2dd6_de8c_b436_7500, 49_142, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {

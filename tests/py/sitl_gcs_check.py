@@ -11,6 +11,7 @@ prearm, takeoff_land, rtl, gcs_loss, malformed.
 import math
 import os
 import socket
+import struct
 import sys
 import time
 
@@ -35,6 +36,16 @@ def recv(types, timeout=5.0, cond=None):
         if cond is None or cond(msg):
             return msg
     return None
+
+
+def int_field(v):
+    """An int32 parameter value as PX4's bytewise encoding puts it in the float field."""
+    return struct.unpack("<f", struct.pack("<i", v))[0]
+
+
+def field_int(f):
+    """The int32 a bytewise-encoded float field carries."""
+    return struct.unpack("<i", struct.pack("<f", f))[0]
 
 
 def gcs_heartbeat():
@@ -107,7 +118,7 @@ def check_heartbeat():
     assert command(m.MAV_CMD_REQUEST_MESSAGE, 148) == m.MAV_RESULT_ACCEPTED
     av = recv("AUTOPILOT_VERSION", 3)
     assert av is not None, "no AUTOPILOT_VERSION"
-    for cap in ("MAVLINK2", "MISSION_INT", "COMMAND_INT", "PARAM_ENCODE_C_CAST"):
+    for cap in ("MAVLINK2", "MISSION_INT", "COMMAND_INT", "PARAM_ENCODE_BYTEWISE"):
         assert av.capabilities & getattr(m, "MAV_PROTOCOL_CAPABILITY_" + cap), cap
     assert av.uid != 0
 
@@ -164,6 +175,28 @@ def check_params():
     conn.mav.param_set_send(conn.target_system, conn.target_component, b"MIS_TAKEOFF_ALT", 2.5,
                             m.MAV_PARAM_TYPE_REAL32)
     recv("PARAM_VALUE", 3, lambda p: p.param_id == "MIS_TAKEOFF_ALT")
+    # Integers bytewise, as PX4 sends them: BAT1_N_CELLS is 4 (not 1082130432, the bytes of 4.0f).
+    ints = {v[0]: field_int(v[1]) for v in got.values()}
+    assert ints["BAT1_N_CELLS"] == 4 and ints["NAV_DLL_ACT"] == 0, ints
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"NAV_DLL_ACT", int_field(2),
+                            m.MAV_PARAM_TYPE_INT32)
+    p = recv("PARAM_VALUE", 3, lambda p: p.param_id == "NAV_DLL_ACT")
+    assert p is not None and p.param_type == m.MAV_PARAM_TYPE_INT32 and field_int(p.param_value) == 2, p
+    # A write of the wrong type is refused as PX4 refuses it: a STATUSTEXT, no PARAM_VALUE.
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"NAV_DLL_ACT", 3.0,
+                            m.MAV_PARAM_TYPE_REAL32)
+    t = recv("STATUSTEXT", 3, lambda t: "mismatch" in t.text)
+    assert t is not None, TEXTS
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"NAV_DLL_ACT", int_field(0),
+                            m.MAV_PARAM_TYPE_INT32)
+    p = recv("PARAM_VALUE", 3, lambda p: p.param_id == "NAV_DLL_ACT")
+    assert p is not None and field_int(p.param_value) == 0, p
+    # AUTOPILOT_VERSION says so.
+    conn.mav.command_long_send(conn.target_system, conn.target_component,
+                               m.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+    v = recv("AUTOPILOT_VERSION", 3)
+    assert v is not None and v.capabilities & m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, v
+    assert not v.capabilities & m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST, v
 
 
 def mission_items(n=3):
@@ -233,7 +266,8 @@ def check_unsupported():
 
 
 def check_prearm():
-    conn.mav.param_set_send(conn.target_system, conn.target_component, b"SYS_FAILURE_EN", 1, m.MAV_PARAM_TYPE_INT32)
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"SYS_FAILURE_EN", int_field(1),
+                            m.MAV_PARAM_TYPE_INT32)
     recv("PARAM_VALUE", 3, lambda p: p.param_id == "SYS_FAILURE_EN")
     # MAV_CMD_INJECT_FAILURE: unit GPS (3), type OFF (1).
     assert command(420, 3, 1) == m.MAV_RESULT_ACCEPTED
@@ -285,7 +319,8 @@ def check_rtl():
 
 def check_gcs_loss():
     # NAV_DLL_ACT 2 (return), COM_DL_LOSS_T 5 s; then stop sending heartbeats.
-    conn.mav.param_set_send(conn.target_system, conn.target_component, b"NAV_DLL_ACT", 2, m.MAV_PARAM_TYPE_INT32)
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"NAV_DLL_ACT", int_field(2),
+                            m.MAV_PARAM_TYPE_INT32)
     recv("PARAM_VALUE", 3, lambda p: p.param_id == "NAV_DLL_ACT")
     conn.mav.param_set_send(conn.target_system, conn.target_component, b"COM_DL_LOSS_T", 5, m.MAV_PARAM_TYPE_REAL32)
     recv("PARAM_VALUE", 3, lambda p: p.param_id == "COM_DL_LOSS_T")

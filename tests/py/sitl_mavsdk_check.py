@@ -12,6 +12,7 @@ import time
 
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action.action import Action
+from mavsdk.plugins.param.param import Param
 from mavsdk.plugins.telemetry.telemetry import Telemetry
 
 
@@ -37,6 +38,15 @@ health = wait(lambda: (lambda h: h if h.is_armable and h.is_global_position_ok a
               "health: armable, global position and home ok")
 print("mavsdk health_armable: ok", flush=True)
 print(f"mavsdk flight_mode: {tel.flight_mode().name}", flush=True)
+# Integer parameters as a PX4 user's MAVSDK reads and writes them (bytewise on the wire).
+par = Param(system)
+cells = par.get_param_int("BAT1_N_CELLS")
+assert cells == 4, f"BAT1_N_CELLS read as {cells}"
+par.set_param_int("NAV_DLL_ACT", 2)
+assert par.get_param_int("NAV_DLL_ACT") == 2
+par.set_param_int("NAV_DLL_ACT", 0)
+assert abs(par.get_param_float("MIS_TAKEOFF_ALT") - 2.5) < 1e-6
+print("mavsdk param_int: ok", flush=True)
 act.set_takeoff_altitude(3.0)
 act.arm()
 print("mavsdk arm: ok", flush=True)

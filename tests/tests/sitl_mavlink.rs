@@ -123,22 +123,65 @@ fn mavproxy_arms_it_and_the_tlog_records_the_session() -> Result<()> {
     }
     // Until MAVProxy reports the vehicle armed (its "ARMED" line on the armed heartbeat).
     let armed = wait_for_text(&mp_out, "ARMED", Duration::from_secs(60));
+    // Then an integer parameter as the operator sets it, once MAVProxy has the parameters
+    // ("Received N parameters"): it encodes the int bytewise for a PX4 autopilot, and shows the
+    // value the vehicle echoes.
+    let set = armed.and_then(|_| {
+        wait_for_text(&mp_out, "parameters", Duration::from_secs(60))?;
+        let stdin = mp.stdin.as_mut().context("MAVProxy stdin")?;
+        use std::io::Write;
+        stdin.write_all(b"param set NAV_DLL_ACT 2\n")?;
+        stdin.flush()?;
+        // `param show` prints MAVProxy's copy, which the vehicle's echo updates: ask again
+        // each time an answer still shows the old value, until it shows 2.
+        let mut asked = 0;
+        integration_tests::wait_for(
+            "MAVProxy showing NAV_DLL_ACT 2",
+            Duration::from_secs(60),
+            || {
+                let text = std::fs::read_to_string(&mp_out).unwrap_or_default();
+                let shown: Vec<String> = text
+                    .lines()
+                    .filter_map(|l| {
+                        let mut w = l.rsplit("> ").next().unwrap_or(l).split_whitespace();
+                        (w.next() == Some("NAV_DLL_ACT"))
+                            .then(|| w.next().unwrap_or("").to_string())
+                    })
+                    .collect();
+                if shown.last().is_some_and(|v| v == "2") {
+                    return true;
+                }
+                if shown.len() >= asked {
+                    let _ = stdin.write_all(b"param show NAV_DLL_ACT\n");
+                    let _ = stdin.flush();
+                    asked = shown.len() + 1;
+                }
+                false
+            },
+        )
+    });
     let _ = mp.kill();
     let _ = mp.wait();
     p.interrupt(Duration::from_secs(5))?;
-    armed?;
+    set?;
     // The log holds our heartbeats, armed by MAVProxy's command, and MAVProxy's own.
     let script = format!(
         "from pymavlink import mavutil\n\
          m = mavutil.mavlink_connection({:?})\n\
-         armed = gcs = n = 0\n\
+         import struct\n\
+         armed = gcs = n = nav2 = 0\n\
          while True:\n\
-         \x20   msg = m.recv_match(type='HEARTBEAT')\n\
+         \x20   msg = m.recv_match(type=['HEARTBEAT', 'PARAM_VALUE'])\n\
          \x20   if msg is None: break\n\
+         \x20   if msg.get_type() == 'PARAM_VALUE':\n\
+         \x20       v = struct.unpack('<i', struct.pack('<f', msg.param_value))[0]\n\
+         \x20       if msg.param_id == 'NAV_DLL_ACT' and v == 2: nav2 += 1\n\
+         \x20       continue\n\
          \x20   n += 1\n\
          \x20   if msg.get_srcSystem() == 1 and msg.base_mode & 128: armed += 1\n\
          \x20   if msg.type == 6: gcs += 1\n\
-         print(f'heartbeats: {{n}}'); print(f'armed: {{armed}}'); print(f'gcs: {{gcs}}')\n",
+         print(f'heartbeats: {{n}}'); print(f'armed: {{armed}}'); print(f'gcs: {{gcs}}')\n\
+         print(f'nav_dll_act_2: {{nav2}}')\n",
         tlog.to_str().unwrap()
     );
     let out = run_with_timeout(
@@ -162,6 +205,11 @@ fn mavproxy_arms_it_and_the_tlog_records_the_session() -> Result<()> {
         "MAVProxy's `arm throttle` did not arm it: {text}"
     );
     assert!(figure(&text, "gcs").unwrap_or(0.0) >= 1.0, "{text}");
+    // The vehicle's own PARAM_VALUE (in its tlog) says NAV_DLL_ACT is 2, bytewise.
+    assert!(
+        figure(&text, "nav_dll_act_2").unwrap_or(0.0) >= 1.0,
+        "MAVProxy's `param set NAV_DLL_ACT 2` did not take: {text}"
+    );
     Ok(())
 }
 
@@ -178,6 +226,7 @@ fn mavsdk_finds_it_healthy_arms_takes_off_and_lands() -> Result<()> {
     for step in [
         "connected",
         "health_armable",
+        "param_int",
         "arm",
         "takeoff",
         "land_disarm",

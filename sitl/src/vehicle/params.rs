@@ -4,8 +4,11 @@
 //! altitude, geofence, battery). Names and defaults are PX4's where PX4 has the parameter
 //! (PX4-Autopilot parameter reference, docs.px4.io "Parameter Reference"); the defaults that
 //! depend on the airframe (gains, hover thrust, battery) come from the preset's tuning.
-//! Integers travel C-cast into the float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
-//! advertised in AUTOPILOT_VERSION).
+//! Integers travel bytewise, as PX4 sends them: the int32's four bytes in PARAM_VALUE's and
+//! PARAM_SET's float field (MAVLink parameter protocol, "Parameter Encoding";
+//! MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, advertised in AUTOPILOT_VERSION as PX4's
+//! `Mavlink::send_autopilot_capabilities` in `src/modules/mavlink/mavlink_main.cpp` does).
+//! QGroundControl, MAVSDK and MAVProxy decode a PX4 autopilot that way whatever it advertises.
 
 use mavlink::dialects::common::{MavParamType, PARAM_VALUE_DATA};
 
@@ -51,6 +54,24 @@ pub enum ParamError {
     NotInteger { name: &'static str, value: f32 },
     #[error("{name}: value is not finite")]
     NotFinite { name: &'static str },
+    /// PARAM_SET's `param_type` is not the parameter's (PX4 refuses it the same way,
+    /// `mavlink_parameters.cpp`: "param types mismatch").
+    #[error("{name}: param type mismatch (sent {sent:?}, the parameter is {kind:?})")]
+    TypeMismatch {
+        name: &'static str,
+        sent: MavParamType,
+        kind: ParamKind,
+    },
+}
+
+/// An int32 parameter's value as the float field carries it: its bytes (bytewise encoding).
+pub fn int_to_wire(v: i32) -> f32 {
+    f32::from_bits(v as u32)
+}
+
+/// The int32 whose bytes a bytewise-encoded float field carries.
+pub fn wire_to_int(field: f32) -> i32 {
+    field.to_bits() as i32
 }
 
 const fn real(name: &'static str, default: f32, min: f32, max: f32) -> ParamDef {
@@ -206,7 +227,7 @@ impl ParamStore {
         self.values[p as usize]
     }
 
-    /// Integer value (C-cast).
+    /// Integer value.
     pub fn i(&self, p: Param) -> i32 {
         self.f(p) as i32
     }
@@ -237,11 +258,41 @@ impl ParamStore {
         Ok(i)
     }
 
-    /// PARAM_VALUE for index `i`; `None` past the end.
+    /// Sets `name` from a PARAM_SET's float field and `param_type`: an int32 parameter's value
+    /// is the field's bytes (bytewise), a real32's the field itself; a `param_type` other than
+    /// the parameter's is refused ([`ParamError::TypeMismatch`]), then [`Self::set`]'s checks.
+    pub fn set_from_wire(
+        &mut self,
+        name: &str,
+        field: f32,
+        sent: MavParamType,
+    ) -> Result<usize, ParamError> {
+        let i = index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
+        let d = &DEFS[i];
+        if sent != d.kind.mav_type() {
+            return Err(ParamError::TypeMismatch {
+                name: d.name,
+                sent,
+                kind: d.kind,
+            });
+        }
+        let value = match d.kind {
+            // Every int32 parameter's range is well inside f32's exact integers (|v| < 2^24).
+            ParamKind::Int32 => wire_to_int(field) as f32,
+            ParamKind::Real32 => field,
+        };
+        self.set(name, value)
+    }
+
+    /// PARAM_VALUE for index `i` (an int32 bytewise); `None` past the end.
     pub fn param_value(&self, i: usize) -> Option<PARAM_VALUE_DATA> {
         let d = DEFS.get(i)?;
+        let field = match d.kind {
+            ParamKind::Int32 => int_to_wire(self.values[i] as i32),
+            ParamKind::Real32 => self.values[i],
+        };
         Some(PARAM_VALUE_DATA {
-            param_value: self.values[i],
+            param_value: field,
             param_count: DEFS.len() as u16,
             param_index: i as u16,
             param_id: d.name.into(),
@@ -341,5 +392,60 @@ mod tests {
         assert_eq!(id_to_str(&id).len(), 16);
         id[3] = 0;
         assert_eq!(id_to_str(&id), "AAA");
+    }
+
+    #[test]
+    fn integers_travel_bytewise_as_px4_sends_them() {
+        let mut p = ParamStore::default();
+        // BAT1_N_CELLS = 4: the field's bytes are the int32 4 (0x00000004), a denormal float,
+        // not 4.0 (whose bytes read as 1082130432 to a ground station that decodes PX4).
+        let i = index_of("BAT1_N_CELLS").unwrap();
+        let v = p.param_value(i).unwrap();
+        assert_eq!(v.param_type, MavParamType::MAV_PARAM_TYPE_INT32);
+        assert_eq!(v.param_value.to_bits(), 4);
+        assert_eq!(wire_to_int(v.param_value), p.i(Param::BAT1_N_CELLS));
+        // A write the same way: NAV_DLL_ACT = 2 as QGroundControl sends it.
+        let w = p
+            .set_from_wire(
+                "NAV_DLL_ACT",
+                int_to_wire(2),
+                MavParamType::MAV_PARAM_TYPE_INT32,
+            )
+            .unwrap();
+        assert_eq!(p.i(Param::NAV_DLL_ACT), 2);
+        assert_eq!(wire_to_int(p.param_value(w).unwrap().param_value), 2);
+        // The old C-cast field (2.0f) is the int 1073741824 bytewise: out of range, refused.
+        assert!(matches!(
+            p.set_from_wire("NAV_DLL_ACT", 2.0, MavParamType::MAV_PARAM_TYPE_INT32),
+            Err(ParamError::OutOfRange { .. })
+        ));
+        // Negative integers keep their sign through the bytes.
+        assert_eq!(wire_to_int(int_to_wire(-3)), -3);
+        // Reals are the field itself.
+        p.set_from_wire("MIS_TAKEOFF_ALT", 6.5, MavParamType::MAV_PARAM_TYPE_REAL32)
+            .unwrap();
+        assert_eq!(p.f(Param::MIS_TAKEOFF_ALT), 6.5);
+    }
+
+    #[test]
+    fn a_write_of_the_wrong_type_is_refused_as_px4_refuses_it() {
+        let mut p = ParamStore::default();
+        assert!(matches!(
+            p.set_from_wire("NAV_DLL_ACT", 2.0, MavParamType::MAV_PARAM_TYPE_REAL32),
+            Err(ParamError::TypeMismatch { .. })
+        ));
+        assert!(matches!(
+            p.set_from_wire(
+                "MIS_TAKEOFF_ALT",
+                int_to_wire(3),
+                MavParamType::MAV_PARAM_TYPE_INT32
+            ),
+            Err(ParamError::TypeMismatch { .. })
+        ));
+        assert!(matches!(
+            p.set_from_wire("NOPE", 1.0, MavParamType::MAV_PARAM_TYPE_REAL32),
+            Err(ParamError::Unknown(_))
+        ));
+        assert_eq!(p.i(Param::NAV_DLL_ACT), 0);
     }
 }

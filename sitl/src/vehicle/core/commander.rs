@@ -299,7 +299,7 @@ mod tests {
         let mut s = Sim::new();
         // Enable failure injection, fail the GPS (PX4's `failure gps off`).
         s.gcs(MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: 1.0,
+            param_value: crate::vehicle::params::int_to_wire(1),
             target_system: 1,
             target_component: 1,
             param_id: "SYS_FAILURE_EN".into(),

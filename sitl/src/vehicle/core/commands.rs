@@ -9,7 +9,7 @@ use super::navigator::{AfterGoto, Nav};
 use super::{COMP_ID, Link, Vehicle, control_period_us};
 use crate::vehicle::controller::yaw_of;
 use crate::vehicle::modes::FlightMode;
-use crate::vehicle::params::{DEFS, Param, id_to_str, index_of};
+use crate::vehicle::params::{DEFS, Param, ParamError, id_to_str, index_of};
 use crate::vehicle::policy_link::PolicyLink;
 use crate::vehicle::telemetry;
 
@@ -122,7 +122,10 @@ impl Vehicle {
             }
             MavMessage::PARAM_SET(m) if self.for_us(m.target_system, m.target_component) => {
                 let name = id_to_str(&param_id_bytes(&m.param_id));
-                match self.params.set(&name, m.param_value) {
+                match self
+                    .params
+                    .set_from_wire(&name, m.param_value, m.param_type)
+                {
                     Ok(i) => {
                         self.params_changed();
                         if let Some(v) = self.params.param_value(i) {
@@ -131,10 +134,15 @@ impl Vehicle {
                     }
                     Err(e) => {
                         // The spec: PARAM_SET is always answered with the current value. An
-                        // unknown name has none: as PX4 (`mavlink_parameters.cpp`, "[pm] unknown
-                        // param"), only a STATUSTEXT says so.
+                        // unknown name has none and a mismatched type is not a write: as PX4
+                        // (`mavlink_parameters.cpp`, "[pm] unknown param", "[pm] param types
+                        // mismatch"), only a STATUSTEXT says so.
                         self.statustext(MavSeverity::MAV_SEVERITY_WARNING, &format!("{e}"));
-                        if let Some(v) = index_of(&name).and_then(|i| self.params.param_value(i)) {
+                        let answered = !matches!(e, ParamError::TypeMismatch { .. });
+                        if let Some(v) = index_of(&name)
+                            .filter(|_| answered)
+                            .and_then(|i| self.params.param_value(i))
+                        {
                             self.send(link, MavMessage::PARAM_VALUE(v));
                         }
                     }
