@@ -5,7 +5,7 @@ Usage: sitl_gcs_check.py PORT CHECK [CHECK...]
 Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle's heartbeat,
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
-prearm, takeoff_land, rtl, gcs_loss, malformed.
+prearm, takeoff_land, qgc_takeoff, rtl, gcs_loss, malformed.
 """
 
 import math
@@ -287,6 +287,26 @@ def takeoff():
     assert command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan) == m.MAV_RESULT_ACCEPTED
     wait_for(lambda x: x.get_type() == "GLOBAL_POSITION_INT" and abs(rel_alt(x) - 2.5) < 0.3, 30,
              "the take-off altitude MIS_TAKEOFF_ALT (2.5 m)")
+
+
+def check_qgc_takeoff():
+    """QGroundControl's Takeoff slider, as PX4 answers it: NAV_TAKEOFF with the height AMSL in
+    param7 while disarmed switches to Takeoff mode; QGC arms once it is accepted, and the vehicle
+    climbs to that height."""
+    g = wait_for(lambda x: x.get_type() == "GLOBAL_POSITION_INT", 5, "a position")
+    home_amsl_m = (g.alt - g.relative_alt) / 1000.0
+    assert command(m.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan,
+                   home_amsl_m + 6.0) == m.MAV_RESULT_ACCEPTED
+    hb = wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == conn.target_system
+                  and (x.custom_mode >> 16) & 0xFF == 4 and (x.custom_mode >> 24) & 0xFF == 2, 5,
+                  "AUTO.TAKEOFF in the heartbeat")
+    assert not armed(hb), hb
+    assert command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m.MAV_RESULT_ACCEPTED
+    wait_for(lambda x: x.get_type() == "GLOBAL_POSITION_INT" and abs(rel_alt(x) - 6.0) < 0.3, 40,
+             "the height of the takeoff command (6 m)")
+    assert command(m.MAV_CMD_NAV_LAND) == m.MAV_RESULT_ACCEPTED
+    wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == conn.target_system and not armed(x), 60,
+             "landing and auto-disarm")
 
 
 def check_takeoff_land():

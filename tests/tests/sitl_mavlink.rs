@@ -79,6 +79,12 @@ fn takeoff_to_mis_takeoff_alt_then_land_and_auto_disarm() -> Result<()> {
 }
 
 #[test]
+fn qgc_takeoff_slider_takes_off_to_the_height_asked_for() -> Result<()> {
+    checks("sitl_qgc_takeoff", &["qgc_takeoff"], &["--speed", "3"])?;
+    Ok(())
+}
+
+#[test]
 fn return_to_launch_lands_at_home() -> Result<()> {
     checks("sitl_rtl", &["rtl"], &["--speed", "3"])?;
     Ok(())

@@ -24,6 +24,9 @@ pub(super) struct Commander {
     /// GPS failure injected (MAV_CMD_INJECT_FAILURE).
     pub(super) gps_failed: bool,
     pub(super) failsafe: Failsafe,
+    /// The height above home, m, of a takeoff asked for while disarmed (Takeoff mode): the
+    /// climb starts at arming, as PX4's does.
+    pub(super) pending_takeoff_m: Option<f64>,
 }
 
 impl Commander {
@@ -37,6 +40,7 @@ impl Commander {
             crashed: false,
             gps_failed: false,
             failsafe: Failsafe::default(),
+            pending_takeoff_m: None,
         }
     }
 
@@ -107,12 +111,26 @@ impl Vehicle {
         self.ctrl.reset();
         self.commander.failsafe = Failsafe::default();
         self.nav = Nav::Idle;
-        if self.commander.mode != FlightMode::Mission && !self.commander.mode.policy_flies() {
+        // Armed in Takeoff mode (QGroundControl's Takeoff slider: NAV_TAKEOFF, then arm), the
+        // vehicle climbs to the height asked for, as PX4's navigator does in AUTO_TAKEOFF.
+        let takeoff_m = (self.commander.mode == FlightMode::Takeoff).then(|| {
+            self.commander
+                .pending_takeoff_m
+                .take()
+                .unwrap_or_else(|| f64::from(self.params.f(Param::MIS_TAKEOFF_ALT)))
+        });
+        if takeoff_m.is_none()
+            && self.commander.mode != FlightMode::Mission
+            && !self.commander.mode.policy_flies()
+        {
             self.commander.mode = FlightMode::Hold;
         }
         self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Armed by external command");
         if self.commander.mode == FlightMode::Mission {
             self.start_mission();
+        }
+        if let Some(h) = takeoff_m {
+            self.takeoff_to(h);
         }
         MavResult::MAV_RESULT_ACCEPTED
     }
@@ -152,11 +170,8 @@ impl Vehicle {
             );
             return MavResult::MAV_RESULT_DENIED;
         }
-        if matches!(mode, FlightMode::Takeoff) && !self.commander.armed {
-            return MavResult::MAV_RESULT_DENIED;
-        }
         if mode == FlightMode::Takeoff {
-            self.takeoff_to(f64::from(self.params.f(Param::MIS_TAKEOFF_ALT)));
+            self.takeoff_or_wait(f64::from(self.params.f(Param::MIS_TAKEOFF_ALT)));
             return MavResult::MAV_RESULT_ACCEPTED;
         }
         self.set_mode(mode);
@@ -175,7 +190,23 @@ impl Vehicle {
         self.policy.steady(self.sim_us, loss)
     }
 
+    /// Takeoff to `height_m` above home: at once when armed; disarmed, Takeoff mode with the
+    /// climb waiting for the arming. PX4 the same: `Commander.cpp` answers VEHICLE_CMD_NAV_TAKEOFF
+    /// by a change to AUTO_TAKEOFF whatever the arming state, and the navigator's takeoff flies
+    /// once armed.
+    pub(super) fn takeoff_or_wait(&mut self, height_m: f64) {
+        if self.commander.armed {
+            self.takeoff_to(height_m);
+        } else {
+            self.set_mode(FlightMode::Takeoff);
+            self.commander.pending_takeoff_m = Some(height_m);
+        }
+    }
+
     pub(super) fn set_mode(&mut self, mode: FlightMode) {
+        if mode != FlightMode::Takeoff {
+            self.commander.pending_takeoff_m = None;
+        }
         if mode != self.commander.mode {
             self.commander.mode = mode;
             if !mode.policy_flies() && mode != FlightMode::Mission {
@@ -464,5 +495,51 @@ mod tests {
         }));
         assert_eq!(s.v.mode(), FlightMode::Hold);
         assert!(s.texts().iter().any(|t| t.contains("Mission mode denied")));
+    }
+
+    #[test]
+    fn takeoff_while_disarmed_waits_in_takeoff_mode_and_climbs_at_arming() {
+        // QGroundControl's Takeoff slider: NAV_TAKEOFF (param7 = the height AMSL) while
+        // disarmed, then the arming once it is accepted.
+        let mut s = Sim::new();
+        s.run(0.5);
+        let mut p = NAN7;
+        p[6] = (s.v.home().alt_m + 6.0) as f32;
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, p),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(s.v.mode(), FlightMode::Takeoff);
+        assert!(!s.v.armed());
+        s.run(2.0);
+        assert!(s.v.landed(), "left the ground disarmed");
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args()),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(s.v.mode(), FlightMode::Takeoff);
+        s.run(12.0);
+        let h = s.height();
+        assert!((h - 6.0).abs() < 0.3, "height {h}");
+        assert_eq!(s.v.mode(), FlightMode::Hold);
+    }
+
+    #[test]
+    fn another_mode_before_arming_cancels_the_waiting_takeoff() {
+        let mut s = Sim::new();
+        s.run(0.5);
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(s.v.mode(), FlightMode::Takeoff);
+        assert_eq!(
+            s.v.request_mode(FlightMode::Hold),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.run(3.0);
+        assert!(s.v.landed(), "took off in Hold");
+        assert_eq!(s.v.mode(), FlightMode::Hold);
     }
 }

@@ -220,19 +220,14 @@ impl Vehicle {
                 }
             }
             MavCmd::MAV_CMD_NAV_TAKEOFF => {
-                if !self.commander.armed {
-                    self.statustext(
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        "Takeoff denied: disarmed",
-                    );
-                    return MAV_RESULT_DENIED;
-                }
+                // param7: altitude AMSL; NaN: MIS_TAKEOFF_ALT above home (PX4's navigator,
+                // `takeoff.cpp`). Disarmed, the climb waits for the arming.
                 let rel = if a.p[6].is_finite() {
                     f64::from(a.p[6]) - self.home.alt_m
                 } else {
                     f64::from(self.params.f(Param::MIS_TAKEOFF_ALT))
                 };
-                self.takeoff_to(rel.max(0.5));
+                self.takeoff_or_wait(rel.max(0.5));
                 MAV_RESULT_ACCEPTED
             }
             _ => MAV_RESULT_UNSUPPORTED,
