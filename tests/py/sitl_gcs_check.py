@@ -5,7 +5,7 @@ Usage: sitl_gcs_check.py PORT CHECK [CHECK...]
 Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle's heartbeat,
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
-prearm, takeoff_land, qgc_takeoff, rtl, gcs_loss, malformed.
+prearm, takeoff_land, qgc_takeoff, reposition, rtl, gcs_loss, malformed.
 """
 
 import math
@@ -307,6 +307,24 @@ def check_qgc_takeoff():
     assert command(m.MAV_CMD_NAV_LAND) == m.MAV_RESULT_ACCEPTED
     wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == conn.target_system and not armed(x), 60,
              "landing and auto-disarm")
+
+
+def check_reposition():
+    """DO_REPOSITION as QGroundControl's "change altitude" and MAVSDK send it: COMMAND_INT with
+    x = y = INT32_MAX (position not given: stay here), z the altitude AMSL, param4 the yaw in
+    radians (PX4's navigator)."""
+    takeoff()
+    g0 = wait_for(lambda x: x.get_type() == "GLOBAL_POSITION_INT", 5, "a position")
+    home_amsl_m = (g0.alt - g0.relative_alt) / 1000.0
+    conn.mav.command_int_send(conn.target_system, conn.target_component, m.MAV_FRAME_GLOBAL,
+                              m.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, math.pi / 2,
+                              2**31 - 1, 2**31 - 1, home_amsl_m + 5.0)
+    ack = recv("COMMAND_ACK", 3, lambda a: a.command == m.MAV_CMD_DO_REPOSITION)
+    assert ack is not None and ack.result == m.MAV_RESULT_ACCEPTED, ack
+    g = wait_for(lambda x: x.get_type() == "GLOBAL_POSITION_INT" and abs(rel_alt(x) - 5.0) < 0.3
+                 and abs(x.hdg - 9000) < 300, 40, "5 m above home, heading east (pi/2 rad)")
+    moved_m = math.hypot((g.lat - g0.lat) * 1.113e-2, (g.lon - g0.lon) * 1.113e-2 * math.cos(math.radians(g.lat * 1e-7)))
+    assert moved_m < 1.0, f"flew {moved_m:.1f} m away: x/y INT32_MAX means 'stay here'"
 
 
 def check_takeoff_land():

@@ -85,6 +85,12 @@ fn qgc_takeoff_slider_takes_off_to_the_height_asked_for() -> Result<()> {
 }
 
 #[test]
+fn reposition_without_a_position_changes_height_and_heading_only() -> Result<()> {
+    checks("sitl_reposition", &["reposition"], &["--speed", "3"])?;
+    Ok(())
+}
+
+#[test]
 fn return_to_launch_lands_at_home() -> Result<()> {
     checks("sitl_rtl", &["rtl"], &["--speed", "3"])?;
     Ok(())

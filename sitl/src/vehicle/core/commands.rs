@@ -24,6 +24,10 @@ pub(super) struct CmdArgs {
 /// disarms in the air): the MAVLink definition's magic number.
 const FORCE_ARM_DISARM: f32 = 21196.0;
 
+/// The high word of an f64 NaN (0x7ff8_0000_0000_0000): what a COMMAND_INT's x and y hold when
+/// a sender put NaN there as an int (PX4 checks for this value).
+const NAN_AS_INT: i32 = 0x7ff8_0000;
+
 impl CmdArgs {
     fn from_long(c: &COMMAND_LONG_DATA) -> CmdArgs {
         CmdArgs {
@@ -45,10 +49,12 @@ impl CmdArgs {
         }
     }
 
-    /// Latitude and longitude (deg) of params 5 and 6: degE7 integers in COMMAND_INT, degrees
-    /// in COMMAND_LONG.
+    /// Latitude and longitude (deg) of params 5 and 6: degE7 integers in COMMAND_INT (both
+    /// INT32_MAX: not given, NaN, as PX4's `mavlink_receiver.cpp` reads them), degrees in
+    /// COMMAND_LONG.
     fn lat_lon_deg(&self) -> (f64, f64) {
         match (self.x, self.y) {
+            (Some(i32::MAX), Some(i32::MAX)) => (f64::NAN, f64::NAN),
             (Some(x), Some(y)) => (f64::from(x) * 1e-7, f64::from(y) * 1e-7),
             _ => (f64::from(self.p[4]), f64::from(self.p[5])),
         }
@@ -81,7 +87,13 @@ impl Vehicle {
             MavMessage::COMMAND_INT(c) if self.for_us(c.target_system, c.target_component) => {
                 let args = CmdArgs::from_int(c);
                 let at = self.out.len();
-                let res = self.command(link, c.command, &args);
+                // x and y both 0x7ff80000: a float NaN sent as an int by mistake; PX4
+                // (`mavlink_receiver.cpp`, `handle_message_command_int`) denies the command.
+                let res = if c.x == NAN_AS_INT && c.y == NAN_AS_INT {
+                    MavResult::MAV_RESULT_DENIED
+                } else {
+                    self.command(link, c.command, &args)
+                };
                 self.ack_at(at, link, sys, comp, c.command, res);
             }
             // SET_MODE: superseded by DO_SET_MODE (2015), still sent by ground stations.
@@ -304,8 +316,10 @@ impl Vehicle {
         if !target.iter().all(|c| c.is_finite()) {
             return MAV_RESULT_DENIED;
         }
+        // param4: yaw in radians, NaN keeps the heading (PX4 `navigator_main.cpp`,
+        // VEHICLE_CMD_DO_REPOSITION; MAVSDK's `goto_location` sends radians too).
         let yaw = if a.p[3].is_finite() {
-            f64::from(a.p[3]).to_radians()
+            f64::from(a.p[3])
         } else {
             yaw_of(&self.state.att)
         };
@@ -559,6 +573,58 @@ mod tests {
                 .any(|m| matches!(m, MavMessage::PARAM_VALUE(_))),
             "{:?}",
             s.gcs_rx
+        );
+    }
+
+    /// Armed and holding at MIS_TAKEOFF_ALT (2.5 m) above home.
+    fn airborne() -> Sim {
+        let mut s = Sim::new();
+        s.run(0.5);
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        s
+    }
+
+    #[test]
+    fn reposition_with_int32_max_keeps_the_position_and_reads_yaw_in_radians() {
+        let mut s = airborne();
+        let start = s.v.state().pos_ned_m;
+        let amsl = (s.v.home().alt_m + 5.0) as f32;
+        let yaw = std::f32::consts::FRAC_PI_2;
+        assert_eq!(
+            s.command_int(
+                MavCmd::MAV_CMD_DO_REPOSITION,
+                [-1.0, 0.0, 0.0, yaw],
+                i32::MAX,
+                i32::MAX,
+                amsl
+            ),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        s.run(10.0);
+        let p = s.v.state().pos_ned_m;
+        assert!(
+            (p.x - start.x).hypot(p.y - start.y) < 0.3,
+            "moved to {p:?} from {start:?}"
+        );
+        assert!((s.height() - 5.0).abs() < 0.3, "height {}", s.height());
+        let heading = yaw_of(&s.v.state().att);
+        assert!((heading - f64::from(yaw)).abs() < 0.05, "heading {heading}");
+    }
+
+    #[test]
+    fn a_nan_sent_as_int_in_x_and_y_is_denied() {
+        let mut s = airborne();
+        assert_eq!(
+            s.command_int(
+                MavCmd::MAV_CMD_DO_REPOSITION,
+                [-1.0, 0.0, 0.0, f32::NAN],
+                NAN_AS_INT,
+                NAN_AS_INT,
+                f32::NAN
+            ),
+            MavResult::MAV_RESULT_DENIED
         );
     }
 }

@@ -101,6 +101,40 @@ impl Sim {
             .expect("every command is answered")
     }
 
+    /// COMMAND_INT with params 1-4, x, y (degE7) and z, in the global relative-altitude frame.
+    pub(crate) fn command_int(
+        &mut self,
+        command: MavCmd,
+        p: [f32; 4],
+        x: i32,
+        y: i32,
+        z: f32,
+    ) -> MavResult {
+        self.gcs_rx.clear();
+        self.gcs(MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            x,
+            y,
+            z,
+            command,
+            target_system: 1,
+            target_component: 1,
+            frame: MavFrame::MAV_FRAME_GLOBAL,
+            current: 0,
+            autocontinue: 0,
+        }));
+        self.gcs_rx
+            .iter()
+            .find_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+                _ => None,
+            })
+            .expect("every command is answered")
+    }
+
     pub(crate) fn texts(&self) -> Vec<String> {
         self.gcs_rx
             .iter()
