@@ -250,8 +250,9 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// Recorded from the code before the vehicle's split (issue 14): 0x8d4e_1db8_3f66_2e33. The
 /// split kept it; then integer parameters went bytewise (issue 15: the PARAM_VALUEs of the int32
 /// parameters this ground station reads carry the int's bytes, as PX4 sends them), which changes
-/// only those bytes: the flight (steps, gates) is the same.
-const GOLDEN: (u64, u64, u64) = (0x2dd6_de8c_b436_7500, 49_142, 11);
+/// only those bytes: the flight (steps, gates) is the same (0x2dd6_de8c_b436_7500); then
+/// SYS_STATUS's GEOFENCE health bit (set unless in a breach, issue 15 item 11): its bytes only.
+const GOLDEN: (u64, u64, u64) = (0x54f0_7a3d_20f8_249c, 49_142, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
@@ -261,8 +262,10 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
     assert_eq!(got, GOLDEN, "digest {:#018x}", got.0);
 }
 
-/// Recorded from the code before the vehicle's split (issue 14), commit 7a2ff26.
-const GOLDEN_POLICY: (u64, u64, u64) = (0xd7b3_b98a_81a4_9dce, 30_000, 27_847);
+/// Recorded from the code before the vehicle's split (issue 14), commit 7a2ff26:
+/// 0xd7b3_b98a_81a4_9dce, kept by the split; then SYS_STATUS's GEOFENCE health bit (issue 15
+/// item 11) changed the bytes of that message only: the same steps, flown by the policy.
+const GOLDEN_POLICY: (u64, u64, u64) = (0x539d_f67b_32dd_1e71, 30_000, 27_847);
 
 #[test]
 fn lockstep_policy_flight_hashes_to_the_golden_digest() {

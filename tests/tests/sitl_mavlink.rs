@@ -217,6 +217,9 @@ fn mavproxy_arms_it_and_the_tlog_records_the_session() -> Result<()> {
         "MAVProxy's `arm throttle` did not arm it: {text}"
     );
     assert!(figure(&text, "gcs").unwrap_or(0.0) >= 1.0, "{text}");
+    // No fence is set: MAVProxy, which reads a clear GEOFENCE health bit as a breach, says none.
+    let session = std::fs::read_to_string(&mp_out).unwrap_or_default();
+    assert!(!session.contains("fence breach"), "{session}");
     // The vehicle's own PARAM_VALUE (in its tlog) says NAV_DLL_ACT is 2, bytewise.
     assert!(
         figure(&text, "nav_dll_act_2").unwrap_or(0.0) >= 1.0,

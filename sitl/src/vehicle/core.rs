@@ -756,6 +756,10 @@ impl Vehicle {
             } else {
                 0.0
             },
+            fence_enabled: self.params.i(Param::GF_ACTION) != 0
+                && (self.params.f(Param::GF_MAX_HOR_DIST) > 0.0
+                    || self.params.f(Param::GF_MAX_VER_DIST) > 0.0),
+            fence_breached: self.commander.failsafe.fence_breached(),
         }
     }
 }

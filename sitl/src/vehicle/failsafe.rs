@@ -289,6 +289,11 @@ impl Failsafe {
         }
     }
 
+    /// Whether the vehicle is outside its geofence (latched while armed, cleared back inside).
+    pub fn fence_breached(&self) -> bool {
+        self.fence
+    }
+
     /// Whether a failsafe is currently active (HEARTBEAT system_status CRITICAL).
     pub fn critical(&self) -> bool {
         self.gcs_lost || self.policy_lost || self.fence || self.battery_level >= 2 || self.crash

@@ -34,6 +34,10 @@ pub struct View<'a> {
     pub battery: BatteryReading,
     /// Mean motor command (0..1) of whoever flies, 0 when disarmed.
     pub thrust_fraction: f64,
+    /// A geofence is set (GF_MAX_HOR_DIST or GF_MAX_VER_DIST) and acted on (GF_ACTION).
+    pub fence_enabled: bool,
+    /// Outside the geofence.
+    pub fence_breached: bool,
 }
 
 impl View<'_> {
@@ -227,10 +231,22 @@ pub fn sys_status(v: &View<'_>) -> MavMessage {
     if v.prearm_failure().is_some() {
         health.remove(S::MAV_SYS_STATUS_PREARM_CHECK);
     }
+    // The geofence: present and enabled when one is set; its health bit is clear only in a
+    // breach. Ground stations read a clear bit as a breach whether or not a fence is present
+    // (MAVProxy's fence module starts "healthy" and says "fence breach" on the first SYS_STATUS
+    // without the bit), so it is set whenever the vehicle is inside.
+    let mut enabled = present;
+    if v.fence_enabled {
+        enabled |= S::MAV_SYS_STATUS_GEOFENCE;
+    }
+    let present = enabled;
+    if !v.fence_breached {
+        health |= S::MAV_SYS_STATUS_GEOFENCE;
+    }
     let b = v.battery_reading();
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
         onboard_control_sensors_present: present,
-        onboard_control_sensors_enabled: present,
+        onboard_control_sensors_enabled: enabled,
         onboard_control_sensors_health: health,
         load: 250,
         voltage_battery: (b.voltage_v * 1000.0).round().clamp(0.0, 65534.0) as u16,

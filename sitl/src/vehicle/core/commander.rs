@@ -542,4 +542,53 @@ mod tests {
         assert!(s.v.landed(), "took off in Hold");
         assert_eq!(s.v.mode(), FlightMode::Hold);
     }
+
+    fn last_sys_status(s: &Sim) -> SYS_STATUS_DATA {
+        s.gcs_rx
+            .iter()
+            .rev()
+            .find_map(|m| match m {
+                MavMessage::SYS_STATUS(x) => Some(x.clone()),
+                _ => None,
+            })
+            .expect("SYS_STATUS streams at 1 Hz")
+    }
+
+    #[test]
+    fn sys_status_shows_the_geofence_and_no_breach_without_one() {
+        use MavSysStatusSensor as S;
+        let mut s = Sim::new();
+        s.run(2.0);
+        let st = last_sys_status(&s);
+        // No fence set: not present, and healthy (a clear bit reads as a breach).
+        assert!(
+            !st.onboard_control_sensors_present
+                .contains(S::MAV_SYS_STATUS_GEOFENCE)
+        );
+        assert!(
+            st.onboard_control_sensors_health
+                .contains(S::MAV_SYS_STATUS_GEOFENCE)
+        );
+        s.gcs(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 50.0,
+            target_system: 1,
+            target_component: 1,
+            param_id: "GF_MAX_HOR_DIST".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+        s.run(2.0);
+        let st = last_sys_status(&s);
+        assert!(
+            st.onboard_control_sensors_present
+                .contains(S::MAV_SYS_STATUS_GEOFENCE)
+        );
+        assert!(
+            st.onboard_control_sensors_enabled
+                .contains(S::MAV_SYS_STATUS_GEOFENCE)
+        );
+        assert!(
+            st.onboard_control_sensors_health
+                .contains(S::MAV_SYS_STATUS_GEOFENCE)
+        );
+    }
 }
