@@ -247,12 +247,11 @@ fn fly_with_policy() -> (u64, u64, u64) {
     (h.0, s.steps, s.steps_flown_by_policy)
 }
 
-/// Recorded from the code before the vehicle's split (issue 14): 0x8d4e_1db8_3f66_2e33. The
-/// split kept it; then integer parameters went bytewise (issue 15: the PARAM_VALUEs of the int32
-/// parameters this ground station reads carry the int's bytes, as PX4 sends them), which changes
-/// only those bytes: the flight (steps, gates) is the same (0x2dd6_de8c_b436_7500); then
-/// SYS_STATUS's GEOFENCE health bit (set unless in a breach, issue 15 item 11): its bytes only.
-const GOLDEN: (u64, u64, u64) = (0x54f0_7a3d_20f8_249c, 49_142, 11);
+/// Recorded from the code before the vehicle's split (issue 14): 0x8d4e_1db8_3f66_2e33, kept by
+/// the split. Issue 15 then changed the bytes of some messages and nothing else (the same
+/// steps, the same gates): the int32 PARAM_VALUEs bytewise, SYS_STATUS's GEOFENCE bit, every
+/// STATUSTEXT numbered (`id`) as PX4 numbers them.
+const GOLDEN: (u64, u64, u64) = (0x0836_e3c5_eb4c_9d8b, 49_142, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
@@ -263,9 +262,9 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
 }
 
 /// Recorded from the code before the vehicle's split (issue 14), commit 7a2ff26:
-/// 0xd7b3_b98a_81a4_9dce, kept by the split; then SYS_STATUS's GEOFENCE health bit (issue 15
-/// item 11) changed the bytes of that message only: the same steps, flown by the policy.
-const GOLDEN_POLICY: (u64, u64, u64) = (0x539d_f67b_32dd_1e71, 30_000, 27_847);
+/// 0xd7b3_b98a_81a4_9dce, kept by the split; issue 15's message changes (see [`GOLDEN`]) changed
+/// bytes only: the same steps, flown by the policy.
+const GOLDEN_POLICY: (u64, u64, u64) = (0x5821_9391_2608_5410, 30_000, 27_847);
 
 #[test]
 fn lockstep_policy_flight_hashes_to_the_golden_digest() {

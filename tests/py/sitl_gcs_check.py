@@ -5,7 +5,7 @@ Usage: sitl_gcs_check.py PORT CHECK [CHECK...]
 Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle's heartbeat,
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
-prearm, takeoff_land, qgc_takeoff, reposition, rtl, gcs_loss, malformed.
+prearm, takeoff_land, qgc_takeoff, reposition, long_text, rtl, gcs_loss, malformed.
 """
 
 import math
@@ -325,6 +325,27 @@ def check_reposition():
                  and abs(x.hdg - 9000) < 300, 40, "5 m above home, heading east (pi/2 rad)")
     moved_m = math.hypot((g.lat - g0.lat) * 1.113e-2, (g.lon - g0.lon) * 1.113e-2 * math.cos(math.radians(g.lat * 1e-7)))
     assert moved_m < 1.0, f"flew {moved_m:.1f} m away: x/y INT32_MAX means 'stay here'"
+
+
+def check_long_text():
+    """A STATUSTEXT over 50 characters arrives whole, in chunks numbered as PX4 numbers them
+    (same `id`, `chunk_seq` 0, 1, ...): asking for OFFBOARD without a policy stream is refused
+    with a 61-character reason."""
+    assert command(m.MAV_CMD_DO_SET_MODE, 1, 6) == m.MAV_RESULT_DENIED
+    chunks = {}
+    end = time.time() + 5
+    while time.time() < end:
+        t = recv("STATUSTEXT", 1)
+        if t is None:
+            continue
+        chunks.setdefault(t.id, []).append((t.chunk_seq, t.text))
+        for parts in chunks.values():
+            whole = "".join(text for _, text in sorted(parts))
+            if whole.startswith("Switching to Offboard denied") and len(parts) >= 2:
+                assert [seq for seq, _ in sorted(parts)] == list(range(len(parts))), parts
+                assert whole == "Switching to Offboard denied: no steady policy command stream", whole
+                return
+    raise AssertionError(f"no chunked STATUSTEXT: {chunks}")
 
 
 def check_takeoff_land():

@@ -53,6 +53,7 @@ fn heartbeat_telemetry_parameters_and_commands() -> Result<()> {
             "telemetry",
             "params",
             "unsupported",
+            "long_text",
             "malformed",
         ],
         &[],

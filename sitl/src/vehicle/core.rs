@@ -195,6 +195,8 @@ pub struct Vehicle {
 
     out: VecDeque<(Link, Vec<u8>)>,
     seq: [u8; 2],
+    /// STATUSTEXT `id` of the next text (PX4 numbers every text, from 0).
+    statustext_id: u16,
     stats: VehicleStats,
     uid: u64,
 }
@@ -261,6 +263,7 @@ impl Vehicle {
             streams: Streams::px4_normal(),
             out: VecDeque::new(),
             seq: [0; 2],
+            statustext_id: 0,
             stats: VehicleStats::default(),
             uid: 0x5349_544c_0000_0000 ^ (u64::from(cfg.sysid) << 8) ^ cfg.seed,
         };
@@ -682,10 +685,14 @@ impl Vehicle {
 
     /// STATUSTEXT to both links (the policy link only when an autopilot is there).
     pub fn statustext(&mut self, severity: MavSeverity, text: &str) {
-        let m = telemetry::statustext(severity, text);
-        self.send(Link::Gcs, m.clone());
-        if self.policy_present(self.wall_us) {
-            self.send(Link::Policy, m);
+        let id = self.statustext_id;
+        self.statustext_id = id.wrapping_add(1);
+        let to_policy = self.policy_present(self.wall_us);
+        for m in telemetry::statustext(severity, text, id) {
+            self.send(Link::Gcs, m.clone());
+            if to_policy {
+                self.send(Link::Policy, m);
+            }
         }
     }
 

@@ -485,18 +485,31 @@ pub fn available_modes_monitor() -> MavMessage {
     MavMessage::AVAILABLE_MODES_MONITOR(AVAILABLE_MODES_MONITOR_DATA { seq: 0 })
 }
 
-/// STATUSTEXT, cut to the 50 characters of one chunk.
-pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
-    let mut t: String = text.chars().take(50).collect();
-    while t.len() > 50 {
-        t.pop();
+/// STATUSTEXT of `text`, numbered `id`, in chunks of the field's 50 bytes as PX4 sends a long
+/// text (`src/modules/mavlink/streams/STATUSTEXT.hpp`: `chunk_seq` from 0, a last chunk shorter
+/// than 50 bytes padded with NULs ends the text; a text of exactly 50 n bytes ends with a full
+/// chunk). Chunks are cut at character boundaries, so each is valid UTF-8.
+pub fn statustext(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage> {
+    const CHUNK: usize = 50;
+    let mut out = Vec::new();
+    let mut rest = text;
+    loop {
+        let mut n = rest.len().min(CHUNK);
+        while !rest.is_char_boundary(n) {
+            n -= 1;
+        }
+        let (chunk, tail) = rest.split_at(n);
+        out.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: chunk.into(),
+            id,
+            chunk_seq: out.len().min(255) as u8,
+        }));
+        rest = tail;
+        if rest.is_empty() || out.len() == 256 {
+            return out;
+        }
     }
-    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-        severity,
-        text: t.as_str().into(),
-        id: 0,
-        chunk_seq: 0,
-    })
 }
 
 /// HIL_STATE_QUATERNION of the policy link (units of the MAVLink definition: degE7, mm,
@@ -565,11 +578,32 @@ mod tests {
     }
 
     #[test]
-    fn statustext_is_cut_to_one_chunk() {
-        let long = "x".repeat(80);
-        let MavMessage::STATUSTEXT(t) = statustext(MavSeverity::MAV_SEVERITY_INFO, &long) else {
-            unreachable!()
+    fn a_long_statustext_goes_in_numbered_chunks() {
+        let text = |m: &MavMessage| match m {
+            MavMessage::STATUSTEXT(t) => {
+                (t.text.to_str().unwrap_or("").to_string(), t.id, t.chunk_seq)
+            }
+            _ => unreachable!(),
         };
-        assert_eq!(t.text.to_str().map(|s| s.len()).unwrap_or(50), 50);
+        let short = statustext(MavSeverity::MAV_SEVERITY_INFO, "Armed", 7);
+        assert_eq!(
+            short.iter().map(text).collect::<Vec<_>>(),
+            [("Armed".to_string(), 7, 0)]
+        );
+        let long =
+            "Switching to Offboard denied: no steady policy command stream, and more besides";
+        let chunks = statustext(MavSeverity::MAV_SEVERITY_CRITICAL, long, 8);
+        let got: Vec<_> = chunks.iter().map(text).collect();
+        assert_eq!(got.len(), 2);
+        assert_eq!((got[0].1, got[0].2, got[1].1, got[1].2), (8, 0, 8, 1));
+        assert_eq!(got[0].0.len(), 50);
+        assert_eq!(format!("{}{}", got[0].0, got[1].0), long);
+        // Multi-byte characters are never split.
+        let wide = "é".repeat(40);
+        let parts: Vec<_> = statustext(MavSeverity::MAV_SEVERITY_INFO, &wide, 1)
+            .iter()
+            .map(text)
+            .collect();
+        assert_eq!(parts.iter().map(|p| p.0.as_str()).collect::<String>(), wide);
     }
 }
