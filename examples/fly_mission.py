@@ -18,6 +18,7 @@ import argparse
 import csv
 import json
 import math
+import struct
 import sys
 import time
 
@@ -137,6 +138,29 @@ def command(m, target, cmd, params, timeout_s=5.0):
     raise Failure(f"no COMMAND_ACK for command {cmd}")
 
 
+def record_tlog(m, path):
+    """Records both directions of the session in `path` as a .tlog (each frame after its 64-bit
+    big-endian UNIX time in us, the format QGroundControl, MAVExplorer and pymavlink read).
+    pymavlink's own loggers do not serve here: over UDP its receive path writes neither the raw
+    nor the timestamped log, so the file stayed empty."""
+    f = open(path, "wb")
+
+    def write(msg):
+        if msg.get_type() != "BAD_DATA":
+            f.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
+            f.flush()
+
+    post = m.post_message
+
+    def post_and_record(msg):
+        write(msg)
+        post(msg)
+
+    m.post_message = post_and_record
+    m.mav.set_send_callback(write)
+    return f
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("plan")
@@ -158,7 +182,7 @@ def main():
     m = mavutil.mavlink_connection(args.connect, source_system=255, source_component=190,
                                    dialect="common", autoreconnect=True)
     if args.tlog:
-        m.setup_logfile_raw(args.tlog)
+        tlog = record_tlog(m, args.tlog)
     hb = wait_msg(m, "HEARTBEAT", 15.0,
                   lambda h: h.get_srcSystem() == args.sysid
                   and h.type != mavutil.mavlink.MAV_TYPE_GCS)
