@@ -5,7 +5,7 @@ Usage: sitl_gcs_check.py PORT CHECK [CHECK...]
 Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle's heartbeat,
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
-prearm, takeoff_land, qgc_takeoff, reposition, long_text, rtl, gcs_loss, malformed.
+prearm, takeoff_land, qgc_takeoff, reposition, long_text, kill_fall, rtl, gcs_loss, malformed.
 """
 
 import math
@@ -346,6 +346,15 @@ def check_long_text():
                 assert whole == "Switching to Offboard denied: no steady policy command stream", whole
                 return
     raise AssertionError(f"no chunked STATUSTEXT: {chunks}")
+
+
+def check_kill_fall():
+    """A kill in the air (a forced disarm, MAVProxy's `disarm force`): the vehicle falls and its
+    impact counts as a crash."""
+    takeoff()
+    assert command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == m.MAV_RESULT_ACCEPTED
+    wait_for(lambda x: x.get_type() == "STATUSTEXT" and "hard impact" in x.text, 20,
+             "the crash of the fall")
 
 
 def check_takeoff_land():

@@ -92,6 +92,12 @@ fn reposition_without_a_position_changes_height_and_heading_only() -> Result<()>
 }
 
 #[test]
+fn a_fall_after_a_kill_is_a_crash() -> Result<()> {
+    checks("sitl_kill_fall", &["kill_fall"], &["--speed", "3"])?;
+    Ok(())
+}
+
+#[test]
 fn return_to_launch_lands_at_home() -> Result<()> {
     checks("sitl_rtl", &["rtl"], &["--speed", "3"])?;
     Ok(())

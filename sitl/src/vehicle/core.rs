@@ -530,8 +530,10 @@ impl Vehicle {
             self.on_crash("Critical failure: simulation diverged");
         }
 
-        // Contacts: the one crash definition (`physics::contact`).
-        if self.commander.armed && !self.commander.crashed {
+        // Contacts: the one crash definition (`physics::contact`). Armed or not: a vehicle that
+        // falls after a kill (a forced disarm in the air) and hits the ground hard has crashed
+        // too. A disarmed vehicle standing on the ground does not collide with anything.
+        if !self.commander.crashed && (self.commander.armed || !was_on_ground) {
             let radius = self.quad.preset().collision_radius_m;
             match contact::classify(&self.state, was_on_ground, &self.world, radius) {
                 Contact::Crash(CrashKind::Obstacle) => {

@@ -591,4 +591,35 @@ mod tests {
                 .contains(S::MAV_SYS_STATUS_GEOFENCE)
         );
     }
+
+    #[test]
+    fn a_fall_after_a_kill_is_a_crash() {
+        let mut s = Sim::new();
+        s.run(0.5);
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        assert!(s.height() > 2.0);
+        // MAVProxy's `disarm force` / QGC's kill: disarm in the air with the magic number.
+        let kill = [0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, kill),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert!(!s.v.armed());
+        s.run(3.0);
+        assert_eq!(s.v.stats().crashes, 1);
+        assert!(
+            s.texts().iter().any(|t| t.contains("hard impact")),
+            "{:?}",
+            s.texts()
+        );
+    }
+
+    #[test]
+    fn standing_disarmed_on_the_ground_is_no_crash() {
+        let mut s = Sim::new();
+        s.run(5.0);
+        assert_eq!(s.v.stats().crashes, 0);
+    }
 }
