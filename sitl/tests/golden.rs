@@ -250,8 +250,9 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// Recorded from the code before the vehicle's split (issue 14): 0x8d4e_1db8_3f66_2e33, kept by
 /// the split. Issue 15 then changed the bytes of some messages and nothing else (the same
 /// steps, the same gates): the int32 PARAM_VALUEs bytewise, SYS_STATUS's GEOFENCE bit, every
-/// STATUSTEXT numbered (`id`) as PX4 numbers them.
-const GOLDEN: (u64, u64, u64) = (0x0836_e3c5_eb4c_9d8b, 49_142, 11);
+/// STATUSTEXT numbered (`id`) as PX4 numbers them, SYS_STATUS's extended bits and
+/// BATTERY_STATUS's fault bits empty instead of the dialect's defaults.
+const GOLDEN: (u64, u64, u64) = (0x4221_82f5_58bb_202c, 49_142, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
@@ -264,7 +265,7 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
 /// Recorded from the code before the vehicle's split (issue 14), commit 7a2ff26:
 /// 0xd7b3_b98a_81a4_9dce, kept by the split; issue 15's message changes (see [`GOLDEN`]) changed
 /// bytes only: the same steps, flown by the policy.
-const GOLDEN_POLICY: (u64, u64, u64) = (0x5821_9391_2608_5410, 30_000, 27_847);
+const GOLDEN_POLICY: (u64, u64, u64) = (0xec1a_1120_dac9_87b4, 30_000, 27_847);
 
 #[test]
 fn lockstep_policy_flight_hashes_to_the_golden_digest() {

@@ -123,16 +123,30 @@ def check_heartbeat():
     assert av.uid != 0
 
 
+def attitude_interval_ms(n):
+    """The mean interval of the next `n` ATTITUDE messages on the vehicle's own clock
+    (time_boot_ms), so a slow test machine does not change the figure."""
+    stamps = []
+    wait_for(lambda x: x.get_type() == "ATTITUDE" and stamps.append(x.time_boot_ms) is None
+             and len(stamps) >= n, 30, f"{n} ATTITUDE messages")
+    return (stamps[-1] - stamps[0]) / (len(stamps) - 1)
+
+
 def check_telemetry():
-    seen = {}
-    for msg in pump(3.0):
-        seen[msg.get_type()] = seen.get(msg.get_type(), 0) + 1
-    for t in ("ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
+    wanted = {"ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
               "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS", "EXTENDED_SYS_STATE", "BATTERY_STATUS",
-              "HOME_POSITION", "MISSION_CURRENT"):
-        assert t in seen, f"no {t} in 3 s; seen {sorted(seen)}"
-    assert seen["ATTITUDE"] >= 30, f"ATTITUDE at {seen['ATTITUDE'] / 3:.1f} Hz, expected 15"
+              "HOME_POSITION", "MISSION_CURRENT"}
+    seen = set()
+    wait_for(lambda x: seen.add(x.get_type()) is None and wanted <= seen, 30,
+             f"every stream of {sorted(wanted)}")
+    # PX4's normal-mode rate: ATTITUDE at 15 Hz (67 ms).
+    dt = attitude_interval_ms(16)
+    assert 55 <= dt <= 80, f"ATTITUDE every {dt:.0f} ms, expected 67 (15 Hz)"
     ss = recv("SYS_STATUS", 3)
+    # No extended sensors and no battery fault (not the dialect's defaults).
+    assert ss.onboard_control_sensors_present_extended == 0, ss
+    bs = recv("BATTERY_STATUS", 5)
+    assert bs is not None and bs.fault_bitmask == 0, bs
     assert ss.onboard_control_sensors_health & m.MAV_SYS_STATUS_PREARM_CHECK, "pre-arm check bit not healthy"
     assert ss.voltage_battery > 10000, ss
     gp = recv("GLOBAL_POSITION_INT", 3)
@@ -141,8 +155,9 @@ def check_telemetry():
     assert es.landed_state == m.MAV_LANDED_STATE_ON_GROUND, es
     # SET_MESSAGE_INTERVAL changes a rate: ATTITUDE at 50 Hz.
     assert command(m.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 20000) == m.MAV_RESULT_ACCEPTED
-    n = sum(1 for x in pump(2.0) if x.get_type() == "ATTITUDE")
-    assert n >= 80, f"ATTITUDE {n / 2:.0f} Hz after asking for 50"
+    attitude_interval_ms(3)  # the ones already on their way at the old rate
+    dt = attitude_interval_ms(50)
+    assert 15 <= dt <= 25, f"ATTITUDE every {dt:.0f} ms after asking for 20 (50 Hz)"
     assert command(m.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 0) == m.MAV_RESULT_ACCEPTED
 
 

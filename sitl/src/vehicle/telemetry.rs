@@ -252,6 +252,11 @@ pub fn sys_status(v: &View<'_>) -> MavMessage {
         voltage_battery: (b.voltage_v * 1000.0).round().clamp(0.0, 65534.0) as u16,
         current_battery: sat_i16(b.current_a * 100.0),
         battery_remaining: (b.remaining * 100.0).round().clamp(0.0, 100.0) as i8,
+        // The extended sensor bits name none of ours. Spelled out: the dialect's Default for a
+        // bitmask is its first flag (MAV_SYS_STATUS_RECOVERY_SYSTEM), not the empty set.
+        onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
+        onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
+        onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
         ..Default::default()
     })
 }
@@ -403,6 +408,10 @@ pub fn battery_status(v: &View<'_>) -> MavMessage {
         battery_remaining: (b.remaining * 100.0).round().clamp(0.0, 100.0) as i8,
         time_remaining: 0,
         charge_state: MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+        // No fault. Spelled out: the dialect's Default for this bitmask is its first flag
+        // (MAV_BATTERY_FAULT_DEEP_DISCHARGE), which a ground station shows as a battery fault.
+        fault_bitmask: MavBatteryFault::empty(),
+        mode: MavBatteryMode::MAV_BATTERY_MODE_UNKNOWN,
         ..Default::default()
     })
 }
@@ -575,6 +584,18 @@ mod tests {
         assert!(s.set_interval(ATTITUDE_DATA::ID, 0.0));
         assert!(s.due(4_000_000).contains(&ATTITUDE_DATA::ID));
         assert!(!s.set_interval(12345, 1000.0));
+    }
+
+    #[test]
+    fn the_dialect_defaults_of_bitmasks_are_not_empty_so_they_are_spelled_out() {
+        // Why sys_status and battery_status set these fields: the defaults report a recovery
+        // system and a deep-discharge fault.
+        assert!(
+            !SYS_STATUS_DATA::default()
+                .onboard_control_sensors_present_extended
+                .is_empty()
+        );
+        assert!(!BATTERY_STATUS_DATA::default().fault_bitmask.is_empty());
     }
 
     #[test]
