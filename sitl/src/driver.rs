@@ -2,13 +2,15 @@
 //! [`Vehicle`]s. It only moves bytes and time; every protocol decision is the vehicle's.
 //!
 //! Links, as PX4 SITL has them (PX4 `ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink`):
-//! vehicle `i` (0-based) has its GCS socket on 127.0.0.1:(18570 + i) (an ephemeral port when
-//! that one is taken) sending to 127.0.0.1:`--udp` and answering every peer that talks to it,
-//! and its policy socket on 127.0.0.1:(`--autopilot-port` + i) (skipping the GCS port, see
-//! [`policy_port`]), answering the autopilot that talks to it.
+//! vehicle `i` (0-based) has its GCS socket on `--gcs-bind`:(18570 + i) (127.0.0.1 unless asked;
+//! an ephemeral port when that one is taken) sending to `--gcs-partner`:`--udp` (127.0.0.1
+//! unless asked) and answering every peer that talks to it (only loopback peers while bound to
+//! loopback), and its policy socket on 127.0.0.1:(`--autopilot-port` + i) (skipping the GCS
+//! port, see [`policy_port`]), answering the autopilot that talks to it. The policy link stays
+//! on loopback: it commands the motors.
 
 use std::io::Write;
-use std::net::SocketAddr;
+use std::net::{IpAddr, SocketAddr};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -33,6 +35,13 @@ pub enum Pacing {
 #[derive(Debug, Clone)]
 pub struct DriverConfig {
     pub gcs_port: u16,
+    /// The address the GCS sockets bind (`--gcs-bind`): loopback by default; another address
+    /// (`0.0.0.0` for all) lets a ground station on another host (a VM, a container's host)
+    /// connect, as PX4 SITL's MAVLink instances bind any address.
+    pub gcs_bind: IpAddr,
+    /// Where the GCS link sends before a ground station has talked (`--gcs-partner`): PX4's
+    /// `mavlink start -t <partner IP>` (`src/modules/mavlink/mavlink_main.cpp`).
+    pub gcs_partner: IpAddr,
     pub autopilot_port: u16,
     pub pacing: Pacing,
     pub tlog: Option<PathBuf>,
@@ -65,6 +74,8 @@ struct Sockets {
     gcs: Arc<UdpSocket>,
     policy: Arc<UdpSocket>,
     gcs_peers: Vec<SocketAddr>,
+    /// The GCS socket is bound beyond loopback: peers from other hosts are answered.
+    gcs_open: bool,
     policy_peer: Option<SocketAddr>,
 }
 
@@ -149,9 +160,11 @@ async fn bind_links(
 ) -> anyhow::Result<Vec<Sockets>> {
     let mut socks = Vec::with_capacity(vehicles.len());
     for (i, v) in vehicles.iter().enumerate() {
-        let gcs = match UdpSocket::bind(("127.0.0.1", 18570 + i as u16)).await {
+        let gcs = match UdpSocket::bind((cfg.gcs_bind, 18570 + i as u16)).await {
             Ok(s) => s,
-            Err(_) => UdpSocket::bind(("127.0.0.1", 0)).await?,
+            Err(_) => UdpSocket::bind((cfg.gcs_bind, 0))
+                .await
+                .with_context(|| format!("cannot bind the GCS link on {}", cfg.gcs_bind))?,
         };
         let pport =
             policy_port(cfg.autopilot_port, cfg.gcs_port, i).context("policy port overflow")?;
@@ -191,7 +204,8 @@ async fn bind_links(
         socks.push(Sockets {
             gcs,
             policy,
-            gcs_peers: vec![SocketAddr::from(([127, 0, 0, 1], cfg.gcs_port))],
+            gcs_peers: vec![SocketAddr::new(cfg.gcs_partner, cfg.gcs_port)],
+            gcs_open: !cfg.gcs_bind.is_loopback(),
             policy_peer: None,
         });
     }
@@ -280,8 +294,10 @@ fn deliver(
     let s = &mut socks[m.vehicle];
     match m.link {
         Link::Gcs => {
-            if !m.from.ip().is_loopback() {
-                return; // only loopback peers (the GCS socket is bound to 127.0.0.1 anyway)
+            // Bound to loopback (the default), only loopback peers; bound wider by the
+            // operator (`--gcs-bind`), any peer that talks is answered, as PX4 SITL does.
+            if !m.from.ip().is_loopback() && !s.gcs_open {
+                return;
             }
             if !s.gcs_peers.contains(&m.from) {
                 s.gcs_peers.push(m.from);

@@ -273,3 +273,59 @@ fn exit_report_counts_what_was_dropped() -> Result<()> {
     assert!(figure(&out, "gcs_malformed_datagrams").is_some(), "{out}");
     Ok(())
 }
+
+/// A ground station on another host (QGroundControl in a VM, on a container's host): with
+/// `--gcs-bind 0.0.0.0 --gcs-partner IP` the vehicle sends to that address and answers a peer
+/// that is not on loopback; bound to loopback (the default) it does not answer that peer. Run in
+/// a network namespace of the test's own (`unshare -n`, so the fixed ports cannot collide),
+/// where 10.200.0.1 is a second address that is not loopback.
+#[test]
+fn a_ground_station_on_another_address_connects_only_when_bound_wider() -> Result<()> {
+    let dir = scratch_dir("sitl_gcs_bind");
+    // The client is bound to 10.200.0.1, so what it sends comes from that address.
+    let check = "import sys\n\
+                 from pymavlink import mavutil\n\
+                 c = mavutil.mavlink_connection('udpin:10.200.0.1:14550', source_system=255)\n\
+                 hb = c.wait_heartbeat(timeout=30)\n\
+                 assert hb is not None, 'no heartbeat'\n\
+                 p = None\n\
+                 for _ in range(int(sys.argv[1])):\n\
+                 \x20   c.mav.param_request_read_send(1, 1, b'MIS_TAKEOFF_ALT', -1)\n\
+                 \x20   p = c.recv_match(type='PARAM_VALUE', blocking=True, timeout=1)\n\
+                 \x20   if p is not None: break\n\
+                 print(sys.argv[2] + ':', 1 if p is not None else 0)\n";
+    std::fs::write(dir.join("check.py"), check)?;
+    let run = |bind: &str, tries: u32, name: &str| {
+        format!(
+            "{sitl} --udp 14550 --autopilot-port 14540 --gcs-bind {bind} --gcs-partner 10.200.0.1 \
+               --duration-s 120 > {dir}/sitl-{name}.out 2>&1 &\n\
+             {py} {dir}/check.py {tries} {name}\n\
+             kill -INT $!\n\
+             wait\n",
+            sitl = bin("sitl").display(),
+            py = python().display(),
+            dir = dir.display()
+        )
+    };
+    let script = format!(
+        "set -e\nip link set lo up\nip addr add 10.200.0.1/32 dev lo\n{}{}",
+        run("127.0.0.1", 5, "answered_bound_to_loopback"),
+        run("0.0.0.0", 20, "answered_bound_to_any")
+    );
+    let mut c = Command::new("unshare");
+    c.args(["-n", "bash", "-c", &script]);
+    let out = run_with_timeout(c, Duration::from_secs(180))?;
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        figure(&text, "answered_bound_to_loopback"),
+        Some(0.0),
+        "{text}"
+    );
+    assert_eq!(figure(&text, "answered_bound_to_any"), Some(1.0), "{text}");
+    Ok(())
+}

@@ -27,9 +27,18 @@ enum Command {
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// GCS link: send to 127.0.0.1:PORT (QGroundControl, pymavlink `udpin:0.0.0.0:PORT`).
+    /// GCS link: send to PARTNER:PORT (QGroundControl, pymavlink `udpin:0.0.0.0:PORT`).
     #[arg(long, default_value_t = 14550)]
     udp: u16,
+    /// GCS link: the address its sockets bind. Loopback by default: only this host's ground
+    /// stations connect. `0.0.0.0` (any) or an interface's address lets QGroundControl in a VM,
+    /// on a container's host or on another machine connect, as to PX4 SITL.
+    #[arg(long, default_value = "127.0.0.1")]
+    gcs_bind: std::net::IpAddr,
+    /// GCS link: where it sends before a ground station has talked to it (PX4's `mavlink start
+    /// -t <partner IP>`); a ground station that talks is answered wherever it is.
+    #[arg(long, default_value = "127.0.0.1")]
+    gcs_partner: std::net::IpAddr,
     /// Policy link: vehicle i listens on 127.0.0.1:(PORT + i) for the autopilot, skipping the
     /// GCS port (16 vehicles: 14540-14549 and 14551-14556).
     #[arg(long, default_value_t = 14540)]
@@ -203,6 +212,8 @@ fn main() -> anyhow::Result<()> {
     }
     let cfg = DriverConfig {
         gcs_port: args.udp,
+        gcs_bind: args.gcs_bind,
+        gcs_partner: args.gcs_partner,
         autopilot_port: args.autopilot_port,
         pacing: if args.lockstep {
             Pacing::Lockstep
@@ -214,11 +225,13 @@ fn main() -> anyhow::Result<()> {
         exit_when_done: args.exit_when_done,
     };
     eprintln!(
-        "sitl: {} vehicle(s) ({}, {} world, seed {}), GCS link -> 127.0.0.1:{}, policy link on 127.0.0.1:{}{}",
+        "sitl: {} vehicle(s) ({}, {} world, seed {}), GCS link on {} -> {}:{}, policy link on 127.0.0.1:{}{}",
         vehicles.len(),
         args.preset,
         args.world,
         args.seed,
+        args.gcs_bind,
+        args.gcs_partner,
         args.udp,
         args.autopilot_port,
         if args.vehicles > 1 { "+i" } else { "" }
