@@ -5,7 +5,7 @@ Usage: sitl_gcs_check.py PORT CHECK [CHECK...]
 Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle's heartbeat,
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
-prearm, takeoff_land, qgc_takeoff, reposition, long_text, kill_fall, rtl, gcs_loss, malformed.
+prearm, takeoff_land, qgc_takeoff, reposition, long_text, services, kill_fall, rtl, gcs_loss, malformed.
 """
 
 import math
@@ -370,6 +370,17 @@ def check_kill_fall():
     assert command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == m.MAV_RESULT_ACCEPTED
     wait_for(lambda x: x.get_type() == "STATUSTEXT" and "hard impact" in x.text, 20,
              "the crash of the fall")
+
+
+def check_services():
+    """Services PX4 answers that clients ask for: GET_MESSAGE_INTERVAL (MESSAGE_INTERVAL after the
+    ACK) and REQUEST_PROTOCOL_VERSION."""
+    assert command(m.MAV_CMD_GET_MESSAGE_INTERVAL, 30) == m.MAV_RESULT_ACCEPTED
+    mi = recv("MESSAGE_INTERVAL", 3, lambda x: x.message_id == 30)
+    assert mi is not None and mi.interval_us == 66666, mi
+    # Accepted; the PROTOCOL_VERSION it sends is checked by sitl's unit test, since pymavlink's
+    # common dialect no longer has that message and cannot decode it.
+    assert command(m.MAV_CMD_REQUEST_PROTOCOL_VERSION) == m.MAV_RESULT_ACCEPTED
 
 
 def check_takeoff_land():

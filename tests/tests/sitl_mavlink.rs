@@ -54,6 +54,7 @@ fn heartbeat_telemetry_parameters_and_commands() -> Result<()> {
             "params",
             "unsupported",
             "long_text",
+            "services",
             "malformed",
         ],
         &[],

@@ -135,6 +135,16 @@ impl Streams {
         }
     }
 
+    /// MAV_CMD_GET_MESSAGE_INTERVAL's answer for `id`: its interval, us; -1 when it is off, 0
+    /// when it is not a stream of this link (MESSAGE_INTERVAL's own encoding).
+    pub fn interval_us(&self, id: u32) -> i32 {
+        match self.streams.iter().find(|s| s.id == id) {
+            Some(s) if s.interval_us > 0 => i32::try_from(s.interval_us).unwrap_or(i32::MAX),
+            Some(_) => -1,
+            None => 0,
+        }
+    }
+
     /// MAV_CMD_SET_MESSAGE_INTERVAL: `interval_us` -1 disables, 0 restores the default,
     /// otherwise the interval. Unknown messages: false (UNSUPPORTED).
     pub fn set_interval(&mut self, id: u32, interval_us: f32) -> bool {

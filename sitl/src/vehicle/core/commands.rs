@@ -212,8 +212,11 @@ impl Vehicle {
             // by older ground stations.
             #[allow(deprecated)]
             MAV_CMD_SET_MESSAGE_INTERVAL
+            | MAV_CMD_GET_MESSAGE_INTERVAL
             | MAV_CMD_REQUEST_MESSAGE
+            | MAV_CMD_REQUEST_PROTOCOL_VERSION
             | MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => self.cmd_messages(link, cmd, a),
+            MAV_CMD_DO_SET_MISSION_CURRENT => self.cmd_set_mission_current(a),
             MAV_CMD_INJECT_FAILURE => self.cmd_inject_failure(a),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         }
@@ -383,6 +386,19 @@ impl Vehicle {
                     MAV_RESULT_UNSUPPORTED
                 }
             }
+            // Superseded by REQUEST_MESSAGE(MESSAGE_INTERVAL), still sent by older clients.
+            #[allow(deprecated)]
+            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
+                let m = self.message_interval(link, a.p[0] as u32);
+                self.send(link, m);
+                MAV_RESULT_ACCEPTED
+            }
+            // Superseded by REQUEST_MESSAGE(PROTOCOL_VERSION), still sent by older clients.
+            #[allow(deprecated)]
+            MavCmd::MAV_CMD_REQUEST_PROTOCOL_VERSION => {
+                self.send(link, telemetry::protocol_version());
+                MAV_RESULT_ACCEPTED
+            }
             #[allow(deprecated)] // see `command`
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 self.send_requested(link, AUTOPILOT_VERSION_DATA::ID, 0.0);
@@ -390,6 +406,18 @@ impl Vehicle {
             }
             _ => MAV_RESULT_UNSUPPORTED,
         }
+    }
+
+    /// DO_SET_MISSION_CURRENT: param1 the mission item to fly next (PX4 `Commander.cpp`
+    /// hands it to the navigator; an item past the end, or no mission, is denied).
+    fn cmd_set_mission_current(&mut self, a: &CmdArgs) -> MavResult {
+        let seq = a.p[0];
+        let count = self.missions.gcs.items().len();
+        if !(seq.is_finite() && seq >= 0.0 && (seq as usize) < count) {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        self.set_current_item(seq as u16);
+        MavResult::MAV_RESULT_ACCEPTED
     }
 
     /// INJECT_FAILURE (GPS off/on), only with SYS_FAILURE_EN = 1 as in PX4.
@@ -418,6 +446,20 @@ impl Vehicle {
     }
 
     /// Answers REQUEST_MESSAGE; false for a message we cannot send.
+    /// MESSAGE_INTERVAL of message `id` on `link`: its interval, us (-1 off, 0 no such stream),
+    /// as PX4's `mavlink_receiver.cpp` (`get_message_interval`) answers it.
+    fn message_interval(&self, link: Link, id: u32) -> MavMessage {
+        let interval_us = if link == Link::Policy && id == HIL_STATE_QUATERNION_DATA::ID {
+            i32::try_from(self.control_period_us).unwrap_or(i32::MAX)
+        } else {
+            self.streams.interval_us(id)
+        };
+        MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+            interval_us,
+            message_id: id as u16,
+        })
+    }
+
     pub(super) fn send_requested(&mut self, link: Link, id: u32, p2: f32) -> bool {
         let msgs: Vec<MavMessage> = match id {
             AUTOPILOT_VERSION_DATA::ID => vec![telemetry::autopilot_version(self.uid)],
@@ -433,6 +475,7 @@ impl Vehicle {
             }
             CURRENT_MODE_DATA::ID => vec![telemetry::current_mode(self.commander.mode)],
             MISSION_CURRENT_DATA::ID => vec![self.missions.gcs.current_message()],
+            MESSAGE_INTERVAL_DATA::ID => vec![self.message_interval(link, p2 as u32)],
             #[allow(deprecated)] // see `telemetry::protocol_version`
             PROTOCOL_VERSION_DATA::ID => vec![telemetry::protocol_version()],
             _ => match self.telemetry_message(id) {
@@ -626,5 +669,60 @@ mod tests {
             ),
             MavResult::MAV_RESULT_DENIED
         );
+    }
+
+    fn interval_of(s: &mut Sim, id: u32) -> i32 {
+        let mut p = NAN7;
+        p[0] = id as f32;
+        #[allow(deprecated)] // GET_MESSAGE_INTERVAL: still sent by older clients
+        let cmd = MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL;
+        assert_eq!(s.command(cmd, p), MavResult::MAV_RESULT_ACCEPTED);
+        s.gcs_rx
+            .iter()
+            .find_map(|m| match m {
+                MavMessage::MESSAGE_INTERVAL(x) if u32::from(x.message_id) == id => {
+                    Some(x.interval_us)
+                }
+                _ => None,
+            })
+            .expect("MESSAGE_INTERVAL after the ACK")
+    }
+
+    #[test]
+    fn message_intervals_are_reported_as_px4_reports_them() {
+        let mut s = Sim::new();
+        // ATTITUDE at PX4's normal-mode 15 Hz; not a stream: 0; switched off: -1.
+        assert_eq!(interval_of(&mut s, ATTITUDE_DATA::ID), 66_666);
+        assert_eq!(interval_of(&mut s, 12_345), 0);
+        let mut p = NAN7;
+        p[0] = ATTITUDE_DATA::ID as f32;
+        p[1] = -1.0;
+        s.command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p);
+        assert_eq!(interval_of(&mut s, ATTITUDE_DATA::ID), -1);
+        // REQUEST_MESSAGE(MESSAGE_INTERVAL, id) answers the same.
+        let mut p = NAN7;
+        p[0] = MESSAGE_INTERVAL_DATA::ID as f32;
+        p[1] = VFR_HUD_DATA::ID as f32;
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_REQUEST_MESSAGE, p),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert!(s.gcs_rx.iter().any(|m| matches!(m,
+            MavMessage::MESSAGE_INTERVAL(x) if u32::from(x.message_id) == VFR_HUD_DATA::ID
+                && x.interval_us == 250_000)));
+    }
+
+    #[test]
+    fn request_protocol_version_is_answered() {
+        let mut s = Sim::new();
+        #[allow(deprecated)] // REQUEST_PROTOCOL_VERSION: still sent by older clients
+        let cmd = MavCmd::MAV_CMD_REQUEST_PROTOCOL_VERSION;
+        assert_eq!(s.command(cmd, NAN7), MavResult::MAV_RESULT_ACCEPTED);
+        #[allow(deprecated)] // PROTOCOL_VERSION: see `telemetry::protocol_version`
+        let answered = s
+            .gcs_rx
+            .iter()
+            .any(|m| matches!(m, MavMessage::PROTOCOL_VERSION(v) if v.version == 200));
+        assert!(answered);
     }
 }

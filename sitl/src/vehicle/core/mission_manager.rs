@@ -318,4 +318,43 @@ mod tests {
         assert_eq!(count(&s.gcs_rx), Some(n));
         assert_eq!(count(&s.policy_rx), Some(n));
     }
+
+    #[test]
+    fn do_set_mission_current_picks_the_next_item_and_refuses_one_past_the_end() {
+        let mut s = Sim::new();
+        let mut p = NAN7;
+        p[0] = 2.0;
+        // No mission yet.
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT, p),
+            MavResult::MAV_RESULT_DENIED
+        );
+        let world = World::generate(WorldKind::Open, 1);
+        let m = world.default_mission().unwrap();
+        let mut c = Config::new(
+            1,
+            Preset::builtin("px4_quad").unwrap(),
+            world,
+            PX4_SITL_HOME,
+        );
+        c.noise = SensorNoise::ideal();
+        c.mission = Some(m);
+        s.v = Vehicle::new(c);
+        s.run(0.2);
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT, p),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        s.run(1.5);
+        let current = s.gcs_rx.iter().rev().find_map(|m| match m {
+            MavMessage::MISSION_CURRENT(c) => Some(c.seq),
+            _ => None,
+        });
+        assert_eq!(current, Some(2));
+        p[0] = 9999.0;
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT, p),
+            MavResult::MAV_RESULT_DENIED
+        );
+    }
 }
