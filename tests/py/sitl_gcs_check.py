@@ -374,10 +374,14 @@ def check_kill_fall():
 
 def check_services():
     """Services PX4 answers that clients ask for: GET_MESSAGE_INTERVAL (MESSAGE_INTERVAL after the
-    ACK) and REQUEST_PROTOCOL_VERSION."""
+    ACK), TIMESYNC and REQUEST_PROTOCOL_VERSION."""
     assert command(m.MAV_CMD_GET_MESSAGE_INTERVAL, 30) == m.MAV_RESULT_ACCEPTED
     mi = recv("MESSAGE_INTERVAL", 3, lambda x: x.message_id == 30)
     assert mi is not None and mi.interval_us == 66666, mi
+    # TIMESYNC (MAVSDK and MAVROS estimate the clock offset with it): stamped and returned.
+    conn.mav.timesync_send(0, 987654321)
+    ts = recv("TIMESYNC", 3, lambda x: x.ts1 == 987654321 and x.tc1 != 0)
+    assert ts is not None, "no TIMESYNC answer"
     # Accepted; the PROTOCOL_VERSION it sends is checked by sitl's unit test, since pymavlink's
     # common dialect no longer has that message and cannot decode it.
     assert command(m.MAV_CMD_REQUEST_PROTOCOL_VERSION) == m.MAV_RESULT_ACCEPTED

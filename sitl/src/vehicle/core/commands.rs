@@ -96,6 +96,20 @@ impl Vehicle {
                 };
                 self.ack_at(at, link, sys, comp, c.command, res);
             }
+            // TIMESYNC from a peer (tc1 = 0): stamped with our clock and returned, as PX4's
+            // `src/lib/timesync/Timesync.cpp` does (`tc1` = now in ns, `ts1` echoed, addressed
+            // to the sender). Our clock is the simulation's, as PX4 SITL's in lockstep.
+            MavMessage::TIMESYNC(t)
+                if t.tc1 == 0 && (t.target_system == 0 || t.target_system == self.sysid) =>
+            {
+                let reply = MavMessage::TIMESYNC(TIMESYNC_DATA {
+                    tc1: i64::try_from(self.sim_us.saturating_mul(1000)).unwrap_or(i64::MAX),
+                    ts1: t.ts1,
+                    target_system: sys,
+                    target_component: comp,
+                });
+                self.send(link, reply);
+            }
             // SET_MODE: superseded by DO_SET_MODE (2015), still sent by ground stations.
             #[allow(deprecated)]
             MavMessage::SET_MODE(m) if m.target_system == self.sysid => {
@@ -724,5 +738,34 @@ mod tests {
             .iter()
             .any(|m| matches!(m, MavMessage::PROTOCOL_VERSION(v) if v.version == 200));
         assert!(answered);
+    }
+
+    #[test]
+    fn timesync_is_stamped_and_returned_to_its_sender() {
+        let mut s = Sim::new();
+        s.run(1.0);
+        s.gcs_rx.clear();
+        s.gcs(MavMessage::TIMESYNC(TIMESYNC_DATA {
+            tc1: 0,
+            ts1: 123_456_789,
+            target_system: 0,
+            target_component: 0,
+        }));
+        let reply = s.gcs_rx.iter().find_map(|m| match m {
+            MavMessage::TIMESYNC(t) => Some(t.clone()),
+            _ => None,
+        });
+        let t = reply.expect("a TIMESYNC back");
+        assert_eq!(t.ts1, 123_456_789);
+        assert_eq!(t.tc1, (s.v.sim_us() * 1000) as i64);
+        assert_eq!((t.target_system, t.target_component), (255, 190));
+        // A reply (tc1 set) is not answered again.
+        s.gcs_rx.clear();
+        s.gcs(MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 5, ..t }));
+        assert!(
+            !s.gcs_rx
+                .iter()
+                .any(|m| matches!(m, MavMessage::TIMESYNC(_)))
+        );
     }
 }
