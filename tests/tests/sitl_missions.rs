@@ -46,19 +46,30 @@ fn own_controller_flies_every_default_mission_of_both_worlds() -> Result<()> {
     Ok(())
 }
 
+/// `mission generate --world WORLD --seed SEED --out DIR/NAME`: the plan's path.
+fn generate(
+    dir: &std::path::Path,
+    name: &str,
+    world: &str,
+    seed: &str,
+) -> Result<std::path::PathBuf> {
+    let plan = dir.join(name);
+    let mut g = Command::new(bin("mission"));
+    g.args(["generate", "--world", world, "--seed", seed, "--out"])
+        .arg(&plan);
+    let out = run_with_timeout(g, Duration::from_secs(30))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "mission generate: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Ok(plan)
+}
+
 #[test]
 fn a_generated_plan_with_its_world_file_flies() -> Result<()> {
     let dir = scratch_dir("sitl_generated_plan");
-    let plan = dir.join("u.plan");
-    let mut g = Command::new(bin("mission"));
-    g.args(["generate", "--world", "urban", "--seed", "4", "--out"])
-        .arg(&plan);
-    let out = run_with_timeout(g, Duration::from_secs(30))?;
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let plan = generate(&dir, "u.plan", "urban", "4")?;
     // --world open here: the world file beside the plan (urban, seed 4) must win.
     let out = fly(&["--mission", plan.to_str().unwrap(), "--world", "open"])?;
     assert_eq!(figure(&out, "gates_passed"), Some(11.0), "{out}");
@@ -72,16 +83,7 @@ fn a_generated_plan_with_its_world_file_flies() -> Result<()> {
 #[test]
 fn the_demo_ground_station_flies_a_plan_and_records_a_readable_tlog() -> Result<()> {
     let dir = scratch_dir("sitl_demo_gcs");
-    let plan = dir.join("o.plan");
-    let mut g = Command::new(bin("mission"));
-    g.args(["generate", "--world", "open", "--seed", "1", "--out"])
-        .arg(&plan);
-    let out = run_with_timeout(g, Duration::from_secs(30))?;
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let plan = generate(&dir, "o.plan", "open", "1")?;
     let gcs = free_udp_port();
     let mut s = Command::new(bin("sitl"));
     s.args(["--udp", &gcs.to_string()])

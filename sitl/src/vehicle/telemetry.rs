@@ -220,7 +220,7 @@ pub fn heartbeat(v: &View<'_>) -> MavMessage {
 /// `health.is_armable` reads.
 pub fn sys_status(v: &View<'_>) -> MavMessage {
     use MavSysStatusSensor as S;
-    let present = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+    let mut present = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
         | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
         | S::MAV_SYS_STATUS_SENSOR_3D_MAG
         | S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -234,29 +234,27 @@ pub fn sys_status(v: &View<'_>) -> MavMessage {
         | S::MAV_SYS_STATUS_AHRS
         | S::MAV_SYS_STATUS_SENSOR_BATTERY
         | S::MAV_SYS_STATUS_PREARM_CHECK;
-    let mut health = present;
+    // The geofence: present and enabled when one is set; its health bit is clear only in a
+    // breach. Ground stations read a clear bit as a breach whether or not a fence is present
+    // (MAVProxy's fence module starts "healthy" and says "fence breach" on the first SYS_STATUS
+    // without the bit), so it is set whenever the vehicle is inside.
+    if v.fence_enabled {
+        present |= S::MAV_SYS_STATUS_GEOFENCE;
+    }
+    let mut health = present | S::MAV_SYS_STATUS_GEOFENCE;
+    if v.fence_breached {
+        health.remove(S::MAV_SYS_STATUS_GEOFENCE);
+    }
     if v.gps_failed() {
         health.remove(S::MAV_SYS_STATUS_SENSOR_GPS);
     }
     if v.prearm_failure().is_some() {
         health.remove(S::MAV_SYS_STATUS_PREARM_CHECK);
     }
-    // The geofence: present and enabled when one is set; its health bit is clear only in a
-    // breach. Ground stations read a clear bit as a breach whether or not a fence is present
-    // (MAVProxy's fence module starts "healthy" and says "fence breach" on the first SYS_STATUS
-    // without the bit), so it is set whenever the vehicle is inside.
-    let mut enabled = present;
-    if v.fence_enabled {
-        enabled |= S::MAV_SYS_STATUS_GEOFENCE;
-    }
-    let present = enabled;
-    if !v.fence_breached {
-        health |= S::MAV_SYS_STATUS_GEOFENCE;
-    }
     let b = v.battery_reading();
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
         onboard_control_sensors_present: present,
-        onboard_control_sensors_enabled: enabled,
+        onboard_control_sensors_enabled: present,
         onboard_control_sensors_health: health,
         load: 250,
         voltage_battery: (b.voltage_v * 1000.0).round().clamp(0.0, 65534.0) as u16,

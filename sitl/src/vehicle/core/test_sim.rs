@@ -92,6 +92,11 @@ impl Sim {
             target_component: 1,
             confirmation: 0,
         }));
+        self.ack_of(command)
+    }
+
+    /// The result of the COMMAND_ACK for `command` among the messages since the last command.
+    fn ack_of(&self, command: MavCmd) -> MavResult {
         self.gcs_rx
             .iter()
             .find_map(|m| match m {
@@ -101,7 +106,7 @@ impl Sim {
             .expect("every command is answered")
     }
 
-    /// COMMAND_INT with params 1-4, x, y (degE7) and z, in the global relative-altitude frame.
+    /// COMMAND_INT with params 1-4, x, y (degE7) and z (m AMSL), in MAV_FRAME_GLOBAL.
     pub(crate) fn command_int(
         &mut self,
         command: MavCmd,
@@ -126,13 +131,7 @@ impl Sim {
             current: 0,
             autocontinue: 0,
         }));
-        self.gcs_rx
-            .iter()
-            .find_map(|m| match m {
-                MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
-                _ => None,
-            })
-            .expect("every command is answered")
+        self.ack_of(command)
     }
 
     pub(crate) fn texts(&self) -> Vec<String> {
