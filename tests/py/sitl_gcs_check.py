@@ -5,7 +5,8 @@ Usage: sitl_gcs_check.py PORT CHECK [CHECK...]
 Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle's heartbeat,
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
-prearm, takeoff_land, qgc_takeoff, reposition, long_text, services, kill_fall, rtl, gcs_loss, malformed.
+prearm, takeoff_land, qgc_takeoff, reposition, long_text, services, kill_fall, rtl, gcs_loss, malformed,
+fleet_home (needs `sitl --vehicles 2`).
 """
 
 import math
@@ -455,6 +456,47 @@ def check_malformed():
     assert any("malformed" in t for t in TEXTS), TEXTS
     # Still alive and answering.
     assert command(m.MAV_CMD_REQUEST_MESSAGE, 148) == m.MAV_RESULT_ACCEPTED
+
+
+def command_to(sysid, cmd, *params, timeout=3.0):
+    p = list(params) + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(sysid, 1, cmd, 0, *p)
+    ack = recv("COMMAND_ACK", timeout, lambda a: a.command == cmd and a.get_srcSystem() == sysid)
+    assert ack is not None, f"no COMMAND_ACK from {sysid} for command {cmd}"
+    return ack.result
+
+
+def check_fleet_home():
+    # Each vehicle's home is its own pad (vehicle 2 stands 3 m east of vehicle 1), and RTL of
+    # vehicle 2 lands on its pad, not on vehicle 1's.
+    homes = {}
+    for sysid in (1, 2):
+        assert command_to(sysid, m.MAV_CMD_REQUEST_MESSAGE, 242) == m.MAV_RESULT_ACCEPTED
+        h = recv("HOME_POSITION", 5, lambda h, s=sysid: h.get_srcSystem() == s)
+        assert h is not None, f"no HOME_POSITION from {sysid}"
+        homes[sysid] = h
+    lat = homes[1].latitude * 1e-7
+    east = (homes[2].longitude - homes[1].longitude) * 1e-7 * 111_319.5 * math.cos(math.radians(lat))
+    assert abs(east - 3.0) < 0.1 and homes[2].latitude == homes[1].latitude, (homes[1], homes[2])
+    assert (homes[2].x, homes[2].y) == (0.0, 3.0), homes[2]
+    conn.mav.param_set_send(2, 1, b"RTL_RETURN_ALT", 6.0, m.MAV_PARAM_TYPE_REAL32)
+    assert recv("PARAM_VALUE", 3, lambda p: p.param_id == "RTL_RETURN_ALT" and p.get_srcSystem() == 2)
+    wait_for(lambda x: x.get_type() == "SYS_STATUS" and x.get_srcSystem() == 2
+             and x.onboard_control_sensors_health & m.MAV_SYS_STATUS_PREARM_CHECK, 20, "vehicle 2 ready to arm")
+    assert command_to(2, m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m.MAV_RESULT_ACCEPTED
+    assert command_to(2, m.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7) == m.MAV_RESULT_ACCEPTED
+    wait_for(lambda x: x.get_type() == "GLOBAL_POSITION_INT" and x.get_srcSystem() == 2 and x.relative_alt > 2000,
+             30, "vehicle 2 in the air")
+    north = homes[2].latitude + int(12 / 111_111 * 1e7)
+    conn.mav.command_int_send(2, 1, m.MAV_FRAME_GLOBAL, m.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, math.nan,
+                              north, homes[2].longitude, homes[2].altitude / 1000 + 4)
+    wait_for(lambda x: x.get_type() == "LOCAL_POSITION_NED" and x.get_srcSystem() == 2 and x.x > 10, 40,
+             "vehicle 2 12 m north")
+    assert command_to(2, m.MAV_CMD_NAV_RETURN_TO_LAUNCH) == m.MAV_RESULT_ACCEPTED
+    wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == 2 and not armed(x), 90,
+             "vehicle 2 to return, land and disarm")
+    lp = recv("LOCAL_POSITION_NED", 3, lambda x: x.get_srcSystem() == 2)
+    assert math.hypot(lp.x - 0.0, lp.y - 3.0) < 1.0, f"vehicle 2 landed at {lp.x:.1f}, {lp.y:.1f}, its pad is 0, 3"
 
 
 hb = conn.wait_heartbeat(timeout=10)

@@ -105,6 +105,16 @@ fn return_to_launch_lands_at_home() -> Result<()> {
 }
 
 #[test]
+fn each_vehicle_of_a_fleet_returns_to_its_own_pad() -> Result<()> {
+    checks(
+        "sitl_fleet_home",
+        &["fleet_home"],
+        &["--vehicles", "2", "--speed", "3"],
+    )?;
+    Ok(())
+}
+
+#[test]
 fn ground_station_loss_triggers_nav_dll_act() -> Result<()> {
     // Wall-clock failsafe even when simulation runs faster than real time.
     checks("sitl_gcs_loss", &["gcs_loss"], &["--speed", "3"])?;

@@ -46,7 +46,7 @@ mod navigator;
 #[cfg(test)]
 pub(super) mod test_sim;
 
-use commander::Commander;
+use commander::{Commander, Home};
 use mission_manager::MissionManager;
 use navigator::Nav;
 
@@ -86,9 +86,11 @@ pub struct Config {
     pub preset: Preset,
     pub model: ModelKind,
     pub world: World,
-    /// Geodetic home (and the start position).
+    /// The geodetic origin of the local frame: the world's, the mission's and the policy
+    /// link's (the first vehicle's pad).
     pub home: Geo,
-    /// Start position relative to home, NED (m); multi-vehicle fleets spread out.
+    /// Start position relative to that origin, NED (m); multi-vehicle fleets spread out, and
+    /// each vehicle's own home is its pad.
     pub start_ned_m: Vector3<f64>,
     /// Seed of the sensor noise.
     pub seed: u64,
@@ -174,7 +176,10 @@ pub struct Vehicle {
     sim_us: u64,
     step_us: u64,
     step_count: u64,
-    home: Geo,
+    /// Origin of the local frame (fixed: the world and the gates are drawn in it).
+    origin: Geo,
+    /// Where the vehicle returns to (`commander::Home`).
+    home: Home,
     home_set: bool,
 
     /// Both links' mission servers and the flown mission (`mission_manager`).
@@ -248,7 +253,8 @@ impl Vehicle {
             sim_us: 0,
             step_us,
             step_count: 0,
-            home: cfg.home,
+            home: Home::at(&cfg.home, cfg.start_ned_m),
+            origin: cfg.home,
             home_set: true,
             missions: MissionManager::new(cfg.sysid, COMP_ID),
             policy: PolicyLink::new(control_period_us),
@@ -301,8 +307,13 @@ impl Vehicle {
     pub fn step_us(&self) -> u64 {
         self.step_us
     }
+    /// The vehicle's home (its pad, or where it last armed, or set by DO_SET_HOME).
     pub fn home(&self) -> Geo {
-        self.home
+        self.home.geo
+    }
+    /// The geodetic origin of the local frame (the world's and the mission's).
+    pub fn origin(&self) -> Geo {
+        self.origin
     }
     pub fn stats(&self) -> VehicleStats {
         let mut s = self.stats;
@@ -698,8 +709,13 @@ impl Vehicle {
         }
     }
 
+    /// HOME_POSITION: the vehicle's home to the ground station, the frame origin to the
+    /// policy (the policy contract, `policy_wire::home`).
     fn send_home(&mut self, link: Link) {
-        let m = telemetry::home_position(&self.view());
+        let m = match link {
+            Link::Gcs => telemetry::home_position(&self.view()),
+            Link::Policy => telemetry::frame_origin(&self.view()),
+        };
         self.send(link, m);
     }
 
@@ -751,7 +767,9 @@ impl Vehicle {
             state: &self.state,
             quad: &self.quad,
             params: &self.params,
-            home: self.home,
+            origin: self.origin,
+            home: self.home.geo,
+            home_ned_m: self.home.ned_m,
             home_set: self.home_set,
             mode: self.commander.mode,
             armed: self.commander.armed,

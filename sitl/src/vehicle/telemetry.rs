@@ -21,7 +21,12 @@ pub struct View<'a> {
     pub state: &'a State,
     pub quad: &'a Quadcopter,
     pub params: &'a ParamStore,
+    /// The origin of the local NED frame (the world's and the mission's, fixed).
+    pub origin: Geo,
+    /// Home: where the vehicle returns to (its pad, set again at arming as PX4 does).
     pub home: Geo,
+    /// Home in the local frame, m NED.
+    pub home_ned_m: Vector3<f64>,
     pub home_set: bool,
     pub mode: FlightMode,
     pub armed: bool,
@@ -50,8 +55,8 @@ impl View<'_> {
     fn params(&self) -> &ParamStore {
         self.params
     }
-    fn home(&self) -> Geo {
-        self.home
+    fn origin(&self) -> Geo {
+        self.origin
     }
     fn is_home_set(&self) -> bool {
         self.home_set
@@ -307,13 +312,14 @@ fn heading_cdeg(v: &View<'_>) -> u16 {
 
 pub fn global_position_int(v: &View<'_>) -> MavMessage {
     let s = v.state();
-    let g = v.home().from_ned(&s.pos_ned_m);
+    let g = v.origin().from_ned(&s.pos_ned_m);
     MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
         time_boot_ms: boot_ms(v),
         lat: deg_to_e7(g.lat_deg),
         lon: deg_to_e7(g.lon_deg),
         alt: m_to_mm(g.alt_m),
-        relative_alt: m_to_mm(-s.pos_ned_m.z),
+        // Above home (PX4: the altitude above the home position).
+        relative_alt: m_to_mm(v.home_ned_m.z - s.pos_ned_m.z),
         vx: m_s_to_cm_s(s.vel_ned_m_s.x),
         vy: m_s_to_cm_s(s.vel_ned_m_s.y),
         vz: m_s_to_cm_s(s.vel_ned_m_s.z),
@@ -335,7 +341,7 @@ pub fn local_position_ned(v: &View<'_>) -> MavMessage {
 }
 
 pub fn gps_raw_int(v: &View<'_>, gps: &GpsSample) -> MavMessage {
-    let g = v.home().from_ned(&gps.pos_ned_m);
+    let g = v.origin().from_ned(&gps.pos_ned_m);
     let vel = gps.vel_ned_m_s;
     let ground = vel.x.hypot(vel.y);
     let cog = vel.y.atan2(vel.x).to_degrees().rem_euclid(360.0);
@@ -366,7 +372,7 @@ pub fn gps_raw_int(v: &View<'_>, gps: &GpsSample) -> MavMessage {
 
 pub fn vfr_hud(v: &View<'_>) -> MavMessage {
     let s = v.state();
-    let g = v.home().from_ned(&s.pos_ned_m);
+    let g = v.origin().from_ned(&s.pos_ned_m);
     let ground = s.vel_ned_m_s.x.hypot(s.vel_ned_m_s.y);
     MavMessage::VFR_HUD(VFR_HUD_DATA {
         airspeed: s.vel_ned_m_s.norm() as f32,
@@ -424,9 +430,22 @@ pub fn battery_status(v: &View<'_>) -> MavMessage {
     })
 }
 
+/// HOME_POSITION of the GCS link: home, and where it is in the local frame (`x, y, z`, as
+/// PX4's `HomePosition::fillLocalHomePos` fills them).
 pub fn home_position(v: &View<'_>) -> MavMessage {
     let set_us = if v.is_home_set() { v.sim_us() } else { 0 };
-    MavMessage::HOME_POSITION(policy_wire::home::encode(&v.home(), set_us))
+    let mut m = policy_wire::home::encode(&v.home, set_us);
+    m.x = v.home_ned_m.x as f32;
+    m.y = v.home_ned_m.y as f32;
+    m.z = v.home_ned_m.z as f32;
+    MavMessage::HOME_POSITION(m)
+}
+
+/// HOME_POSITION of the policy link: the policy contract's frame origin (`policy_wire::home`),
+/// which stays where it is when the vehicle's home moves.
+pub fn frame_origin(v: &View<'_>) -> MavMessage {
+    let set_us = if v.is_home_set() { v.sim_us() } else { 0 };
+    MavMessage::HOME_POSITION(policy_wire::home::encode(&v.origin, set_us))
 }
 
 /// AUTOPILOT_VERSION: the capabilities QGroundControl and MAVSDK look for.
@@ -533,7 +552,7 @@ pub fn statustext(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage>
 /// cm/s, mG; attitude body FRD -> NED).
 pub fn hil_state_quaternion(v: &View<'_>, time_us: u64) -> MavMessage {
     MavMessage::HIL_STATE_QUATERNION(policy_wire::state::encode(
-        &v.home(),
+        &v.origin(),
         &wire_state(v.state(), &v.specific_force_frd(), time_us),
     ))
 }

@@ -3,6 +3,8 @@
 //! decision itself is the pure `failsafe::Failsafe::update`.
 
 use mavlink::dialects::common::*;
+use mission::Geo;
+use nalgebra::Vector3;
 
 use super::navigator::Nav;
 use super::{Link, Vehicle};
@@ -10,6 +12,38 @@ use crate::vehicle::failsafe::{self, Action, Failsafe, Reason};
 use crate::vehicle::modes::FlightMode;
 use crate::vehicle::params::Param;
 use crate::vehicle::telemetry;
+
+/// The home position (PX4 `src/modules/commander/HomePosition.cpp`): where RTL returns and
+/// what the geofence's distances and the relative altitudes shown to a ground station are
+/// measured from. Each vehicle's home starts at its own pad and is set again where it arms
+/// (`Commander::arm`: `setHomePosition()` when COM_HOME_EN, unless a mission is in progress or
+/// home was set by hand); DO_SET_HOME sets it by hand and keeps the local frame, as PX4's
+/// `HomePosition::setManually` does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Home {
+    pub(super) geo: Geo,
+    /// Home in the local frame (NED, m, from the frame origin).
+    pub(super) ned_m: Vector3<f64>,
+    /// Set by DO_SET_HOME (PX4 `manual_home`): arming does not move it.
+    pub(super) manual: bool,
+}
+
+impl Home {
+    /// Home at `ned_m` in the frame whose origin is `origin`.
+    pub(super) fn at(origin: &Geo, ned_m: Vector3<f64>) -> Home {
+        // The origin itself exactly (a projection there and back may move it by an ulp).
+        let geo = if ned_m == Vector3::zeros() {
+            *origin
+        } else {
+            origin.from_ned(&ned_m)
+        };
+        Home {
+            geo,
+            ned_m,
+            manual: false,
+        }
+    }
+}
 
 /// The commander's state.
 #[derive(Debug, Clone)]
@@ -107,6 +141,11 @@ impl Vehicle {
         }
         self.commander.armed = true;
         self.commander.armed_at_us = self.sim_us;
+        // PX4 sets home where it arms (Commander::arm, COM_HOME_EN default 1), unless a
+        // mission is in progress or home was set by hand.
+        if !self.home.manual && !self.missions.running {
+            self.home = Home::at(&self.origin, self.state.pos_ned_m);
+        }
         self.commander.landed_since_us = Some(self.sim_us);
         self.ctrl.reset();
         self.commander.failsafe = Failsafe::default();
@@ -299,8 +338,8 @@ impl Vehicle {
             policy_silence_s: self.policy.silence_s(self.sim_us),
             policy_fault_run: self.policy.fault_run,
             battery_remaining: self.battery.last().remaining,
-            dist_home_hor_m: p.x.hypot(p.y),
-            height_above_home_m: -p.z,
+            dist_home_hor_m: (p.x - self.home.ned_m.x).hypot(p.y - self.home.ned_m.y),
+            height_above_home_m: self.home.ned_m.z - p.z,
             crashed: self.commander.crashed,
         };
         let fp = self.hot.failsafe;
@@ -324,6 +363,7 @@ impl Vehicle {
 mod tests {
     use super::super::test_sim::*;
     use super::*;
+    use mavlink::MessageData;
 
     #[test]
     fn arming_is_refused_with_the_reason_when_a_check_fails() {
@@ -621,5 +661,170 @@ mod tests {
         let mut s = Sim::new();
         s.run(5.0);
         assert_eq!(s.v.stats().crashes, 0);
+    }
+
+    /// The last HOME_POSITION the ground station was sent.
+    fn last_home(s: &Sim) -> HOME_POSITION_DATA {
+        s.gcs_rx
+            .iter()
+            .rev()
+            .find_map(|m| match m {
+                MavMessage::HOME_POSITION(h) => Some(h.clone()),
+                _ => None,
+            })
+            .expect("HOME_POSITION sent")
+    }
+
+    /// Vehicle `sysid` on the pad at `pad` (m NED from the frame origin), ideal sensors.
+    fn on_pad(sysid: u8, pad: Vector3<f64>) -> Sim {
+        let mut c = super::super::Config::new(
+            sysid,
+            Preset::builtin("px4_quad").unwrap(),
+            World::generate(WorldKind::Open, 1),
+            PX4_SITL_HOME,
+        );
+        c.noise = SensorNoise::ideal();
+        c.start_ned_m = pad;
+        let mut s = Sim::new();
+        s.v = super::super::Vehicle::new(c);
+        s
+    }
+
+    /// DO_REPOSITION to `ned` (m from the frame origin) at `height` m above the origin.
+    fn reposition(s: &mut Sim, ned: Vector3<f64>, height: f64) {
+        let g = s.v.origin().from_ned(&ned);
+        let r = s.command_int(
+            MavCmd::MAV_CMD_DO_REPOSITION,
+            [-1.0, 0.0, 0.0, f32::NAN],
+            policy_wire::units::deg_to_e7(g.lat_deg),
+            policy_wire::units::deg_to_e7(g.lon_deg),
+            (s.v.origin().alt_m + height) as f32,
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+    }
+
+    /// Runs until landed (RTL first climbs to RTL_RETURN_ALT, 60 m, and descends at 0.7 m/s),
+    /// at most `limit_s`.
+    fn land_within(s: &mut Sim, limit_s: f64) {
+        let mut t = 0.0;
+        while !(s.v.landed() && t > 1.0) && t < limit_s {
+            s.run(1.0);
+            t += 1.0;
+        }
+    }
+
+    #[test]
+    fn each_vehicle_returns_to_its_own_pad() {
+        // Vehicle 2 of a fleet stands 3 m east of the frame origin (vehicle 1's pad); the
+        // harness talks to system 1.
+        let pad = Vector3::new(0.0, 3.0, 0.0);
+        let mut s = on_pad(1, pad);
+        s.run(0.5);
+        s.command(MavCmd::MAV_CMD_REQUEST_MESSAGE, {
+            let mut p = [0.0; 7];
+            p[0] = HOME_POSITION_DATA::ID as f32;
+            p
+        });
+        let h = last_home(&s);
+        assert_eq!((h.x, h.y, h.z), (0.0, 3.0, 0.0));
+        let pad_geo = s.v.origin().from_ned(&pad);
+        assert_eq!(h.longitude, policy_wire::units::deg_to_e7(pad_geo.lon_deg));
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        reposition(&mut s, Vector3::new(12.0, -6.0, 0.0), 4.0);
+        s.run(12.0);
+        assert!((s.v.state().pos_ned_m.x - 12.0).abs() < 0.5);
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7]),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        land_within(&mut s, 300.0);
+        let p = s.v.state().pos_ned_m;
+        assert!(s.v.landed(), "not landed at {p:?}");
+        assert!((p - pad).xy().norm() < 0.5, "landed at {p:?}, pad {pad:?}");
+    }
+
+    #[test]
+    fn home_is_set_again_where_the_vehicle_arms() {
+        let mut s = on_pad(1, Vector3::zeros());
+        s.run(0.5);
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        reposition(&mut s, Vector3::new(-8.0, 5.0, 0.0), 3.0);
+        s.run(10.0);
+        s.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
+        let mut t = 0.0;
+        while s.v.armed() && t < 30.0 {
+            s.run(1.0);
+            t += 1.0;
+        }
+        assert!(!s.v.armed(), "still armed after landing");
+        let spot = s.v.state().pos_ned_m;
+        assert!(
+            (spot - Vector3::new(-8.0, 5.0, 0.0)).norm() < 0.5,
+            "{spot:?}"
+        );
+        // Home stays at the pad until the next arming, then moves to where it armed.
+        assert_eq!(s.v.home(), s.v.origin());
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        assert_eq!(s.v.home(), s.v.origin().from_ned(&spot));
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        reposition(&mut s, Vector3::new(0.0, 0.0, 0.0), 3.0);
+        s.run(10.0);
+        s.command(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7]);
+        land_within(&mut s, 300.0);
+        let p = s.v.state().pos_ned_m;
+        assert!(
+            s.v.landed(),
+            "at {p:?} in {:?}: {:?}",
+            s.v.mode(),
+            s.texts()
+        );
+        assert!(
+            (p - spot).xy().norm() < 0.5,
+            "landed at {p:?}, home {spot:?}"
+        );
+    }
+
+    #[test]
+    fn a_home_set_by_hand_keeps_the_frame_and_outlives_arming() {
+        let mut s = on_pad(1, Vector3::zeros());
+        s.run(0.5);
+        let target = s.v.origin().from_ned(&Vector3::new(20.0, 0.0, 0.0));
+        let mut p = [0.0f32; 7];
+        p[4] = target.lat_deg as f32;
+        p[5] = target.lon_deg as f32;
+        p[6] = target.alt_m as f32;
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_DO_SET_HOME, p),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        // The vehicle did not move in its frame; only home did.
+        assert_eq!(s.v.state().pos_ned_m, Vector3::zeros());
+        let h = last_home(&s);
+        assert!(
+            (f64::from(h.x) - 20.0).abs() < 0.5 && h.y.abs() < 0.5,
+            "{h:?}"
+        );
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        assert!((s.v.home().lat_deg - target.lat_deg).abs() < 1e-6);
+        // The pole, an absurd altitude and NaN are no homes.
+        for (lat, alt) in [
+            (90.0, target.alt_m),
+            (target.lat_deg, 3.4e38),
+            (f64::NAN, 0.0),
+        ] {
+            p[4] = lat as f32;
+            p[6] = alt as f32;
+            assert_eq!(
+                s.command(MavCmd::MAV_CMD_DO_SET_HOME, p),
+                MavResult::MAV_RESULT_DENIED,
+                "lat {lat} alt {alt}"
+            );
+        }
+        assert!((s.v.home().lat_deg - target.lat_deg).abs() < 1e-6);
     }
 }

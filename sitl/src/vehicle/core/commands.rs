@@ -5,6 +5,7 @@ use mavlink::MessageData;
 use mavlink::dialects::common::*;
 use mission::Geo;
 
+use super::commander::Home;
 use super::navigator::{AfterGoto, Nav};
 use super::{COMP_ID, Link, Vehicle, control_period_us};
 use crate::vehicle::controller::yaw_of;
@@ -27,6 +28,11 @@ const FORCE_ARM_DISARM: f32 = 21196.0;
 /// The high word of an f64 NaN (0x7ff8_0000_0000_0000): what a COMMAND_INT's x and y hold when
 /// a sender put NaN there as an int (PX4 checks for this value).
 const NAN_AS_INT: i32 = 0x7ff8_0000;
+/// Farthest home from the local frame's origin, m, horizontally or vertically (design choice:
+/// far beyond a multicopter's range, an x500's ~20 min at ~10 m/s being about 12 km, and
+/// near enough that the frame's flat-earth distances stay metres; the pole and an altitude of
+/// 3.4e38 m are not homes).
+const HOME_MAX_DIST_M: f64 = 50_000.0;
 
 impl CmdArgs {
     fn from_long(c: &COMMAND_LONG_DATA) -> CmdArgs {
@@ -252,7 +258,7 @@ impl Vehicle {
                 // param7: altitude AMSL; NaN: MIS_TAKEOFF_ALT above home (PX4's navigator,
                 // `takeoff.cpp`). Disarmed, the climb waits for the arming.
                 let rel = if a.p[6].is_finite() {
-                    f64::from(a.p[6]) - self.home.alt_m
+                    f64::from(a.p[6]) - self.home.geo.alt_m
                 } else {
                     f64::from(self.params.f(Param::MIS_TAKEOFF_ALT))
                 };
@@ -313,7 +319,7 @@ impl Vehicle {
             return MAV_RESULT_DENIED;
         }
         let (lat, lon) = a.lat_lon_deg();
-        let here = self.home.from_ned(&self.state.pos_ned_m);
+        let here = self.origin.from_ned(&self.state.pos_ned_m);
         let lat = if lat.is_finite() && lat != 0.0 {
             lat
         } else {
@@ -329,7 +335,7 @@ impl Vehicle {
         } else {
             here.alt_m
         };
-        let target = self.home.to_ned(&Geo::new(lat, lon, alt));
+        let target = self.origin.to_ned(&Geo::new(lat, lon, alt));
         if !target.iter().all(|c| c.is_finite()) {
             return MAV_RESULT_DENIED;
         }
@@ -349,23 +355,33 @@ impl Vehicle {
         MAV_RESULT_ACCEPTED
     }
 
-    /// DO_SET_HOME: here (param 1 = 1) or the given point.
+    /// DO_SET_HOME: here (param 1 = 1) or the given point, as PX4's commander handles it
+    /// (`Commander.cpp`, VEHICLE_CMD_DO_SET_HOME; `HomePosition::setManually`): a home set by
+    /// hand stays where it is at the next arming, and the local frame does not move (the
+    /// world, the gates and the policy's frame stay put; only where RTL returns changes).
+    /// PX4 checks only that the numbers are finite; we also refuse a home the local frame
+    /// cannot hold (see [`HOME_MAX_DIST_M`]).
     fn cmd_set_home(&mut self, a: &CmdArgs) -> MavResult {
         use MavResult::*;
-        let g = if a.p[0] > 0.5 {
-            self.home.from_ned(&self.state.pos_ned_m)
+        let ned = if a.p[0] > 0.5 {
+            self.state.pos_ned_m
         } else {
             let (lat, lon) = a.lat_lon_deg();
-            Geo::new(lat, lon, f64::from(a.p[6]))
+            let g = Geo::new(lat, lon, f64::from(a.p[6]));
+            if !g.is_valid() || !g.alt_m.is_finite() {
+                return MAV_RESULT_DENIED;
+            }
+            self.origin.to_ned(&g)
         };
-        if !g.is_valid() {
+        if !(ned.x.hypot(ned.y) <= HOME_MAX_DIST_M && ned.z.abs() <= HOME_MAX_DIST_M) {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("Home refused: {HOME_MAX_DIST_M} m or more from the local origin"),
+            );
             return MAV_RESULT_DENIED;
         }
-        // Keep the local frame; the new home is a point in it.
-        let ned = self.home.to_ned(&g);
-        self.home = g;
-        self.state.pos_ned_m -= ned;
-        self.prev_pos -= ned;
+        self.home = Home::at(&self.origin, ned);
+        self.home.manual = true;
         self.home_set = true;
         self.send_home(Link::Gcs);
         MAV_RESULT_ACCEPTED
@@ -477,7 +493,10 @@ impl Vehicle {
     pub(super) fn send_requested(&mut self, link: Link, id: u32, p2: f32) -> bool {
         let msgs: Vec<MavMessage> = match id {
             AUTOPILOT_VERSION_DATA::ID => vec![telemetry::autopilot_version(self.uid)],
-            HOME_POSITION_DATA::ID => vec![telemetry::home_position(&self.view())],
+            HOME_POSITION_DATA::ID => vec![match link {
+                Link::Gcs => telemetry::home_position(&self.view()),
+                Link::Policy => telemetry::frame_origin(&self.view()),
+            }],
             AVAILABLE_MODES_DATA::ID => {
                 let which = p2 as usize;
                 telemetry::available_modes()

@@ -122,7 +122,9 @@ impl Vehicle {
             self.missions.gate_items.clear();
             return;
         }
-        match mission::items_to_mission(self.home, &items) {
+        // Gates are drawn in the local frame, around its origin (the policy link's frame), with
+        // relative altitudes above it: on our flat ground the same as above home.
+        match mission::items_to_mission(self.origin, &items) {
             Ok(m) => {
                 self.missions.gate_items = items
                     .iter()

@@ -143,8 +143,9 @@ impl Vehicle {
                 }
                 AfterClimb::Gates => self.nav = Nav::Gates,
                 AfterClimb::RtlGoHome => {
+                    let home = self.home.ned_m;
                     self.nav = Nav::Goto {
-                        pos: Vector3::new(0.0, 0.0, z),
+                        pos: Vector3::new(home.x, home.y, z),
                         yaw,
                         then: AfterGoto::Land,
                     }
@@ -217,7 +218,11 @@ impl Vehicle {
         }
         let p = self.state.pos_ned_m;
         let ret = f64::from(self.params.f(Param::RTL_RETURN_ALT));
-        let z = rtl_climb_z(&p, ret, f64::from(self.params.f(Param::NAV_ACC_RAD)));
+        let z = rtl_climb_z(
+            &(p - self.home.ned_m),
+            ret,
+            f64::from(self.params.f(Param::NAV_ACC_RAD)),
+        ) + self.home.ned_m.z;
         self.nav = Nav::Climb {
             xy: [p.x, p.y],
             z,
@@ -268,7 +273,8 @@ impl Vehicle {
 }
 
 /// The height (NED down, m) RTL climbs to from `p`: PX4 climbs to RTL_RETURN_ALT unless
-/// already higher, unless within NAV_ACC_RAD of home.
+/// already higher, unless within NAV_ACC_RAD of home. `p` and the result are relative to
+/// home.
 fn rtl_climb_z(p: &Vector3<f64>, return_alt_m: f64, acc_rad_m: f64) -> f64 {
     if p.x.hypot(p.y) < acc_rad_m {
         p.z
