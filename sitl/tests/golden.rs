@@ -251,8 +251,11 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// the split. Issue 15 then changed the bytes of some messages and nothing else (the same
 /// steps, the same gates): the int32 PARAM_VALUEs bytewise, SYS_STATUS's GEOFENCE bit, every
 /// STATUSTEXT numbered (`id`) as PX4 numbers them, SYS_STATUS's extended bits and
-/// BATTERY_STATUS's fault bits empty instead of the dialect's defaults.
-const GOLDEN: (u64, u64, u64) = (0x4221_82f5_58bb_202c, 49_142, 11);
+/// BATTERY_STATUS's fault bits empty instead of the dialect's defaults (0x4221_82f5_58bb_202c).
+/// Then the parameter list the ground station downloads grew by QGroundControl's setup-page
+/// parameters (186 instead of 55) and COM_DL_LOSS_T became an int32 as on PX4: the same steps,
+/// the same gates.
+const GOLDEN: (u64, u64, u64) = (0x89fc_6133_6a61_22df, 49_142, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {

@@ -6,7 +6,7 @@ Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
 prearm, takeoff_land, qgc_takeoff, reposition, long_text, services, kill_fall, rtl, gcs_loss, malformed,
-fleet_home (needs `sitl --vehicles 2`).
+fleet_home (needs `sitl --vehicles 2`), qgc_setup.
 """
 
 import math
@@ -215,6 +215,72 @@ def check_params():
     assert not v.capabilities & m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST, v
 
 
+def all_params():
+    conn.mav.param_request_list_send(conn.target_system, conn.target_component)
+    got = {}
+    count = None
+    end = time.time() + 15
+    while time.time() < end and (count is None or len(got) < count):
+        p = recv("PARAM_VALUE", 2)
+        if p is None:
+            break
+        count = p.param_count
+        got[p.param_id] = p
+    assert count and len(got) == count, f"got {len(got)} of {count} parameters"
+    return got
+
+
+# The parameters QGroundControl's PX4 plugin reads without checking that they exist (a missing
+# one is reported as "Parameters are missing from firmware"): its setup pages
+# (src/AutoPilotPlugins/PX4/: Airframe, Sensors, Radio, Flight Modes, Power, Safety, Tuning) and
+# its toolbar indicators (src/FirmwarePlugin/PX4/PX4*Indicator.qml).
+QGC_READS = (
+    "SYS_AUTOSTART SYS_AUTOCONFIG MAV_SYS_ID CAL_ACC0_ID CAL_GYRO0_ID CAL_MAG0_ID CAL_MAG1_ID "
+    "CAL_MAG2_ID CAL_MAG0_ROT CAL_MAG1_ROT CAL_MAG2_ROT SENS_BOARD_ROT SENS_DPRES_OFF COM_RC_IN_MODE "
+    "RC_MAP_ROLL RC_MAP_PITCH RC_MAP_YAW RC_MAP_THROTTLE RC_MAP_FLAPS RC_MAP_AUX1 RC_MAP_AUX2 "
+    "RC_MAP_PARAM1 RC_MAP_PARAM2 RC_MAP_PARAM3 RC_MAP_PAY_SW RC_MAP_FLTMODE RC_MAP_ARM_SW "
+    "RC_MAP_GEAR_SW RC_MAP_KILL_SW RC_MAP_LOITER_SW RC_MAP_OFFB_SW RC_MAP_RETURN_SW RC_ARMSWITCH_TH "
+    "RC_GEAR_TH RC_KILLSWITCH_TH RC_LOITER_TH RC_OFFB_TH RC_RETURN_TH "
+    + " ".join(f"COM_FLTMODE{k}" for k in range(1, 7)) + " "
+    + " ".join(f"RC{c}_{f}" for c in range(1, 19) for f in ("MIN", "MAX", "TRIM", "REV")) + " "
+    "BAT1_SOURCE BAT1_N_CELLS BAT1_V_CHARGED BAT1_V_EMPTY SDLOG_MODE GF_ACTION GF_MAX_HOR_DIST "
+    "GF_MAX_VER_DIST RTL_LAND_DELAY COM_LOW_BAT_ACT NAV_RCL_ACT NAV_DLL_ACT COM_DISARM_LAND CP_DIST "
+    "BAT_LOW_THR BAT_CRIT_THR BAT_EMERGEN_THR COM_RC_LOSS_T COM_DL_LOSS_T RTL_RETURN_ALT "
+    "RTL_DESCEND_ALT MC_ROLLRATE_K MC_ROLLRATE_I MC_ROLLRATE_D MC_PITCHRATE_K MC_PITCHRATE_I "
+    "MC_PITCHRATE_D MC_YAWRATE_K MC_YAWRATE_I MC_ROLL_P MC_PITCH_P MC_YAW_P MPC_XY_VEL_P_ACC "
+    "MPC_XY_VEL_I_ACC MPC_XY_VEL_D_ACC MPC_Z_VEL_P_ACC MPC_Z_VEL_I_ACC MPC_Z_VEL_D_ACC MPC_XY_P MPC_Z_P"
+).split()
+
+
+def check_qgc_setup():
+    got = all_params()
+    missing = [n for n in QGC_READS if n not in got]
+    assert not missing, f"QGroundControl would report missing parameters: {missing}"
+    # Types as PX4 has them (QGC builds its facts from PARAM_VALUE's type).
+    for n in ("SYS_AUTOSTART", "CAL_ACC0_ID", "COM_RC_IN_MODE", "RC_MAP_ROLL", "COM_FLTMODE1", "COM_DL_LOSS_T"):
+        assert got[n].param_type == m.MAV_PARAM_TYPE_INT32, (n, got[n])
+    for n in ("SENS_DPRES_OFF", "RC1_MIN", "RC_OFFB_TH", "MC_ROLLRATE_K"):
+        assert got[n].param_type == m.MAV_PARAM_TYPE_REAL32, (n, got[n])
+    v = {n: (field_int(p.param_value) if p.param_type == m.MAV_PARAM_TYPE_INT32 else p.param_value)
+         for n, p in got.items()}
+    # QGC's setupComplete() of each page, on a PX4 x500 SITL's values.
+    assert v["SYS_AUTOSTART"] == 4001, "Airframe page incomplete"
+    assert v["CAL_GYRO0_ID"] == 1310988 and v["CAL_ACC0_ID"] == 1310988 and v["CAL_MAG0_ID"] == 197388, \
+        "Sensors page incomplete"
+    assert v["COM_RC_IN_MODE"] == 1, "Radio page requires setup"
+    assert v["BAT1_SOURCE"] == 0 and v["BAT1_N_CELLS"] != 0 and v["BAT1_V_CHARGED"] != 0 and v["BAT1_V_EMPTY"] != 0, \
+        "Power page incomplete"
+    assert v["MAV_SYS_ID"] == conn.target_system, v["MAV_SYS_ID"]
+    assert [v[f"COM_FLTMODE{k}"] for k in range(1, 7)] == [-1] * 6
+    assert (v["RTL_RETURN_ALT"], v["RTL_DESCEND_ALT"], v["COM_LOW_BAT_ACT"]) == (30.0, 10.0, 3)
+    # A device id beyond f32's exact integers (2^24) is stored and served exactly.
+    big = 0x7A00_1234
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"CAL_MAG2_ID", int_field(big),
+                            m.MAV_PARAM_TYPE_INT32)
+    p = recv("PARAM_VALUE", 3, lambda p: p.param_id == "CAL_MAG2_ID")
+    assert p is not None and field_int(p.param_value) == big, p
+
+
 def mission_items(n=3):
     items = []
     lat0, lon0 = 47.397742, 8.545594
@@ -421,7 +487,8 @@ def check_gcs_loss():
     conn.mav.param_set_send(conn.target_system, conn.target_component, b"NAV_DLL_ACT", int_field(2),
                             m.MAV_PARAM_TYPE_INT32)
     recv("PARAM_VALUE", 3, lambda p: p.param_id == "NAV_DLL_ACT")
-    conn.mav.param_set_send(conn.target_system, conn.target_component, b"COM_DL_LOSS_T", 5, m.MAV_PARAM_TYPE_REAL32)
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"COM_DL_LOSS_T", int_field(5),
+                            m.MAV_PARAM_TYPE_INT32)
     recv("PARAM_VALUE", 3, lambda p: p.param_id == "COM_DL_LOSS_T")
     takeoff()
     TEXTS.clear()

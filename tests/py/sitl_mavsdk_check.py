@@ -46,6 +46,10 @@ par.set_param_int("NAV_DLL_ACT", 2)
 assert par.get_param_int("NAV_DLL_ACT") == 2
 par.set_param_int("NAV_DLL_ACT", 0)
 assert abs(par.get_param_float("MIS_TAKEOFF_ALT") - 2.5) < 1e-6
+# The setup parameters QGroundControl reads, with a PX4 x500 SITL's values.
+assert par.get_param_int("SYS_AUTOSTART") == 4001
+assert par.get_param_int("CAL_ACC0_ID") == 1310988
+assert par.get_param_int("COM_DL_LOSS_T") == 10
 print("mavsdk param_int: ok", flush=True)
 act.set_takeoff_altitude(3.0)
 act.arm()

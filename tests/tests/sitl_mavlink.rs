@@ -52,6 +52,7 @@ fn heartbeat_telemetry_parameters_and_commands() -> Result<()> {
             "heartbeat",
             "telemetry",
             "params",
+            "qgc_setup",
             "unsupported",
             "long_text",
             "services",

@@ -56,6 +56,11 @@ pub struct Gains {
 impl Gains {
     pub fn from_params(p: &ParamStore) -> Gains {
         let f = |n: Param| f64::from(p.f(n));
+        let k = Vector3::new(
+            f(Param::MC_ROLLRATE_K),
+            f(Param::MC_PITCHRATE_K),
+            f(Param::MC_YAWRATE_K),
+        );
         Gains {
             xy_p: f(Param::MPC_XY_P),
             z_p: f(Param::MPC_Z_P),
@@ -74,17 +79,24 @@ impl Gains {
                 f(Param::MC_PITCH_P),
                 f(Param::MC_YAW_P),
             ),
-            rate_p: Vector3::new(
+            // PX4's rate controller scales its three terms by the axis's global gain K
+            // (mc_rate_control_params.c, MC_ROLLRATE_K: "output = K * (P * error + I *
+            // integral + D * derivative)").
+            rate_p: k.component_mul(&Vector3::new(
                 f(Param::MC_ROLLRATE_P),
                 f(Param::MC_PITCHRATE_P),
                 f(Param::MC_YAWRATE_P),
-            ),
-            rate_i: Vector3::new(
+            )),
+            rate_i: k.component_mul(&Vector3::new(
                 f(Param::MC_ROLLRATE_I),
                 f(Param::MC_PITCHRATE_I),
                 f(Param::MC_YAWRATE_I),
-            ),
-            rate_d: Vector3::new(f(Param::MC_ROLLRATE_D), f(Param::MC_PITCHRATE_D), 0.0),
+            )),
+            rate_d: k.component_mul(&Vector3::new(
+                f(Param::MC_ROLLRATE_D),
+                f(Param::MC_PITCHRATE_D),
+                0.0,
+            )),
             rate_max_rad_s: Vector3::new(
                 f(Param::MC_ROLLRATE_MAX).to_radians(),
                 f(Param::MC_PITCHRATE_MAX).to_radians(),

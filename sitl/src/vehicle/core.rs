@@ -209,7 +209,8 @@ pub struct Vehicle {
 impl Vehicle {
     /// A disarmed vehicle on the ground at its start position.
     pub fn new(cfg: Config) -> Vehicle {
-        let tuning = preset_tuning(&cfg.preset);
+        let mut tuning = preset_tuning(&cfg.preset);
+        tuning.push((Param::MAV_SYS_ID, f32::from(cfg.sysid)));
         let params = ParamStore::new(&tuning);
         let gains = Gains::from_params(&params);
         let quad = Quadcopter::new(cfg.preset.clone(), cfg.model);

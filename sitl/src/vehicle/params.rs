@@ -1,9 +1,20 @@
 //! The vehicle's parameters, served by the MAVLink parameter protocol.
 //!
-//! Every parameter changes behaviour (controller gains, failsafe timeouts and actions, takeoff
-//! altitude, geofence, battery). Names and defaults are PX4's where PX4 has the parameter
-//! (PX4-Autopilot parameter reference, docs.px4.io "Parameter Reference"); the defaults that
-//! depend on the airframe (gains, hover thrust, battery) come from the preset's tuning.
+//! Two kinds of parameters. Most change behaviour (controller gains, failsafe timeouts and
+//! actions, takeoff altitude, geofence, battery). The others are the ones QGroundControl's PX4
+//! setup pages read without checking that they exist (airframe, sensor calibration ids, RC
+//! maps and calibration, flight-mode slots, logging): without them QGC reports "Parameters are
+//! missing from firmware" and marks its setup incomplete (QGC `ParameterManager::getParameter`,
+//! `src/AutoPilotPlugins/PX4/*Component.cc` `setupComplete()`). They are stored and served with
+//! a PX4 x500 SITL's values (PX4 `ROMFS/px4fmu_common/init.d-posix/rcS`, `rc.mc_defaults`,
+//! `airframes/4001_gz_x500`), and nothing acts on them: the simulated vehicle has no RC, no
+//! sensor to calibrate and no payload.
+//!
+//! Names, defaults and ranges are PX4's (PX4-Autopilot's `PARAM_DEFINE_*` and `module.yaml`
+//! definitions; docs.px4.io "Parameter Reference"), with the values a PX4 x500 SITL sets where
+//! it overrides them; the defaults that depend on the airframe (gains, hover thrust, battery)
+//! come from the preset's tuning. Departures: NAV_DLL_ACT stays 0 (PX4 x500 SITL: 2, return),
+//! so that a script which stops sending heartbeats does not send the vehicle home.
 //! Integers travel bytewise, as PX4 sends them: the int32's four bytes in PARAM_VALUE's and
 //! PARAM_SET's float field (MAVLink parameter protocol, "Parameter Encoding";
 //! MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, advertised in AUTOPILOT_VERSION as PX4's
@@ -33,9 +44,11 @@ impl ParamKind {
 pub struct ParamDef {
     pub name: &'static str,
     pub kind: ParamKind,
-    pub default: f32,
-    pub min: f32,
-    pub max: f32,
+    /// Values as f64, which holds every int32 exactly (a device id beyond 2^24 too) and every
+    /// f32.
+    pub default: f64,
+    pub min: f64,
+    pub max: f64,
 }
 
 /// Why a PARAM_SET was refused.
@@ -46,12 +59,12 @@ pub enum ParamError {
     #[error("{name}: {value} is outside [{min}, {max}]")]
     OutOfRange {
         name: &'static str,
-        value: f32,
-        min: f32,
-        max: f32,
+        value: f64,
+        min: f64,
+        max: f64,
     },
     #[error("{name}: {value} is not a whole number")]
-    NotInteger { name: &'static str, value: f32 },
+    NotInteger { name: &'static str, value: f64 },
     #[error("{name}: value is not finite")]
     NotFinite { name: &'static str },
     /// PARAM_SET's `param_type` is not the parameter's (PX4 refuses it the same way,
@@ -78,9 +91,9 @@ const fn real(name: &'static str, default: f32, min: f32, max: f32) -> ParamDef 
     ParamDef {
         name,
         kind: ParamKind::Real32,
-        default,
-        min,
-        max,
+        default: default as f64,
+        min: min as f64,
+        max: max as f64,
     }
 }
 
@@ -88,9 +101,9 @@ const fn int(name: &'static str, default: i32, min: i32, max: i32) -> ParamDef {
     ParamDef {
         name,
         kind: ParamKind::Int32,
-        default: default as f32,
-        min: min as f32,
-        max: max as f32,
+        default: default as f64,
+        min: min as f64,
+        max: max as f64,
     }
 }
 
@@ -123,38 +136,76 @@ params! {
     // Battery (PX4 battery_status / battery params; SITL keeps BAT1 as the simulated pack).
     real BAT1_CAPACITY = (5000.0, 50.0, 100_000.0);
     int BAT1_N_CELLS = (4, 1, 14);
+    // Battery source: 0 power module (QGC's Power page).
+    int BAT1_SOURCE = (0, -1, 2);
     real BAT1_V_CHARGED = (4.05, 3.5, 4.35);
     real BAT1_V_EMPTY = (3.6, 2.5, 4.0);
     real BAT_CRIT_THR = (0.07, 0.05, 0.5);
     real BAT_EMERGEN_THR = (0.05, 0.03, 0.5);
     real BAT_LOW_THR = (0.15, 0.12, 0.5);
+    // Sensor calibration ids: PX4 SITL's rcS sets the simulated sensors' device ids, so QGC's
+    // Sensors page shows calibrated. Device ids are any int32.
+    int CAL_ACC0_ID = (1_310_988, i32::MIN, i32::MAX);
+    int CAL_GYRO0_ID = (1_310_988, i32::MIN, i32::MAX);
+    int CAL_MAG0_ID = (197_388, i32::MIN, i32::MAX);
+    int CAL_MAG0_ROT = (-1, -1, 100);
+    int CAL_MAG1_ID = (197_644, i32::MIN, i32::MAX);
+    int CAL_MAG1_ROT = (-1, -1, 100);
+    int CAL_MAG2_ID = (0, i32::MIN, i32::MAX);
+    int CAL_MAG2_ROT = (-1, -1, 100);
+    int CAL_MAG_SIDES = (63, 0, 63);
     // Commander: arming, disarming, link loss.
     real COM_DISARM_LAND = (2.0, -1.0, 20.0);
     real COM_DISARM_PRFLT = (10.0, -1.0, 20.0);
-    real COM_DL_LOSS_T = (10.0, 5.0, 300.0);
+    int COM_DL_LOSS_T = (10, 5, 300);
+    // Flight mode slots of the RC mode switch (QGC's Flight Modes page); -1 unassigned.
+    int COM_FLTMODE1 = (-1, -1, 107);
+    int COM_FLTMODE2 = (-1, -1, 107);
+    int COM_FLTMODE3 = (-1, -1, 107);
+    int COM_FLTMODE4 = (-1, -1, 107);
+    int COM_FLTMODE5 = (-1, -1, 107);
+    int COM_FLTMODE6 = (-1, -1, 107);
     // 0 warning, 2 land, 3 return at critical level then land at emergency (PX4 values).
-    int COM_LOW_BAT_ACT = (0, 0, 3);
+    int COM_LOW_BAT_ACT = (3, 0, 3);
     // Offboard loss action: 0 position, 1 altitude, 2 manual, 3 return, 4 land, 5 hold,
     // 6 terminate, 7 disarm (PX4 COM_OBL_RC_ACT).
     int COM_OBL_RC_ACT = (0, 0, 7);
     real COM_OF_LOSS_T = (1.0, 0.0, 60.0);
+    // RC: 1 = no RC needed (PX4 SITL's rcS), which completes QGC's Radio page. The channel maps
+    // (RC_MAP_*), calibration (RCn_*) and switch thresholds (RC_*_TH) are stored and served, not
+    // used: the simulated vehicle has no RC.
+    int COM_RC_IN_MODE = (1, 0, 8);
+    real COM_RC_LOSS_T = (0.5, 0.0, 35.0);
+    // Collision prevention distance, -1 off (QGC's Safety page).
+    real CP_DIST = (-1.0, -1.0, 15.0);
     // Geofence: 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land (PX4 GF_ACTION).
     int GF_ACTION = (2, 0, 5);
     real GF_MAX_HOR_DIST = (0.0, 0.0, 10_000.0);
     real GF_MAX_VER_DIST = (0.0, 0.0, 10_000.0);
+    // The vehicle's MAVLink system id, set per vehicle at start (a change takes effect at restart,
+    // as on PX4; PX4's range ends at 250, ours at 255 as a fleet's system ids may).
+    int MAV_SYS_ID = (1, 1, 255);
+    // MAV_TYPE_QUADROTOR (rc.mc_defaults).
+    int MAV_TYPE = (2, 0, 22);
+    int MC_AIRMODE = (0, 0, 2);
     // Attitude and rate control (PX4 mc_att_control, mc_rate_control); rate gains act on
     // normalised torque as in PX4.
     real MC_PITCHRATE_D = (0.003, 0.0, 0.1);
     real MC_PITCHRATE_I = (0.2, 0.0, 1.5);
+    real MC_PITCHRATE_K = (1.0, 0.01, 5.0);
     real MC_PITCHRATE_MAX = (220.0, 0.0, 1800.0);
     real MC_PITCHRATE_P = (0.15, 0.01, 1.5);
     real MC_PITCH_P = (6.5, 0.0, 12.0);
     real MC_ROLLRATE_D = (0.003, 0.0, 0.1);
     real MC_ROLLRATE_I = (0.2, 0.0, 1.5);
+    // Rate controller global gains (PX4 mc_rate_control_params.c): output = K (P e + I int e + D
+    // de/dt); QGC's Tuning page reads them.
+    real MC_ROLLRATE_K = (1.0, 0.01, 5.0);
     real MC_ROLLRATE_MAX = (220.0, 0.0, 1800.0);
     real MC_ROLLRATE_P = (0.15, 0.01, 1.5);
     real MC_ROLL_P = (6.5, 0.0, 12.0);
     real MC_YAWRATE_I = (0.1, 0.0, 1.5);
+    real MC_YAWRATE_K = (1.0, 0.01, 5.0);
     real MC_YAWRATE_MAX = (200.0, 0.0, 1800.0);
     real MC_YAWRATE_P = (0.2, 0.0, 1.5);
     real MC_YAW_P = (2.8, 0.0, 5.0);
@@ -182,19 +233,130 @@ params! {
     // Data link loss action: 0 disabled, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm
     // (PX4 NAV_DLL_ACT).
     int NAV_DLL_ACT = (0, 0, 6);
-    real RTL_DESCEND_ALT = (30.0, 0.0, 500.0);
+    // RC loss action (no RC here, COM_RC_IN_MODE = 1: never triggered).
+    int NAV_RCL_ACT = (2, 1, 6);
+    real RC10_MAX = (2000.0, 1500.0, 2200.0);
+    real RC10_MIN = (1000.0, 800.0, 1500.0);
+    real RC10_REV = (1.0, -1.0, 1.0);
+    real RC10_TRIM = (1500.0, 800.0, 2200.0);
+    real RC11_MAX = (2000.0, 1500.0, 2200.0);
+    real RC11_MIN = (1000.0, 800.0, 1500.0);
+    real RC11_REV = (1.0, -1.0, 1.0);
+    real RC11_TRIM = (1500.0, 800.0, 2200.0);
+    real RC12_MAX = (2000.0, 1500.0, 2200.0);
+    real RC12_MIN = (1000.0, 800.0, 1500.0);
+    real RC12_REV = (1.0, -1.0, 1.0);
+    real RC12_TRIM = (1500.0, 800.0, 2200.0);
+    real RC13_MAX = (2000.0, 1500.0, 2200.0);
+    real RC13_MIN = (1000.0, 800.0, 1500.0);
+    real RC13_REV = (1.0, -1.0, 1.0);
+    real RC13_TRIM = (1500.0, 800.0, 2200.0);
+    real RC14_MAX = (2000.0, 1500.0, 2200.0);
+    real RC14_MIN = (1000.0, 800.0, 1500.0);
+    real RC14_REV = (1.0, -1.0, 1.0);
+    real RC14_TRIM = (1500.0, 800.0, 2200.0);
+    real RC15_MAX = (2000.0, 1500.0, 2200.0);
+    real RC15_MIN = (1000.0, 800.0, 1500.0);
+    real RC15_REV = (1.0, -1.0, 1.0);
+    real RC15_TRIM = (1500.0, 800.0, 2200.0);
+    real RC16_MAX = (2000.0, 1500.0, 2200.0);
+    real RC16_MIN = (1000.0, 800.0, 1500.0);
+    real RC16_REV = (1.0, -1.0, 1.0);
+    real RC16_TRIM = (1500.0, 800.0, 2200.0);
+    real RC17_MAX = (2000.0, 1500.0, 2200.0);
+    real RC17_MIN = (1000.0, 800.0, 1500.0);
+    real RC17_REV = (1.0, -1.0, 1.0);
+    real RC17_TRIM = (1500.0, 800.0, 2200.0);
+    real RC18_MAX = (2000.0, 1500.0, 2200.0);
+    real RC18_MIN = (1000.0, 800.0, 1500.0);
+    real RC18_REV = (1.0, -1.0, 1.0);
+    real RC18_TRIM = (1500.0, 800.0, 2200.0);
+    real RC1_MAX = (2000.0, 1500.0, 2200.0);
+    real RC1_MIN = (1000.0, 800.0, 1500.0);
+    real RC1_REV = (1.0, -1.0, 1.0);
+    real RC1_TRIM = (1500.0, 800.0, 2200.0);
+    real RC2_MAX = (2000.0, 1500.0, 2200.0);
+    real RC2_MIN = (1000.0, 800.0, 1500.0);
+    real RC2_REV = (1.0, -1.0, 1.0);
+    real RC2_TRIM = (1500.0, 800.0, 2200.0);
+    real RC3_MAX = (2000.0, 1500.0, 2200.0);
+    real RC3_MIN = (1000.0, 800.0, 1500.0);
+    real RC3_REV = (1.0, -1.0, 1.0);
+    real RC3_TRIM = (1500.0, 800.0, 2200.0);
+    real RC4_MAX = (2000.0, 1500.0, 2200.0);
+    real RC4_MIN = (1000.0, 800.0, 1500.0);
+    real RC4_REV = (1.0, -1.0, 1.0);
+    real RC4_TRIM = (1500.0, 800.0, 2200.0);
+    real RC5_MAX = (2000.0, 1500.0, 2200.0);
+    real RC5_MIN = (1000.0, 800.0, 1500.0);
+    real RC5_REV = (1.0, -1.0, 1.0);
+    real RC5_TRIM = (1500.0, 800.0, 2200.0);
+    real RC6_MAX = (2000.0, 1500.0, 2200.0);
+    real RC6_MIN = (1000.0, 800.0, 1500.0);
+    real RC6_REV = (1.0, -1.0, 1.0);
+    real RC6_TRIM = (1500.0, 800.0, 2200.0);
+    real RC7_MAX = (2000.0, 1500.0, 2200.0);
+    real RC7_MIN = (1000.0, 800.0, 1500.0);
+    real RC7_REV = (1.0, -1.0, 1.0);
+    real RC7_TRIM = (1500.0, 800.0, 2200.0);
+    real RC8_MAX = (2000.0, 1500.0, 2200.0);
+    real RC8_MIN = (1000.0, 800.0, 1500.0);
+    real RC8_REV = (1.0, -1.0, 1.0);
+    real RC8_TRIM = (1500.0, 800.0, 2200.0);
+    real RC9_MAX = (2000.0, 1500.0, 2200.0);
+    real RC9_MIN = (1000.0, 800.0, 1500.0);
+    real RC9_REV = (1.0, -1.0, 1.0);
+    real RC9_TRIM = (1500.0, 800.0, 2200.0);
+    real RC_ARMSWITCH_TH = (0.75, -1.0, 1.0);
+    int RC_CHAN_CNT = (0, 0, 18);
+    real RC_GEAR_TH = (0.75, -1.0, 1.0);
+    real RC_KILLSWITCH_TH = (0.75, -1.0, 1.0);
+    real RC_LOITER_TH = (0.75, -1.0, 1.0);
+    int RC_MAP_ARM_SW = (0, 0, 18);
+    int RC_MAP_AUX1 = (0, 0, 18);
+    int RC_MAP_AUX2 = (0, 0, 18);
+    int RC_MAP_FLAPS = (0, 0, 18);
+    int RC_MAP_FLTMODE = (0, 0, 18);
+    int RC_MAP_GEAR_SW = (0, 0, 18);
+    int RC_MAP_KILL_SW = (0, 0, 18);
+    int RC_MAP_LOITER_SW = (0, 0, 18);
+    int RC_MAP_OFFB_SW = (0, 0, 18);
+    int RC_MAP_PARAM1 = (0, 0, 18);
+    int RC_MAP_PARAM2 = (0, 0, 18);
+    int RC_MAP_PARAM3 = (0, 0, 18);
+    int RC_MAP_PAY_SW = (0, 0, 18);
+    int RC_MAP_PITCH = (0, 0, 18);
+    int RC_MAP_RETURN_SW = (0, 0, 18);
+    int RC_MAP_ROLL = (0, 0, 18);
+    int RC_MAP_THROTTLE = (0, 0, 18);
+    int RC_MAP_TRANS_SW = (0, 0, 18);
+    int RC_MAP_YAW = (0, 0, 18);
+    real RC_OFFB_TH = (0.75, -1.0, 1.0);
+    real RC_RETURN_TH = (0.75, -1.0, 1.0);
+    real RC_TRANS_TH = (0.75, -1.0, 1.0);
+    real RTL_DESCEND_ALT = (10.0, 0.0, 500.0);
     real RTL_LAND_DELAY = (0.0, -1.0, 300.0);
-    real RTL_RETURN_ALT = (60.0, 0.0, 500.0);
+    // PX4's multicopter defaults (rc.mc_defaults): return at 30 m, descend to 10 m.
+    real RTL_RETURN_ALT = (30.0, 0.0, 500.0);
+    // Logging: 1 from boot until disarm (PX4 SITL's rcS); QGC's Safety page shows it.
+    int SDLOG_MODE = (1, -1, 4);
+    int SENS_BOARD_ROT = (0, -1, 40);
+    real SENS_DPRES_OFF = (0.001, -f32::MAX, f32::MAX);
     // PX4 SITL's simulated battery never drains below this (SIM_BAT_MIN_PCT, default 50 %).
     real SIM_BAT_MIN_PCT = (50.0, 0.0, 100.0);
+    int SYS_AUTOCONFIG = (0, 0, 1);
+    // Airframe (PX4 x500 SITL airframe 4001_gz_x500): QGC's Airframe page is complete when != 0.
+    int SYS_AUTOSTART = (4001, 0, 9_999_999);
     // Failure injection (MAV_CMD_INJECT_FAILURE) is refused unless enabled (PX4).
     int SYS_FAILURE_EN = (0, 0, 1);
+    int SYS_HAS_MAG = (1, 0, 4);
+    int SYS_HAS_NUM_ASPD = (0, 0, 1);
 }
 
 /// Parameter values, indexed as [`DEFS`].
 #[derive(Debug, Clone)]
 pub struct ParamStore {
-    values: Vec<f32>,
+    values: Vec<f64>,
 }
 
 impl Default for ParamStore {
@@ -206,9 +368,9 @@ impl Default for ParamStore {
 impl ParamStore {
     /// Defaults, with `overrides` replacing them (airframe tuning).
     pub fn new(overrides: &[(Param, f32)]) -> Self {
-        let mut values: Vec<f32> = DEFS.iter().map(|d| d.default).collect();
+        let mut values: Vec<f64> = DEFS.iter().map(|d| d.default).collect();
         for &(p, v) in overrides {
-            values[p as usize] = v;
+            values[p as usize] = f64::from(v);
         }
         ParamStore { values }
     }
@@ -219,22 +381,26 @@ impl ParamStore {
 
     /// Value of `name` as the wire names it; `None` if there is no such parameter.
     pub fn get(&self, name: &str) -> Option<f32> {
-        index_of(name).map(|i| self.values[i])
+        index_of(name).map(|i| self.values[i] as f32)
     }
 
     /// Value of a parameter the code reads.
     pub fn f(&self, p: Param) -> f32 {
-        self.values[p as usize]
+        self.values[p as usize] as f32
     }
 
     /// Integer value.
     pub fn i(&self, p: Param) -> i32 {
-        self.f(p) as i32
+        self.values[p as usize] as i32
     }
 
     /// Sets `name` (as the wire names it) after checking type and range; returns the stored
     /// index, or [`ParamError::Unknown`] for a name that is not in the table.
     pub fn set(&mut self, name: &str, value: f32) -> Result<usize, ParamError> {
+        self.set_value(name, f64::from(value))
+    }
+
+    fn set_value(&mut self, name: &str, value: f64) -> Result<usize, ParamError> {
         let i = index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
         let d = &DEFS[i];
         if !value.is_finite() {
@@ -277,11 +443,10 @@ impl ParamStore {
             });
         }
         let value = match d.kind {
-            // Every int32 parameter's range is well inside f32's exact integers (|v| < 2^24).
-            ParamKind::Int32 => wire_to_int(field) as f32,
-            ParamKind::Real32 => field,
+            ParamKind::Int32 => f64::from(wire_to_int(field)),
+            ParamKind::Real32 => f64::from(field),
         };
-        self.set(name, value)
+        self.set_value(name, value)
     }
 
     /// PARAM_VALUE for index `i` (an int32 bytewise); `None` past the end.
@@ -289,7 +454,7 @@ impl ParamStore {
         let d = DEFS.get(i)?;
         let field = match d.kind {
             ParamKind::Int32 => int_to_wire(self.values[i] as i32),
-            ParamKind::Real32 => self.values[i],
+            ParamKind::Real32 => self.values[i] as f32,
         };
         Some(PARAM_VALUE_DATA {
             param_value: field,
