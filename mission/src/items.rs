@@ -25,7 +25,9 @@
 //! Frames: `MAV_FRAME_GLOBAL` (0, altitude AMSL), `MAV_FRAME_GLOBAL_RELATIVE_ALT` (3,
 //! altitude above home; what we write), and their deprecated `_INT` twins 5 and 6.
 //! Other navigation items a QGroundControl plan has (take-off, land, return to launch,
-//! change speed, delay) are accepted and are not checkpoints; the flight controller flies them.
+//! change speed, delay) are accepted and are not checkpoints; the flight controller flies them
+//! ([`crate::steps`]), and passes over the camera, gimbal and region-of-interest items, as a
+//! PX4 vehicle without a payload does.
 
 use crate::angle::wrap_pi;
 use crate::gate::{DEFAULT_GATE_HEIGHT_M, DEFAULT_GATE_WIDTH_M, Gate};
@@ -158,12 +160,13 @@ type Problem = (&'static str, String, MavMissionResult);
 /// The command is one of a mission's, its params 1-4 are not infinite and a waypoint's gate
 /// size is in range.
 fn check_command_and_params(it: &RawItem) -> Result<(), Problem> {
-    if !MISSION_COMMANDS.contains(&it.command) {
+    if !MISSION_COMMANDS.contains(&it.command) && !crate::steps::is_payload(it.command) {
         return Err((
             "command",
             format!(
                 "MAV_CMD {} is not supported in a mission (supported: waypoint 16, loiter time 19, \
-                 return to launch 20, land 21, takeoff 22, delay 93, change speed 178)",
+                 return to launch 20, land 21, takeoff 22, delay 93, change speed 178, and the \
+                 camera, gimbal and region-of-interest items, which are passed over)",
                 it.command
             ),
             MavMissionResult::MAV_MISSION_UNSUPPORTED,

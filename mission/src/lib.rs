@@ -3,7 +3,8 @@
 //! Owns: checkpoints (rectangular gates) and gate passing ([`gate`]), ordered missions and
 //! progress along them, the paper's default missions ([`mission`]), geodetic home and local
 //! NED conversions ([`geo`]), the obstacle-free and urban worlds with collision ([`world`]),
-//! mission items and QGroundControl `.plan` files ([`items`], [`plan`]), the world file
+//! mission items, what a plan asks besides its gates and QGroundControl `.plan` files
+//! ([`items`], [`steps`], [`plan`]), the world file
 //! ([`world_file`]), flown tracks as CSV ([`track`]) and pictures of a mission (`view`, behind
 //! the `view` feature, which the binary's default `cli` feature turns on), and the MAVLink mission protocol as sans-IO state machines for both ends ([`protocol`]).
 //! Does not own: vehicle dynamics (`sitl`), the policy (`autopilot`), rewards (`training`).
@@ -17,6 +18,7 @@ pub mod mission;
 pub mod plan;
 pub mod protocol;
 pub mod rng;
+pub mod steps;
 pub mod track;
 #[cfg(feature = "view")]
 pub mod view;

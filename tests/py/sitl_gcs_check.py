@@ -6,7 +6,7 @@ Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
 prearm, takeoff_land, qgc_takeoff, reposition, long_text, services, kill_fall, rtl, gcs_loss, malformed,
-fleet_home (needs `sitl --vehicles 2`), qgc_setup.
+fleet_home (needs `sitl --vehicles 2`), qgc_setup, qgc_plan.
 """
 
 import math
@@ -523,6 +523,59 @@ def check_malformed():
     assert any("malformed" in t for t in TEXTS), TEXTS
     # Still alive and answering.
     assert command(m.MAV_CMD_REQUEST_MESSAGE, 148) == m.MAV_RESULT_ACCEPTED
+
+
+def qgc_plan_items():
+    """A plain QGroundControl plan as QGC writes it: TAKEOFF 10 m, DO_CHANGE_SPEED 3 m/s,
+    waypoints 10 m up, a camera trigger and a gimbal item between them, RETURN_TO_LAUNCH
+    (QGC's frames: global relative altitude for positions, MAV_FRAME_MISSION for the others)."""
+    lat0, lon0 = 47.397742, 8.545594
+    north = 1 / 111_111
+
+    def item(seq, frame, cmd, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0, y=0, z=0.0):
+        return m.MAVLink_mission_item_int_message(conn.target_system, conn.target_component, seq, frame, cmd,
+                                                  0, 1, p1, p2, p3, p4, x, y, z, m.MAV_MISSION_TYPE_MISSION)
+    rel, mis = m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_FRAME_MISSION
+    e7 = lambda d: int(round(d * 1e7))  # noqa: E731
+    return [
+        item(0, rel, m.MAV_CMD_NAV_TAKEOFF, p4=math.nan, x=e7(lat0), y=e7(lon0), z=10.0),
+        item(1, mis, m.MAV_CMD_DO_CHANGE_SPEED, 1.0, 3.0, -1.0),
+        item(2, rel, m.MAV_CMD_NAV_WAYPOINT, p4=math.nan, x=e7(lat0 + 12 * north), y=e7(lon0), z=10.0),
+        item(3, mis, m.MAV_CMD_IMAGE_START_CAPTURE, 0.0, 0.0, 1.0),
+        item(4, mis, m.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, -45.0, 0.0, math.nan, math.nan),
+        item(5, rel, m.MAV_CMD_NAV_WAYPOINT, p4=math.nan, x=e7(lat0 + 24 * north), y=e7(lon0), z=10.0),
+        item(6, mis, m.MAV_CMD_NAV_RETURN_TO_LAUNCH),
+    ]
+
+
+def check_qgc_plan():
+    conn.mav.param_set_send(conn.target_system, conn.target_component, b"RTL_RETURN_ALT", 12.0,
+                            m.MAV_PARAM_TYPE_REAL32)
+    assert recv("PARAM_VALUE", 3, lambda p: p.param_id == "RTL_RETURN_ALT")
+    TEXTS.clear()
+    assert upload(qgc_plan_items()) == m.MAV_MISSION_ACCEPTED
+    pump(0.5)
+    assert any("passed over" in t for t in TEXTS), TEXTS
+    assert command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m.MAV_RESULT_ACCEPTED
+    assert command(m.MAV_CMD_MISSION_START, 0, 0) == m.MAV_RESULT_ACCEPTED
+    # The take-off item's 10 m, not a gate mission's 2 m, before the first waypoint.
+    wait_for(lambda x: x.get_type() == "GLOBAL_POSITION_INT" and rel_alt(x) > 9.5, 40, "the climb to 10 m")
+    fastest = 0.0
+    end = time.time() + 60
+    done = False
+    while time.time() < end and not done:
+        x = wait_for(lambda x: x.get_type() in ("VFR_HUD", "HEARTBEAT", "STATUSTEXT"), 5, "telemetry")
+        if x.get_type() == "VFR_HUD":
+            fastest = max(fastest, x.groundspeed)
+        done = any("Mission finished, returning" in t for t in TEXTS)
+    assert done, TEXTS
+    assert 2.0 < fastest < 3.4, f"flew at {fastest:.1f} m/s, not the plan's 3 m/s"
+    hb = wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == conn.target_system, 3, "heartbeat")
+    assert ((hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF) == (4, 5), "not in Return mode"
+    wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == conn.target_system and not armed(x), 90,
+             "return, land and disarm")
+    lp = recv("LOCAL_POSITION_NED", 3)
+    assert math.hypot(lp.x, lp.y) < 1.5, f"landed {math.hypot(lp.x, lp.y):.1f} m from home"
 
 
 def command_to(sysid, cmd, *params, timeout=3.0):

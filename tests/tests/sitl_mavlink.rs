@@ -106,6 +106,12 @@ fn return_to_launch_lands_at_home() -> Result<()> {
 }
 
 #[test]
+fn a_plain_qgc_plan_takes_off_to_its_height_and_returns_at_its_end() -> Result<()> {
+    checks("sitl_qgc_plan", &["qgc_plan"], &["--speed", "3"])?;
+    Ok(())
+}
+
+#[test]
 fn each_vehicle_of_a_fleet_returns_to_its_own_pad() -> Result<()> {
     checks(
         "sitl_fleet_home",

@@ -172,6 +172,8 @@ pub struct Vehicle {
     commander: Commander,
     /// What the own controller's navigator is doing (`navigator`).
     nav: Nav,
+    /// A DO_CHANGE_SPEED command's cruise speed, m/s, until the mode changes.
+    nav_speed_m_s: Option<f64>,
 
     sim_us: u64,
     step_us: u64,
@@ -251,6 +253,7 @@ impl Vehicle {
             wait_for_policy: cfg.wait_for_policy,
             commander: Commander::new(),
             nav: Nav::Idle,
+            nav_speed_m_s: None,
             sim_us: 0,
             step_us,
             step_count: 0,

@@ -248,6 +248,9 @@ impl Vehicle {
         }
         if mode != self.commander.mode {
             self.commander.mode = mode;
+            // PX4's navigator resets the cruise speed as each auto mode activates
+            // (`reset_cruising_speed()` in land, loiter, mission_base, rtl_direct, takeoff).
+            self.nav_speed_m_s = None;
             if !mode.policy_flies() && mode != FlightMode::Mission {
                 self.missions.running = false;
             }

@@ -227,6 +227,7 @@ impl Vehicle {
             | MAV_CMD_DO_SET_MODE
             | MAV_CMD_DO_SET_STANDARD_MODE => self.cmd_mode(cmd, a),
             MAV_CMD_DO_REPOSITION => self.cmd_reposition(a),
+            MAV_CMD_DO_CHANGE_SPEED => self.cmd_change_speed(a),
             MAV_CMD_DO_SET_HOME => self.cmd_set_home(a),
             // REQUEST_AUTOPILOT_CAPABILITIES: superseded by REQUEST_MESSAGE (2019), still sent
             // by older ground stations.
@@ -353,6 +354,16 @@ impl Vehicle {
             then: AfterGoto::Hold,
         };
         MAV_RESULT_ACCEPTED
+    }
+
+    /// DO_CHANGE_SPEED: param2 > 0 is the auto modes' cruise speed until the mode changes, 0 or
+    /// less (or NaN) the default again; always accepted, the speed type (param1) not told
+    /// apart, as PX4's navigator does (`navigator_main.cpp`, VEHICLE_CMD_DO_CHANGE_SPEED).
+    /// Bounded by MPC_XY_VEL_MAX.
+    fn cmd_change_speed(&mut self, a: &CmdArgs) -> MavResult {
+        let v = f64::from(a.p[1]);
+        self.nav_speed_m_s = (v > f64::from(f32::EPSILON)).then(|| v.min(self.gains.xy_vel_max));
+        MavResult::MAV_RESULT_ACCEPTED
     }
 
     /// DO_SET_HOME: here (param 1 = 1) or the given point, as PX4's commander handles it
@@ -687,6 +698,46 @@ mod tests {
         assert!((s.height() - 5.0).abs() < 0.3, "height {}", s.height());
         let heading = yaw_of(&s.v.state().att);
         assert!((heading - f64::from(yaw)).abs() < 0.05, "heading {heading}");
+    }
+
+    #[test]
+    fn do_change_speed_sets_the_cruise_speed_until_the_mode_changes() {
+        /// Repositions to `ned` 3 m up and returns the fastest horizontal speed in 6 s.
+        fn fly_to(s: &mut Sim, ned: nalgebra::Vector3<f64>) -> f64 {
+            let g = s.v.origin().from_ned(&ned);
+            let r = s.command_int(
+                MavCmd::MAV_CMD_DO_REPOSITION,
+                [-1.0, 0.0, 0.0, f32::NAN],
+                policy_wire::units::deg_to_e7(g.lat_deg),
+                policy_wire::units::deg_to_e7(g.lon_deg),
+                (s.v.origin().alt_m + 3.0) as f32,
+            );
+            assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+            let mut fastest = 0.0f64;
+            for _ in 0..60 {
+                s.run(0.1);
+                let v = s.v.state().vel_ned_m_s;
+                fastest = fastest.max(v.x.hypot(v.y));
+            }
+            fastest
+        }
+        let mut s = airborne();
+        let mut p = NAN7;
+        p[0] = 1.0;
+        p[1] = 2.0;
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_DO_CHANGE_SPEED, p),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        let slow = fly_to(&mut s, nalgebra::Vector3::new(30.0, 0.0, 0.0));
+        assert!(slow < 2.2 && slow > 1.5, "{slow} m/s, not 2");
+        // A new mode (Land, then Takeoff) resets it to MPC_XY_CRUISE (5 m/s).
+        s.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
+        s.run(1.0);
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(4.0);
+        let fast = fly_to(&mut s, nalgebra::Vector3::zeros());
+        assert!(fast > 3.0, "{fast} m/s after the mode changed");
     }
 
     #[test]

@@ -3,10 +3,13 @@
 //! flown mission with its progress through the gates.
 
 use mavlink::dialects::common::*;
-use mission::items::vehicle_check;
+use mission::items::{RawItem, vehicle_check};
+use mission::steps::{End, Steps};
 use mission::{Mission, MissionServer, Progress, ServerEvent, StepOutcome};
 
+use super::navigator::{AfterGoto, Nav};
 use super::{Link, Vehicle};
+use crate::vehicle::controller::yaw_of;
 use crate::vehicle::modes::FlightMode;
 
 /// The mission manager's state.
@@ -17,6 +20,8 @@ pub(super) struct MissionManager {
     pub(super) policy: MissionServer,
     /// The flown mission, parsed from the plan.
     pub(super) mission: Option<Mission>,
+    /// What the plan asks besides its gates (take-off height, speeds, its end).
+    pub(super) steps: Steps,
     /// Item index of each gate of `mission`.
     pub(super) gate_items: Vec<u16>,
     pub(super) progress: Progress,
@@ -33,6 +38,7 @@ impl MissionManager {
             gcs: MissionServer::new(sysid, compid).with_item_check(vehicle_check),
             policy: MissionServer::new(sysid, compid).with_item_check(vehicle_check),
             mission: None,
+            steps: Steps::none(),
             gate_items: Vec::new(),
             progress: Progress::new(),
             running: false,
@@ -117,6 +123,7 @@ impl Vehicle {
         other.set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items.clone());
         self.missions.running = false;
         self.missions.progress = Progress::new();
+        self.missions.steps = Steps::none();
         if items.is_empty() {
             self.missions.mission = None;
             self.missions.gate_items.clear();
@@ -124,8 +131,11 @@ impl Vehicle {
         }
         // Gates are drawn in the local frame, around its origin (the policy link's frame), with
         // relative altitudes above it: on our flat ground the same as above home.
-        match mission::items_to_mission(self.origin, &items) {
-            Ok(m) => {
+        let raw: Vec<RawItem> = items.iter().map(RawItem::from_mavlink).collect();
+        let parsed = mission::items::raw_items_to_mission(self.origin, &raw)
+            .and_then(|m| Ok((m, mission::steps::steps(&self.origin, &raw)?)));
+        match parsed {
+            Ok((m, steps)) => {
                 self.missions.gate_items = items
                     .iter()
                     .filter(|it| it.command as u16 == mission::items::CMD_NAV_WAYPOINT)
@@ -133,10 +143,20 @@ impl Vehicle {
                     .collect();
                 let n = m.gates.len();
                 self.missions.mission = Some(m);
+                let ignored = steps.ignored.len();
+                self.missions.steps = steps;
                 self.statustext(
                     MavSeverity::MAV_SEVERITY_INFO,
                     &format!("Mission loaded: {} items, {n} gates", items.len()),
                 );
+                if ignored > 0 {
+                    self.statustext(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        &format!(
+                            "Mission: {ignored} camera/gimbal/ROI items passed over (no payload)"
+                        ),
+                    );
+                }
             }
             Err(e) => {
                 self.missions.mission = None;
@@ -160,6 +180,44 @@ impl Vehicle {
         self.flush_mission_tx();
     }
 
+    /// After the last gate: the plan's end (`mission::steps`). PX4 loiters at the end of a
+    /// mission without a RETURN_TO_LAUNCH or LAND item; RETURN_TO_LAUNCH switches to Return
+    /// mode; LAND lands (at its point) in Mission mode.
+    fn end_mission(&mut self) {
+        match self.missions.steps.end {
+            End::Hold => {
+                self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Mission finished, holding");
+                self.set_mode(FlightMode::Hold);
+                self.begin_hold();
+            }
+            End::ReturnToLaunch => {
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "Mission finished, returning",
+                );
+                self.set_mode(FlightMode::Rtl);
+                self.begin_rtl();
+            }
+            End::Land { at } => {
+                self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Mission finished, landing");
+                match at {
+                    Some((lat, lon)) => {
+                        let p = self.state.pos_ned_m;
+                        let alt = self.origin.alt_m - p.z;
+                        let mut t = self.origin.to_ned(&mission::Geo::new(lat, lon, alt));
+                        t.z = p.z;
+                        self.nav = Nav::Goto {
+                            pos: t,
+                            yaw: yaw_of(&self.state.att),
+                            then: AfterGoto::Land,
+                        };
+                    }
+                    None => self.begin_land(),
+                }
+            }
+        }
+    }
+
     pub(super) fn account_gates(&mut self) {
         let Some(m) = &self.missions.mission else {
             return;
@@ -177,6 +235,16 @@ impl Vehicle {
         }
         match self.missions.progress.step(m, &p0, &p1) {
             StepOutcome::Passed { index } => {
+                // The plan's own speed change at the next gate outdates a commanded one.
+                if self
+                    .missions
+                    .steps
+                    .speeds
+                    .iter()
+                    .any(|(g, _)| *g == index + 1)
+                {
+                    self.nav_speed_m_s = None;
+                }
                 self.stats.gates_passed += 1;
                 if self.policy_flying {
                     self.stats.gates_passed_by_policy += 1;
@@ -215,11 +283,8 @@ impl Vehicle {
                     self.send(Link::Gcs, mc);
                     let mc = self.missions.policy.current_message();
                     self.send(Link::Policy, mc);
-                    self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Mission finished, holding");
-                    // PX4 loiters at the end of a mission.
                     self.policy_flying = false;
-                    self.set_mode(FlightMode::Hold);
-                    self.begin_hold();
+                    self.end_mission();
                 } else if let Some(next) = self.missions.gate_items.get(index + 1).copied() {
                     // item_reached already advanced by one item; skip non-gate items.
                     if next != seq + 1 {
@@ -358,5 +423,99 @@ mod tests {
             s.command(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT, p),
             MavResult::MAV_RESULT_DENIED
         );
+    }
+
+    /// A plain QGroundControl plan around home, as QGC writes it: TAKEOFF 10 m, a speed of
+    /// 3 m/s, three waypoints 10 m up with a camera trigger between them, RETURN_TO_LAUNCH in
+    /// MAV_FRAME_MISSION.
+    fn qgc_plan(home: &mission::Geo) -> Vec<MISSION_ITEM_INT_DATA> {
+        use mission::items::*;
+        let at = |n: f64, e: f64| home.from_ned(&nalgebra::Vector3::new(n, e, 0.0));
+        let item = |command, frame, p: [f64; 7]| RawItem {
+            command,
+            frame,
+            params: p,
+            autocontinue: true,
+        };
+        let wp = |n, e| {
+            let g = at(n, e);
+            item(
+                CMD_NAV_WAYPOINT,
+                FRAME_GLOBAL_RELATIVE_ALT,
+                [0.0, 0.0, 0.0, f64::NAN, g.lat_deg, g.lon_deg, 10.0],
+            )
+        };
+        let raw = [
+            item(
+                CMD_NAV_TAKEOFF,
+                FRAME_GLOBAL_RELATIVE_ALT,
+                [0.0, 0.0, 0.0, f64::NAN, home.lat_deg, home.lon_deg, 10.0],
+            ),
+            item(
+                CMD_DO_CHANGE_SPEED,
+                FRAME_MISSION,
+                [1.0, 3.0, -1.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            wp(15.0, 0.0),
+            item(2000, FRAME_MISSION, [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
+            wp(30.0, 5.0),
+            wp(30.0, 20.0),
+            item(CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION, [0.0; 7]),
+        ];
+        raw.iter()
+            .enumerate()
+            .map(|(i, it)| raw_to_mavlink(i as u16, it))
+            .collect()
+    }
+
+    #[test]
+    fn a_qgc_plan_climbs_to_its_takeoff_height_flies_at_its_speed_and_returns() {
+        let mut s = Sim::new();
+        s.run(0.5);
+        let items = qgc_plan(&s.v.origin());
+        s.v.load_mission_items(Link::Gcs, items);
+        s.collect();
+        assert!(
+            s.texts()
+                .iter()
+                .any(|t| t.contains("1 camera/gimbal/ROI items passed over")),
+            "{:?}",
+            s.texts()
+        );
+        assert_eq!(s.v.mission().map(|m| m.gates.len()), Some(3));
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        let (mut top_before_gate, mut fastest) = (0.0f64, 0.0f64);
+        let mut t = 0.0;
+        while t < 120.0 && s.v.next_gate() < 3 {
+            s.run(0.1);
+            t += 0.1;
+            if s.v.next_gate() == 0 {
+                top_before_gate = top_before_gate.max(s.height());
+            }
+            let v = s.v.state().vel_ned_m_s;
+            fastest = fastest.max(v.x.hypot(v.y));
+        }
+        assert_eq!(s.v.next_gate(), 3, "after {t} s: {:?}", s.texts());
+        assert!(
+            top_before_gate > 9.5,
+            "climbed to {top_before_gate} m, not 10"
+        );
+        assert!(
+            fastest < 3.3 && fastest > 2.0,
+            "cruise {fastest} m/s, not 3"
+        );
+        assert_eq!(s.v.mode(), FlightMode::Rtl);
+        let mut t = 0.0;
+        while (s.v.armed() || !s.v.landed()) && t < 200.0 {
+            s.run(1.0);
+            t += 1.0;
+        }
+        let p = s.v.state().pos_ned_m;
+        assert!(s.v.landed() && !s.v.armed(), "at {p:?}: {:?}", s.texts());
+        assert!(p.xy().norm() < 1.0, "landed at {p:?}");
     }
 }

@@ -105,7 +105,7 @@ impl Vehicle {
                     .copied();
                 match gate {
                     Some(gate) => {
-                        let speed = self.hot.xy_cruise;
+                        let speed = self.cruise_speed();
                         Some(guidance::gate_setpoint(&gate, &p, speed, &g))
                     }
                     None => {
@@ -160,7 +160,7 @@ impl Vehicle {
         let g = self.gains;
         let p = self.state.pos_ned_m;
         let mut sp = Setpoint::hold(pos, yaw, &g);
-        sp.speed_xy_m_s = self.hot.xy_cruise;
+        sp.speed_xy_m_s = self.cruise_speed();
         let d = pos - p;
         if d.norm() < self.hot.acc_rad.min(1.0) && self.state.vel_ned_m_s.norm() < 0.5 {
             match then {
@@ -249,10 +249,16 @@ impl Vehicle {
             .policy
             .set_mission_state(MissionState::MISSION_STATE_ACTIVE);
         let p = self.state.pos_ned_m;
-        self.nav = if self.landed || -p.z < 0.5 * MISSION_TAKEOFF_HEIGHT_M {
+        // The plan's TAKEOFF height, or a gate mission's take-off point.
+        let height = self
+            .missions
+            .steps
+            .takeoff_m
+            .unwrap_or(MISSION_TAKEOFF_HEIGHT_M);
+        self.nav = if self.landed || self.home.ned_m.z - p.z < 0.5 * height {
             Nav::Climb {
                 xy: [p.x, p.y],
-                z: -MISSION_TAKEOFF_HEIGHT_M,
+                z: self.home.ned_m.z - height,
                 yaw: self.first_gate_yaw(),
                 then: AfterClimb::Gates,
             }
@@ -260,6 +266,21 @@ impl Vehicle {
             Nav::Gates
         };
         self.flush_mission_tx();
+    }
+
+    /// The horizontal cruise speed of the auto modes, m/s: a DO_CHANGE_SPEED command's, else
+    /// the flown mission's for its next gate (its DO_CHANGE_SPEED items), else MPC_XY_CRUISE
+    /// (PX4 `Navigator::get_cruising_speed`).
+    pub(super) fn cruise_speed(&self) -> f64 {
+        self.nav_speed_m_s
+            .or_else(|| {
+                let next = self.missions.progress.next_gate();
+                self.missions
+                    .running
+                    .then(|| self.missions.steps.speed_for_gate(next))
+                    .flatten()
+            })
+            .unwrap_or(self.hot.xy_cruise)
     }
 
     pub(super) fn first_gate_yaw(&self) -> f64 {
