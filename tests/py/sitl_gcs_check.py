@@ -13,6 +13,7 @@ import math
 import os
 import socket
 import struct
+import subprocess
 import sys
 import time
 
@@ -213,6 +214,13 @@ def check_params():
     v = recv("AUTOPILOT_VERSION", 3)
     assert v is not None and v.capabilities & m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, v
     assert not v.capabilities & m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST, v
+    # The build's git hash where PX4 puts its own, as QGroundControl reads it (bytes reversed).
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                          cwd=os.path.dirname(os.path.abspath(__file__)))
+    shown = bytes(v.flight_custom_version)[::-1].hex()
+    if head.returncode == 0:
+        assert shown == head.stdout.strip()[:16], (shown, head.stdout)
+    assert (v.flight_sw_version >> 24, (v.flight_sw_version >> 16) & 0xFF) == (1, 15), v
 
 
 def all_params():

@@ -463,17 +463,29 @@ pub fn autopilot_version(uid: u64) -> MavMessage {
             | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
         uid,
         // PX4 encodes versions as major << 24 | minor << 16 | patch << 8 | type (255 = release).
+        // 1.15.0: the PX4 release whose MAVLink behaviour we follow, which ground stations gate
+        // features on (QGroundControl's PX4 plugin compares it); the build is told apart by
+        // its git hash in `flight_custom_version`.
         flight_sw_version: (1 << 24) | (15 << 16) | 0xFF,
         middleware_sw_version: (1 << 24) | (15 << 16) | 0xFF,
         os_sw_version: 0,
         board_version: 0,
         vendor_id: 0,
         product_id: 0,
-        flight_custom_version: *b"sitl-rs\0",
+        flight_custom_version: git_hash_binary(),
         middleware_custom_version: [0; 8],
         os_custom_version: [0; 8],
         uid2,
     })
+}
+
+/// The first 16 hex digits of the build's git commit as 8 bytes, least significant first: how
+/// PX4 fills `flight_custom_version` (`px4_firmware_version_binary()`), and how QGroundControl
+/// reads a PX4 vehicle's git hash back (`InitialConnectStateMachine.cc`: the bytes in reverse).
+pub fn git_hash_binary() -> [u8; 8] {
+    let hex = env!("SITL_GIT_HASH16");
+    let v = u64::from_str_radix(hex, 16).unwrap_or(0);
+    v.to_le_bytes()
 }
 
 /// PROTOCOL_VERSION: deprecated in the spec (2025), still requested by older ground stations.
