@@ -449,7 +449,7 @@ def check_kill_fall():
 
 def check_services():
     """Services PX4 answers that clients ask for: GET_MESSAGE_INTERVAL (MESSAGE_INTERVAL after the
-    ACK), TIMESYNC and REQUEST_PROTOCOL_VERSION."""
+    ACK), TIMESYNC, REQUEST_PROTOCOL_VERSION, SYSTEM_TIME and DO_FLIGHTTERMINATION."""
     assert command(m.MAV_CMD_GET_MESSAGE_INTERVAL, 30) == m.MAV_RESULT_ACCEPTED
     mi = recv("MESSAGE_INTERVAL", 3, lambda x: x.message_id == 30)
     assert mi is not None and mi.interval_us == 66666, mi
@@ -460,6 +460,12 @@ def check_services():
     # Accepted; the PROTOCOL_VERSION it sends is checked by sitl's unit test, since pymavlink's
     # common dialect no longer has that message and cannot decode it.
     assert command(m.MAV_CMD_REQUEST_PROTOCOL_VERSION) == m.MAV_RESULT_ACCEPTED
+    # SYSTEM_TIME on request: the host's clock at start plus simulated time (real time here).
+    assert command(m.MAV_CMD_REQUEST_MESSAGE, 2) == m.MAV_RESULT_ACCEPTED
+    st = recv("SYSTEM_TIME", 3)
+    assert st is not None and abs(st.time_unix_usec / 1e6 - time.time()) < 120, st
+    # DO_FLIGHTTERMINATION is denied on the ground, as PX4 denies it disarmed.
+    assert command(m.MAV_CMD_DO_FLIGHTTERMINATION, 1) == m.MAV_RESULT_DENIED
 
 
 def check_takeoff_land():

@@ -101,6 +101,9 @@ pub struct Config {
     pub mission: Option<Mission>,
     /// Whether physics waits for the autopilot's answers (`--lockstep`).
     pub lockstep: bool,
+    /// Unix time at simulation time 0, us (0: unknown). SYSTEM_TIME reports this plus the
+    /// simulation time: the binary sets it from the host's clock at start, a test leaves it 0.
+    pub unix_base_us: u64,
     /// Lockstep: hold the simulation at its start until an autopilot has been heard on the
     /// policy link (`--wait-for-policy`), so an unattended run (`--auto-start`) is flown by
     /// the policy from its first step instead of racing ahead before the autopilot is up.
@@ -124,6 +127,7 @@ impl Config {
             mission: None,
             lockstep: false,
             wait_for_policy: false,
+            unix_base_us: 0,
         }
     }
 }
@@ -174,6 +178,7 @@ pub struct Vehicle {
     nav: Nav,
     /// A DO_CHANGE_SPEED command's cruise speed, m/s, until the mode changes.
     nav_speed_m_s: Option<f64>,
+    unix_base_us: u64,
 
     sim_us: u64,
     step_us: u64,
@@ -254,6 +259,7 @@ impl Vehicle {
             commander: Commander::new(),
             nav: Nav::Idle,
             nav_speed_m_s: None,
+            unix_base_us: cfg.unix_base_us,
             sim_us: 0,
             step_us,
             step_count: 0,

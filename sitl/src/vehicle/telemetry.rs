@@ -479,6 +479,20 @@ pub fn autopilot_version(uid: u64) -> MavMessage {
     })
 }
 
+/// SYSTEM_TIME: the vehicle's Unix time (`unix_base_us` plus the simulation time; 0 when the
+/// base is unknown, MAVLink's "unknown") and its boot time. PX4 sends it on request and on its
+/// onboard links (`streams/SYSTEM_TIME.hpp`).
+pub fn system_time(v: &View<'_>, unix_base_us: u64) -> MavMessage {
+    MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+        time_unix_usec: if unix_base_us == 0 {
+            0
+        } else {
+            unix_base_us.saturating_add(v.sim_us())
+        },
+        time_boot_ms: boot_ms(v),
+    })
+}
+
 /// The first 16 hex digits of the build's git commit as 8 bytes, least significant first: how
 /// PX4 fills `flight_custom_version` (`px4_firmware_version_binary()`), and how QGroundControl
 /// reads a PX4 vehicle's git hash back (`InitialConnectStateMachine.cc`: the bytes in reverse).

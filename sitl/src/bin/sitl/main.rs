@@ -130,6 +130,11 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         .parse()
         .map_err(|e| anyhow::anyhow!("--world: {e}"))?;
     let mut world = World::generate(kind, args.seed);
+    // The host's clock at start, for SYSTEM_TIME (the simulation's own time runs on from it).
+    let unix_base_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0);
     let mut home = match &args.home {
         Some(h) => parse_home(h)?,
         None => PX4_SITL_HOME,
@@ -179,6 +184,7 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         c.mission = mission.clone();
         c.lockstep = args.lockstep;
         c.wait_for_policy = args.wait_for_policy;
+        c.unix_base_us = unix_base_us;
         let mut v = Vehicle::new(c);
         if args.auto_start {
             v.arm_and_start_mission()

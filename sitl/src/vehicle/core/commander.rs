@@ -277,6 +277,11 @@ impl Vehicle {
             self.policy.reset_runs();
             self.ctrl.reset();
         }
+        self.apply_action(action);
+    }
+
+    /// What a failsafe's action (or a command that asks for one) does to mode and motors.
+    pub(super) fn apply_action(&mut self, action: Action) {
         match action {
             Action::Warn => {}
             Action::Hold | Action::Position => {

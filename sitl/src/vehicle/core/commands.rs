@@ -228,6 +228,7 @@ impl Vehicle {
             | MAV_CMD_DO_SET_STANDARD_MODE => self.cmd_mode(cmd, a),
             MAV_CMD_DO_REPOSITION => self.cmd_reposition(a),
             MAV_CMD_DO_CHANGE_SPEED => self.cmd_change_speed(a),
+            MAV_CMD_DO_FLIGHTTERMINATION => self.cmd_flight_termination(a),
             MAV_CMD_DO_SET_HOME => self.cmd_set_home(a),
             // REQUEST_AUTOPILOT_CAPABILITIES: superseded by REQUEST_MESSAGE (2019), still sent
             // by older ground stations.
@@ -363,6 +364,23 @@ impl Vehicle {
     fn cmd_change_speed(&mut self, a: &CmdArgs) -> MavResult {
         let v = f64::from(a.p[1]);
         self.nav_speed_m_s = (v > f64::from(f32::EPSILON)).then(|| v.min(self.gains.xy_vel_max));
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// DO_FLIGHTTERMINATION: param1 > 0.5 stops the motors in flight (the vehicle falls), as
+    /// PX4's commander enters its termination state (`Commander.cpp`,
+    /// VEHICLE_CMD_DO_FLIGHTTERMINATION); denied when disarmed or with param1 <= 0.5.
+    fn cmd_flight_termination(&mut self, a: &CmdArgs) -> MavResult {
+        // NaN is no request either.
+        let asked = a.p[0] > 0.5;
+        if !asked || !self.commander.armed {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        self.statustext(
+            MavSeverity::MAV_SEVERITY_CRITICAL,
+            "Flight termination active",
+        );
+        self.apply_action(crate::vehicle::failsafe::Action::Terminate);
         MavResult::MAV_RESULT_ACCEPTED
     }
 
@@ -518,6 +536,7 @@ impl Vehicle {
                     .collect()
             }
             CURRENT_MODE_DATA::ID => vec![telemetry::current_mode(self.commander.mode)],
+            SYSTEM_TIME_DATA::ID => vec![telemetry::system_time(&self.view(), self.unix_base_us)],
             MISSION_CURRENT_DATA::ID => vec![self.missions.gcs.current_message()],
             MESSAGE_INTERVAL_DATA::ID => vec![self.message_interval(link, p2 as u32)],
             #[allow(deprecated)] // see `telemetry::protocol_version`
@@ -738,6 +757,68 @@ mod tests {
         s.run(4.0);
         let fast = fly_to(&mut s, nalgebra::Vector3::zeros());
         assert!(fast > 3.0, "{fast} m/s after the mode changed");
+    }
+
+    #[test]
+    fn flight_termination_stops_the_motors_in_flight_and_is_denied_on_the_ground() {
+        let mut s = Sim::new();
+        s.run(0.5);
+        let mut p = NAN7;
+        p[0] = 1.0;
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, p),
+            MavResult::MAV_RESULT_DENIED
+        );
+        let mut s = airborne();
+        p[0] = 0.0;
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, p),
+            MavResult::MAV_RESULT_DENIED
+        );
+        assert!(s.v.armed());
+        p[0] = 1.0;
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, p),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert!(!s.v.armed());
+        assert!(s.texts().iter().any(|t| t.contains("Flight termination")));
+        s.run(3.0);
+        assert!(s.v.landed() || s.v.crashed(), "still at {} m", s.height());
+    }
+
+    #[test]
+    fn system_time_is_the_unix_base_plus_the_simulation_time() {
+        let mut s = Sim::new();
+        s.run(0.5);
+        let ask = |s: &mut Sim| {
+            let mut p = [0.0; 7];
+            p[0] = SYSTEM_TIME_DATA::ID as f32;
+            assert_eq!(
+                s.command(MavCmd::MAV_CMD_REQUEST_MESSAGE, p),
+                MavResult::MAV_RESULT_ACCEPTED
+            );
+            s.gcs_rx
+                .iter()
+                .find_map(|m| match m {
+                    MavMessage::SYSTEM_TIME(t) => Some(t.clone()),
+                    _ => None,
+                })
+                .expect("SYSTEM_TIME")
+        };
+        let t = ask(&mut s);
+        assert_eq!((t.time_unix_usec, t.time_boot_ms), (0, 500));
+        let mut c = super::super::Config::new(
+            1,
+            Preset::builtin("px4_quad").unwrap(),
+            World::generate(WorldKind::Open, 1),
+            PX4_SITL_HOME,
+        );
+        c.unix_base_us = 1_781_000_000_000_000;
+        s.v = super::super::Vehicle::new(c);
+        s.run(2.0);
+        let t = ask(&mut s);
+        assert_eq!(t.time_unix_usec, 1_781_000_002_000_000);
     }
 
     #[test]
