@@ -79,13 +79,17 @@ enum Event {
 
 type Conn = Arc<dyn MavConnection<MavMessage> + Send + Sync>;
 
-fn spawn_reader(link: usize, conn: Conn, tx: mpsc::Sender<Event>) {
+/// Reads link `link`'s messages into `tx`. `datagrams`: the link is UDP, where the end of
+/// the data is the end of one datagram (an empty or cut one), not of the connection: it is
+/// counted as malformed and reading goes on. Only a stream (TCP, serial, file) closes.
+fn spawn_reader(link: usize, conn: Conn, datagrams: bool, tx: mpsc::Sender<Event>) {
     std::thread::spawn(move || {
         loop {
             let ev = match conn.recv() {
                 Ok((h, m)) => Event::Msg(link, Instant::now(), h, m),
                 Err(MessageReadError::Parse(_)) => Event::Malformed,
                 Err(MessageReadError::Io(e)) => match e.kind() {
+                    std::io::ErrorKind::UnexpectedEof if datagrams => Event::Malformed,
                     std::io::ErrorKind::UnexpectedEof => {
                         let _ = tx.send(Event::Closed(link));
                         return;
@@ -106,6 +110,29 @@ fn spawn_reader(link: usize, conn: Conn, tx: mpsc::Sender<Event>) {
             }
         }
     });
+}
+
+/// Opens a MAVLink connection. `udpout:HOST:PORT` gets a socket bound to the loopback
+/// interface when HOST is a loopback address (the crate binds 0.0.0.0, where any host that
+/// reaches the port could talk to the policy link) and connected to HOST:PORT, so that the
+/// kernel delivers only the vehicle's datagrams to it.
+fn open(address: &str) -> std::io::Result<mavlink::Connection<MavMessage>> {
+    use mavlink::Connectable;
+    let Some(target) = address.strip_prefix("udpout:") else {
+        return mavlink::connect::<MavMessage>(address);
+    };
+    let to: std::net::SocketAddr = std::net::ToSocketAddrs::to_socket_addrs(target)?
+        .next()
+        .ok_or_else(|| std::io::Error::from(std::io::ErrorKind::AddrNotAvailable))?;
+    let local: std::net::SocketAddr = match (to.ip().is_loopback(), to.is_ipv4()) {
+        (true, true) => (std::net::Ipv4Addr::LOCALHOST, 0).into(),
+        (true, false) => (std::net::Ipv6Addr::LOCALHOST, 0).into(),
+        (false, true) => (std::net::Ipv4Addr::UNSPECIFIED, 0).into(),
+        (false, false) => (std::net::Ipv6Addr::UNSPECIFIED, 0).into(),
+    };
+    let socket = std::net::UdpSocket::bind(local)?;
+    socket.connect(to)?;
+    mavlink::UdpConfig::from_socket(socket, mavlink::UdpMode::Udpout)?.connect::<MavMessage>()
 }
 
 fn ms_since(start: Instant, t: Instant) -> u64 {
@@ -237,15 +264,15 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
                     usize::from(opts.link.sysid) + k
                 ),
             })?;
-        let mut conn =
-            mavlink::connect::<MavMessage>(address).map_err(|e| DriverError::Connect {
-                address: address.clone(),
-                message: e.to_string(),
-            })?;
+        let mut conn = open(address).map_err(|e| DriverError::Connect {
+            address: address.clone(),
+            message: e.to_string(),
+        })?;
         conn.set_protocol_version(mavlink::MavlinkVersion::V2);
         conn.set_allow_recv_any_version(true);
         let conn: Conn = Arc::new(conn);
-        spawn_reader(k, conn.clone(), tx.clone());
+        let datagrams = address.starts_with("udp");
+        spawn_reader(k, conn.clone(), datagrams, tx.clone());
         let link = PolicyLink::new(LinkConfig {
             sysid,
             ..opts.link.clone()

@@ -475,3 +475,42 @@ fn duration_ends_a_run_without_a_vehicle() -> Result<()> {
     assert!(err.contains("waiting for HIL_STATE_QUATERNION"), "{err}");
     Ok(())
 }
+
+/// Issue 16, item 2: one zero-length UDP datagram ended the autopilot with exit code 0 (the
+/// mavlink crate reads it as the end of a stream), and its `udpout` socket was bound to
+/// 0.0.0.0, so any host that reached the port could do it. Now a foreign sender cannot reach
+/// the socket at all (bound to loopback, connected to the vehicle), and an empty datagram
+/// from the vehicle's own address is counted as malformed and the run goes on.
+#[test]
+fn a_zero_length_or_foreign_datagram_does_not_end_the_autopilot() -> Result<()> {
+    use std::net::UdpSocket;
+    let dir = scratch_dir("autopilot_cli_empty_datagram");
+    let model = make_model(&dir, "linear")?;
+    // The vehicle's end of the policy link, played by the test.
+    let vehicle = UdpSocket::bind("127.0.0.1:0")?;
+    vehicle.set_read_timeout(Some(Duration::from_secs(10)))?;
+    let port = vehicle.local_addr()?.port();
+    let mut ap = spawn_autopilot(&dir, "autopilot", &model, port, &["--duration-s", "60"])?;
+    let mut buf = [0u8; 512];
+    let (_, ap_addr) = vehicle
+        .recv_from(&mut buf)
+        .context("no heartbeat from the autopilot")?;
+    assert!(ap_addr.ip().is_loopback(), "{ap_addr}");
+    let foreign = UdpSocket::bind("127.0.0.1:0")?;
+    foreign.send_to(&[], ap_addr)?;
+    foreign.send_to(b"\xfd\x09 not a frame", ap_addr)?;
+    vehicle.send_to(&[], ap_addr)?;
+    // Two more heartbeats (1 Hz) after the datagrams: it is still running.
+    for k in 0..2 {
+        vehicle
+            .recv_from(&mut buf)
+            .with_context(|| format!("heartbeat {k} after the empty datagrams"))?;
+    }
+    assert!(ap.is_running(), "{}", stderr_of(&dir, "autopilot"));
+    let status = ap.interrupt(Duration::from_secs(10))?;
+    assert!(status.success(), "{status}");
+    let summary = stdout_of(&dir, "autopilot");
+    // The vehicle's empty datagram is the one malformed frame; the foreign ones never arrived.
+    assert_eq!(figure(&summary, "malformed_frames"), Some(1.0), "{summary}");
+    Ok(())
+}
