@@ -13,6 +13,7 @@ use std::io::Write;
 use std::net::{IpAddr, SocketAddr};
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
@@ -98,9 +99,25 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         .unwrap_or(0);
     let step_us = vehicles.first().map(|v| v.step_us()).unwrap_or(1000);
     let end_sim_us = cfg.duration_s.map(|s| (s * 1e6) as u64);
-    let mut stop = Box::pin(shutdown_signal());
+    // SIGINT/SIGTERM set the flag and wake the wait. The flag is what a busy loop (lockstep
+    // vehicles that can always step, which never reach the wait) sees: it stops within one
+    // chunk of steps, with its figures and a flushed `.tlog`.
+    let stopping = Arc::new(AtomicBool::new(false));
+    let woken = Arc::new(tokio::sync::Notify::new());
+    {
+        let signal = shutdown_signal();
+        let (stopping, woken) = (stopping.clone(), woken.clone());
+        tokio::spawn(async move {
+            signal.await;
+            stopping.store(true, Ordering::SeqCst);
+            woken.notify_one();
+        });
+    }
 
     loop {
+        if stopping.load(Ordering::SeqCst) {
+            break;
+        }
         let wall_us = start.elapsed().as_micros() as u64;
 
         // Inbound.
@@ -133,7 +150,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         let sleep = Duration::from_micros((until - wall_us).min(50_000));
         tokio::select! {
             biased;
-            _ = &mut stop => break,
+            _ = woken.notified() => break,
             m = rx.recv() => match m {
                 Some(m) => {
                     let now = start.elapsed().as_micros() as u64;

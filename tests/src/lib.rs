@@ -110,10 +110,15 @@ impl Proc {
     /// Asks the process to stop as Ctrl-C would (SIGINT), and waits up to `timeout` for it.
     /// Returns its exit status, or an error if it had to be killed.
     pub fn interrupt(&mut self, timeout: Duration) -> Result<std::process::ExitStatus> {
+        self.signal("INT", timeout)
+    }
+
+    /// Sends signal `sig` ("INT", "TERM") through kill(1) and waits up to `timeout` for the
+    /// process to end; returns its exit status, or an error if it had to be killed.
+    pub fn signal(&mut self, sig: &str, timeout: Duration) -> Result<std::process::ExitStatus> {
         let child = self.child.as_mut().context("already stopped")?;
-        // SIGINT through kill(1): the process stops as it would on Ctrl-C and prints its figures.
         let _ = Command::new("kill")
-            .arg("-INT")
+            .arg(format!("-{sig}"))
             .arg(child.id().to_string())
             .status();
         let t0 = Instant::now();
@@ -126,7 +131,11 @@ impl Proc {
                 let _ = child.kill();
                 let _ = child.wait();
                 self.child = None;
-                bail!("{} did not stop within {:?} of SIGINT", self.name, timeout);
+                bail!(
+                    "{} did not stop within {:?} of SIG{sig}",
+                    self.name,
+                    timeout
+                );
             }
             std::thread::sleep(Duration::from_millis(20));
         }

@@ -347,3 +347,49 @@ fn a_ground_station_on_another_address_connects_only_when_bound_wider() -> Resul
     assert_eq!(figure(&text, "answered_bound_to_any"), Some(1.0), "{text}");
     Ok(())
 }
+
+/// Issue 16, item 6: a busy lockstep sitl (16 vehicles flying on their own controller, no
+/// autopilot, so it never waits) ignored SIGINT and died on SIGTERM without its figures. Both
+/// now stop it with its exit report and a `.tlog` that pymavlink reads to its end.
+#[test]
+fn sigint_and_sigterm_stop_a_busy_lockstep_fleet_with_its_figures() -> Result<()> {
+    for sig in ["INT", "TERM"] {
+        let name = format!("sitl_signal_{sig}");
+        let tlog = scratch_dir(&name).join("run.tlog");
+        let (mut p, port, dir) = sitl(
+            &name,
+            &[
+                "--lockstep",
+                "--vehicles",
+                "16",
+                "--default-mission",
+                "--auto-start",
+                "--tlog",
+                tlog.to_str().unwrap(),
+            ],
+        )?;
+        // It runs (and streams to the ground-station port) before the signal.
+        wait_for_datagram(port, Duration::from_secs(20))?;
+        let status = p.signal(sig, Duration::from_secs(10))?;
+        assert!(status.success(), "SIG{sig}: {status}");
+        let out = std::fs::read_to_string(dir.join("sitl.stdout"))?;
+        let steps = figure(&out, "vehicle_steps").context("no exit report")?;
+        assert!(steps > 0.0, "SIG{sig}: {out}");
+        let script = format!(
+            "from pymavlink import mavutil\nm = mavutil.mavlink_connection({:?})\nn = 0\n\
+             while m.recv_match() is not None: n += 1\nprint('frames:', n)",
+            tlog.to_str().unwrap()
+        );
+        let read = run_with_timeout(
+            {
+                let mut c = Command::new(python());
+                c.args(["-c", &script]);
+                c
+            },
+            Duration::from_secs(60),
+        )?;
+        let n = String::from_utf8_lossy(&read.stdout).to_string();
+        assert!(figure(&n, "frames").unwrap_or(0.0) > 0.0, "SIG{sig}: {n}");
+    }
+    Ok(())
+}
