@@ -71,10 +71,64 @@ struct Inbound {
     bytes: Vec<u8>,
 }
 
+/// Most ground-station peers answered at once (design choice: QGroundControl, MAVProxy,
+/// MAVSDK and a few scripts; PX4 answers one partner per MAVLink instance).
+pub const MAX_GCS_PEERS: usize = 8;
+/// A peer not heard for this long is no longer sent to, us (design choice: PX4's default
+/// COM_DL_LOSS_T, after which the vehicle counts the ground station as lost).
+pub const GCS_PEER_TIMEOUT_US: u64 = 10_000_000;
+
+/// Where the GCS link sends: the configured partner (always, as PX4's `-t` partner), and the
+/// peers that talked to it, at most [`MAX_GCS_PEERS`], each until it has been silent for
+/// [`GCS_PEER_TIMEOUT_US`]. The list no longer grows with every one-shot sender (issue 16:
+/// 8,000 of them made 300 k datagrams a second go out).
+#[derive(Debug, Clone)]
+pub struct GcsPeers {
+    partner: SocketAddr,
+    /// Peers and the wall time each was last heard, us.
+    heard: Vec<(SocketAddr, u64)>,
+}
+
+impl GcsPeers {
+    pub fn new(partner: SocketAddr) -> GcsPeers {
+        GcsPeers {
+            partner,
+            heard: Vec::new(),
+        }
+    }
+
+    /// `from` talked at `now_us`. A new peer beyond the limit replaces the one heard longest ago.
+    pub fn heard(&mut self, from: SocketAddr, now_us: u64) {
+        if from == self.partner {
+            return;
+        }
+        if let Some(p) = self.heard.iter_mut().find(|(a, _)| *a == from) {
+            p.1 = now_us;
+            return;
+        }
+        if self.heard.len() >= MAX_GCS_PEERS
+            && let Some(oldest) = (0..self.heard.len()).min_by_key(|&i| self.heard[i].1)
+        {
+            self.heard.swap_remove(oldest);
+        }
+        self.heard.push((from, now_us));
+    }
+
+    /// The addresses to send to at `now_us`: the partner, then the peers heard recently.
+    pub fn targets(&self, now_us: u64) -> impl Iterator<Item = SocketAddr> + '_ {
+        std::iter::once(self.partner).chain(
+            self.heard
+                .iter()
+                .filter(move |(_, t)| now_us.saturating_sub(*t) <= GCS_PEER_TIMEOUT_US)
+                .map(|(a, _)| *a),
+        )
+    }
+}
+
 struct Sockets {
     gcs: Arc<UdpSocket>,
     policy: Arc<UdpSocket>,
-    gcs_peers: Vec<SocketAddr>,
+    gcs_peers: GcsPeers,
     /// The GCS socket is bound beyond loopback: peers from other hosts are answered.
     gcs_open: bool,
     policy_peer: Option<SocketAddr>,
@@ -221,7 +275,7 @@ async fn bind_links(
         socks.push(Sockets {
             gcs,
             policy,
-            gcs_peers: vec![SocketAddr::new(cfg.gcs_partner, cfg.gcs_port)],
+            gcs_peers: GcsPeers::new(SocketAddr::new(cfg.gcs_partner, cfg.gcs_port)),
             gcs_open: !cfg.gcs_bind.is_loopback(),
             policy_peer: None,
         });
@@ -316,9 +370,7 @@ fn deliver(
             if !m.from.ip().is_loopback() && !s.gcs_open {
                 return;
             }
-            if !s.gcs_peers.contains(&m.from) {
-                s.gcs_peers.push(m.from);
-            }
+            s.gcs_peers.heard(m.from, wall_us);
         }
         Link::Policy => s.policy_peer = Some(m.from),
     }
@@ -343,8 +395,8 @@ fn flush(
         while let Some((link, bytes)) = v.poll_transmit() {
             match link {
                 Link::Gcs => {
-                    for peer in &s.gcs_peers {
-                        let _ = s.gcs.try_send_to(&bytes, *peer);
+                    for peer in s.gcs_peers.targets(wall_us) {
+                        let _ = s.gcs.try_send_to(&bytes, peer);
                     }
                     if let Some(t) = tlog.as_mut() {
                         write_tlog(t, epoch_us + wall_us, &bytes);
@@ -454,7 +506,29 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
 
 #[cfg(test)]
 mod tests {
-    use super::policy_port;
+    use super::*;
+
+    #[test]
+    fn the_gcs_peers_are_bounded_and_expire_but_the_partner_stays() {
+        let addr = |p: u16| SocketAddr::from(([127, 0, 0, 1], p));
+        let mut peers = GcsPeers::new(addr(14550));
+        // 8,000 one-shot senders: at most MAX_GCS_PEERS (and the partner) are sent to.
+        for k in 0..8000u16 {
+            peers.heard(addr(20000 + k), u64::from(k));
+        }
+        let now: Vec<_> = peers.targets(8000).collect();
+        assert_eq!(now.len(), 1 + MAX_GCS_PEERS);
+        assert_eq!(now[0], addr(14550));
+        // The most recent ones are kept.
+        assert!(now.contains(&addr(20000 + 7999)));
+        // A peer that keeps talking stays; silent ones expire; the partner never does.
+        peers.heard(addr(20000 + 7999), 8000 + GCS_PEER_TIMEOUT_US);
+        let later: Vec<_> = peers.targets(8001 + GCS_PEER_TIMEOUT_US).collect();
+        assert_eq!(later, vec![addr(14550), addr(20000 + 7999)]);
+        // The partner talking is not a second entry.
+        peers.heard(addr(14550), 9000);
+        assert_eq!(peers.targets(9000).filter(|a| *a == addr(14550)).count(), 1);
+    }
 
     #[test]
     fn policy_ports_skip_the_gcs_port() {

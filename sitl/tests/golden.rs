@@ -254,8 +254,10 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// BATTERY_STATUS's fault bits empty instead of the dialect's defaults (0x4221_82f5_58bb_202c).
 /// Then the parameter list the ground station downloads grew by QGroundControl's setup-page
 /// parameters (186 instead of 55) and COM_DL_LOSS_T became an int32 as on PX4: the same steps,
+/// the same gates (0x89fc_6133_6a61_22df). Then the list is paced (`param_list`, issue 16's
+/// amplification): the same PARAM_VALUEs, sent over 0.2 s instead of at once; the same steps,
 /// the same gates.
-const GOLDEN: (u64, u64, u64) = (0x89fc_6133_6a61_22df, 49_142, 11);
+const GOLDEN: (u64, u64, u64) = (0x57f4_ac25_dd3c_b2dc, 49_142, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {

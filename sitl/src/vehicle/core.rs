@@ -32,6 +32,7 @@ use super::controller::{Controller, Gains, Output, preset_tuning};
 use super::failsafe;
 use super::land_detector::{LandDetector, Sample};
 use super::modes::FlightMode;
+use super::param_list::ParamList;
 use super::params::{Param, ParamStore};
 use super::policy_link::PolicyLink;
 use super::telemetry::{self, Streams};
@@ -179,6 +180,8 @@ pub struct Vehicle {
     /// A DO_CHANGE_SPEED command's cruise speed, m/s, until the mode changes.
     nav_speed_m_s: Option<f64>,
     unix_base_us: u64,
+    /// The parameter list being sent on each link (GCS, policy), paced.
+    param_lists: [ParamList; 2],
 
     sim_us: u64,
     step_us: u64,
@@ -260,6 +263,7 @@ impl Vehicle {
             nav: Nav::Idle,
             nav_speed_m_s: None,
             unix_base_us: cfg.unix_base_us,
+            param_lists: [ParamList::default(); 2],
             sim_us: 0,
             step_us,
             step_count: 0,
@@ -492,6 +496,8 @@ impl Vehicle {
                 self.send(Link::Gcs, m);
             }
         }
+        self.send_param_list(Link::Gcs);
+        self.send_param_list(Link::Policy);
         // The policy link's slow messages at 1 Hz of wall time (in lockstep, simulation time
         // stands still until the autopilot answers, and the autopilot needs the home and the
         // mission before it can answer).
@@ -509,6 +515,11 @@ impl Vehicle {
         let mut t = self.streams.next_due_us();
         if let Some(ms) = self.missions.gcs.poll_timeout() {
             t = t.min(ms * 1000);
+        }
+        for l in &self.param_lists {
+            if let Some(due) = l.next_due_us() {
+                t = t.min(due);
+            }
         }
         t
     }

@@ -133,11 +133,9 @@ impl Vehicle {
             MavMessage::PARAM_REQUEST_LIST(m)
                 if self.for_us(m.target_system, m.target_component) =>
             {
-                for i in 0..DEFS.len() {
-                    if let Some(v) = self.params.param_value(i) {
-                        self.send(link, MavMessage::PARAM_VALUE(v));
-                    }
-                }
+                // Paced (`param_list`): the first burst now, the rest as wall time passes.
+                self.param_lists[link as usize].request(self.wall_us);
+                self.send_param_list(link);
             }
             MavMessage::PARAM_REQUEST_READ(m)
                 if self.for_us(m.target_system, m.target_component) =>
@@ -519,6 +517,15 @@ impl Vehicle {
         })
     }
 
+    /// The parameters of `link`'s list that are due now.
+    pub(super) fn send_param_list(&mut self, link: Link) {
+        for i in self.param_lists[link as usize].due(self.wall_us, DEFS.len()) {
+            if let Some(v) = self.params.param_value(i) {
+                self.send(link, MavMessage::PARAM_VALUE(v));
+            }
+        }
+    }
+
     pub(super) fn send_requested(&mut self, link: Link, id: u32, p2: f32) -> bool {
         let msgs: Vec<MavMessage> = match id {
             AUTOPILOT_VERSION_DATA::ID => vec![telemetry::autopilot_version(self.uid)],
@@ -558,6 +565,32 @@ mod tests {
     use super::super::test_sim::*;
     use super::*;
 
+    /// Issue 16, item 4: each 14-byte PARAM_REQUEST_LIST queued every parameter at once,
+    /// without bound (22 datagrams made 5 M frames). Now a flood of requests sends one paced
+    /// list.
+    #[test]
+    fn a_flood_of_param_request_lists_sends_one_paced_list() {
+        let mut s = Sim::new();
+        let n = DEFS.len();
+        for _ in 0..1000 {
+            s.gcs(MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+            }));
+        }
+        s.run(1.0);
+        let sent = s
+            .gcs_rx
+            .iter()
+            .filter(|m| matches!(m, MavMessage::PARAM_VALUE(_)))
+            .count();
+        // One list (plus the burst of the first request, restarted) instead of 1000 lists.
+        assert!(
+            sent >= n && sent <= n + 32,
+            "{sent} PARAM_VALUEs for {n} parameters"
+        );
+    }
+
     #[test]
     fn param_list_serves_every_index_and_set_is_always_answered() {
         let mut s = Sim::new();
@@ -565,6 +598,14 @@ mod tests {
             target_system: 1,
             target_component: 1,
         }));
+        // The first burst at once, the rest paced (`param_list`): all within 0.3 s.
+        let first = s
+            .gcs_rx
+            .iter()
+            .filter(|m| matches!(m, MavMessage::PARAM_VALUE(_)))
+            .count();
+        assert_eq!(first, crate::vehicle::param_list::BURST as usize);
+        s.run(0.3);
         let vals: Vec<_> = s
             .gcs_rx
             .iter()
