@@ -83,6 +83,12 @@ impl PolicyLink {
         }
     }
 
+    /// A new control period (SET_MESSAGE_INTERVAL of HIL_STATE_QUATERNION), keeping the
+    /// link's history and runs.
+    pub fn set_control_period(&mut self, control_period_us: u64) {
+        self.control_period_us = control_period_us.max(1);
+    }
+
     /// Records that the state stamped `time_us` was sent.
     pub fn state_sent(&mut self, time_us: u64) {
         if self.sent.len() == SENT_WINDOW {

@@ -11,7 +11,6 @@ use super::{COMP_ID, Link, Vehicle, control_period_us};
 use crate::vehicle::controller::yaw_of;
 use crate::vehicle::modes::FlightMode;
 use crate::vehicle::params::{DEFS, Param, ParamError, id_to_str, index_of};
-use crate::vehicle::policy_link::PolicyLink;
 use crate::vehicle::telemetry;
 
 /// Arguments of COMMAND_LONG / COMMAND_INT (x, y as integers for COMMAND_INT).
@@ -421,18 +420,31 @@ impl Vehicle {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let id = a.p[0] as u32;
                 let interval = a.p[1];
-                if link == Link::Policy && id == HIL_STATE_QUATERNION_DATA::ID {
-                    if interval > 0.0 {
-                        let hz = (1e6 / f64::from(interval)).round() as u32;
-                        self.control_period_us = control_period_us(hz, self.step_us);
-                        self.policy = PolicyLink::new(self.control_period_us);
-                    }
-                    return MAV_RESULT_ACCEPTED;
+                // The heartbeat cannot be changed (PX4 `MavlinkReceiver::set_message_interval`
+                // returns an error, answered FAILED).
+                if id == HEARTBEAT_DATA::ID {
+                    return MAV_RESULT_FAILED;
                 }
-                if self.streams.set_interval(id, interval) {
-                    MAV_RESULT_ACCEPTED
-                } else {
-                    MAV_RESULT_UNSUPPORTED
+                match link {
+                    // Each link has its own streams, as each PX4 MAVLink instance does: the
+                    // policy link's one stream is HIL_STATE_QUATERNION at the control rate,
+                    // and the ground station's streams are not its to change.
+                    Link::Policy if id == HIL_STATE_QUATERNION_DATA::ID => {
+                        if interval > 0.0 {
+                            let hz = (1e6 / f64::from(interval)).round() as u32;
+                            let period = control_period_us(hz, self.step_us);
+                            // A new rate keeps the link's history (a repeated request must
+                            // not reset the stream and flap who flies).
+                            if period != self.control_period_us {
+                                self.control_period_us = period;
+                                self.policy.set_control_period(period);
+                            }
+                        }
+                        MAV_RESULT_ACCEPTED
+                    }
+                    Link::Policy => MAV_RESULT_UNSUPPORTED,
+                    Link::Gcs if self.streams.set_interval(id, interval) => MAV_RESULT_ACCEPTED,
+                    Link::Gcs => MAV_RESULT_UNSUPPORTED,
                 }
             }
             MavCmd::MAV_CMD_REQUEST_MESSAGE => {
@@ -860,6 +872,123 @@ mod tests {
         s.run(2.0);
         let t = ask(&mut s);
         assert_eq!(t.time_unix_usec, 1_781_000_002_000_000);
+    }
+
+    /// A COMMAND_LONG from the autopilot (1/191) on the policy link; its result.
+    fn policy_command(s: &mut Sim, command: MavCmd, p: [f32; 7]) -> MavResult {
+        s.policy_rx.clear();
+        s.send(
+            Link::Policy,
+            1,
+            191,
+            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: p[0],
+                param2: p[1],
+                param3: p[2],
+                param4: p[3],
+                param5: p[4],
+                param6: p[5],
+                param7: p[6],
+                command,
+                target_system: 1,
+                target_component: 1,
+                confirmation: 0,
+            }),
+        );
+        s.policy_rx
+            .iter()
+            .find_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+                _ => None,
+            })
+            .expect("answered")
+    }
+
+    /// Issue 16: HEARTBEAT could be switched off with SET_MESSAGE_INTERVAL (PX4 refuses message
+    /// 0), and the ground station's streams could be changed from the policy link.
+    #[test]
+    fn the_heartbeat_stays_and_the_policy_link_cannot_change_the_gcs_streams() {
+        let mut s = Sim::new();
+        let off = [0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, off),
+            MavResult::MAV_RESULT_FAILED
+        );
+        let mut attitude_off = off;
+        attitude_off[0] = ATTITUDE_DATA::ID as f32;
+        assert_eq!(
+            policy_command(&mut s, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, attitude_off),
+            MavResult::MAV_RESULT_UNSUPPORTED
+        );
+        s.gcs_rx.clear();
+        s.run(2.0);
+        let count = |s: &Sim, f: fn(&MavMessage) -> bool| s.gcs_rx.iter().filter(|m| f(m)).count();
+        assert!(count(&s, |m| matches!(m, MavMessage::HEARTBEAT(_))) >= 2);
+        assert!(count(&s, |m| matches!(m, MavMessage::ATTITUDE(_))) >= 20);
+    }
+
+    /// Issue 16: SET_MESSAGE_INTERVAL(115) from the autopilot reset the policy link, so a
+    /// repeated request flapped who flies.
+    #[test]
+    fn a_repeated_state_interval_request_keeps_the_policy_flying() {
+        let mut s = airborne();
+        let hover = s.v.params().f(crate::vehicle::params::Param::MPC_THR_HOVER);
+        let answer = |s: &mut Sim| {
+            let states: Vec<u64> = s
+                .policy_rx
+                .drain(..)
+                .filter_map(|m| match m {
+                    MavMessage::HIL_STATE_QUATERNION(h) => Some(h.time_usec),
+                    _ => None,
+                })
+                .collect();
+            for t in states {
+                let mut controls = [0.0f32; 16];
+                controls[..4].fill(hover);
+                s.send(
+                    Link::Policy,
+                    1,
+                    191,
+                    MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+                        time_usec: t,
+                        controls,
+                        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                        flags: HilActuatorControlsFlags::empty(),
+                    }),
+                );
+            }
+        };
+        s.send(Link::Policy, 1, 191, heartbeat_gcs());
+        for _ in 0..50 {
+            s.run(0.01);
+            answer(&mut s);
+        }
+        // Neural Control (AUTO, sub mode EXTERNAL1): the policy flies.
+        let r = s.command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 4.0, 11.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+        for _ in 0..20 {
+            s.run(0.01);
+            answer(&mut s);
+        }
+        assert!(s.v.policy_flying());
+        let interval = s.v.control_period_us() as f32;
+        let mut p = [0.0; 7];
+        p[0] = HIL_STATE_QUATERNION_DATA::ID as f32;
+        p[1] = interval;
+        for _ in 0..20 {
+            let states: Vec<MavMessage> = s.policy_rx.drain(..).collect();
+            assert_eq!(
+                policy_command(&mut s, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p),
+                MavResult::MAV_RESULT_ACCEPTED
+            );
+            s.policy_rx.extend(states);
+            s.run(0.01);
+            answer(&mut s);
+            assert!(s.v.policy_flying(), "the request flapped who flies");
+        }
     }
 
     #[test]
