@@ -372,9 +372,12 @@ fn deliver(
             }
             s.gcs_peers.heard(m.from, wall_us);
         }
-        Link::Policy => s.policy_peer = Some(m.from),
+        Link::Policy => {}
     }
-    let raws = vehicles[m.vehicle].handle_datagram(m.link, wall_us, &m.bytes);
+    let v = &mut vehicles[m.vehicle];
+    let raws = v.handle_datagram_from(m.link, m.from, wall_us, &m.bytes);
+    // Answer only the autopilot the vehicle bound its policy link to.
+    s.policy_peer = v.policy_peer();
     if m.link == Link::Gcs
         && let Some(t) = tlog.as_mut()
     {
@@ -466,6 +469,7 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         tot.policy.malformed_datagrams += s.policy.malformed_datagrams;
         tot.policy_accepted += s.policy_accepted;
         tot.policy_rejected += s.policy_rejected;
+        tot.policy_foreign_refused += s.policy_foreign_refused;
         tot.steps += s.steps;
         tot.steps_flown_by_policy += s.steps_flown_by_policy;
         tot.gates_passed += s.gates_passed;
@@ -494,6 +498,7 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         ),
         format!("policy_commands_accepted: {}", tot.policy_accepted),
         format!("policy_commands_rejected: {}", tot.policy_rejected),
+        format!("policy_foreign_refused: {}", tot.policy_foreign_refused),
         format!("steps_flown_by_policy: {}", tot.steps_flown_by_policy),
         format!("gates_passed: {}", tot.gates_passed),
         format!("gates_passed_by_policy: {}", tot.gates_passed_by_policy),

@@ -173,3 +173,59 @@ fn one_autopilot_process_flies_a_fleet_with_batched_inference() -> Result<()> {
     );
     Ok(())
 }
+
+/// Issue 16, item 1: anyone on the host could take the motors (a rogue process sending all
+/// motors at 0 to the policy port crashed the vehicle in 1.25 s; the port also took ARM,
+/// PARAM_SET and mode changes). Now the policy link is bound to the autopilot first heard: the
+/// rogue, with the autopilot's own ids, is refused and counted and never answered, and the
+/// policy flies every gate.
+#[test]
+fn a_rogue_process_on_the_policy_port_cannot_take_the_motors() -> Result<()> {
+    use integration_tests::{file_contains, run_py, wait_for};
+    let dir = scratch_dir("policy_flight_rogue");
+    let port = free_udp_port().to_string();
+    let mut s = Command::new(bin("sitl"));
+    // Real time (not lockstep), so that the rogue's seconds overlap the flight.
+    s.args([
+        "--udp",
+        &free_udp_port().to_string(),
+        "--autopilot-port",
+        &port,
+    ])
+    .args(["--default-mission", "--auto-start", "--exit-when-done"])
+    .args(["--duration-s", "300"]);
+    let mut sitl = Proc::spawn("sitl", s, &dir)?;
+    let mut a = Command::new(bin("autopilot"));
+    a.arg("--policy")
+        .arg(repo_root().join("policies/uav.onnx"))
+        .args(["--connect", &format!("udpout:127.0.0.1:{port}")]);
+    let mut ap = Proc::spawn("autopilot", a, &dir)?;
+    // The rogue starts once the autopilot holds the link (it has the mission).
+    let ap_log = dir.join("autopilot.stderr");
+    wait_for(
+        "the autopilot to load the mission",
+        Duration::from_secs(60),
+        || file_contains(&ap_log, "11 gates"),
+    )?;
+    // About 3 s of attack in the middle of the 35 s mission.
+    wait_for("the first gate passed", Duration::from_secs(120), || {
+        file_contains(&ap_log, "current mission item 1")
+    })?;
+    let rogue = run_py(
+        "rogue_policy.py",
+        &[&port, "3000"],
+        Duration::from_secs(120),
+    )?;
+    sitl.wait("the end of the flight", Duration::from_secs(600))?;
+    let _ = ap.interrupt(Duration::from_secs(10));
+    let out = std::fs::read_to_string(dir.join("sitl.stdout"))?;
+    let what = format!("{out}\nrogue:\n{rogue}");
+    assert_eq!(figure(&rogue, "received"), Some(0.0), "{what}");
+    assert!(
+        figure(&out, "policy_foreign_refused").unwrap_or(0.0) >= 1.0,
+        "{what}"
+    );
+    assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");
+    assert_eq!(figure(&out, "gates_passed_by_policy"), Some(11.0), "{what}");
+    Ok(())
+}

@@ -21,6 +21,7 @@
 //! the pure failsafe decision (`failsafe::Failsafe::update`).
 
 use std::collections::VecDeque;
+use std::net::SocketAddr;
 
 use mavlink::MessageData;
 use mavlink::dialects::common::*;
@@ -140,6 +141,12 @@ pub struct VehicleStats {
     pub policy: LinkStats,
     pub policy_accepted: u64,
     pub policy_rejected: u64,
+    /// Policy-link frames refused because they were not from the bound autopilot: another
+    /// system or component id, or another address (issue 16: anyone on the host could take
+    /// the motors).
+    pub policy_foreign_refused: u64,
+    /// Policy-link frames from the bound autopilot.
+    pub policy_owner_frames: u64,
     pub steps: u64,
     pub steps_flown_by_policy: u64,
     pub gates_passed: u64,
@@ -182,6 +189,9 @@ pub struct Vehicle {
     unix_base_us: u64,
     /// The parameter list being sent on each link (GCS, policy), paced.
     param_lists: [ParamList; 2],
+    /// The address of the autopilot the policy link is bound to (see
+    /// [`Vehicle::handle_datagram_from`]).
+    policy_addr: Option<SocketAddr>,
 
     sim_us: u64,
     step_us: u64,
@@ -264,6 +274,7 @@ impl Vehicle {
             nav_speed_m_s: None,
             unix_base_us: cfg.unix_base_us,
             param_lists: [ParamList::default(); 2],
+            policy_addr: None,
             sim_us: 0,
             step_us,
             step_count: 0,
@@ -391,7 +402,57 @@ impl Vehicle {
     // Input
     // --------------------------------------------------------------------------------
 
-    /// One datagram from `link` at wall time `wall_us`. Malformed frames are dropped and
+    /// One datagram from `from` on `link`. The policy link is bound to the autopilot first
+    /// heard on it, by address and by ids (the vehicle's system id, component 191, the policy
+    /// contract's `policy_wire::ids`), for the flight: a datagram from another address is
+    /// refused and counted while the bound autopilot is present or the vehicle armed; once the
+    /// vehicle is disarmed and the autopilot silent ([`POLICY_PRESENT_US`]) a new one may bind.
+    /// An autopilot restarted in flight (a new port) is refused until then: the own controller
+    /// flies meanwhile (the policy-loss failsafe).
+    pub fn handle_datagram_from(
+        &mut self,
+        link: Link,
+        from: SocketAddr,
+        wall_us: u64,
+        bytes: &[u8],
+    ) -> Vec<Vec<u8>> {
+        if link == Link::Policy
+            && let Some(bound) = self.policy_addr
+            && bound != from
+        {
+            let released = !self.commander.armed && !self.policy_present(wall_us);
+            if !released {
+                self.refuse_foreign_policy_frame();
+                return Vec::new();
+            }
+            self.policy_addr = None;
+        }
+        let owner_before = self.stats.policy_owner_frames;
+        let raws = self.handle_datagram(link, wall_us, bytes);
+        if link == Link::Policy && self.stats.policy_owner_frames > owner_before {
+            self.policy_addr = Some(from);
+        }
+        raws
+    }
+
+    /// The address the policy link is bound to (where its messages go).
+    pub fn policy_peer(&self) -> Option<SocketAddr> {
+        self.policy_addr
+    }
+
+    fn refuse_foreign_policy_frame(&mut self) {
+        self.stats.policy_foreign_refused += 1;
+        let n = self.stats.policy_foreign_refused;
+        if n.is_power_of_two() {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("policy link: {n} foreign frames refused"),
+            );
+        }
+    }
+
+    /// One datagram from `link` at wall time `wall_us`, from an address the caller has
+    /// checked (see [`Vehicle::handle_datagram_from`]). Malformed frames are dropped and
     /// counted (see [`VehicleStats`]); never fails. Returns the raw bytes of every frame
     /// decoded (for telemetry logs).
     pub fn handle_datagram(&mut self, link: Link, wall_us: u64, bytes: &[u8]) -> Vec<Vec<u8>> {
@@ -422,7 +483,12 @@ impl Vehicle {
             }
             match link {
                 Link::Gcs => self.handle_gcs(wall_us, sys, comp, &f.msg),
-                Link::Policy => self.handle_policy(wall_us, sys, comp, &f.msg),
+                // Only the autopilot's component of this system speaks on the policy link.
+                Link::Policy if (sys, comp) == (self.sysid, policy_wire::ids::AUTOPILOT_COMPID) => {
+                    self.stats.policy_owner_frames += 1;
+                    self.handle_policy(wall_us, sys, comp, &f.msg)
+                }
+                Link::Policy => self.refuse_foreign_policy_frame(),
             }
         }
         raws

@@ -127,3 +127,70 @@ fn lockstep_waits_for_the_answer_right_after_each_state() {
         assert!(s.v.can_step(s.wall_us));
     }
 }
+
+/// Issue 16, item 1: the vehicle answered whoever last wrote to the policy port and checked no
+/// system or component id; a rogue process sending all motors at 0 crashed it in 1.25 s. Now
+/// the link is bound to the autopilot first heard (address and ids) for the flight.
+#[test]
+fn the_policy_link_is_bound_to_its_autopilot_and_refuses_others() {
+    use std::net::SocketAddr;
+    let autopilot: SocketAddr = "127.0.0.1:40001".parse().unwrap();
+    let rogue: SocketAddr = "127.0.0.1:40002".parse().unwrap();
+    let mut s = Sim::new();
+    let frame = |s: &mut Sim, sys: u8, comp: u8, msg: &MavMessage| {
+        let b = encode_v2(sys, comp, s.seq, msg);
+        s.seq = s.seq.wrapping_add(1);
+        b
+    };
+    // The autopilot (system 1, component 191) binds the link.
+    let hb = frame(&mut s, 1, 191, &heartbeat_gcs());
+    s.v.handle_datagram_from(Link::Policy, autopilot, 0, &hb);
+    assert_eq!(s.v.policy_peer(), Some(autopilot));
+    // Another component of the same system, or another system, on the same address: refused.
+    for (sys, comp) in [(1, 190), (2, 191), (255, 190)] {
+        let b = frame(&mut s, sys, comp, &heartbeat_gcs());
+        s.v.handle_datagram_from(Link::Policy, autopilot, 0, &b);
+    }
+    assert_eq!(s.v.stats().policy_foreign_refused, 3);
+    // Another address, even with the right ids: refused, and the link stays bound.
+    let zero = MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+        time_usec: 0,
+        controls: [0.0; 16],
+        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+        flags: HilActuatorControlsFlags::empty(),
+    });
+    let b = frame(&mut s, 1, 191, &zero);
+    s.v.handle_datagram_from(Link::Policy, rogue, 0, &b);
+    assert_eq!(s.v.stats().policy_foreign_refused, 4);
+    assert_eq!(s.v.policy_peer(), Some(autopilot));
+    // A ground station's ARM on the policy link from another component: not obeyed.
+    let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 1.0,
+        param2: 0.0,
+        param3: 0.0,
+        param4: 0.0,
+        param5: 0.0,
+        param6: 0.0,
+        param7: 0.0,
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        target_system: 1,
+        target_component: 1,
+        confirmation: 0,
+    });
+    let b = frame(&mut s, 255, 190, &arm);
+    s.v.handle_datagram_from(Link::Policy, autopilot, 0, &b);
+    assert!(!s.v.armed());
+    s.collect();
+    assert!(
+        s.texts()
+            .iter()
+            .any(|t| t.contains("foreign frames refused")),
+        "{:?}",
+        s.texts()
+    );
+    // Disarmed and the autopilot silent for longer than its presence time: a new one binds.
+    s.run(4.0);
+    let hb = frame(&mut s, 1, 191, &heartbeat_gcs());
+    s.v.handle_datagram_from(Link::Policy, rogue, s.wall_us, &hb);
+    assert_eq!(s.v.policy_peer(), Some(rogue));
+}
