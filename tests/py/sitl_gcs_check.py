@@ -344,9 +344,9 @@ def check_reposition():
 
 def check_long_text():
     """A STATUSTEXT over 50 characters arrives whole, in chunks numbered as PX4 numbers them
-    (same `id`, `chunk_seq` 0, 1, ...): asking for OFFBOARD without a policy stream is refused
-    with a 61-character reason."""
-    assert command(m.MAV_CMD_DO_SET_MODE, 1, 6) == m.MAV_RESULT_DENIED
+    (same `id`, `chunk_seq` 0, 1, ...): asking for the policy's mode (Neural Control, AUTO
+    sub mode 11) without a policy stream is refused with a 66-character reason."""
+    assert command(m.MAV_CMD_DO_SET_MODE, 1, 4, 11) == m.MAV_RESULT_DENIED
     chunks = {}
     end = time.time() + 5
     while time.time() < end:
@@ -356,9 +356,9 @@ def check_long_text():
         chunks.setdefault(t.id, []).append((t.chunk_seq, t.text))
         for parts in chunks.values():
             whole = "".join(text for _, text in sorted(parts))
-            if whole.startswith("Switching to Offboard denied") and len(parts) >= 2:
+            if whole.startswith("Switching to Neural Control denied") and len(parts) >= 2:
                 assert [seq for seq, _ in sorted(parts)] == list(range(len(parts))), parts
-                assert whole == "Switching to Offboard denied: no steady policy command stream", whole
+                assert whole == "Switching to Neural Control denied: no steady policy command stream", whole
                 return
     raise AssertionError(f"no chunked STATUSTEXT: {chunks}")
 

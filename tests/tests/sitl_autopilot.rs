@@ -1,6 +1,6 @@
 //! `sitl` and `autopilot` together, as DESIGN.md wires them: the policy link in lockstep with a
 //! hand-built hover model, the mission downloaded by the autopilot, MISSION_CURRENT followed,
-//! and control handed to the policy in OFFBOARD by a ground station (pymavlink).
+//! and control handed to the policy by a ground station's mission start (pymavlink).
 
 use anyhow::{Context, Result};
 use integration_tests::{

@@ -173,6 +173,14 @@ impl Setpoint {
     }
 }
 
+/// The acceleration feed-forward of one control step (NED, m/s^2) and, per axis, whether the
+/// velocity loop runs (a position or velocity setpoint on that axis).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AccelFeedforward {
+    pub acc_m_s2: Vector3<f64>,
+    pub vel_controlled: [bool; 3],
+}
+
 /// One output of the controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Output {
@@ -234,6 +242,80 @@ impl Controller {
 
     /// One control step of `dt_s`.
     pub fn update(&mut self, s: &State, sp: &Setpoint, g: &Gains, dt_s: f64) -> Output {
+        self.update_with(s, sp, None, g, dt_s)
+    }
+
+    /// One control step with an acceleration feed-forward (OFFBOARD's `afx, afy, afz`): on an
+    /// axis whose velocity loop runs the feed-forward is added to its output, on the others it
+    /// is the acceleration setpoint itself, as PX4's `PositionControl::_velocityControl` adds the
+    /// velocity loop's output only where the velocity setpoint is finite.
+    pub fn update_feedforward(
+        &mut self,
+        s: &State,
+        sp: &Setpoint,
+        ff: &AccelFeedforward,
+        g: &Gains,
+        dt_s: f64,
+    ) -> Output {
+        self.update_with(s, sp, Some(ff), g, dt_s)
+    }
+
+    /// One step of the attitude loop and below (OFFBOARD's SET_ATTITUDE_TARGET): the attitude
+    /// `q_sp` (body FRD to NED) with the collective motor command `thrust` in [0, 1], the
+    /// normalised thrust PX4's attitude setpoint carries.
+    pub fn update_attitude(
+        &mut self,
+        s: &State,
+        q_sp: &UnitQuaternion<f64>,
+        thrust: f64,
+        g: &Gains,
+        dt_s: f64,
+    ) -> Output {
+        let dt = dt_s.max(1e-6);
+        // The velocity loop does not run: its D term starts afresh when it runs again.
+        self.last_vel = None;
+        let hover_n = self.hover_thrust_n(g);
+        let thrust_n = self.thrust_of_command(thrust);
+        self.attitude_to_output(s, q_sp, thrust_n, hover_n, g, dt)
+    }
+
+    /// One step of the rate loop and below (SET_ATTITUDE_TARGET with body rates): `rates_sp`
+    /// (FRD, rad/s, within MC_*RATE_MAX) with the collective motor command `thrust` in [0, 1].
+    pub fn update_rates(
+        &mut self,
+        s: &State,
+        rates_sp: &Vector3<f64>,
+        thrust: f64,
+        g: &Gains,
+        dt_s: f64,
+    ) -> Output {
+        let dt = dt_s.max(1e-6);
+        self.last_vel = None;
+        let hover_n = self.hover_thrust_n(g);
+        let thrust_n = self.thrust_of_command(thrust);
+        let rate_sp = Vector3::new(
+            rates_sp.x.clamp(-g.rate_max_rad_s.x, g.rate_max_rad_s.x),
+            rates_sp.y.clamp(-g.rate_max_rad_s.y, g.rate_max_rad_s.y),
+            rates_sp.z.clamp(-g.rate_max_rad_s.z, g.rate_max_rad_s.z),
+        );
+        self.rates_to_output(s, &rate_sp, thrust_n, hover_n, g, dt)
+    }
+
+    /// Collective thrust (N) of four motors at command `u` (clamped to [0, 1]): the thrust a
+    /// normalised thrust setpoint asks for, MPC_THR_HOVER's command hovering.
+    fn thrust_of_command(&self, u: f64) -> f64 {
+        let w = crate::physics::command_to_rotor_speed(u, &self.preset);
+        4.0 * self.preset.thrust_coef * w * w
+    }
+
+    fn update_with(
+        &mut self,
+        s: &State,
+        sp: &Setpoint,
+        ff: Option<&AccelFeedforward>,
+        g: &Gains,
+        dt_s: f64,
+    ) -> Output {
         let dt = dt_s.max(1e-6);
         // Position -> velocity (P), with speed limits.
         let mut v_sp = sp.vel_m_s;
@@ -266,6 +348,15 @@ impl Controller {
         let iv = Vector3::new(g.xy_vel_i, g.xy_vel_i, g.z_vel_i);
         let dvg = Vector3::new(g.xy_vel_d, g.xy_vel_d, g.z_vel_d);
         let mut acc = pv.component_mul(&err) + self.vel_int - dvg.component_mul(&dv);
+        if let Some(ff) = ff {
+            for i in 0..3 {
+                acc[i] = if ff.vel_controlled[i] {
+                    acc[i] + ff.acc_m_s2[i]
+                } else {
+                    ff.acc_m_s2[i]
+                };
+            }
+        }
         // Tilt limit on the horizontal acceleration: |a_xy| <= (g - a_z) tan(tilt_max).
         let up = (GRAVITY_M_S2 - acc.z).max(0.1 * GRAVITY_M_S2);
         let a_xy_max = up * g.tilt_max_rad.tan();
@@ -280,6 +371,13 @@ impl Controller {
         if xy_sat {
             di.x = 0.0;
             di.y = 0.0;
+        }
+        if let Some(ff) = ff {
+            for i in 0..3 {
+                if !ff.vel_controlled[i] {
+                    di[i] = 0.0;
+                }
+            }
         }
         self.vel_int = (self.vel_int + di).map(|x| x.clamp(-VEL_INT_LIM_M_S2, VEL_INT_LIM_M_S2));
 
@@ -304,6 +402,19 @@ impl Controller {
 
         // Desired attitude from thrust direction and yaw.
         let q_sp = attitude_from_thrust_dir(&z_b_sp, sp.yaw_rad);
+        self.attitude_to_output(s, &q_sp, thrust_n, hover_n, g, dt)
+    }
+
+    /// Attitude -> rate -> torque -> rotor commands.
+    fn attitude_to_output(
+        &mut self,
+        s: &State,
+        q_sp: &UnitQuaternion<f64>,
+        thrust_n: f64,
+        hover_n: f64,
+        g: &Gains,
+        dt: f64,
+    ) -> Output {
         // Attitude -> rate (P on the quaternion error, body frame).
         let mut q_e = s.att.inverse() * q_sp;
         if q_e.w < 0.0 {
@@ -316,7 +427,19 @@ impl Controller {
             rate_sp.y.clamp(-g.rate_max_rad_s.y, g.rate_max_rad_s.y),
             rate_sp.z.clamp(-g.rate_max_rad_s.z, g.rate_max_rad_s.z),
         );
+        self.rates_to_output(s, &rate_sp, thrust_n, hover_n, g, dt)
+    }
 
+    /// Rate -> normalised torque -> rotor commands.
+    fn rates_to_output(
+        &mut self,
+        s: &State,
+        rate_sp: &Vector3<f64>,
+        thrust_n: f64,
+        hover_n: f64,
+        g: &Gains,
+        dt: f64,
+    ) -> Output {
         // Rate -> normalised torque (PID, D on the measurement).
         let w = s.omega_frd_rad_s;
         let dw = match self.last_rate {

@@ -32,6 +32,7 @@ use super::controller::{Controller, Gains, Output, preset_tuning};
 use super::failsafe;
 use super::land_detector::{LandDetector, Sample};
 use super::modes::FlightMode;
+use super::offboard::Offboard;
 use super::params::{Param, ParamStore};
 use super::policy_link::PolicyLink;
 use super::telemetry::{self, Streams};
@@ -43,6 +44,7 @@ mod commander;
 mod commands;
 mod mission_manager;
 mod navigator;
+mod offboard_control;
 #[cfg(test)]
 pub(super) mod test_sim;
 
@@ -170,6 +172,8 @@ pub struct Vehicle {
     commander: Commander,
     /// What the own controller's navigator is doing (`navigator`).
     nav: Nav,
+    /// The ground station's OFFBOARD setpoints (`offboard_control`).
+    offboard: Offboard,
 
     sim_us: u64,
     step_us: u64,
@@ -245,6 +249,7 @@ impl Vehicle {
             wait_for_policy: cfg.wait_for_policy,
             commander: Commander::new(),
             nav: Nav::Idle,
+            offboard: Offboard::default(),
             sim_us: 0,
             step_us,
             step_count: 0,
@@ -408,6 +413,9 @@ impl Vehicle {
             && hb.mavtype == MavType::MAV_TYPE_GCS
         {
             self.gcs_heard_wall_us = Some(wall_us);
+        }
+        if self.handle_offboard_setpoint(wall_us, msg) {
+            return;
         }
         if self
             .missions
@@ -594,8 +602,12 @@ impl Vehicle {
             self.policy.cmd
         } else {
             if self.step_count.is_multiple_of(CONTROLLER_DECIMATION) {
-                let sp = self.navigate();
                 let cdt = dt * CONTROLLER_DECIMATION as f64;
+                if self.commander.mode == FlightMode::Offboard {
+                    self.ctrl_out = self.offboard_output(cdt);
+                    return self.ctrl_out.cmd;
+                }
+                let sp = self.navigate();
                 self.ctrl_out = match sp {
                     Some(sp) => self.ctrl.update(&self.state, &sp, &self.gains, cdt),
                     None => Output {
@@ -663,6 +675,7 @@ impl Vehicle {
         self.auto_disarm();
 
         self.run_failsafes();
+        self.check_offboard_loss();
     }
 
     // --------------------------------------------------------------------------------

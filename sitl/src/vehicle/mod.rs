@@ -8,6 +8,7 @@ pub mod failsafe;
 pub mod guidance;
 pub mod land_detector;
 pub mod modes;
+pub mod offboard;
 pub mod params;
 pub mod policy_link;
 pub mod telemetry;

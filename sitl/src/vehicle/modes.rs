@@ -35,7 +35,8 @@ pub enum FlightMode {
     Rtl,
     /// AUTO.LAND.
     Land,
-    /// OFFBOARD: the policy flies (PX4's mode for an external controller).
+    /// OFFBOARD: the own controller flies the ground station's setpoints
+    /// (SET_POSITION_TARGET_*, SET_ATTITUDE_TARGET), as PX4's does; never the policy.
     Offboard,
     /// AUTO.EXTERNAL1, offered by name as "Neural Control": the policy flies.
     NeuralControl,
@@ -96,9 +97,10 @@ impl FlightMode {
         FlightMode::from_main_sub(main, sub)
     }
 
-    /// Whether the policy (and not the built-in controller) flies in this mode.
+    /// Whether the policy (and not the built-in controller) flies in this mode: only in its own
+    /// (OFFBOARD is the ground station's setpoints, flown by the own controller).
     pub fn policy_flies(self) -> bool {
-        matches!(self, FlightMode::Offboard | FlightMode::NeuralControl)
+        matches!(self, FlightMode::NeuralControl)
     }
 
     /// Name as PX4 and QGroundControl show it.

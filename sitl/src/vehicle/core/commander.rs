@@ -105,6 +105,9 @@ impl Vehicle {
             self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, &why);
             return MavResult::MAV_RESULT_DENIED;
         }
+        if !force && self.offboard_arming_refused() {
+            return MavResult::MAV_RESULT_DENIED;
+        }
         self.commander.armed = true;
         self.commander.armed_at_us = self.sim_us;
         self.commander.landed_since_us = Some(self.sim_us);
@@ -121,6 +124,7 @@ impl Vehicle {
         });
         if takeoff_m.is_none()
             && self.commander.mode != FlightMode::Mission
+            && self.commander.mode != FlightMode::Offboard
             && !self.commander.mode.policy_flies()
         {
             self.commander.mode = FlightMode::Hold;
@@ -154,12 +158,21 @@ impl Vehicle {
         MavResult::MAV_RESULT_ACCEPTED
     }
 
-    /// A mode asked for by the operator (or the autopilot); PX4's rules for OFFBOARD.
+    /// A mode asked for by the operator (or the autopilot); PX4's rules for OFFBOARD
+    /// (`offboard_control`), the policy's mode needs a steady policy stream.
     pub(super) fn request_mode(&mut self, mode: FlightMode) -> MavResult {
+        if mode == FlightMode::Offboard
+            && let Some(refused) = self.offboard_mode_refusal()
+        {
+            return refused;
+        }
         if mode.policy_flies() && !self.policy_steady() {
             self.statustext(
                 MavSeverity::MAV_SEVERITY_CRITICAL,
-                "Switching to Offboard denied: no steady policy command stream",
+                &format!(
+                    "Switching to {} denied: no steady policy command stream",
+                    mode.name()
+                ),
             );
             return MavResult::MAV_RESULT_DENIED;
         }
@@ -352,7 +365,7 @@ mod tests {
     }
 
     #[test]
-    fn offboard_needs_a_steady_policy_stream_and_falls_back_when_it_stops() {
+    fn neural_control_needs_a_steady_policy_stream_and_falls_back_when_it_stops() {
         let mut s = Sim::new();
         s.run(0.2);
         s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
@@ -361,7 +374,7 @@ mod tests {
         // No stream: refused.
         let r = s.command(
             MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [1.0, 4.0, 11.0, 0.0, 0.0, 0.0, 0.0],
         );
         assert_eq!(r, MavResult::MAV_RESULT_DENIED);
         // A policy that answers every state with the hover command.
@@ -398,7 +411,7 @@ mod tests {
         }
         let r = s.command(
             MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [1.0, 4.0, 11.0, 0.0, 0.0, 0.0, 0.0],
         );
         assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
         for _ in 0..20 {
@@ -409,7 +422,7 @@ mod tests {
         // Stream stops: after COM_OF_LOSS_T (1 s) the own controller flies again.
         s.run(1.5);
         assert!(!s.v.policy_flying());
-        assert_ne!(s.v.mode(), FlightMode::Offboard);
+        assert_ne!(s.v.mode(), FlightMode::NeuralControl);
         assert!(s.v.armed() && !s.v.crashed());
         // Out-of-range commands are rejected and counted.
         let before = s.v.stats().policy_rejected;
