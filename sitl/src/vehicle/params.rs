@@ -134,8 +134,9 @@ params! {
     real COM_DL_LOSS_T = (10.0, 5.0, 300.0);
     // 0 warning, 2 land, 3 return at critical level then land at emergency (PX4 values).
     int COM_LOW_BAT_ACT = (0, 0, 3);
-    // Offboard loss action: 0 position, 1 altitude, 2 manual, 3 return, 4 land, 5 hold,
-    // 6 terminate, 7 disarm (PX4 COM_OBL_RC_ACT).
+    // Offboard loss action (OFFBOARD's setpoint stream, and the policy link's): 0 position,
+    // 1 altitude, 2 stabilized, 3 return, 4 land, 5 hold, 6 terminate, 7 disarm; and its time-out
+    // (s). PX4's defaults and ranges, `src/modules/commander/commander_params.c`.
     int COM_OBL_RC_ACT = (0, 0, 7);
     real COM_OF_LOSS_T = (1.0, 0.0, 60.0);
     // Geofence: 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land (PX4 GF_ACTION).
