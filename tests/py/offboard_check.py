@@ -4,10 +4,11 @@ pymavlink user flies it against `sitl`.
 Usage: offboard_check.py mavsdk PORT | offboard_check.py pymavlink PORT
 
 mavsdk: takes off, checks that `offboard.start()` without a setpoint fails (MAVSDK's own check,
-as against PX4), starts OFFBOARD on a velocity setpoint, flies a velocity leg and a 6 m square of
-position setpoints, each checked reached through MAVSDK's telemetry (LOCAL_POSITION_NED), then
-`offboard.stop()` and lands. With an autopilot streaming on the policy link, it also asserts that
-the vehicle never announced "Policy in control" (OFFBOARD is the ground station's).
+as against PX4), starts OFFBOARD on a velocity setpoint, flies a velocity leg, a 6 m square of
+position setpoints and a global position setpoint (altitude above home), each checked reached
+through MAVSDK's telemetry (LOCAL_POSITION_NED), then `offboard.stop()` and lands. With an
+autopilot streaming on the policy link, it also asserts that the vehicle never announced
+"Policy in control" (OFFBOARD is the ground station's).
 
 pymavlink: armed and flying, DO_SET_MODE OFFBOARD without a setpoint stream is refused
 (TEMPORARILY_REJECTED, "Switching to Offboard is currently not available"); with a stream it is
@@ -43,6 +44,7 @@ def run_mavsdk(port):
         Offboard,
         OffboardError,
         OffboardResult,
+        PositionGlobalYaw,
         PositionNedYaw,
         VelocityNedYaw,
     )
@@ -105,6 +107,20 @@ def run_mavsdk(port):
         print(f"offboard corner: {p.position.north_m:.2f} {p.position.east_m:.2f} "
               f"{p.position.down_m:.2f}", flush=True)
     ok("position_square")
+
+    # A global setpoint (SET_POSITION_TARGET_GLOBAL_INT, altitude above home): 5 m north of
+    # home at 5 m, checked reached in the local frame.
+    home = tel.home()
+    north_deg = 5.0 / 111_195.0  # metres to degrees of latitude (mean Earth radius)
+    off.set_position_global(PositionGlobalYaw(home.latitude_deg + north_deg, home.longitude_deg,
+                                              5.0, 0.0, PositionGlobalYaw.AltitudeType.REL_HOME))
+
+    def there_global():
+        p = ned().position
+        return math.dist((p.north_m, p.east_m, p.down_m), (5.0, 0.0, -5.0)) < 0.3
+
+    wait(there_global, 40, "5 m north of home at 5 m (global setpoint)")
+    ok("position_global")
 
     off.stop()
     wait(lambda: tel.flight_mode() != FlightMode.OFFBOARD, 10, "OFFBOARD left after stop()")

@@ -49,6 +49,7 @@ const MAVSDK_STEPS: &[&str] = &[
     "start",
     "velocity_ned",
     "position_square",
+    "position_global",
     "stop",
     "land",
     "never_the_policy",
