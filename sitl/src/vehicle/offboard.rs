@@ -153,7 +153,6 @@ struct Rest {
     yaw_rate: Option<f64>,
 }
 
-#[allow(clippy::too_many_arguments)]
 fn rest(
     msg: &'static str,
     mask: u16,

@@ -348,6 +348,45 @@ mod tests {
     }
 
     #[test]
+    fn acceleration_alone_is_flown_and_a_yaw_rate_turns_the_heading() {
+        let mut s = airborne();
+        // MAVSDK's set_acceleration_ned: positions, velocities, yaw and yaw rate ignored.
+        let MavMessage::SET_POSITION_TARGET_LOCAL_NED(mut m) =
+            local(0b1100_0011_1111, [0.0; 3], [0.0; 3], 0.0)
+        else {
+            unreachable!()
+        };
+        (m.afx, m.afy, m.afz) = (0.5, 0.0, 0.0);
+        let acc = MavMessage::SET_POSITION_TARGET_LOCAL_NED(m);
+        stream(&mut s, &acc, 0.2);
+        s.command(MavCmd::MAV_CMD_DO_SET_MODE, SET_OFFBOARD);
+        let v0 = s.v.state().vel_ned_m_s.x;
+        let h0 = s.height();
+        stream(&mut s, &acc, 2.0);
+        // 0.5 m/s^2 north for 2 s; no vertical acceleration asked for: the height is kept.
+        let dv = s.v.state().vel_ned_m_s.x - v0;
+        assert!((dv - 1.0).abs() < 0.3, "gained {dv} m/s");
+        assert!(
+            (s.height() - h0).abs() < 0.5,
+            "height {} from {h0}",
+            s.height()
+        );
+        // Hold a position and turn at 0.5 rad/s (yaw ignored, yaw rate set).
+        let MavMessage::SET_POSITION_TARGET_LOCAL_NED(mut m) =
+            local(0b0101_1111_1000, [0.0, 0.0, -3.0], [0.0; 3], 0.0)
+        else {
+            unreachable!()
+        };
+        m.yaw_rate = 0.5;
+        let turn = MavMessage::SET_POSITION_TARGET_LOCAL_NED(m);
+        stream(&mut s, &turn, 4.0);
+        let yaw0 = yaw_of(&s.v.state().att);
+        stream(&mut s, &turn, 1.0);
+        let turned = wrap_pi(yaw_of(&s.v.state().att) - yaw0);
+        assert!((turned - 0.5).abs() < 0.1, "turned {turned} rad in 1 s");
+    }
+
+    #[test]
     fn disarmed_the_mode_is_taken_but_arming_needs_the_stream() {
         let mut s = Sim::new();
         s.run(0.5);
