@@ -67,7 +67,8 @@ impl Vehicle {
     }
 
     /// A switch to OFFBOARD: refused armed without the signal (PX4's words and result), else
-    /// `None` and the mode starts from the current heading.
+    /// `None` and the mode starts from the current heading (and, for attitude setpoints without a
+    /// thrust, from hover).
     pub(super) fn offboard_mode_refusal(&mut self) -> Option<MavResult> {
         if self.commander.armed && !self.offboard_signal() {
             self.statustext(
@@ -78,6 +79,7 @@ impl Vehicle {
         }
         if self.commander.mode != FlightMode::Offboard {
             self.offboard.yaw_sp_rad = None;
+            self.offboard.thrust = None;
         }
         None
     }
