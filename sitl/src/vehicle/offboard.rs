@@ -919,6 +919,117 @@ mod tests {
         assert_eq!(loss_action(7), Action::Disarm);
     }
 
+    fn finite_within(v: &[Option<f64>; 3], limit: f64) -> bool {
+        v.iter()
+            .flatten()
+            .all(|x| x.is_finite() && x.abs() <= limit)
+    }
+
+    /// Any accepted target holds only finite values within the bounds (the body frame's
+    /// rotation may lift a horizontal component to sqrt(2) of its bound).
+    fn bounded(t: &Target) -> bool {
+        let r2 = std::f64::consts::SQRT_2 * (1.0 + 1e-9);
+        match t {
+            Target::Trajectory {
+                pos_m,
+                vel_m_s,
+                acc_m_s2,
+                yaw_rad,
+                yaw_rate_rad_s,
+            } => {
+                finite_within(pos_m, MAX_DISTANCE_M)
+                    && finite_within(vel_m_s, MAX_SPEED_M_S * r2)
+                    && finite_within(acc_m_s2, MAX_ACCEL_M_S2 * r2)
+                    && yaw_rad
+                        .is_none_or(|y| (-std::f64::consts::PI..std::f64::consts::PI).contains(&y))
+                    && yaw_rate_rad_s.is_none_or(|r| r.abs() <= MAX_RATE_RAD_S)
+            }
+            Target::Attitude { q, thrust } => {
+                q.coords.iter().all(|c| c.is_finite())
+                    && (q.norm() - 1.0).abs() < 1e-9
+                    && thrust.is_none_or(|t| (0.0..=1.0).contains(&t))
+            }
+            Target::Rates {
+                rates_rad_s,
+                thrust,
+            } => {
+                finite_within(rates_rad_s, MAX_RATE_RAD_S)
+                    && thrust.is_none_or(|t| (0.0..=1.0).contains(&t))
+            }
+        }
+    }
+
+    const FRAMES: [MavFrame; 6] = [
+        MavFrame::MAV_FRAME_LOCAL_NED,
+        MavFrame::MAV_FRAME_BODY_NED,
+        MavFrame::MAV_FRAME_GLOBAL_INT,
+        MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+        MavFrame::MAV_FRAME_BODY_FRD,
+    ];
+
+    proptest::proptest! {
+        /// Whatever the bits of every field, the mask and the frame: no panic, and what is
+        /// accepted is finite and bounded.
+        #[test]
+        fn any_setpoint_is_refused_or_bounded(
+            bits in proptest::collection::vec(proptest::num::u32::ANY, 14),
+            mask in proptest::num::u16::ANY,
+            frame in 0usize..6,
+            yaw in -10.0f64..10.0,
+        ) {
+            let f = |i: usize| f32::from_bits(bits[i]);
+            let ctx = Context { yaw_rad: yaw, ..CTX };
+            let mask = M::from_bits_truncate(mask);
+            let l = SET_POSITION_TARGET_LOCAL_NED_DATA {
+                x: f(0), y: f(1), z: f(2), vx: f(3), vy: f(4), vz: f(5),
+                afx: f(6), afy: f(7), afz: f(8), yaw: f(9), yaw_rate: f(10),
+                ..local(FRAMES[frame], mask)
+            };
+            if let Ok(t) = from_local_ned(&l, &ctx) {
+                proptest::prop_assert!(bounded(&t), "{t:?}");
+            }
+            let g = SET_POSITION_TARGET_GLOBAL_INT_DATA {
+                lat_int: bits[0] as i32, lon_int: bits[1] as i32, alt: f(2),
+                vx: f(3), vy: f(4), vz: f(5), afx: f(6), afy: f(7), afz: f(8),
+                yaw: f(9), yaw_rate: f(10), type_mask: mask,
+                ..global(FRAMES[frame], 0.0)
+            };
+            if let Ok(t) = from_global_int(&g, &ctx) {
+                proptest::prop_assert!(bounded(&t), "{t:?}");
+            }
+            let a = SET_ATTITUDE_TARGET_DATA {
+                q: [f(0), f(1), f(2), f(3)],
+                body_roll_rate: f(4), body_pitch_rate: f(5), body_yaw_rate: f(6),
+                thrust: f(7), thrust_body: [f(8), f(9), f(10)],
+                type_mask: AttitudeTargetTypemask::from_bits_truncate(bits[11] as u8),
+                ..attitude(AttitudeTargetTypemask::empty())
+            };
+            if let Ok(t) = from_attitude_target(&a) {
+                proptest::prop_assert!(bounded(&t), "{t:?}");
+            }
+        }
+
+        /// BODY_NED turns a velocity by the heading: its horizontal speed and its vertical
+        /// part are kept.
+        #[test]
+        fn the_body_frame_keeps_speeds(
+            vx in -50.0f32..50.0, vy in -50.0f32..50.0, vz in -50.0f32..50.0,
+            yaw in -10.0f64..10.0,
+        ) {
+            let mut m = local(MavFrame::MAV_FRAME_BODY_NED, mask_vel_yaw());
+            (m.vx, m.vy, m.vz) = (vx, vy, vz);
+            let ctx = Context { yaw_rad: yaw, ..CTX };
+            let Ok(Target::Trajectory { vel_m_s, .. }) = from_local_ned(&m, &ctx) else {
+                return Err(proptest::test_runner::TestCaseError::fail("refused"));
+            };
+            let v = vel_m_s.map(Option::unwrap);
+            let h = f64::from(vx).hypot(f64::from(vy));
+            proptest::prop_assert!((v[0].hypot(v[1]) - h).abs() < 1e-9 * (1.0 + h));
+            proptest::prop_assert_eq!(v[2], f64::from(vz));
+        }
+    }
+
     #[test]
     fn wrap_pi_wraps() {
         assert!((wrap_pi(3.0 * std::f64::consts::PI) + std::f64::consts::PI).abs() < 1e-12);
