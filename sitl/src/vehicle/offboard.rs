@@ -940,8 +940,7 @@ mod tests {
                 finite_within(pos_m, MAX_DISTANCE_M)
                     && finite_within(vel_m_s, MAX_SPEED_M_S * r2)
                     && finite_within(acc_m_s2, MAX_ACCEL_M_S2 * r2)
-                    && yaw_rad
-                        .is_none_or(|y| (-std::f64::consts::PI..std::f64::consts::PI).contains(&y))
+                    && yaw_rad.is_none_or(|y| y.abs() <= std::f64::consts::PI)
                     && yaw_rate_rad_s.is_none_or(|r| r.abs() <= MAX_RATE_RAD_S)
             }
             Target::Attitude { q, thrust } => {
