@@ -4,9 +4,9 @@ usage: autopilot_vehicle.py --port P [--sysid S] [--states N] [--realtime HZ]
                             [--switch-at K] [--answer-timeout S]
 
 Listens on udpin:127.0.0.1:P (the autopilot connects with udpout: and talks first), answers
-its SET_MESSAGE_INTERVAL, sends HEARTBEAT (PX4 quadrotor, OFFBOARD), HOME_POSITION and
-MISSION_CURRENT at 1 Hz, serves a 2-item mission over the mission protocol, then sends N
-HIL_STATE_QUATERNION (+ HIL_SENSOR) of a level, still vehicle 1 m above home. In lockstep (the
+its SET_MESSAGE_INTERVAL, sends HEARTBEAT (PX4 quadrotor in Neural Control, the policy's mode),
+HOME_POSITION and MISSION_CURRENT at 1 Hz, serves a 2-item mission over the mission protocol,
+then sends N HIL_STATE_QUATERNION (+ HIL_SENSOR) of a level, still vehicle 1 m above home. In lockstep (the
 default) it waits for each state's HIL_ACTUATOR_CONTROLS before the next; with --realtime HZ
 it streams states at HZ and collects whatever answers come. From state K on (--switch-at) the
 current mission item is 1. Prints `name: value` lines; exits non-zero when the link never came
@@ -29,7 +29,9 @@ HOME_LAT, HOME_LON, HOME_ALT_M = 47.397742, 8.545594, 488.0
 # PX4's CONSTANTS_RADIUS_OF_EARTH (src/lib/geo/geo.h), m.
 EARTH_RADIUS_M = 6371000.0
 AUTOPILOT_COMPID = 191
-PX4_OFFBOARD_MAIN_MODE = 6
+# The mode in which a policy flies: AUTO (4) sub mode EXTERNAL1 (11), "Neural Control" as PX4's
+# mc_nn_control registers it (px4_custom_mode.h); OFFBOARD (6) is the ground station's setpoints.
+PX4_NEURAL_CONTROL_MODE = (4 << 16) | (11 << 24)
 
 
 def offset_e7(north_m, east_m):
@@ -76,7 +78,7 @@ class Vehicle:
             mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4,
             mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             | mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
-            PX4_OFFBOARD_MAIN_MODE << 16, mavutil.mavlink.MAV_STATE_ACTIVE,
+            PX4_NEURAL_CONTROL_MODE, mavutil.mavlink.MAV_STATE_ACTIVE,
         )
         mav.home_position_send(
             int(HOME_LAT * 1e7), int(HOME_LON * 1e7), int(HOME_ALT_M * 1000),

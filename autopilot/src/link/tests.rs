@@ -111,7 +111,8 @@ fn state_msg(time_usec: u64, ned: [f64; 3]) -> MavMessage {
 
 fn vehicle_heartbeat() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 6 << 16,
+        // PX4's AUTO (4) sub mode EXTERNAL1 (11), "Neural Control": the mode a policy flies in.
+        custom_mode: (4 << 16) | (11 << 24),
         mavtype: MavType::MAV_TYPE_QUADROTOR,
         autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
         base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -565,8 +566,8 @@ fn other_systems_are_ignored_and_a_silent_vehicle_is_lost() {
     assert!(!link.vehicle_lost(10_000), "never seen: not lost");
     link.handle_message(100, &vehicle_header(), &vehicle_heartbeat());
     assert_eq!(
-        link.vehicle_heartbeat().map(|h| h.custom_mode >> 16),
-        Some(6)
+        link.vehicle_heartbeat().map(|h| h.custom_mode),
+        Some((4 << 16) | (11 << 24))
     );
     assert!(!link.vehicle_lost(100 + VEHICLE_TIMEOUT_MS - 1));
     assert!(link.vehicle_lost(100 + VEHICLE_TIMEOUT_MS));
