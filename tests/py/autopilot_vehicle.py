@@ -3,14 +3,14 @@
 usage: autopilot_vehicle.py --port P [--sysid S] [--states N] [--realtime HZ]
                             [--switch-at K] [--answer-timeout S]
 
-Listens on udpin:127.0.0.1:P (the autopilot connects with udpout: and talks first), answers
-its SET_MESSAGE_INTERVAL, sends HEARTBEAT (PX4 quadrotor in Neural Control, the policy's mode),
+Listens on udpin:127.0.0.1:P (the autopilot connects with udpout: and talks first), answers its
+SET_MESSAGE_INTERVAL, sends HEARTBEAT (PX4 quadrotor in Neural Control, the policy's mode),
 HOME_POSITION and MISSION_CURRENT at 1 Hz, serves a 2-item mission over the mission protocol,
-then sends N HIL_STATE_QUATERNION (+ HIL_SENSOR) of a level, still vehicle 1 m above home. In lockstep (the
-default) it waits for each state's HIL_ACTUATOR_CONTROLS before the next; with --realtime HZ
-it streams states at HZ and collects whatever answers come. From state K on (--switch-at) the
-current mission item is 1. Prints `name: value` lines; exits non-zero when the link never came
-up.
+then sends N HIL_STATE_QUATERNION (+ HIL_SENSOR) of a level, still vehicle 1 m above home. In
+lockstep (the default) it waits for each state's HIL_ACTUATOR_CONTROLS before the next; with
+--realtime HZ it streams states at HZ and collects whatever answers come. From state K on
+(--switch-at) the current mission item is 1. Prints `name: value` lines; exits non-zero when the
+link never came up.
 
 Mission: item 0 = gate 10 m north of home at 5 m, facing north; item 1 = gate 10 m north and
 10 m east at 6 m, facing east; both 3 m wide (param2 = 1.5) and 2 m high (param3 = 1.0).
