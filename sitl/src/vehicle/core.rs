@@ -33,6 +33,7 @@ use super::controller::{Controller, Gains, Output, preset_tuning};
 use super::failsafe;
 use super::land_detector::{LandDetector, Sample};
 use super::modes::FlightMode;
+use super::offboard::Offboard;
 use super::param_list::ParamList;
 use super::params::{Param, ParamStore};
 use super::policy_link::PolicyLink;
@@ -45,6 +46,7 @@ mod commander;
 mod commands;
 mod mission_manager;
 mod navigator;
+mod offboard_control;
 #[cfg(test)]
 pub(super) mod test_sim;
 
@@ -192,6 +194,8 @@ pub struct Vehicle {
     /// The address of the autopilot the policy link is bound to (see
     /// [`Vehicle::handle_datagram_from`]).
     policy_addr: Option<SocketAddr>,
+    /// The ground station's OFFBOARD setpoints (`offboard_control`).
+    offboard: Offboard,
 
     sim_us: u64,
     step_us: u64,
@@ -275,6 +279,7 @@ impl Vehicle {
             unix_base_us: cfg.unix_base_us,
             param_lists: [ParamList::default(); 2],
             policy_addr: None,
+            offboard: Offboard::default(),
             sim_us: 0,
             step_us,
             step_count: 0,
@@ -500,6 +505,9 @@ impl Vehicle {
         {
             self.gcs_heard_wall_us = Some(wall_us);
         }
+        if self.handle_offboard_setpoint(wall_us, msg) {
+            return;
+        }
         if self
             .missions
             .gcs
@@ -692,8 +700,12 @@ impl Vehicle {
             self.policy.cmd
         } else {
             if self.step_count.is_multiple_of(CONTROLLER_DECIMATION) {
-                let sp = self.navigate();
                 let cdt = dt * CONTROLLER_DECIMATION as f64;
+                if self.commander.mode == FlightMode::Offboard {
+                    self.ctrl_out = self.offboard_output(cdt);
+                    return self.ctrl_out.cmd;
+                }
+                let sp = self.navigate();
                 self.ctrl_out = match sp {
                     Some(sp) => self.ctrl.update(&self.state, &sp, &self.gains, cdt),
                     None => Output {
@@ -761,6 +773,7 @@ impl Vehicle {
         self.auto_disarm();
 
         self.run_failsafes();
+        self.check_offboard_loss();
     }
 
     // --------------------------------------------------------------------------------

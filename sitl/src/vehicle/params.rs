@@ -167,8 +167,9 @@ params! {
     int COM_FLTMODE6 = (-1, -1, 107);
     // 0 warning, 2 land, 3 return at critical level then land at emergency (PX4 values).
     int COM_LOW_BAT_ACT = (3, 0, 3);
-    // Offboard loss action: 0 position, 1 altitude, 2 manual, 3 return, 4 land, 5 hold,
-    // 6 terminate, 7 disarm (PX4 COM_OBL_RC_ACT).
+    // Offboard loss action (OFFBOARD's setpoint stream, and the policy link's): 0 position,
+    // 1 altitude, 2 stabilized, 3 return, 4 land, 5 hold, 6 terminate, 7 disarm; and its time-out
+    // (s). PX4's defaults and ranges, `src/modules/commander/commander_params.c`.
     int COM_OBL_RC_ACT = (0, 0, 7);
     real COM_OF_LOSS_T = (1.0, 0.0, 60.0);
     // RC: 1 = no RC needed (PX4 SITL's rcS), which completes QGC's Radio page. The channel maps
