@@ -20,7 +20,7 @@
 // vehicle that a ground station cannot tell from PX4 answers them.
 #![allow(deprecated)]
 
-use crate::items::vehicle_check;
+use crate::items::{ItemError, vehicle_check};
 use mavlink::dialects::common::{
     MISSION_ACK_DATA, MISSION_CLEAR_ALL_DATA, MISSION_COUNT_DATA, MISSION_CURRENT_DATA,
     MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA, MISSION_ITEM_REACHED_DATA, MISSION_REQUEST_INT_DATA,

@@ -19,11 +19,25 @@ pub enum ServerEvent {
         mission_type: MavMissionType,
         result: MavMissionResult,
     },
+    /// Every item of an upload passed the item check but the plan as a whole did not (the
+    /// plan check, e.g. a fence polygon whose vertex count does not match its vertices): the
+    /// upload was refused with `error.result` and the old plan is still in place. `error`
+    /// names the item and the field, for the operator's STATUSTEXT.
+    PlanRefused {
+        mission_type: MavMissionType,
+        error: ItemError,
+    },
 }
 
 /// Item check applied to every received item: `Err(result)` refuses the upload with that
 /// `MISSION_ACK` result.
 pub type ItemCheck = fn(MavMissionType, &MISSION_ITEM_INT_DATA) -> Result<(), MavMissionResult>;
+
+/// Check of a whole received plan, run once its last item has arrived and before it replaces
+/// the stored one: `Err` refuses the upload with the error's `MISSION_ACK` result (and a
+/// [`ServerEvent::PlanRefused`] that says why). For what one item cannot tell alone: how the
+/// items of a fence polygon belong together.
+pub type PlanCheck = fn(MavMissionType, &[MISSION_ITEM_INT_DATA]) -> Result<(), ItemError>;
 
 #[derive(Debug, Clone)]
 enum ServerState {
@@ -55,6 +69,7 @@ pub struct MissionServer {
     /// lost): peer, type, count.
     last_upload: Option<(Peer, MavMissionType, u16)>,
     check: ItemCheck,
+    plan_check: Option<PlanCheck>,
     tx: VecDeque<MavMessage>,
     events: VecDeque<ServerEvent>,
     dropped: u64,
@@ -75,6 +90,7 @@ impl MissionServer {
             state: ServerState::Idle,
             last_upload: None,
             check: vehicle_check,
+            plan_check: None,
             tx: VecDeque::new(),
             events: VecDeque::new(),
             dropped: 0,
@@ -84,6 +100,12 @@ impl MissionServer {
     /// Replace the item check (e.g. to accept more commands).
     pub fn with_item_check(mut self, check: ItemCheck) -> Self {
         self.check = check;
+        self
+    }
+
+    /// Check every completed upload as a whole with `check` (none by default).
+    pub fn with_plan_check(mut self, check: PlanCheck) -> Self {
+        self.plan_check = Some(check);
         self
     }
 
@@ -533,6 +555,15 @@ impl MissionServer {
         *retries = 0;
         if items.len() as u16 == count {
             let items = std::mem::take(items);
+            if let Some(Err(error)) = self.plan_check.map(|c| c(mission_type, &items)) {
+                self.state = ServerState::Idle;
+                self.ack(peer, mission_type, error.result);
+                self.events.push_back(ServerEvent::PlanRefused {
+                    mission_type,
+                    error,
+                });
+                return;
+            }
             let s = slot(mission_type).unwrap_or(0);
             self.plans[s] = items;
             if s == 0 {

@@ -322,6 +322,52 @@ fn a_refused_item_fails_the_upload_and_keeps_the_old_mission() {
     assert_eq!(strip(l.server.items()), strip(&old));
 }
 
+/// A plan check that refuses any fence of fewer than two items (test stand-in for a vehicle's).
+fn two_or_more(t: MavMissionType, items: &[MISSION_ITEM_INT_DATA]) -> Result<(), ItemError> {
+    if t == MavMissionType::MAV_MISSION_TYPE_FENCE && items.len() < 2 {
+        return Err(ItemError {
+            index: 0,
+            field: "param1",
+            problem: "alone".into(),
+            result: MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+        });
+    }
+    Ok(())
+}
+
+#[test]
+fn a_refused_plan_fails_the_upload_says_why_and_keeps_the_old_plan() {
+    let fence = MavMissionType::MAV_MISSION_TYPE_FENCE;
+    let mut l = Link::new();
+    l.server = MissionServer::new(VEHICLE.0, VEHICLE.1).with_plan_check(two_or_more);
+    l.server
+        .set_items(fence, vec![fence_item(0), fence_item(1)]);
+    l.client
+        .start_upload(0, fence, vec![fence_item(0)])
+        .unwrap();
+    assert_eq!(
+        l.run(5_000),
+        Some(Err(ClientError::Rejected(
+            MavMissionResult::MAV_MISSION_INVALID_PARAM1
+        )))
+    );
+    assert_eq!(l.server.plan(fence).len(), 2);
+    let ev = &l.server_events;
+    assert!(
+        ev.iter().any(
+            |e| matches!(e, ServerEvent::PlanRefused { mission_type, error }
+            if *mission_type == fence && error.field == "param1")
+        ),
+        "{ev:?}"
+    );
+    // The same check passes a plan of two.
+    l.client
+        .start_upload(l.now_ms, fence, vec![fence_item(0), fence_item(1)])
+        .unwrap();
+    assert!(matches!(l.run(5_000), Some(Ok(_))));
+    assert_eq!(l.server.plan(fence).len(), 2);
+}
+
 #[test]
 fn empty_download_clear_and_set_current() {
     let mut l = Link::new();

@@ -93,7 +93,7 @@ impl Vehicle {
                 ServerEvent::CurrentSet(seq) => {
                     self.set_current_item(seq);
                 }
-                ServerEvent::UploadFailed { .. } => {}
+                ServerEvent::UploadFailed { .. } | ServerEvent::PlanRefused { .. } => {}
             }
         }
         self.flush_mission_tx();
