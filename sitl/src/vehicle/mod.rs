@@ -5,6 +5,7 @@ pub mod battery;
 pub mod controller;
 pub mod core;
 pub mod failsafe;
+pub mod geofence;
 pub mod guidance;
 pub mod land_detector;
 pub mod modes;
