@@ -251,8 +251,11 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// the split. Issue 15 then changed the bytes of some messages and nothing else (the same
 /// steps, the same gates): the int32 PARAM_VALUEs bytewise, SYS_STATUS's GEOFENCE bit, every
 /// STATUSTEXT numbered (`id`) as PX4 numbers them, SYS_STATUS's extended bits and
-/// BATTERY_STATUS's fault bits empty instead of the dialect's defaults.
-const GOLDEN: (u64, u64, u64) = (0x4221_82f5_58bb_202c, 49_142, 11);
+/// BATTERY_STATUS's fault bits empty instead of the dialect's defaults. The geofence (issue 15,
+/// item 3) added six parameters to the list the flight reads (GF_PREDICT and the MPC_ACC_* /
+/// MPC_JERK_AUTO limits of its braking distance): the PARAM_VALUEs' count and indices changed,
+/// nothing else (with the old table the enforcement code gave 0x4221_82f5_58bb_202c).
+const GOLDEN: (u64, u64, u64) = (0xa6c6_7cf4_409c_932f, 49_142, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {

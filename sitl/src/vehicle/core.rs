@@ -41,12 +41,14 @@ use crate::physics::{ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State}
 
 mod commander;
 mod commands;
+mod fence;
 mod mission_manager;
 mod navigator;
 #[cfg(test)]
 pub(super) mod test_sim;
 
 use commander::Commander;
+use fence::FenceState;
 use mission_manager::MissionManager;
 use navigator::Nav;
 
@@ -179,6 +181,8 @@ pub struct Vehicle {
 
     /// Both links' mission servers and the flown mission (`mission_manager`).
     missions: MissionManager,
+    /// The geofence and rally points (`fence`).
+    geofence: FenceState,
 
     policy: PolicyLink,
     control_period_us: u64,
@@ -251,6 +255,7 @@ impl Vehicle {
             home: cfg.home,
             home_set: true,
             missions: MissionManager::new(cfg.sysid, COMP_ID),
+            geofence: FenceState::default(),
             policy: PolicyLink::new(control_period_us),
             control_period_us,
             next_state_us: 0,
@@ -765,9 +770,10 @@ impl Vehicle {
             } else {
                 0.0
             },
-            fence_enabled: self.params.i(Param::GF_ACTION) != 0
-                && (self.params.f(Param::GF_MAX_HOR_DIST) > 0.0
-                    || self.params.f(Param::GF_MAX_VER_DIST) > 0.0),
+            fence_enabled: self.geofence.has_fence()
+                || (self.params.i(Param::GF_ACTION) != 0
+                    && (self.params.f(Param::GF_MAX_HOR_DIST) > 0.0
+                        || self.params.f(Param::GF_MAX_VER_DIST) > 0.0)),
             fence_breached: self.commander.failsafe.fence_breached(),
         }
     }

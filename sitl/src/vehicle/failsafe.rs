@@ -125,6 +125,8 @@ pub struct Inputs {
     pub dist_home_hor_m: f64,
     /// Height above home (m).
     pub height_above_home_m: f64,
+    /// Outside the uploaded fence's areas (`geofence::FenceNed::allows`).
+    pub outside_fence: bool,
     /// The physics reported a crash (impact, tilt beyond recovery).
     pub crashed: bool,
 }
@@ -216,9 +218,11 @@ impl Failsafe {
 
     /// Geofence breach while armed.
     fn check_geofence(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
-        // Geofence (PX4 geofence: max horizontal distance from home and max height).
+        // Geofence (PX4 geofence: max horizontal distance from home and max height, and the
+        // uploaded fence's polygons and circles).
         let breach = (p.gf_max_hor_m > 0.0 && i.dist_home_hor_m > p.gf_max_hor_m)
-            || (p.gf_max_ver_m > 0.0 && i.height_above_home_m > p.gf_max_ver_m);
+            || (p.gf_max_ver_m > 0.0 && i.height_above_home_m > p.gf_max_ver_m)
+            || i.outside_fence;
         if breach && i.armed && !self.fence {
             self.fence = true;
             let a = match p.gf_action {

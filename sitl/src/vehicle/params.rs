@@ -142,6 +142,9 @@ params! {
     int GF_ACTION = (2, 0, 5);
     real GF_MAX_HOR_DIST = (0.0, 0.0, 10_000.0);
     real GF_MAX_VER_DIST = (0.0, 0.0, 10_000.0);
+    // Predictive geofence: test the point a braking distance ahead (PX4 geofence_params.c,
+    // default 0).
+    int GF_PREDICT = (0, 0, 1);
     // Attitude and rate control (PX4 mc_att_control, mc_rate_control); rate gains act on
     // normalised torque as in PX4.
     real MC_PITCHRATE_D = (0.003, 0.0, 0.1);
@@ -160,7 +163,13 @@ params! {
     real MC_YAW_P = (2.8, 0.0, 5.0);
     // Takeoff altitude above home (PX4 navigator).
     real MIS_TAKEOFF_ALT = (2.5, 0.0, 1000.0);
-    // Position control (PX4 mc_pos_control).
+    // Position control (PX4 mc_pos_control). The acceleration and jerk limits are PX4's
+    // defaults (mc_pos_control_params.c); the geofence's braking distance reads them.
+    real MPC_ACC_DOWN_MAX = (3.0, 2.0, 15.0);
+    real MPC_ACC_HOR = (3.0, 2.0, 15.0);
+    real MPC_ACC_HOR_MAX = (5.0, 2.0, 15.0);
+    real MPC_ACC_UP_MAX = (4.0, 2.0, 15.0);
+    real MPC_JERK_AUTO = (4.0, 1.0, 80.0);
     real MPC_LAND_SPEED = (0.7, 0.3, 3.0);
     real MPC_THR_HOVER = (0.5, 0.1, 0.8);
     real MPC_TILTMAX_AIR = (45.0, 20.0, 89.0);

@@ -94,7 +94,9 @@ impl Vehicle {
     pub(super) fn prearm_failure(&self) -> Option<String> {
         let rem = self.battery.last().remaining;
         let crit = f64::from(self.params.f(Param::BAT_CRIT_THR));
-        self.commander.prearm_failure(rem, crit, self.landed)
+        self.commander
+            .prearm_failure(rem, crit, self.landed)
+            .or_else(|| self.fence_prearm_failure())
     }
 
     pub(super) fn arm(&mut self, force: bool) -> MavResult {
@@ -287,7 +289,8 @@ impl Vehicle {
 
     /// The failsafe's decision on this slow step (the pure `Failsafe::update`), applied.
     pub(super) fn run_failsafes(&mut self) {
-        let p = self.state.pos_ned_m;
+        // The geofence's test point (the position, or ahead of it with GF_PREDICT).
+        let (p, outside_fence) = self.fence_check();
         let inputs = failsafe::Inputs {
             armed: self.commander.armed,
             in_air: !self.landed,
@@ -301,6 +304,7 @@ impl Vehicle {
             battery_remaining: self.battery.last().remaining,
             dist_home_hor_m: p.x.hypot(p.y),
             height_above_home_m: -p.z,
+            outside_fence,
             crashed: self.commander.crashed,
         };
         let fp = self.hot.failsafe;

@@ -7,6 +7,7 @@ use mission::items::vehicle_check;
 use mission::{Mission, MissionServer, Progress, ServerEvent, StepOutcome};
 
 use super::{Link, Vehicle};
+use crate::vehicle::geofence;
 use crate::vehicle::modes::FlightMode;
 
 /// The mission manager's state.
@@ -30,8 +31,12 @@ impl MissionManager {
     /// No mission; both servers answer as `sysid`/`compid` and check items as a vehicle does.
     pub(super) fn new(sysid: u8, compid: u8) -> MissionManager {
         MissionManager {
-            gcs: MissionServer::new(sysid, compid).with_item_check(vehicle_check),
-            policy: MissionServer::new(sysid, compid).with_item_check(vehicle_check),
+            gcs: MissionServer::new(sysid, compid)
+                .with_item_check(vehicle_check)
+                .with_plan_check(geofence::check_plan),
+            policy: MissionServer::new(sysid, compid)
+                .with_item_check(vehicle_check)
+                .with_plan_check(geofence::check_plan),
             mission: None,
             gate_items: Vec::new(),
             progress: Progress::new(),
@@ -88,12 +93,18 @@ impl Vehicle {
                             Link::Policy => self.missions.policy.plan(mission_type).to_vec(),
                         };
                         self.load_mission_items(from, items);
+                    } else {
+                        self.fence_plan_changed(from, mission_type);
                     }
                 }
                 ServerEvent::CurrentSet(seq) => {
                     self.set_current_item(seq);
                 }
-                ServerEvent::UploadFailed { .. } | ServerEvent::PlanRefused { .. } => {}
+                ServerEvent::PlanRefused {
+                    mission_type,
+                    error,
+                } => self.plan_refused(mission_type, &error),
+                ServerEvent::UploadFailed { .. } => {}
             }
         }
         self.flush_mission_tx();

@@ -143,8 +143,9 @@ impl Vehicle {
                 }
                 AfterClimb::Gates => self.nav = Nav::Gates,
                 AfterClimb::RtlGoHome => {
+                    let (dest, _) = self.geofence.rtl_dest;
                     self.nav = Nav::Goto {
-                        pos: Vector3::new(0.0, 0.0, z),
+                        pos: Vector3::new(dest[0], dest[1], z),
                         yaw,
                         then: AfterGoto::Land,
                     }
@@ -217,7 +218,12 @@ impl Vehicle {
         }
         let p = self.state.pos_ned_m;
         let ret = f64::from(self.params.f(Param::RTL_RETURN_ALT));
-        let z = rtl_climb_z(&p, ret, f64::from(self.params.f(Param::NAV_ACC_RAD)));
+        // Home or the closest rally point (`rtl.cpp`); the climb is relative to it: PX4
+        // returns at RTL_RETURN_ALT above the destination's altitude.
+        let (dest, dest_h) = self.choose_rtl_destination();
+        let rel = Vector3::new(p.x - dest[0], p.y - dest[1], p.z + dest_h);
+        let acc = f64::from(self.params.f(Param::NAV_ACC_RAD));
+        let z = rtl_climb_z(&rel, ret, acc) - dest_h;
         self.nav = Nav::Climb {
             xy: [p.x, p.y],
             z,
