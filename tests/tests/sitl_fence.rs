@@ -56,3 +56,30 @@ fn leaving_the_fence_returns_and_lands_at_the_rally_point() -> Result<()> {
     eprintln!("{out}");
     Ok(())
 }
+
+#[test]
+fn mavsdk_uploads_a_geofence_and_the_breach_returns_home() -> Result<()> {
+    let (mut p, port) = sitl("sitl_fence_mavsdk", &["--speed", "2"])?;
+    let out = run_py(
+        "fence_mavsdk_check.py",
+        &[&port.to_string()],
+        Duration::from_secs(240),
+    );
+    let status = p.interrupt(Duration::from_secs(5))?;
+    let out = out?;
+    for step in [
+        "connected",
+        "upload_download",
+        "takeoff",
+        "breach_return",
+        "landed_home",
+    ] {
+        assert!(
+            out.contains(&format!("mavsdk_fence {step}: ok")),
+            "{step} did not pass:\n{out}"
+        );
+    }
+    assert!(status.success(), "sitl exited with {status}");
+    eprintln!("{out}");
+    Ok(())
+}
