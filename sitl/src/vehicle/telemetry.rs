@@ -34,7 +34,8 @@ pub struct View<'a> {
     pub battery: BatteryReading,
     /// Mean motor command (0..1) of whoever flies, 0 when disarmed.
     pub thrust_fraction: f64,
-    /// A geofence is set (GF_MAX_HOR_DIST or GF_MAX_VER_DIST) and acted on (GF_ACTION).
+    /// A geofence is set: a fence plan with an area, or GF_MAX_HOR_DIST / GF_MAX_VER_DIST
+    /// acted on (GF_ACTION).
     pub fence_enabled: bool,
     /// Outside the geofence.
     pub fence_breached: bool,

@@ -370,6 +370,15 @@ mod tests {
         // The good fence is still enforced; both links serve it.
         assert!(s.v.geofence.has_fence());
         assert_eq!(s.v.missions.policy.plan(fence).len(), 4);
+        // Cleared (MISSION_CLEAR_ALL of all plans): nothing is enforced, on both links.
+        s.gcs(MavMessage::MISSION_CLEAR_ALL(MISSION_CLEAR_ALL_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_ALL,
+        }));
+        assert!(!s.v.geofence.has_fence());
+        assert!(s.v.missions.policy.plan(fence).is_empty());
+        assert_eq!(sys_status_fence(&mut s), (false, true));
     }
 
     #[test]

@@ -87,13 +87,17 @@ impl Vehicle {
             match ev {
                 ServerEvent::Replaced { mission_type, .. }
                 | ServerEvent::Cleared { mission_type } => {
-                    if mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION {
+                    // MISSION_CLEAR_ALL of MAV_MISSION_TYPE_ALL clears all three plans.
+                    let all = mission_type == MavMissionType::MAV_MISSION_TYPE_ALL;
+                    if all || mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION {
+                        let t = MavMissionType::MAV_MISSION_TYPE_MISSION;
                         let items = match from {
-                            Link::Gcs => self.missions.gcs.plan(mission_type).to_vec(),
-                            Link::Policy => self.missions.policy.plan(mission_type).to_vec(),
+                            Link::Gcs => self.missions.gcs.plan(t).to_vec(),
+                            Link::Policy => self.missions.policy.plan(t).to_vec(),
                         };
                         self.load_mission_items(from, items);
-                    } else {
+                    }
+                    if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
                         self.fence_plan_changed(from, mission_type);
                     }
                 }
