@@ -734,6 +734,39 @@ mod tests {
         assert!(q.z < p.z, "{q:?}");
     }
 
+    proptest::proptest! {
+        /// Whatever a ground station sends: fence and rally plans parse or are refused with a
+        /// named item, never panic; a parsed fence answers every point.
+        #[test]
+        fn any_plan_parses_or_is_refused_and_checks_never_panic(
+            raw in proptest::collection::vec(
+                (5000u16..5005, -3.0f32..8.0, proptest::num::i32::ANY, proptest::num::i32::ANY),
+                0..24,
+            ),
+            pn in -1e4f64..1e4,
+            pe in -1e4f64..1e4,
+        ) {
+            let items: Vec<MISSION_ITEM_INT_DATA> = raw
+                .iter()
+                .map(|&(cmd, p1, x, y)| {
+                    let mut it = item(cmd, p1.round(), 0.0, 0.0);
+                    it.x = x;
+                    it.y = y;
+                    it
+                })
+                .collect();
+            match parse_fence(&items) {
+                Ok(f) => {
+                    let n = f.to_ned(&HOME);
+                    let _ = n.allows([pn, pe]);
+                    let _ = check(&Vector3::new(pn, pe, -5.0), &n, &Limits::default());
+                }
+                Err(e) => proptest::prop_assert!(e.index < items.len()),
+            }
+            let _ = parse_rally(&items);
+        }
+    }
+
     #[test]
     fn rtl_goes_to_the_closest_of_home_and_the_rally_points() {
         // Closer to a rally point: that one.
