@@ -3,6 +3,8 @@
 Usage: fence_check.py PORT CHECK [CHECK...]
 
 Checks:
+  prearm   arming with home outside an inclusion circle is refused with PX4's text; once the
+           fence is cleared (MISSION_CLEAR_ALL) it is not present and arming succeeds.
   refused  a fence whose polygon has 2 vertices, and one whose vertex counts disagree, are
            refused (MISSION_ACK MAV_MISSION_ERROR / INVALID_PARAM1) with a STATUSTEXT naming
            the item and the field; the fence stored before stays.
@@ -173,6 +175,26 @@ def check_refused():
     wait_for(None, lambda _: any("item 2: param1" in t for t in texts_since(n)), 3, "item 2 named")
     assert download_count(fence) == 4, "the fence stored before is gone"
     conn.mav.mission_ack_send(conn.target_system, conn.target_component, m.MAV_MISSION_ACCEPTED, fence)
+
+
+def check_prearm():
+    h = home()
+    fence = m.MAV_MISSION_TYPE_FENCE
+    # An inclusion circle of 20 m, 100 m north: home is outside it.
+    circle = [item(0, fence, m.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 20.0, *at(h, 100.0, 0.0))]
+    assert upload(fence, circle) == m.MAV_MISSION_ACCEPTED
+    n = len(TEXTS)
+    r = command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert r == m.MAV_RESULT_DENIED, f"arming outside the inclusion circle answered {r}"
+    wait_for(None, lambda _: "Arming denied: Geofence violation: approaching or outside geofence"
+             in texts_since(n), 3, "the pre-arm check's text")
+    # Cleared, the vehicle arms (and is disarmed again).
+    conn.mav.mission_clear_all_send(conn.target_system, conn.target_component, fence)
+    ack = wait_for(["MISSION_ACK"], lambda a: a.mission_type == fence, 3, "MISSION_CLEAR_ALL's ACK")
+    assert ack.type == m.MAV_MISSION_ACCEPTED, ack
+    assert geofence_bits()[0] is False, "a cleared fence is not present"
+    assert command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m.MAV_RESULT_ACCEPTED
+    assert command(m.MAV_CMD_COMPONENT_ARM_DISARM, 0) == m.MAV_RESULT_ACCEPTED
 
 
 def check_breach():

@@ -43,8 +43,8 @@ fn checks(test: &str, names: &[&str], extra: &[&str]) -> Result<String> {
 }
 
 #[test]
-fn a_bad_fence_is_refused_naming_item_and_field() -> Result<()> {
-    checks("sitl_fence_refused", &["refused"], &[])?;
+fn a_bad_fence_is_refused_and_arming_outside_the_fence_too() -> Result<()> {
+    checks("sitl_fence_refused", &["refused", "prearm"], &[])?;
     Ok(())
 }
 
