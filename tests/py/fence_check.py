@@ -220,20 +220,28 @@ def check_breach():
     # that one is seen while the vehicle is beyond the fence line: the return starts where the
     # breach was seen, on the line, and the vehicle's overshoot past it lasts about a second.
     assert command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_SYS_STATUS, 100_000) == m.MAV_RESULT_ACCEPTED
+    # LOCAL_POSITION_NED at 20 Hz: the position seen with the mode switch (CURRENT_MODE) is at
+    # most 50 ms (wall) old.
+    assert command(m.MAV_CMD_SET_MESSAGE_INTERVAL, m.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50_000) \
+        == m.MAV_RESULT_ACCEPTED
     seen = {"rtl": None, "unhealthy": False, "lp": None}
 
     def watch(x):
         if x.get_type() == "LOCAL_POSITION_NED":
             seen["lp"] = x
-        if is_vehicle_hb(x) and px4_mode(x) == (4, 5) and seen["rtl"] is None:
+        # CURRENT_MODE goes out at the switch itself (HEARTBEAT only at 1 Hz).
+        switched = (is_vehicle_hb(x) or x.get_type() == "CURRENT_MODE") and px4_mode(x) == (4, 5)
+        if switched and seen["rtl"] is None:
             seen["rtl"] = seen["lp"]
         if x.get_type() == "SYS_STATUS" and not x.onboard_control_sensors_health & m.MAV_SYS_STATUS_GEOFENCE:
             seen["unhealthy"] = True
         return seen["rtl"] is not None and seen["unhealthy"]
 
     wait_for(None, watch, 60, f"the switch to Return and SYS_STATUS's GEOFENCE health bit clear: {seen}")
-    lp = seen["rtl"]
-    assert lp is not None and 38.0 < lp.x < 50.0, f"returned at {lp}; the fence is at 40 m"
+    lp = lp_switch = seen["rtl"]
+    # At 5 m/s and --speed 2, 50 ms of wall time is 0.5 m; 3 m leaves room for a busy machine
+    # (the unit test in sitl's core/fence.rs checks the place exactly, in simulated time).
+    assert lp is not None and 37.0 < lp.x < 50.0, f"returned at {lp}; the fence is at 40 m"
     wait_for(None, lambda _: "Geofence violation: approaching or outside geofence" in texts_since(n), 3,
              "PX4's geofence violation text")
     wait_for(None, lambda x: is_vehicle_hb(x) and not armed(x), 90, "the return to land and disarm")
@@ -242,6 +250,7 @@ def check_breach():
     assert d < 2.0, f"landed at ({lp.x:.1f}, {lp.y:.1f}), {d:.1f} m from the rally point (25, 0)"
     assert texts_since(n).count("Geofence violation: approaching or outside geofence") == 1, texts_since(n)
     assert geofence_bits() == (True, True, True)
+    print(f"fence_return_started_north_m: {lp_switch.x:.2f} m", flush=True)
     print(f"fence_landing_from_rally_m: {d:.2f} m", flush=True)
 
 
