@@ -220,8 +220,10 @@ impl Failsafe {
     fn check_geofence(&mut self, i: &Inputs, p: &Params, out: &mut Vec<(Reason, Action)>) {
         // Geofence (PX4 geofence: max horizontal distance from home and max height, and the
         // uploaded fence's polygons and circles).
-        let breach = (p.gf_max_hor_m > 0.0 && i.dist_home_hor_m > p.gf_max_hor_m)
-            || (p.gf_max_ver_m > 0.0 && i.height_above_home_m > p.gf_max_ver_m)
+        // At the limit is outside: PX4's inside is `dist < GF_MAX_*` (`geofence.cpp`), as
+        // `geofence::check` has it.
+        let breach = (p.gf_max_hor_m > 0.0 && i.dist_home_hor_m >= p.gf_max_hor_m)
+            || (p.gf_max_ver_m > 0.0 && i.height_above_home_m >= p.gf_max_ver_m)
             || i.outside_fence;
         if breach && i.armed && !self.fence {
             self.fence = true;
@@ -400,8 +402,25 @@ mod tests {
         let p = params();
         let mut f = Failsafe::default();
         let mut i = flying();
-        i.dist_home_hor_m = 100.5;
+        i.dist_home_hor_m = 99.9;
+        assert!(f.update(&i, &p).is_empty());
+        // At GF_MAX_HOR_DIST (100 m) is outside, as in PX4.
+        i.dist_home_hor_m = 100.0;
         assert_eq!(f.update(&i, &p), vec![(Reason::Geofence, Action::Rtl)]);
+        i.dist_home_hor_m = 50.0;
+        // The uploaded fence's areas trip the same check.
+        i.outside_fence = true;
+        assert!(
+            f.update(&i, &p).is_empty(),
+            "the same breach, still latched"
+        );
+        i.outside_fence = false;
+        assert!(f.update(&i, &p).is_empty());
+        i.outside_fence = true;
+        assert_eq!(f.update(&i, &p), vec![(Reason::Geofence, Action::Rtl)]);
+        i.outside_fence = false;
+        i.dist_home_hor_m = 100.5;
+        assert!(f.update(&i, &p).is_empty(), "still the same breach");
         i.dist_home_hor_m = 50.0;
         i.battery_remaining = 0.14;
         assert_eq!(f.update(&i, &p), vec![(Reason::BatteryLow, Action::Warn)]);

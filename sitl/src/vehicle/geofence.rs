@@ -414,7 +414,7 @@ impl Verdict {
 /// The check of one (test) point, NED around home.
 pub fn check(p: &Vector3<f64>, fence: &FenceNed, l: &Limits) -> Verdict {
     Verdict {
-        // PX4 compares strictly: at the limit is still inside.
+        // PX4's inside is strictly below the limit (`dist_xy < GF_MAX_HOR_DIST`).
         max_dist: l.max_hor_m > 0.0 && p.x.hypot(p.y) >= l.max_hor_m,
         max_alt: l.max_ver_m > 0.0 && -p.z >= l.max_ver_m,
         custom_fence: !fence.allows([p.x, p.y]),
