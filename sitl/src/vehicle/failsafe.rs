@@ -127,6 +127,11 @@ pub struct Inputs {
     pub height_above_home_m: f64,
     /// Outside the uploaded fence's areas (`geofence::FenceNed::allows`).
     pub outside_fence: bool,
+    /// Still in the mode a geofence action switched to (hold, return, land). PX4 clears those
+    /// actions on a mode change or disarm (`failsafe.cpp` `fromGfActParam`,
+    /// `ClearCondition::OnModeChangeOrDisarm`): a vehicle holding on the fence line that
+    /// swings in and out again is not sent the action (and its texts) again.
+    pub in_geofence_action_mode: bool,
     /// The physics reported a crash (impact, tilt beyond recovery).
     pub crashed: bool,
 }
@@ -141,6 +146,8 @@ pub struct Failsafe {
     gcs_lost: bool,
     policy_lost: bool,
     fence: bool,
+    /// The geofence action was taken and is not cleared yet.
+    fence_acted: bool,
     battery_level: u8,
     crash: bool,
 }
@@ -225,8 +232,9 @@ impl Failsafe {
         let breach = (p.gf_max_hor_m > 0.0 && i.dist_home_hor_m >= p.gf_max_hor_m)
             || (p.gf_max_ver_m > 0.0 && i.height_above_home_m >= p.gf_max_ver_m)
             || i.outside_fence;
-        if breach && i.armed && !self.fence {
-            self.fence = true;
+        self.fence = breach && i.armed;
+        if breach && i.armed && !self.fence_acted {
+            self.fence_acted = true;
             let a = match p.gf_action {
                 0 => None,
                 1 => Some(Action::Warn),
@@ -239,8 +247,8 @@ impl Failsafe {
             if let Some(a) = a {
                 out.push((Reason::Geofence, a));
             }
-        } else if !breach {
-            self.fence = false;
+        } else if !i.armed || (!breach && !i.in_geofence_action_mode) {
+            self.fence_acted = false;
         }
     }
 
@@ -295,7 +303,7 @@ impl Failsafe {
         }
     }
 
-    /// Whether the vehicle is outside its geofence (latched while armed, cleared back inside).
+    /// Whether the vehicle is outside its geofence now (while armed).
     pub fn fence_breached(&self) -> bool {
         self.fence
     }
@@ -421,6 +429,19 @@ mod tests {
         i.outside_fence = false;
         i.dist_home_hor_m = 100.5;
         assert!(f.update(&i, &p).is_empty(), "still the same breach");
+        // Back and forth across the line while still in the action's mode: acted on once.
+        i.in_geofence_action_mode = true;
+        for d in [99.0, 101.0, 99.0, 102.0] {
+            i.dist_home_hor_m = d;
+            assert!(f.update(&i, &p).is_empty(), "at {d} m");
+            assert_eq!(f.fence_breached(), d >= 100.0);
+        }
+        // A mode change, inside: the next breach is acted on again.
+        i.in_geofence_action_mode = false;
+        i.dist_home_hor_m = 99.0;
+        assert!(f.update(&i, &p).is_empty());
+        i.dist_home_hor_m = 101.0;
+        assert_eq!(f.update(&i, &p), vec![(Reason::Geofence, Action::Rtl)]);
         i.dist_home_hor_m = 50.0;
         i.battery_remaining = 0.14;
         assert_eq!(f.update(&i, &p), vec![(Reason::BatteryLow, Action::Warn)]);

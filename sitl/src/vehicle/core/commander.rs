@@ -228,6 +228,9 @@ impl Vehicle {
             Action::Warn => MavSeverity::MAV_SEVERITY_WARNING,
             _ => MavSeverity::MAV_SEVERITY_CRITICAL,
         };
+        if reason == Reason::Geofence {
+            self.geofence_acted(action);
+        }
         self.statustext(sev, reason.text());
         if matches!(
             reason,
@@ -305,6 +308,7 @@ impl Vehicle {
             dist_home_hor_m: p.x.hypot(p.y),
             height_above_home_m: -p.z,
             outside_fence,
+            in_geofence_action_mode: self.in_geofence_action_mode(),
             crashed: self.commander.crashed,
         };
         let fp = self.hot.failsafe;

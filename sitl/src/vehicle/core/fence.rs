@@ -9,9 +9,11 @@ use mission::Geo;
 use nalgebra::Vector3;
 
 use super::{Link, Vehicle};
+use crate::vehicle::failsafe::Action;
 use crate::vehicle::geofence::{
     self, Braking, Fence, FenceNed, Limits, RallyPoint, Verdict, parse_fence, parse_rally,
 };
+use crate::vehicle::modes::FlightMode;
 use crate::vehicle::params::Param;
 
 /// The geofence's state.
@@ -28,6 +30,8 @@ pub(super) struct FenceState {
     pub(super) verdict: Verdict,
     /// Where the current return goes: (north, east) and height above home, m.
     pub(super) rtl_dest: ([f64; 2], f64),
+    /// The mode the latest geofence action switched to, while armed.
+    action_mode: Option<FlightMode>,
 }
 
 impl FenceState {
@@ -118,22 +122,33 @@ impl Vehicle {
 
     /// The geofence check of this slow step: returns the test point and whether it is outside
     /// the fence's areas, for the failsafe (which adds GF_MAX_HOR/VER_DIST and acts with
-    /// GF_ACTION once per breach). A new breach while armed is reported with PX4's text.
+    /// GF_ACTION once per breach).
     pub(super) fn fence_check(&mut self) -> (Vector3<f64>, bool) {
         self.refresh_fence_frame();
+        if !self.commander.armed {
+            self.geofence.action_mode = None;
+        }
         let p = self.fence_test_point();
-        let verdict = geofence::check(&p, &self.geofence.ned, &self.fence_limits());
-        let was = self.geofence.verdict.any();
-        self.geofence.verdict = verdict;
-        if verdict.any()
-            && !was
-            && self.commander.armed
-            && self.params.i(Param::GF_ACTION) != 0
-            && let Some(t) = verdict.text()
-        {
+        self.geofence.verdict = geofence::check(&p, &self.geofence.ned, &self.fence_limits());
+        (p, self.geofence.verdict.custom_fence)
+    }
+
+    /// The failsafe acts on a breach: PX4's text for what was breached, and the mode the
+    /// action switches to (it is not repeated while the vehicle stays in it).
+    pub(super) fn geofence_acted(&mut self, action: Action) {
+        if let Some(t) = self.geofence.verdict.text() {
             self.statustext(MavSeverity::MAV_SEVERITY_CRITICAL, t);
         }
-        (p, verdict.custom_fence)
+        self.geofence.action_mode = match action {
+            Action::Hold => Some(FlightMode::Hold),
+            Action::Rtl => Some(FlightMode::Rtl),
+            Action::Land => Some(FlightMode::Land),
+            _ => None,
+        };
+    }
+
+    pub(super) fn in_geofence_action_mode(&self) -> bool {
+        self.geofence.action_mode == Some(self.commander.mode)
     }
 
     /// The geofence's pre-arm check (PX4 `HealthAndArmingChecks/checks/geofenceCheck.cpp`):
@@ -190,7 +205,6 @@ impl Vehicle {
 mod tests {
     use super::super::test_sim::*;
     use super::*;
-    use crate::vehicle::modes::FlightMode;
     use crate::vehicle::params::int_to_wire;
 
     /// The STATUSTEXTs received, each reassembled from its chunks (same `id`).
@@ -502,6 +516,63 @@ mod tests {
         s.run(8.0);
         let e = s.v.state().pos_ned_m.y;
         assert!(e < 36.0, "held at {e} m east");
+        let breach = "Geofence violation: approaching or outside geofence";
+        let n = texts(&s).iter().filter(|t| *t == breach).count();
+        assert_eq!(n, 1, "{:?}", texts(&s));
+    }
+
+    #[test]
+    fn holding_on_the_fence_line_is_acted_on_once() {
+        // GF_ACTION 2 without prediction: the vehicle stops across the line and swings back
+        // and forth over it while it settles; the hold and its texts come once (PX4's clear
+        // condition: a mode change or disarm).
+        let mut s = Sim::new();
+        s.run(0.5);
+        let fence = MavMissionType::MAV_MISSION_TYPE_FENCE;
+        upload(
+            &mut s,
+            fence,
+            &square(MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 20.0),
+        );
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        reposition(&mut s, 60.0, 0.0, 2.5);
+        s.run(20.0);
+        assert_eq!(s.v.mode(), FlightMode::Hold);
+        let x = s.v.state().pos_ned_m.x;
+        assert!((19.0..24.0).contains(&x), "held at {x} m north");
+        let seen = texts(&s);
+        let n = seen
+            .iter()
+            .filter(|t| *t == "Failsafe: geofence breached")
+            .count();
+        assert_eq!(n, 1, "{seen:?}");
+        // Flown back in by a reposition (Hold again: still the action's mode, nothing is
+        // cleared), then the operator changes mode inside (Position): the next breach is acted
+        // on again, as after PX4's OnModeChangeOrDisarm.
+        assert_eq!(
+            reposition(&mut s, 0.0, 0.0, 2.5),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        s.run(10.0);
+        assert!(s.v.state().pos_ned_m.x < 5.0);
+        assert_eq!(
+            s.command(
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [1.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            ),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        s.run(0.5);
+        reposition(&mut s, 60.0, 0.0, 2.5);
+        s.run(12.0);
+        let n = texts(&s)
+            .iter()
+            .filter(|t| *t == "Failsafe: geofence breached")
+            .count();
+        assert_eq!(n, 1, "{:?}", texts(&s));
+        assert_eq!(s.v.mode(), FlightMode::Hold);
     }
 
     #[test]
