@@ -50,6 +50,7 @@ pub(super) enum Nav {
 pub(super) enum AfterClimb {
     Hold,
     Gates,
+    /// Fly to the return's destination (home or the rally point chosen), then land.
     RtlGoHome,
 }
 
@@ -273,8 +274,9 @@ impl Vehicle {
     }
 }
 
-/// The height (NED down, m) RTL climbs to from `p`: PX4 climbs to RTL_RETURN_ALT unless
-/// already higher, unless within NAV_ACC_RAD of home.
+/// The height (NED down, m) RTL climbs to from `p`, relative to the return's destination
+/// (home or a rally point): PX4 climbs to RTL_RETURN_ALT unless already higher, unless within
+/// NAV_ACC_RAD of the destination.
 fn rtl_climb_z(p: &Vector3<f64>, return_alt_m: f64, acc_rad_m: f64) -> f64 {
     if p.x.hypot(p.y) < acc_rad_m {
         p.z
