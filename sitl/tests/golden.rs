@@ -256,8 +256,10 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// parameters (186 instead of 55) and COM_DL_LOSS_T became an int32 as on PX4: the same steps,
 /// the same gates (0x89fc_6133_6a61_22df). Then the list is paced (`param_list`, issue 16's
 /// amplification): the same PARAM_VALUEs, sent over 0.2 s instead of at once; the same steps,
-/// the same gates.
-const GOLDEN: (u64, u64, u64) = (0x57f4_ac25_dd3c_b2dc, 49_142, 11);
+/// the same gates (0x57f4_ac25_dd3c_b2dc). The geofence (issue 15, item 3) then added six parameters (GF_PREDICT and the
+/// MPC_ACC_* / MPC_JERK_AUTO limits of its braking distance): the PARAM_VALUEs' count and indices
+/// changed, nothing else.
+const GOLDEN: (u64, u64, u64) = (0x5455_c4fd_c471_0b22, 49_142, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {

@@ -44,6 +44,7 @@ use crate::physics::{ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State}
 
 mod commander;
 mod commands;
+mod fence;
 mod mission_manager;
 mod navigator;
 mod offboard_control;
@@ -51,6 +52,7 @@ mod offboard_control;
 pub(super) mod test_sim;
 
 use commander::{Commander, Home};
+use fence::FenceState;
 use mission_manager::MissionManager;
 use navigator::Nav;
 
@@ -208,6 +210,8 @@ pub struct Vehicle {
 
     /// Both links' mission servers and the flown mission (`mission_manager`).
     missions: MissionManager,
+    /// The geofence and rally points (`fence`).
+    geofence: FenceState,
 
     policy: PolicyLink,
     control_period_us: u64,
@@ -287,6 +291,7 @@ impl Vehicle {
             origin: cfg.home,
             home_set: true,
             missions: MissionManager::new(cfg.sysid, COMP_ID),
+            geofence: FenceState::default(),
             policy: PolicyLink::new(control_period_us),
             control_period_us,
             next_state_us: 0,
@@ -883,9 +888,10 @@ impl Vehicle {
             } else {
                 0.0
             },
-            fence_enabled: self.params.i(Param::GF_ACTION) != 0
-                && (self.params.f(Param::GF_MAX_HOR_DIST) > 0.0
-                    || self.params.f(Param::GF_MAX_VER_DIST) > 0.0),
+            fence_enabled: self.geofence.has_fence()
+                || (self.params.i(Param::GF_ACTION) != 0
+                    && (self.params.f(Param::GF_MAX_HOR_DIST) > 0.0
+                        || self.params.f(Param::GF_MAX_VER_DIST) > 0.0)),
             fence_breached: self.commander.failsafe.fence_breached(),
         }
     }

@@ -128,7 +128,9 @@ impl Vehicle {
     pub(super) fn prearm_failure(&self) -> Option<String> {
         let rem = self.battery.last().remaining;
         let crit = f64::from(self.params.f(Param::BAT_CRIT_THR));
-        self.commander.prearm_failure(rem, crit, self.landed)
+        self.commander
+            .prearm_failure(rem, crit, self.landed)
+            .or_else(|| self.fence_prearm_failure())
     }
 
     pub(super) fn arm(&mut self, force: bool) -> MavResult {
@@ -281,6 +283,9 @@ impl Vehicle {
             Action::Warn => MavSeverity::MAV_SEVERITY_WARNING,
             _ => MavSeverity::MAV_SEVERITY_CRITICAL,
         };
+        if reason == Reason::Geofence {
+            self.geofence_acted(action);
+        }
         self.statustext(sev, reason.text());
         if matches!(
             reason,
@@ -347,7 +352,8 @@ impl Vehicle {
 
     /// The failsafe's decision on this slow step (the pure `Failsafe::update`), applied.
     pub(super) fn run_failsafes(&mut self) {
-        let p = self.state.pos_ned_m;
+        // The geofence's test point (the position, or ahead of it with GF_PREDICT).
+        let (p, outside_fence) = self.fence_check();
         let inputs = failsafe::Inputs {
             armed: self.commander.armed,
             in_air: !self.landed,
@@ -361,6 +367,8 @@ impl Vehicle {
             battery_remaining: self.battery.last().remaining,
             dist_home_hor_m: (p.x - self.home.ned_m.x).hypot(p.y - self.home.ned_m.y),
             height_above_home_m: self.home.ned_m.z - p.z,
+            outside_fence,
+            in_geofence_action_mode: self.in_geofence_action_mode(),
             crashed: self.commander.crashed,
         };
         let fp = self.hot.failsafe;

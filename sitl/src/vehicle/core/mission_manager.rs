@@ -10,6 +10,7 @@ use mission::{Mission, MissionServer, Progress, ServerEvent, StepOutcome};
 use super::navigator::{AfterGoto, Nav};
 use super::{Link, Vehicle};
 use crate::vehicle::controller::yaw_of;
+use crate::vehicle::geofence;
 use crate::vehicle::modes::FlightMode;
 
 /// The mission manager's state.
@@ -35,8 +36,12 @@ impl MissionManager {
     /// No mission; both servers answer as `sysid`/`compid` and check items as a vehicle does.
     pub(super) fn new(sysid: u8, compid: u8) -> MissionManager {
         MissionManager {
-            gcs: MissionServer::new(sysid, compid).with_item_check(vehicle_check),
-            policy: MissionServer::new(sysid, compid).with_item_check(vehicle_check),
+            gcs: MissionServer::new(sysid, compid)
+                .with_item_check(vehicle_check)
+                .with_plan_check(geofence::check_plan),
+            policy: MissionServer::new(sysid, compid)
+                .with_item_check(vehicle_check)
+                .with_plan_check(geofence::check_plan),
             mission: None,
             steps: Steps::none(),
             gate_items: Vec::new(),
@@ -88,17 +93,27 @@ impl Vehicle {
             match ev {
                 ServerEvent::Replaced { mission_type, .. }
                 | ServerEvent::Cleared { mission_type } => {
-                    if mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION {
+                    // MISSION_CLEAR_ALL of MAV_MISSION_TYPE_ALL clears all three plans.
+                    let all = mission_type == MavMissionType::MAV_MISSION_TYPE_ALL;
+                    if all || mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION {
+                        let t = MavMissionType::MAV_MISSION_TYPE_MISSION;
                         let items = match from {
-                            Link::Gcs => self.missions.gcs.plan(mission_type).to_vec(),
-                            Link::Policy => self.missions.policy.plan(mission_type).to_vec(),
+                            Link::Gcs => self.missions.gcs.plan(t).to_vec(),
+                            Link::Policy => self.missions.policy.plan(t).to_vec(),
                         };
                         self.load_mission_items(from, items);
+                    }
+                    if mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
+                        self.fence_plan_changed(from, mission_type);
                     }
                 }
                 ServerEvent::CurrentSet(seq) => {
                     self.set_current_item(seq);
                 }
+                ServerEvent::PlanRefused {
+                    mission_type,
+                    error,
+                } => self.plan_refused(mission_type, &error),
                 ServerEvent::UploadFailed { .. } => {}
             }
         }

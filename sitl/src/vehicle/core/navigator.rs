@@ -50,6 +50,7 @@ pub(super) enum Nav {
 pub(super) enum AfterClimb {
     Hold,
     Gates,
+    /// Fly to the return's destination (home or the rally point chosen), then land.
     RtlGoHome,
 }
 
@@ -143,9 +144,9 @@ impl Vehicle {
                 }
                 AfterClimb::Gates => self.nav = Nav::Gates,
                 AfterClimb::RtlGoHome => {
-                    let home = self.home.ned_m;
+                    let (dest, _) = self.geofence.rtl_dest;
                     self.nav = Nav::Goto {
-                        pos: Vector3::new(home.x, home.y, z),
+                        pos: Vector3::new(dest[0], dest[1], z),
                         yaw,
                         then: AfterGoto::Land,
                     }
@@ -218,11 +219,14 @@ impl Vehicle {
         }
         let p = self.state.pos_ned_m;
         let ret = f64::from(self.params.f(Param::RTL_RETURN_ALT));
-        let z = rtl_climb_z(
-            &(p - self.home.ned_m),
-            ret,
-            f64::from(self.params.f(Param::NAV_ACC_RAD)),
-        ) + self.home.ned_m.z;
+        // Home or the closest rally point (`rtl.cpp`); the climb is relative to it: PX4
+        // returns at RTL_RETURN_ALT above the destination's altitude, which is `dest_h` above
+        // home.
+        let (dest, dest_h) = self.choose_rtl_destination();
+        let home_z = self.home.ned_m.z;
+        let rel = Vector3::new(p.x - dest[0], p.y - dest[1], p.z - home_z + dest_h);
+        let acc = f64::from(self.params.f(Param::NAV_ACC_RAD));
+        let z = rtl_climb_z(&rel, ret, acc) - dest_h + home_z;
         self.nav = Nav::Climb {
             xy: [p.x, p.y],
             z,
@@ -293,9 +297,9 @@ impl Vehicle {
     }
 }
 
-/// The height (NED down, m) RTL climbs to from `p`: PX4 climbs to RTL_RETURN_ALT unless
-/// already higher, unless within NAV_ACC_RAD of home. `p` and the result are relative to
-/// home.
+/// The height (NED down, m) RTL climbs to from `p`, relative to the return's destination
+/// (home or a rally point): PX4 climbs to RTL_RETURN_ALT unless already higher, unless within
+/// NAV_ACC_RAD of the destination.
 fn rtl_climb_z(p: &Vector3<f64>, return_alt_m: f64, acc_rad_m: f64) -> f64 {
     if p.x.hypot(p.y) < acc_rad_m {
         p.z
