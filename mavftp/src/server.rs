@@ -421,11 +421,9 @@ impl Server {
                 self.crc = None;
                 Ok(Outcome::Ack(h.session, Vec::new()))
             }
-            op::LIST_DIRECTORY => self.list(data, h.offset, false),
-            op::LIST_DIRECTORY_WITH_TIME => self.list(data, h.offset, true),
-            op::OPEN_FILE_RO | op::OPEN_FILE_WO | op::CREATE_FILE => {
-                self.open(h.opcode, data, owner)
-            }
+            op::LIST_DIRECTORY => self.list(h, data, false),
+            op::LIST_DIRECTORY_WITH_TIME => self.list(h, data, true),
+            op::OPEN_FILE_RO | op::OPEN_FILE_WO | op::CREATE_FILE => self.open(h, data, owner),
             op::READ_FILE => self.read(h, owner),
             op::BURST_READ_FILE => self.start_burst(h, owner),
             op::WRITE_FILE => self.write(h, data, owner),
@@ -499,12 +497,14 @@ impl Server {
     /// directory's own order (PX4: `readdir`), `F<name>\t<size>\0`, `D<name>\0` or `S\0`; with
     /// time, `<name>\t<size>\t<mtime>\0` for both (the spec's "List Directory with
     /// Timestamps"). EOF when no entry is left, also for an empty directory (PX4).
-    fn list(&self, data: &[u8], offset: u32, with_time: bool) -> Result<Outcome, Nak> {
+    /// The answer keeps the request's session field, as PX4 answers in the request's own
+    /// buffer (clients match it).
+    fn list(&self, h: &Header, data: &[u8], with_time: bool) -> Result<Outcome, Nak> {
         let r = self.resolve(data)?;
         // PX4 answers FileNotFound whenever `opendir` fails (not there, not a directory).
         let dir = fs::read_dir(&r.full).map_err(|_| Nak::from(NakCode::FileNotFound))?;
         let mut out = Vec::with_capacity(MAX_DATA_LEN);
-        let start = offset as usize;
+        let start = h.offset as usize;
         for (i, entry) in dir.take(MAX_DIR_SCAN).enumerate() {
             if i < start {
                 continue;
@@ -518,10 +518,11 @@ impl Server {
         if out.is_empty() {
             return Err(NakCode::Eof.into());
         }
-        Ok(Outcome::Ack(0, out))
+        Ok(Outcome::Ack(h.session, out))
     }
 
-    fn open(&mut self, opcode: u8, data: &[u8], owner: (u8, u8)) -> Result<Outcome, Nak> {
+    fn open(&mut self, h: &Header, data: &[u8], owner: (u8, u8)) -> Result<Outcome, Nak> {
+        let opcode = h.opcode;
         // Opening never closes another session (PX4's `_workOpen`).
         if self.sessions.len() >= self.cfg.max_sessions {
             return Err(NakCode::NoSessionsAvailable.into());
@@ -546,7 +547,15 @@ impl Server {
         }
         // Offsets are 32-bit: a larger file cannot be served.
         let size = u32::try_from(meta.len()).map_err(|_| Nak(NakCode::FailErrno, errno::EFBIG))?;
-        let id = self.allocate_session_id();
+        // The session id the client asked for, if no open session has it: ArduPilot's server
+        // takes the request's session field as the id, and MAVProxy (which picks its own ids
+        // and routes replies to its transfers by them) needs that. Otherwise (PX4's clients
+        // send 0 and take the id from the ACK) a fresh one, as PX4's `_workOpen` allocates.
+        let id = if self.sessions.iter().any(|s| s.id == h.session) {
+            self.allocate_session_id()
+        } else {
+            h.session
+        };
         self.sessions.push(Session {
             id,
             owner,
