@@ -41,6 +41,7 @@ use crate::physics::{ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State}
 
 mod commander;
 mod commands;
+mod ftp;
 mod mission_manager;
 mod navigator;
 #[cfg(test)]
@@ -192,6 +193,9 @@ pub struct Vehicle {
     gcs_heard_wall_us: Option<u64>,
     wall_us: u64,
     streams: Streams,
+    /// MAVLink FTP of the storage directory (`ftp`), when enabled, and its next burst turn.
+    ftp: Option<mavftp::Server>,
+    next_ftp_burst_us: u64,
 
     out: VecDeque<(Link, Vec<u8>)>,
     seq: [u8; 2],
@@ -261,6 +265,8 @@ impl Vehicle {
             gcs_heard_wall_us: None,
             wall_us: 0,
             streams: Streams::px4_normal(),
+            ftp: None,
+            next_ftp_burst_us: 0,
             out: VecDeque::new(),
             seq: [0; 2],
             statustext_id: 0,
@@ -409,6 +415,10 @@ impl Vehicle {
         {
             self.gcs_heard_wall_us = Some(wall_us);
         }
+        if let MavMessage::FILE_TRANSFER_PROTOCOL(m) = msg {
+            self.handle_ftp(wall_us, sys, comp, m);
+            return;
+        }
         if self
             .missions
             .gcs
@@ -466,6 +476,7 @@ impl Vehicle {
         while let Some(m) = self.missions.gcs.poll_transmit() {
             self.send(Link::Gcs, m);
         }
+        self.ftp_wall_time(wall_us);
         for id in self.streams.due(wall_us) {
             if let Some(m) = self.telemetry_message(id) {
                 self.send(Link::Gcs, m);
@@ -488,6 +499,9 @@ impl Vehicle {
         let mut t = self.streams.next_due_us();
         if let Some(ms) = self.missions.gcs.poll_timeout() {
             t = t.min(ms * 1000);
+        }
+        if let Some(f) = self.ftp_deadline_us() {
+            t = t.min(f);
         }
         t
     }

@@ -429,9 +429,16 @@ pub fn home_position(v: &View<'_>) -> MavMessage {
     MavMessage::HOME_POSITION(policy_wire::home::encode(&v.home(), set_us))
 }
 
-/// AUTOPILOT_VERSION: the capabilities QGroundControl and MAVSDK look for.
-pub fn autopilot_version(uid: u64) -> MavMessage {
+/// AUTOPILOT_VERSION: the capabilities QGroundControl and MAVSDK look for; FTP only when the
+/// storage directory is served (the FTP spec's "Protocol Discovery": set by a component that
+/// supports FTP v1, by no other).
+pub fn autopilot_version(uid: u64, ftp: bool) -> MavMessage {
     use MavProtocolCapability as C;
+    let ftp = if ftp {
+        C::MAV_PROTOCOL_CAPABILITY_FTP
+    } else {
+        C::empty()
+    };
     let mut uid2 = [0u8; 18];
     uid2[..8].copy_from_slice(&uid.to_le_bytes());
     MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
@@ -441,7 +448,8 @@ pub fn autopilot_version(uid: u64) -> MavMessage {
             | C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
             | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
             | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-            | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
+            | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+            | ftp,
         uid,
         // PX4 encodes versions as major << 24 | minor << 16 | patch << 8 | type (255 = release).
         flight_sw_version: (1 << 24) | (15 << 16) | 0xFF,

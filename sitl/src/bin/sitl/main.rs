@@ -102,6 +102,42 @@ struct RunArgs {
     /// Exit when every vehicle has flown its mission (or crashed), printing the figures.
     #[arg(long)]
     exit_when_done: bool,
+    /// The vehicle's storage (PX4's SD card), served over MAVLink FTP on the GCS link: FTP `/`
+    /// is this directory, `@MAV_LOG` its `log/`. Of several vehicles, vehicle i (0-based) has
+    /// DIR/i, as PX4 SITL instance i runs in rootfs/i. Default: $XDG_DATA_HOME/sitl/rootfs
+    /// (~/.local/share/sitl/rootfs), where an installed PX4 SITL keeps its rootfs.
+    #[arg(long)]
+    storage: Option<PathBuf>,
+}
+
+/// The default storage: PX4 SITL serves its instance's working directory, its rootfs
+/// (`build/px4_sitl_default/rootfs` from a source tree, `$XDG_DATA_HOME/px4/rootfs` when
+/// installed: `platforms/posix/src/px4/common/main.cpp`), which persists from run to run. This
+/// binary has no build tree to live in, so it takes the installed one's place.
+fn default_storage() -> PathBuf {
+    let data = std::env::var_os("XDG_DATA_HOME")
+        .map(PathBuf::from)
+        .filter(|p| p.is_absolute())
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share")));
+    match data {
+        Some(d) => d.join("sitl/rootfs"),
+        None => std::env::temp_dir().join("sitl/rootfs"),
+    }
+}
+
+/// Vehicle `i`'s storage directory, made ready to serve (with the `log/` PX4's `create_dirs`
+/// makes at start).
+fn storage_of(args: &RunArgs, i: u8) -> anyhow::Result<PathBuf> {
+    let base = args.storage.clone().unwrap_or_else(default_storage);
+    let dir = if args.vehicles > 1 {
+        base.join(i.to_string())
+    } else {
+        base
+    };
+    let log = dir.join("log");
+    std::fs::create_dir_all(&log)
+        .with_context(|| format!("--storage: cannot create {}", log.display()))?;
+    Ok(dir)
 }
 
 fn parse_home(s: &str) -> anyhow::Result<Geo> {
@@ -180,6 +216,9 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         c.lockstep = args.lockstep;
         c.wait_for_policy = args.wait_for_policy;
         let mut v = Vehicle::new(c);
+        let storage = storage_of(args, i)?;
+        v.enable_ftp(&storage)
+            .with_context(|| format!("--storage {}", storage.display()))?;
         if args.auto_start {
             v.arm_and_start_mission()
                 .map_err(|e| anyhow::anyhow!("--auto-start, vehicle {sysid}: {e}"))?;
@@ -224,6 +263,14 @@ fn main() -> anyhow::Result<()> {
         duration_s: args.duration_s,
         exit_when_done: args.exit_when_done,
     };
+    eprintln!(
+        "sitl: storage (MAVLink FTP) {}{}",
+        args.storage
+            .clone()
+            .unwrap_or_else(default_storage)
+            .display(),
+        if args.vehicles > 1 { "/<i>" } else { "" }
+    );
     eprintln!(
         "sitl: {} vehicle(s) ({}, {} world, seed {}), GCS link on {} -> {}:{}, policy link on 127.0.0.1:{}{}",
         vehicles.len(),

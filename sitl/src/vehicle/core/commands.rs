@@ -476,7 +476,9 @@ impl Vehicle {
 
     pub(super) fn send_requested(&mut self, link: Link, id: u32, p2: f32) -> bool {
         let msgs: Vec<MavMessage> = match id {
-            AUTOPILOT_VERSION_DATA::ID => vec![telemetry::autopilot_version(self.uid)],
+            AUTOPILOT_VERSION_DATA::ID => {
+                vec![telemetry::autopilot_version(self.uid, self.ftp_enabled())]
+            }
             HOME_POSITION_DATA::ID => vec![telemetry::home_position(&self.view())],
             AVAILABLE_MODES_DATA::ID => {
                 let which = p2 as usize;
