@@ -6,7 +6,7 @@ Usage: ftp_check.py PORT STORAGE_DIR CHECK [CHECK...]
 Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle's heartbeat,
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. STORAGE_DIR is the vehicle's `--storage` (what the server writes is
-compared with what is on disk there). Checks: capability, transfer, hostile, resend.
+compared with what is on disk there). Checks: capability, transfer, hostile, resend, ulog.
 """
 
 import os
@@ -193,11 +193,134 @@ def check_resend():
     assert reply()[1] == OP_ACK
 
 
+def gcs_heartbeat():
+    conn.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE)
+
+
+def command(cmd, *params, timeout=5.0):
+    p = list(params) + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(conn.target_system, 1, cmd, 0, *p)
+    end = time.time() + timeout
+    while time.time() < end:
+        a = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        if a is not None and a.command == cmd:
+            return a.result
+    raise AssertionError(f"no COMMAND_ACK for {cmd}")
+
+
+def wait_for(pred, timeout, what, types=None):
+    end = time.time() + timeout
+    last_hb = 0.0
+    while time.time() < end:
+        if time.time() - last_hb > 1.0:
+            gcs_heartbeat()
+            last_hb = time.time()
+        msg = conn.recv_match(type=types, blocking=True, timeout=0.2)
+        if msg is not None and pred(msg):
+            return msg
+    raise AssertionError(f"waited {timeout} s for {what}")
+
+
+def log_entries():
+    """LOG_REQUEST_LIST of every log: the LOG_ENTRY messages, up to the last one."""
+    conn.mav.log_request_list_send(conn.target_system, 1, 0, 0xFFFF)
+    entries = []
+    while True:
+        e = wait_for(lambda x: True, 10, "LOG_ENTRY", types="LOG_ENTRY")
+        entries.append(e)
+        if e.num_logs == 0 or e.id >= e.last_log_num:
+            return entries
+
+
+def download_log(log_id, size):
+    """LOG_REQUEST_DATA of the whole log, then of any part that did not arrive."""
+    data = bytearray(size)
+    have = set()
+    for attempt in range(20):
+        missing = [o for o in range(0, size, 90) if o not in have]
+        if not missing:
+            return bytes(data)
+        start = missing[0]
+        conn.mav.log_request_data_send(conn.target_system, 1, log_id, start, size - start)
+        end = time.time() + 10
+        while time.time() < end:
+            d = conn.recv_match(type="LOG_DATA", blocking=True, timeout=0.5)
+            if d is None:
+                break
+            if d.id != log_id:
+                continue
+            data[d.ofs:d.ofs + d.count] = bytes(d.data[:d.count])
+            have.add(d.ofs)
+            if d.count < 90 or d.ofs + d.count >= size:
+                break
+    raise AssertionError(f"log {log_id}: parts missing after 20 requests")
+
+
+def check_ulog():
+    """A flight (arm, take off, land, auto-disarm) leaves a ULog in log/ that the log protocol
+    lists and downloads byte for byte, that pyulog reads (topics, parameters, logged strings), and
+    that LOG_ERASE removes."""
+    import pyulog
+
+    gcs_heartbeat()
+    assert command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m.MAV_RESULT_ACCEPTED, "arming refused"
+    assert command(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
+                   float("nan")) == m.MAV_RESULT_ACCEPTED, "takeoff refused"
+    wait_for(lambda x: x.z < -1.5, 60, "a height of 1.5 m", types="LOCAL_POSITION_NED")
+    assert command(m.MAV_CMD_NAV_LAND) == m.MAV_RESULT_ACCEPTED, "land refused"
+    wait_for(lambda x: x.get_srcSystem() == conn.target_system and x.type != m.MAV_TYPE_GCS
+             and not (x.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED), 90, "disarmed", types="HEARTBEAT")
+    entries = log_entries()
+    assert entries[-1].num_logs >= 1, f"no log listed: {entries}"
+    on_disk = sorted(
+        os.path.join(dp, f) for dp, _dn, fs in os.walk(os.path.join(STORAGE, "log")) for f in fs if f.endswith(".ulg")
+    )
+    assert len(on_disk) == entries[-1].num_logs, f"{len(on_disk)} files, {entries[-1].num_logs} listed"
+    last = entries[-1]
+    data = download_log(last.id, last.size)
+    assert data == open(on_disk[last.id], "rb").read(), "the downloaded log differs from the file"
+    conn.mav.log_request_end_send(conn.target_system, 1)
+    path = os.path.join(tempfile.mkdtemp(prefix="ftp_check_ulog_"), "flight.ulg")
+    with open(path, "wb") as f:
+        f.write(data)
+    log = pyulog.ULog(path)
+    names = {d.name for d in log.data_list}
+    for topic in ("vehicle_local_position", "vehicle_attitude", "vehicle_status", "battery_status"):
+        assert topic in names, f"{topic} not in the log: {names}"
+    lpos = log.get_dataset("vehicle_local_position")
+    z = lpos.data["z"]
+    assert z.min() < -1.4, f"the log's highest point is {-z.min():.2f} m"
+    t = lpos.data["timestamp"]
+    assert (t[1:] > t[:-1]).all(), "timestamps do not increase"
+    assert "MPC_XY_CRUISE" in log.initial_parameters, "parameters missing"
+    assert any("[logger]" in msg.message for msg in log.logged_messages), "no logged strings"
+    # The same log over FTP, in the spec's @MAV_LOG virtual directory.
+    seq = request(OP_LIST, b"@MAV_LOG")
+    s_, opcode, _req, _session, listed = reply()
+    assert opcode == OP_ACK and b"Dsess" in listed, f"@MAV_LOG lists {listed!r}"
+    print(f"ulog_bytes: {len(data)}")
+    print(f"ulog_samples: {len(t)}")
+    # LOG_ERASE: no log left.
+    conn.mav.log_erase_send(conn.target_system, 1)
+    entries = wait_for_erased()
+    assert entries[-1].num_logs == 0, f"logs left after LOG_ERASE: {entries}"
+
+
+def wait_for_erased():
+    end = time.time() + 10
+    while time.time() < end:
+        entries = log_entries()
+        if entries[-1].num_logs == 0:
+            return entries
+    return entries
+
+
 CHECKS = {
     "capability": check_capability,
     "transfer": check_transfer,
     "hostile": check_hostile,
     "resend": check_resend,
+    "ulog": check_ulog,
 }
 
 

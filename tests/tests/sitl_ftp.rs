@@ -1,4 +1,5 @@
-//! MAVLink FTP of the `sitl` binary's storage directory (`--storage`), with real clients:
+//! MAVLink FTP of the `sitl` binary's storage directory (`--storage`) and its ULog flight logs
+//! (LOG_REQUEST_LIST / LOG_REQUEST_DATA / LOG_ERASE, read back with pyulog), with real clients:
 //! pymavlink's `mavftp` and hand-made requests (tests/py/ftp_check.py), and MAVProxy's `ftp`
 //! module as an operator types it. MAVProxy also asks for its parameters over FTP at connect
 //! (`@PARAM/param.pck`); the test prints how long it took to have them (a figure for the
@@ -77,6 +78,27 @@ fn pymavlink_transfers_files_and_hostile_requests_are_refused() -> Result<()> {
     assert!(status.success(), "sitl exited with {status}");
     // The `log/` PX4 SITL makes in its rootfs at start.
     assert!(storage.join("log").is_dir());
+    Ok(())
+}
+
+#[test]
+fn a_flight_leaves_a_ulog_that_the_log_protocol_downloads_and_pyulog_reads() -> Result<()> {
+    let dir = scratch_dir("sitl_ftp_ulog_storage");
+    let storage = dir.join("root");
+    let (mut p, port, _) = sitl(
+        "sitl_ftp_ulog",
+        &["--storage", storage.to_str().context("path")?],
+    )?;
+    let out = run_py(
+        "ftp_check.py",
+        &[&port.to_string(), storage.to_str().context("path")?, "ulog"],
+        Duration::from_secs(240),
+    );
+    let status = p.interrupt(Duration::from_secs(5))?;
+    let out = out?;
+    assert!(out.contains("check ulog: ok"), "{out}");
+    assert!(status.success(), "sitl exited with {status}");
+    println!("{out}");
     Ok(())
 }
 

@@ -42,6 +42,7 @@ use crate::physics::{ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State}
 mod commander;
 mod commands;
 mod ftp;
+mod logger;
 mod mission_manager;
 mod navigator;
 #[cfg(test)]
@@ -196,6 +197,8 @@ pub struct Vehicle {
     /// MAVLink FTP of the storage directory (`ftp`), when enabled, and its next burst turn.
     ftp: Option<mavftp::Server>,
     next_ftp_burst_us: u64,
+    /// The ULog flight log and its download (`logger`), when enabled.
+    flight_log: Option<logger::FlightLog>,
 
     out: VecDeque<(Link, Vec<u8>)>,
     seq: [u8; 2],
@@ -267,6 +270,7 @@ impl Vehicle {
             streams: Streams::px4_normal(),
             ftp: None,
             next_ftp_burst_us: 0,
+            flight_log: None,
             out: VecDeque::new(),
             seq: [0; 2],
             statustext_id: 0,
@@ -417,6 +421,9 @@ impl Vehicle {
         }
         if let MavMessage::FILE_TRANSFER_PROTOCOL(m) = msg {
             self.handle_ftp(wall_us, sys, comp, m);
+            return;
+        }
+        if self.handle_log_request(sys, comp, msg) {
             return;
         }
         if self
@@ -677,6 +684,7 @@ impl Vehicle {
         self.auto_disarm();
 
         self.run_failsafes();
+        self.logger_update();
     }
 
     // --------------------------------------------------------------------------------
@@ -704,6 +712,7 @@ impl Vehicle {
         let id = self.statustext_id;
         self.statustext_id = id.wrapping_add(1);
         let to_policy = self.policy_present(self.wall_us);
+        self.log_text(severity, text);
         for m in telemetry::statustext(severity, text, id) {
             self.send(Link::Gcs, m.clone());
             if to_policy {

@@ -11,6 +11,7 @@ pub mod modes;
 pub mod params;
 pub mod policy_link;
 pub mod telemetry;
+pub mod ulog;
 pub mod wire;
 
 pub use self::core::{Config, Link, Vehicle, VehicleStats};

@@ -219,6 +219,7 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         let storage = storage_of(args, i)?;
         v.enable_ftp(&storage)
             .with_context(|| format!("--storage {}", storage.display()))?;
+        v.enable_logging(&storage);
         if args.auto_start {
             v.arm_and_start_mission()
                 .map_err(|e| anyhow::anyhow!("--auto-start, vehicle {sysid}: {e}"))?;

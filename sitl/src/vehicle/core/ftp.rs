@@ -66,27 +66,26 @@ impl Vehicle {
         }
     }
 
-    /// Wall-clock work: idle sessions, CRC work, the paced burst frames.
+    /// Wall-clock work: idle sessions, CRC work, the paced burst frames (and the log
+    /// download's, which shares the turns and the link with them).
     pub(super) fn ftp_wall_time(&mut self, wall_us: u64) {
-        let Some(ftp) = self.ftp.as_mut() else {
-            return;
-        };
-        let frames = if wall_us >= self.next_ftp_burst_us {
+        let turn = wall_us >= self.next_ftp_burst_us;
+        if turn {
             self.next_ftp_burst_us = wall_us + BURST_PERIOD_US;
-            BURST_FRAMES_PER_TURN
-        } else {
-            0
-        };
-        ftp.poll(wall_us / 1000, frames);
-        self.drain_ftp();
+        }
+        if let Some(ftp) = self.ftp.as_mut() {
+            ftp.poll(wall_us / 1000, if turn { BURST_FRAMES_PER_TURN } else { 0 });
+            self.drain_ftp();
+        }
+        self.log_wall_time(turn);
     }
 
-    /// When the FTP server next has work (a burst or a CRC job under way).
+    /// When the FTP server or the log download next has work (a burst, a CRC job, a listing or
+    /// a download under way).
     pub(super) fn ftp_deadline_us(&self) -> Option<u64> {
-        self.ftp
-            .as_ref()
-            .filter(|f| f.busy())
-            .map(|_| self.next_ftp_burst_us)
+        let ftp = self.ftp.as_ref().is_some_and(|f| f.busy());
+        let logs = self.flight_log.as_ref().is_some_and(|l| l.busy());
+        (ftp || logs).then_some(self.next_ftp_burst_us)
     }
 
     fn drain_ftp(&mut self) {
