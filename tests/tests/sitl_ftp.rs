@@ -1,7 +1,7 @@
 //! MAVLink FTP of the `sitl` binary's storage directory (`--storage`) and its ULog flight logs
 //! (LOG_REQUEST_LIST / LOG_REQUEST_DATA / LOG_ERASE, read back with pyulog), with real clients:
 //! pymavlink's `mavftp` and hand-made requests (tests/py/ftp_check.py), and MAVProxy's `ftp`
-//! module as an operator types it. MAVProxy also asks for its parameters over FTP at connect
+//! and `log` modules as an operator types them. MAVProxy also asks for its parameters over FTP at connect
 //! (`@PARAM/param.pck`); the test prints how long it took to have them (a figure for the
 //! README, not an assertion).
 
@@ -120,7 +120,7 @@ fn has_parameters(out: &Path) -> bool {
 }
 
 #[test]
-fn mavproxy_ftp_put_list_crc_get_rm_and_its_parameters_at_connect() -> Result<()> {
+fn mavproxy_ftp_put_list_crc_get_rm_log_download_and_its_parameters_at_connect() -> Result<()> {
     let dir = scratch_dir("sitl_ftp_mavproxy");
     let storage = dir.join("root");
     let (mut p, port, _) = sitl(
@@ -132,6 +132,7 @@ fn mavproxy_ftp_put_list_crc_get_rm_and_its_parameters_at_connect() -> Result<()
     let up = dir.join("up.bin");
     std::fs::write(&up, &data)?;
     let down = dir.join("down.bin");
+    let ulg = dir.join("flight.ulg");
 
     let mavproxy = python().parent().context("venv bin")?.join("mavproxy.py");
     let mp_out = dir.join("mavproxy.stdout");
@@ -175,6 +176,15 @@ fn mavproxy_ftp_put_list_crc_get_rm_and_its_parameters_at_connect() -> Result<()
         wait_for("ftp rm to remove the file", Duration::from_secs(30), || {
             !storage.join("up.bin").exists()
         })?;
+        // A flight log, as the operator fetches it: arm, disarm, `log list`, `log download`.
+        type_line(&mut mp, "arm throttle")?;
+        wait_for_text(&mp_out, "ARMED", Duration::from_secs(60))?;
+        type_line(&mut mp, "disarm")?;
+        wait_for_text(&mp_out, "DISARMED", Duration::from_secs(60))?;
+        type_line(&mut mp, "log list")?;
+        wait_for_text(&mp_out, "Log 0  numLogs 1", Duration::from_secs(30))?;
+        type_line(&mut mp, &format!("log download 0 {}", ulg.display()))?;
+        wait_for_text(&mp_out, "Finished downloading", Duration::from_secs(60))?;
         Ok(())
     })();
     let _ = mp.kill();
@@ -187,6 +197,16 @@ fn mavproxy_ftp_put_list_crc_get_rm_and_its_parameters_at_connect() -> Result<()
     assert!(status.success(), "sitl exited with {status}");
     let text = std::fs::read_to_string(&mp_out)?;
     assert!(!text.contains("Remove failed"), "{text}");
+    // The log MAVProxy downloaded is the vehicle's file, byte for byte, and a ULog.
+    let got = std::fs::read(&ulg)?;
+    let on_disk = std::fs::read(storage.join("log/sess001/log001.ulg"))?;
+    assert!(
+        got == on_disk,
+        "{} bytes downloaded, {} on disk",
+        got.len(),
+        on_disk.len()
+    );
+    assert_eq!(&got[..7], b"ULog\x01\x12\x35");
     Ok(())
 }
 

@@ -103,7 +103,8 @@ struct RunArgs {
     #[arg(long)]
     exit_when_done: bool,
     /// The vehicle's storage (PX4's SD card), served over MAVLink FTP on the GCS link: FTP `/`
-    /// is this directory, `@MAV_LOG` its `log/`. Of several vehicles, vehicle i (0-based) has
+    /// is this directory, `@MAV_LOG` its `log/`, where a ULog flight log is written from each
+    /// arming to its disarming (LOG_REQUEST_LIST/DATA serve them too). Of several vehicles, vehicle i (0-based) has
     /// DIR/i, as PX4 SITL instance i runs in rootfs/i. Default: $XDG_DATA_HOME/sitl/rootfs
     /// (~/.local/share/sitl/rootfs), where an installed PX4 SITL keeps its rootfs.
     #[arg(long)]
