@@ -30,7 +30,8 @@ pub const MAX_DIR_SCAN: usize = 10_000;
 /// The largest file a client may make (WriteFile, TruncateFile). A bound on what a ground
 /// station can fill the disk with; policies (tens of kB) and flight logs fit.
 pub const DEFAULT_MAX_FILE_BYTES: u64 = 256 * 1024 * 1024;
-/// CRC work per [`Server::poll`] call.
+/// CRC work per [`Server::poll`] call: a quarter MiB, well under a millisecond of table CRC
+/// on a PC, so a CRC of a large file does not stall a caller that polls every millisecond.
 pub const CRC_BYTES_PER_POLL: usize = 256 * 1024;
 
 /// errno values sent in a FailErrno NAK's `data[1]` where the server itself refuses (Linux

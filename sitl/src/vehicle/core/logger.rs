@@ -18,8 +18,10 @@ use super::{Link, Vehicle};
 use crate::vehicle::params::{DEFS, ParamKind};
 use crate::vehicle::ulog;
 
-/// Samples are logged at this period of simulation time (50 Hz: the vehicle's slow loop; PX4
-/// logs its estimator topics at 50-100 Hz in its default profile).
+/// Samples of every topic at this period of simulation time: 50 Hz, the vehicle's slow loop.
+/// PX4's default profile is slower (`src/modules/logger/logged_topics.cpp`: vehicle_attitude
+/// every 50 ms, vehicle_local_position every 100 ms, vehicle_status on change); these logs are
+/// small (about 5 kB a second) and a policy's flight is worth the detail.
 pub const SAMPLE_PERIOD_US: u64 = 20_000;
 /// Logs listed at most (PX4 lists every file; this bounds the work of one LOG_REQUEST_LIST).
 pub const MAX_LOGS: usize = 1000;
