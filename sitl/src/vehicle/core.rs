@@ -45,6 +45,8 @@ use crate::physics::{ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State}
 mod commander;
 mod commands;
 mod fence;
+mod ftp;
+mod logger;
 mod mission_manager;
 mod navigator;
 mod offboard_control;
@@ -225,6 +227,11 @@ pub struct Vehicle {
     gcs_heard_wall_us: Option<u64>,
     wall_us: u64,
     streams: Streams,
+    /// MAVLink FTP of the storage directory (`ftp`), when enabled, and its next burst turn.
+    ftp: Option<mavftp::Server>,
+    next_ftp_burst_us: u64,
+    /// The ULog flight log and its download (`logger`), when enabled.
+    flight_log: Option<logger::FlightLog>,
 
     out: VecDeque<(Link, Vec<u8>)>,
     seq: [u8; 2],
@@ -302,6 +309,9 @@ impl Vehicle {
             gcs_heard_wall_us: None,
             wall_us: 0,
             streams: Streams::px4_normal(),
+            ftp: None,
+            next_ftp_burst_us: 0,
+            flight_log: None,
             out: VecDeque::new(),
             seq: [0; 2],
             statustext_id: 0,
@@ -510,6 +520,13 @@ impl Vehicle {
         {
             self.gcs_heard_wall_us = Some(wall_us);
         }
+        if let MavMessage::FILE_TRANSFER_PROTOCOL(m) = msg {
+            self.handle_ftp(wall_us, sys, comp, m);
+            return;
+        }
+        if self.handle_log_request(sys, comp, msg) {
+            return;
+        }
         if self.handle_offboard_setpoint(wall_us, msg) {
             return;
         }
@@ -570,6 +587,7 @@ impl Vehicle {
         while let Some(m) = self.missions.gcs.poll_transmit() {
             self.send(Link::Gcs, m);
         }
+        self.ftp_wall_time(wall_us);
         for id in self.streams.due(wall_us) {
             if let Some(m) = self.telemetry_message(id) {
                 self.send(Link::Gcs, m);
@@ -599,6 +617,9 @@ impl Vehicle {
             if let Some(due) = l.next_due_us() {
                 t = t.min(due);
             }
+        }
+        if let Some(f) = self.ftp_deadline_us() {
+            t = t.min(f);
         }
         t
     }
@@ -779,6 +800,7 @@ impl Vehicle {
 
         self.run_failsafes();
         self.check_offboard_loss();
+        self.logger_update();
     }
 
     // --------------------------------------------------------------------------------
@@ -806,6 +828,7 @@ impl Vehicle {
         let id = self.statustext_id;
         self.statustext_id = id.wrapping_add(1);
         let to_policy = self.policy_present(self.wall_us);
+        self.log_text(severity, text);
         for m in telemetry::statustext(severity, text, id) {
             self.send(Link::Gcs, m.clone());
             if to_policy {

@@ -14,6 +14,7 @@ pub mod param_list;
 pub mod params;
 pub mod policy_link;
 pub mod telemetry;
+pub mod ulog;
 pub mod wire;
 
 pub use self::core::{Config, Link, Vehicle, VehicleStats};

@@ -394,6 +394,11 @@ impl ParamStore {
         index_of(name).map(|i| self.values[i] as f32)
     }
 
+    /// Value of `name` exactly (an int32 beyond f32's integers too); `None` if there is none.
+    pub fn get_f64(&self, name: &str) -> Option<f64> {
+        index_of(name).map(|i| self.values[i])
+    }
+
     /// Value of a parameter the code reads.
     pub fn f(&self, p: Param) -> f32 {
         self.values[p as usize] as f32

@@ -449,9 +449,16 @@ pub fn frame_origin(v: &View<'_>) -> MavMessage {
     MavMessage::HOME_POSITION(policy_wire::home::encode(&v.origin, set_us))
 }
 
-/// AUTOPILOT_VERSION: the capabilities QGroundControl and MAVSDK look for.
-pub fn autopilot_version(uid: u64) -> MavMessage {
+/// AUTOPILOT_VERSION: the capabilities QGroundControl and MAVSDK look for; FTP only when the
+/// storage directory is served (the FTP spec's "Protocol Discovery": set by a component that
+/// supports FTP v1, by no other).
+pub fn autopilot_version(uid: u64, ftp: bool) -> MavMessage {
     use MavProtocolCapability as C;
+    let ftp = if ftp {
+        C::MAV_PROTOCOL_CAPABILITY_FTP
+    } else {
+        C::empty()
+    };
     let mut uid2 = [0u8; 18];
     uid2[..8].copy_from_slice(&uid.to_le_bytes());
     MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
@@ -461,7 +468,8 @@ pub fn autopilot_version(uid: u64) -> MavMessage {
             | C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
             | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
             | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-            | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
+            | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+            | ftp,
         uid,
         // PX4 encodes versions as major << 24 | minor << 16 | patch << 8 | type (255 = release).
         // 1.15.0: the PX4 release whose MAVLink behaviour we follow, which ground stations gate

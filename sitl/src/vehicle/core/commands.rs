@@ -540,7 +540,9 @@ impl Vehicle {
 
     pub(super) fn send_requested(&mut self, link: Link, id: u32, p2: f32) -> bool {
         let msgs: Vec<MavMessage> = match id {
-            AUTOPILOT_VERSION_DATA::ID => vec![telemetry::autopilot_version(self.uid)],
+            AUTOPILOT_VERSION_DATA::ID => {
+                vec![telemetry::autopilot_version(self.uid, self.ftp_enabled())]
+            }
             HOME_POSITION_DATA::ID => vec![match link {
                 Link::Gcs => telemetry::home_position(&self.view()),
                 Link::Policy => telemetry::frame_origin(&self.view()),
