@@ -20,6 +20,7 @@ pub mod home;
 pub mod ids;
 pub mod limits;
 pub mod sensor;
+pub mod signing;
 pub mod state;
 pub mod units;
 
