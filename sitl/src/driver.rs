@@ -416,10 +416,11 @@ fn flush(
 }
 
 /// A `.tlog` record: the 64-bit big-endian UNIX time in microseconds, then the frame (the
-/// format pymavlink's `mavlogfile`, MAVExplorer and QGroundControl's replay read).
+/// format pymavlink's `mavlogfile`, MAVExplorer and QGroundControl's replay read). A signed
+/// frame is logged unsigned (the spec, "Logging": no signatures for an attacker to collect).
 fn write_tlog(w: &mut impl Write, t_us: u64, frame: &[u8]) {
     let _ = w.write_all(&t_us.to_be_bytes());
-    let _ = w.write_all(frame);
+    let _ = w.write_all(&policy_wire::signing::strip_signature(frame));
 }
 
 /// SIGINT (Ctrl-C) and SIGTERM, registered when this is called, before the run loop sends its
@@ -459,7 +460,10 @@ fn shutdown_signal() -> impl std::future::Future<Output = ()> {
 /// The exit report: `name: value` lines, totals over the fleet.
 pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
     let mut tot = VehicleStats::default();
+    let mut signing = [policy_wire::signing::RefusalCounts::default(); 2];
     for v in vehicles {
+        signing[0].add(&v.signing_refused(Link::Gcs));
+        signing[1].add(&v.signing_refused(Link::Policy));
         let s = v.stats();
         tot.gcs.datagrams += s.gcs.datagrams;
         tot.gcs.malformed_datagrams += s.gcs.malformed_datagrams;
@@ -499,6 +503,8 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         format!("policy_commands_accepted: {}", tot.policy_accepted),
         format!("policy_commands_rejected: {}", tot.policy_rejected),
         format!("policy_foreign_refused: {}", tot.policy_foreign_refused),
+        signing_line("gcs", &signing[0]),
+        signing_line("policy", &signing[1]),
         format!("steps_flown_by_policy: {}", tot.steps_flown_by_policy),
         format!("gates_passed: {}", tot.gates_passed),
         format!("gates_passed_by_policy: {}", tot.gates_passed_by_policy),
@@ -507,6 +513,18 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         format!("missions_completed: {}", tot.missions_completed),
         format!("mission_time_s: {:.2}", tot.last_mission_time_s / done),
     ]
+}
+
+/// `<link>_signing_refused: total (unsigned U, bad signature B, replayed R, stale S)`.
+fn signing_line(link: &str, c: &policy_wire::signing::RefusalCounts) -> String {
+    format!(
+        "{link}_signing_refused: {} (unsigned {}, bad_signature {}, replayed {}, stale {})",
+        c.total(),
+        c.unsigned,
+        c.bad_signature,
+        c.replay,
+        c.stale
+    )
 }
 
 #[cfg(test)]

@@ -50,6 +50,7 @@ mod logger;
 mod mission_manager;
 mod navigator;
 mod offboard_control;
+mod signing;
 #[cfg(test)]
 pub(super) mod test_sim;
 
@@ -235,6 +236,8 @@ pub struct Vehicle {
 
     out: VecDeque<(Link, Vec<u8>)>,
     seq: [u8; 2],
+    /// MAVLink 2 signing of both links (`signing.rs`; off without a key).
+    signing: signing::Signing,
     /// STATUSTEXT `id` of the next text (PX4 numbers every text, from 0).
     statustext_id: u16,
     stats: VehicleStats,
@@ -314,6 +317,7 @@ impl Vehicle {
             flight_log: None,
             out: VecDeque::new(),
             seq: [0; 2],
+            signing: signing::Signing::default(),
             statustext_id: 0,
             stats: VehicleStats::default(),
             uid: 0x5349_544c_0000_0000 ^ (u64::from(cfg.sysid) << 8) ^ cfg.seed,
@@ -495,8 +499,18 @@ impl Vehicle {
         }
         let mut raws = Vec::with_capacity(frames.len());
         for f in frames {
+            if let Some(n) = self.signing.check(link, &f.raw) {
+                self.refuse_unsigned_frame(link, n);
+                continue;
+            }
             let sys = f.header.system_id as u8;
             let comp = f.header.component_id;
+            if let MavMessage::SETUP_SIGNING(m) = &f.msg {
+                // Never logged: it carries the key (the spec, "Logging").
+                let signed = f.raw.get(2).is_some_and(|b| b & 1 != 0);
+                self.handle_setup_signing(link, m, signed);
+                continue;
+            }
             raws.push(f.raw);
             if sys == self.sysid && comp == COMP_ID {
                 continue; // our own echo
@@ -814,7 +828,9 @@ impl Vehicle {
 
     fn send(&mut self, link: Link, msg: MavMessage) {
         let i = link as usize;
-        let bytes = encode_v2(self.sysid, COMP_ID, self.seq[i], &msg);
+        let bytes = self
+            .signing
+            .outgoing(link, encode_v2(self.sysid, COMP_ID, self.seq[i], &msg));
         self.seq[i] = self.seq[i].wrapping_add(1);
         match link {
             Link::Gcs => self.stats.gcs.sent_frames += 1,

@@ -109,6 +109,13 @@ struct RunArgs {
     /// (~/.local/share/sitl/rootfs), where an installed PX4 SITL keeps its rootfs.
     #[arg(long)]
     storage: Option<PathBuf>,
+    /// MAVLink 2 signing on both links: FILE holds the 32-byte secret key as 64 hexadecimal
+    /// characters and must be this user's, mode 0600 or stricter. Every frame sent is signed;
+    /// unsigned, wrongly signed, replayed and stale frames are refused and counted (RADIO_STATUS,
+    /// ADSB_VEHICLE and COLLISION are taken unsigned, as PX4 does). The autopilot needs the
+    /// same key (`autopilot --signing-key`).
+    #[arg(long, value_name = "FILE")]
+    signing_key: Option<PathBuf>,
 }
 
 /// The default storage: PX4 SITL serves its instance's working directory, its rootfs
@@ -203,6 +210,13 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
     };
     let pads = sitl::fleet::start_positions(&world, usize::from(args.vehicles))
         .map_err(|e| anyhow::anyhow!("--vehicles {}: {e}", args.vehicles))?;
+    let key = match &args.signing_key {
+        Some(p) => Some(
+            policy_wire::signing::SecretKey::load(p)
+                .map_err(|e| anyhow::anyhow!("--signing-key {}: {e}", p.display()))?,
+        ),
+        None => None,
+    };
     let mut out = Vec::new();
     for (i, pad) in (0..args.vehicles).zip(pads) {
         let sysid = args
@@ -227,6 +241,9 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         v.enable_ftp(&storage)
             .with_context(|| format!("--storage {}", storage.display()))?;
         v.enable_logging(&storage);
+        if let Some(k) = &key {
+            v.set_signing_key(k.clone());
+        }
         if args.auto_start {
             v.arm_and_start_mission()
                 .map_err(|e| anyhow::anyhow!("--auto-start, vehicle {sysid}: {e}"))?;
@@ -291,6 +308,12 @@ fn main() -> anyhow::Result<()> {
         args.autopilot_port,
         if args.vehicles > 1 { "+i" } else { "" }
     );
+    if let Some(p) = &args.signing_key {
+        eprintln!(
+            "sitl: MAVLink 2 signing on both links (key file {})",
+            p.display()
+        );
+    }
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
