@@ -64,6 +64,8 @@ pub struct RunOptions {
     pub verbose: bool,
     /// Write every tick's observation and action here as CSV (`--record`).
     pub record: Option<std::path::PathBuf>,
+    /// MAVLink 2 signing of every link with this key (`--signing-key`; `signing.rs`).
+    pub signing_key: Option<policy_wire::signing::SecretKey>,
 }
 
 // Messages are moved through the channel once each; boxing them would allocate per message.
@@ -72,6 +74,8 @@ enum Event {
     /// A message on link `.0`.
     Msg(usize, Instant, MavHeader, MavMessage),
     Malformed,
+    /// A frame on link `.0` refused by the signing checks.
+    Refused(usize, policy_wire::signing::Refusal),
     /// Link `.0` reached the end of its stream (TCP).
     Closed(usize),
     Interrupt,
@@ -82,11 +86,23 @@ type Conn = Arc<dyn MavConnection<MavMessage> + Send + Sync>;
 /// Reads link `link`'s messages into `tx`. `datagrams`: the link is UDP, where the end of
 /// the data is the end of one datagram (an empty or cut one), not of the connection: it is
 /// counted as malformed and reading goes on. Only a stream (TCP, serial, file) closes.
-fn spawn_reader(link: usize, conn: Conn, datagrams: bool, tx: mpsc::Sender<Event>) {
+/// With `checker`, every frame is checked first (a signed link).
+fn spawn_reader(
+    link: usize,
+    conn: Conn,
+    datagrams: bool,
+    mut checker: Option<policy_wire::signing::Checker>,
+    tx: mpsc::Sender<Event>,
+) {
     std::thread::spawn(move || {
         loop {
-            let ev = match conn.recv() {
-                Ok((h, m)) => Event::Msg(link, Instant::now(), h, m),
+            let read = match checker.as_mut() {
+                Some(c) => crate::signing::recv_checked(&*conn, c),
+                None => conn.recv().map(|(h, m)| crate::signing::Checked::Msg(h, m)),
+            };
+            let ev = match read {
+                Ok(crate::signing::Checked::Msg(h, m)) => Event::Msg(link, Instant::now(), h, m),
+                Ok(crate::signing::Checked::Refused(r)) => Event::Refused(link, r),
                 Err(MessageReadError::Parse(_)) => Event::Malformed,
                 Err(MessageReadError::Io(e)) => match e.kind() {
                     std::io::ErrorKind::UnexpectedEof if datagrams => Event::Malformed,
@@ -144,12 +160,17 @@ struct Slot {
     conn: Conn,
     link: PolicyLink,
     enc: Encoder,
+    /// Signs what is sent (`--signing-key`).
+    signer: Option<policy_wire::signing::Signer>,
     closed: bool,
 }
 
 impl Slot {
     fn send(&mut self, report: &mut RunReport, msg: &MavMessage) {
-        let raw = *self.enc.encode(msg);
+        let mut raw = *self.enc.encode(msg);
+        if let Some(s) = self.signer.as_mut() {
+            raw = crate::signing::signed(s, &raw);
+        }
         if self.conn.send_raw(&MAVLinkMessageRaw::V2(raw)).is_err() {
             report.send_errors += 1;
         }
@@ -272,7 +293,11 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
         conn.set_allow_recv_any_version(true);
         let conn: Conn = Arc::new(conn);
         let datagrams = address.starts_with("udp");
-        spawn_reader(k, conn.clone(), datagrams, tx.clone());
+        // Link k's signature link id is k (the spec: "normally the same as the channel").
+        let key = opts.signing_key.clone();
+        let checker = key.clone().map(policy_wire::signing::Checker::new);
+        spawn_reader(k, conn.clone(), datagrams, checker, tx.clone());
+        let signer = key.map(|key| policy_wire::signing::Signer::new(key, k as u8));
         let link = PolicyLink::new(LinkConfig {
             sysid,
             ..opts.link.clone()
@@ -282,6 +307,7 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
             conn,
             link,
             enc,
+            signer,
             closed: false,
         });
     }
@@ -314,6 +340,13 @@ impl Driver {
                 .link
                 .handle_message(ms_since(self.start, t), &h, &m),
             Event::Malformed => self.report.malformed += 1,
+            Event::Refused(i, r) => {
+                let n = self.report.signing_refused.count(r);
+                // Told on the 1st, 2nd, 4th... as the vehicle's STATUSTEXT does.
+                if n.is_power_of_two() {
+                    eprintln!("autopilot: link {i}: {n} frames refused by signing ({r:?})");
+                }
+            }
             Event::Closed(i) => {
                 slots[i].closed = true;
                 if slots.iter().all(|s| s.closed) {

@@ -18,3 +18,4 @@ pub mod report;
 pub mod runtime;
 pub mod scheduler;
 pub mod signals;
+pub mod signing;

@@ -60,6 +60,12 @@ struct Cli {
     /// file, to compare what the policy sees in flight with what it saw in training.
     #[arg(long, value_name = "FILE.csv", conflicts_with = "bench")]
     record: Option<PathBuf>,
+    /// MAVLink 2 signing on every link: FILE holds the 32-byte secret key as 64 hexadecimal
+    /// characters and must be this user's, mode 0600 or stricter (the vehicle's `sitl
+    /// --signing-key`). Frames sent are signed; unsigned, wrongly signed, replayed and stale
+    /// frames are refused and counted (`signing_refused`).
+    #[arg(long, value_name = "FILE", conflicts_with = "bench")]
+    signing_key: Option<PathBuf>,
     /// Ticks measured by --bench.
     #[arg(long, value_name = "N", default_value_t = 10_000, requires = "bench")]
     ticks: u64,
@@ -118,6 +124,13 @@ fn real_main() -> Result<()> {
         return Ok(());
     }
     let connect = links(&cli.connect, cli.vehicles)?;
+    let signing_key = match &cli.signing_key {
+        Some(p) => Some(
+            policy_wire::signing::SecretKey::load(p)
+                .map_err(|e| anyhow::anyhow!("--signing-key {}: {e}", p.display()))?,
+        ),
+        None => None,
+    };
     let rate_hz = cli.rate.unwrap_or(meta.control_rate_hz);
     let name = policy_path
         .file_name()
@@ -151,6 +164,7 @@ fn real_main() -> Result<()> {
         duration,
         verbose: !cli.quiet,
         record: cli.record.clone(),
+        signing_key,
     };
     let report = driver::run(&mut policy, &opts)?;
     print!("{}", report.figures());

@@ -43,6 +43,8 @@ pub struct RunReport {
     pub malformed: u64,
     /// Messages that could not be sent.
     pub send_errors: u64,
+    /// Frames refused by the signing checks (`--signing-key`), by reason.
+    pub signing_refused: policy_wire::signing::RefusalCounts,
     /// ONNX Runtime's `Run` with the copy in and out.
     pub inference: LatencyHistogram,
     /// The control tick: observation, inference, checks, HIL_ACTUATOR_CONTROLS encoding (and,
@@ -62,6 +64,7 @@ impl RunReport {
             timer_slots: 0,
             malformed: 0,
             send_errors: 0,
+            signing_refused: Default::default(),
             inference: LatencyHistogram::new(),
             tick: LatencyHistogram::new(),
             exit: None,
@@ -98,6 +101,18 @@ impl RunReport {
         line("missions_loaded", c.missions_loaded.to_string());
         line("malformed_frames", self.malformed.to_string());
         line("send_errors", self.send_errors.to_string());
+        let r = &self.signing_refused;
+        line(
+            "signing_refused",
+            format!(
+                "{} (unsigned {}, bad_signature {}, replayed {}, stale {})",
+                r.total(),
+                r.unsigned,
+                r.bad_signature,
+                r.replay,
+                r.stale
+            ),
+        );
         if let Some(e) = self.exit {
             line("exit", e.to_string());
         }

@@ -1,0 +1,86 @@
+//! The autopilot's side of MAVLink 2 message signing (issue 16 item 3): `--signing-key`
+//! signs every frame sent on the policy link and checks every frame received, with the
+//! implementation the vehicle uses (`policy_wire::signing`; its module documentation has the
+//! spec's rules and PX4's exceptions).
+//!
+//! The mavlink crate's connection reads the frames (`recv_raw`: it finds the boundaries and
+//! checks the CRC); the check and the decoding are done here, because the crate's own
+//! signing (`SigningData`, feature `mav2-message-signing`) drops a refused frame inside
+//! `recv` without a word, and refusals are to be counted (`signing_refused` in the exit
+//! report) and told.
+
+use mavlink::dialects::common::MavMessage;
+use mavlink::error::MessageReadError;
+use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavConnection, MavHeader, Message};
+use policy_wire::signing::{Checker, Refusal, Signer, Verdict};
+
+/// One frame read from a signed link. Not boxed: it is moved once, into the driver's event.
+#[derive(Debug)]
+#[allow(clippy::large_enum_variant)]
+pub enum Checked {
+    /// Correctly signed (or of a kind taken unsigned): the message.
+    Msg(MavHeader, MavMessage),
+    /// Refused by the signing checks.
+    Refused(Refusal),
+}
+
+/// Reads the next frame of `conn` and checks it with `checker`.
+pub fn recv_checked(
+    conn: &(impl MavConnection<MavMessage> + ?Sized),
+    checker: &mut Checker,
+) -> Result<Checked, MessageReadError> {
+    let raw = conn.recv_raw()?;
+    let verdict = match &raw {
+        MAVLinkMessageRaw::V2(r) => checker.check(r.raw_bytes()),
+        MAVLinkMessageRaw::V1(r) => checker.check(r.raw_bytes()),
+    };
+    if let Verdict::Refused(r) = verdict {
+        return Ok(Checked::Refused(r));
+    }
+    let msg = MavMessage::parse(raw.version(), raw.message_id(), raw.payload())?;
+    let header = MavHeader {
+        system_id: raw.system_id(),
+        component_id: raw.component_id(),
+        sequence: raw.sequence(),
+    };
+    Ok(Checked::Msg(header, msg))
+}
+
+/// `frame` signed by `signer`, as the crate's raw frame to send. A frame the signer does not
+/// sign (never the case for our encoder's MAVLink 2 frames) goes as it is.
+pub fn signed(signer: &mut Signer, frame: &MAVLinkV2MessageRaw) -> MAVLinkV2MessageRaw {
+    let Some(bytes) = signer.sign(frame.raw_bytes()) else {
+        return *frame;
+    };
+    let mut out = MAVLinkV2MessageRaw::new();
+    out.as_mut_slice()[..bytes.len()].copy_from_slice(&bytes);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use policy_wire::signing::{IFLAG_SIGNED, SecretKey};
+
+    #[test]
+    fn a_signed_frame_is_the_crate_s_raw_frame_with_its_signature() {
+        let key = SecretKey::from_bytes([2; 32]);
+        let mut enc = crate::encoder::Encoder::new(MavHeader {
+            system_id: 1,
+            component_id: 191,
+            sequence: 0,
+        });
+        let hb = MavMessage::HEARTBEAT(policy_wire::heartbeat::autopilot());
+        let raw = *enc.encode(&hb);
+        let s = signed(&mut Signer::new(key.clone(), 0), &raw);
+        assert_eq!(s.incompatibility_flags() & IFLAG_SIGNED, IFLAG_SIGNED);
+        assert_eq!(s.raw_bytes().len(), raw.raw_bytes().len() + 13);
+        assert!(s.has_valid_crc::<MavMessage>());
+        let mut c = Checker::new(key);
+        assert_eq!(c.check(s.raw_bytes()), Verdict::Signed);
+        assert_eq!(
+            c.check(raw.raw_bytes()),
+            Verdict::Refused(Refusal::Unsigned)
+        );
+    }
+}
