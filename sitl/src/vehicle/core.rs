@@ -823,14 +823,16 @@ impl Vehicle {
 
     /// The next datagram to send and its link.
     pub fn poll_transmit(&mut self) -> Option<(Link, Vec<u8>)> {
-        self.out.pop_front()
+        // Signed as it leaves, not when queued: a COMMAND_ACK is queued ahead of the messages
+        // its command already queued (commands.rs, `ack_at`), and each stream's signing
+        // timestamps must increase in the order the frames are sent.
+        let (link, bytes) = self.out.pop_front()?;
+        Some((link, self.signing.outgoing(link, bytes)))
     }
 
     fn send(&mut self, link: Link, msg: MavMessage) {
         let i = link as usize;
-        let bytes = self
-            .signing
-            .outgoing(link, encode_v2(self.sysid, COMP_ID, self.seq[i], &msg));
+        let bytes = encode_v2(self.sysid, COMP_ID, self.seq[i], &msg);
         self.seq[i] = self.seq[i].wrapping_add(1);
         match link {
             Link::Gcs => self.stats.gcs.sent_frames += 1,

@@ -286,6 +286,31 @@ mod tests {
         assert_eq!(acks(&sent(&mut s)), 1);
     }
 
+    /// Seen with pymavlink: the AUTOPILOT_VERSION answering MAV_CMD_REQUEST_MESSAGE was
+    /// signed when queued, before its COMMAND_ACK (queued after it but sent ahead of it), so
+    /// its timestamp was older than the ACK's and pymavlink refused it as a replay.
+    #[test]
+    fn timestamps_increase_in_the_order_frames_are_sent() {
+        let mut s = Sim::new();
+        s.v.set_signing_key(key(7));
+        let mut gcs = Signer::new(key(7), 0);
+        let cmd = encode_v2(GCS_SYS, GCS_COMP, 0, &request_version());
+        s.v.handle_datagram(Link::Gcs, 0, &gcs.sign(&cmd).unwrap());
+        s.v.handle_wall_time(0);
+        let ts: Vec<u64> = sent(&mut s)
+            .iter()
+            .filter(|(l, _)| *l == Link::Gcs)
+            .map(|(_, f)| {
+                let n = f.len() - 12;
+                let mut t = [0u8; 8];
+                t[..6].copy_from_slice(&f[n..n + 6]);
+                u64::from_le_bytes(t)
+            })
+            .collect();
+        assert!(ts.len() > 2);
+        assert!(ts.windows(2).all(|w| w[1] > w[0]), "{ts:?}");
+    }
+
     #[test]
     fn unsigned_policy_frames_cannot_bind_or_fly() {
         let mut s = Sim::new();
