@@ -1,6 +1,6 @@
 """A ground station with the vehicle's signing key, with pymavlink over loopback UDP.
 
-Usage: signing_check.py PORT KEYFILE
+Usage: signing_check.py PORT KEYFILE [setup]
 
 KEYFILE holds the 32-byte key as 64 hexadecimal characters (`sitl --signing-key KEYFILE`);
 it is read here, never put on a command line. Listens as a ground station does
@@ -14,6 +14,9 @@ them in this order):
   4. the frame of 1 sent again (a replay);
   5. a signed MAV_CMD_REQUEST_CAMERA_INFORMATION (521), the marker: once its answer is in,
      the vehicle has read 2-4, and none of them may have been answered.
+With `setup` the vehicle starts without a key (no `--signing-key`) and is given KEYFILE's
+key by an unsigned SETUP_SIGNING first (PX4's rule: the first one sets the key), then the
+same checks run.
 Prints `name: value` figures; fails if a figure is not what the vehicle must do.
 """
 
@@ -31,7 +34,15 @@ with open(sys.argv[2]) as f:
     KEY = bytes.fromhex(f.read().strip())
 WRONG = bytes(b ^ 0x5A for b in KEY)
 
+SETUP = len(sys.argv) > 3 and sys.argv[3] == "setup"
+
 conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{PORT}", source_system=255, source_component=190)
+if SETUP:
+    # Unsigned vehicle: hear it, then hand it the key as a ground station does over USB.
+    first = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=30)
+    assert first is not None and not getattr(first, "_signed", False), "no unsigned heartbeat"
+    stamp = int((time.time() - 1420070400) * 100 * 1000)
+    conn.mav.setup_signing_send(1, 1, KEY, stamp)
 conn.setup_signing(KEY, sign_outgoing=True, link_id=0)
 TEXTS = []
 ACKS = []
@@ -63,7 +74,8 @@ def gcs_heartbeat():
     conn.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE)
 
 
-# The vehicle sends to the ground-station port before anyone talks: its heartbeat, signed.
+# The vehicle sends to the ground-station port before anyone talks: its heartbeat, signed
+# (pymavlink now drops unsigned frames, so only a signed one is seen).
 hb = recv(["HEARTBEAT"], 30)
 assert hb is not None, "no (correctly signed) heartbeat from the vehicle"
 assert hb._signed, "the heartbeat was not signed"

@@ -208,3 +208,36 @@ fn an_autopilot_with_another_key_is_refused_and_the_own_controller_flies() -> Re
     assert_eq!(figure(&ap, "states_received"), Some(0.0), "{what}");
     Ok(())
 }
+
+/// SETUP_SIGNING was dropped silently. Now a vehicle without `--signing-key` takes the key
+/// pymavlink's `setup_signing_send` gives it on the GCS link (the first one sets it, as PX4's
+/// `check_for_signing`), signs from then on and refuses what pymavlink sends unsigned, with
+/// another key or again.
+#[test]
+fn setup_signing_from_pymavlink_sets_the_key_of_the_gcs_link() -> Result<()> {
+    let dir = scratch_dir("signing_setup");
+    let hex = random_hex()?;
+    let key = key_file(&dir, "gcs.key", &hex, 0o600)?;
+    let gcs = free_udp_port();
+    let mut sitl = Proc::spawn("sitl", sitl_cmd(gcs, free_udp_port()), &dir)?;
+    let key_arg = key.to_string_lossy().to_string();
+    let py = run_py(
+        "signing_check.py",
+        &[&gcs.to_string(), &key_arg, "setup"],
+        Duration::from_secs(120),
+    )?;
+    sitl.interrupt(Duration::from_secs(10))?;
+    let out = std::fs::read_to_string(dir.join("sitl.stdout"))?;
+    let what = format!("pymavlink:\n{py}\nsitl:\n{out}");
+    assert_eq!(figure(&py, "signed_command_obeyed"), Some(1.0), "{what}");
+    assert_eq!(
+        figure(&py, "refused_commands_answered"),
+        Some(0.0),
+        "{what}"
+    );
+    assert!(
+        out.contains("gcs_signing_refused: 3 (unsigned 1, bad_signature 1, replayed 1, stale 0)"),
+        "{what}"
+    );
+    Ok(())
+}
