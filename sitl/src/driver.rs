@@ -370,12 +370,19 @@ fn deliver(
             if !m.from.ip().is_loopback() && !s.gcs_open {
                 return;
             }
-            s.gcs_peers.heard(m.from, wall_us);
         }
         Link::Policy => {}
     }
     let v = &mut vehicles[m.vehicle];
+    let refused = v.signing_refused(Link::Gcs).total();
     let raws = v.handle_datagram_from(m.link, m.from, wall_us, &m.bytes);
+    // A sender whose every frame the signing checks refused is no ground station: it is not
+    // answered, and cannot push one out of the bounded peer list (the peer heard longest ago
+    // goes), as nine unsigned senders did to a signed ground station.
+    let all_refused = raws.is_empty() && v.signing_refused(Link::Gcs).total() > refused;
+    if m.link == Link::Gcs && !all_refused {
+        s.gcs_peers.heard(m.from, wall_us);
+    }
     // Answer only the autopilot the vehicle bound its policy link to.
     s.policy_peer = v.policy_peer();
     if m.link == Link::Gcs

@@ -241,3 +241,36 @@ fn setup_signing_from_pymavlink_sets_the_key_of_the_gcs_link() -> Result<()> {
     );
     Ok(())
 }
+
+/// Found while adding signing: every sender on the GCS link became a ground-station peer, even
+/// one whose every frame the signing checks refused; the peers are bounded (8 besides the
+/// partner, the one heard longest ago replaced), so 16 unsigned senders pushed a signed
+/// ground station out and it heard nothing more. Now a refused sender is not a peer.
+#[test]
+fn refused_senders_cannot_push_a_signed_ground_station_out() -> Result<()> {
+    let dir = scratch_dir("signing_peers");
+    let key = key_file(&dir, "vehicle.key", &random_hex()?, 0o600)?;
+    let gcs = free_udp_port();
+    let mut s = sitl_cmd(gcs, free_udp_port());
+    s.arg("--signing-key").arg(&key);
+    let mut sitl = Proc::spawn("sitl", s, &dir)?;
+    let key_arg = key.to_string_lossy().to_string();
+    let py = run_py(
+        "signing_peers_check.py",
+        &[&gcs.to_string(), &key_arg, "16"],
+        Duration::from_secs(120),
+    )?;
+    sitl.interrupt(Duration::from_secs(10))?;
+    let out = std::fs::read_to_string(dir.join("sitl.stdout"))?;
+    assert_eq!(
+        figure(&py, "signed_peer_told_of_refusal_16"),
+        Some(1.0),
+        "{py}\n{out}"
+    );
+    assert_eq!(
+        figure(&out, "gcs_signing_refused"),
+        Some(16.0),
+        "{py}\n{out}"
+    );
+    Ok(())
+}
