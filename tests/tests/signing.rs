@@ -274,3 +274,41 @@ fn refused_senders_cannot_push_a_signed_ground_station_out() -> Result<()> {
     );
     Ok(())
 }
+
+/// The autopilot's end: its frames are signed with the key, and what a vehicle sends it
+/// unsigned, with another key or again is refused and counted (`signing_refused`).
+#[test]
+fn the_autopilot_signs_and_refuses_unsigned_wrong_key_and_replayed_frames() -> Result<()> {
+    use integration_tests::wait_for_text;
+    let dir = scratch_dir("signing_autopilot");
+    let key = key_file(&dir, "autopilot.key", &random_hex()?, 0o600)?;
+    let port = free_udp_port();
+    let mut a = autopilot_cmd(port);
+    a.arg("--signing-key").arg(&key);
+    let mut ap = Proc::spawn("autopilot", a, &dir)?;
+    let key_arg = key.to_string_lossy().to_string();
+    let py = run_py(
+        "signing_autopilot_check.py",
+        &[&port.to_string(), &key_arg],
+        Duration::from_secs(120),
+    )?;
+    // Told on the 1st, 2nd and 4th refusal: the 4th says all were read.
+    wait_for_text(
+        &dir.join("autopilot.stderr"),
+        "4 frames refused by signing",
+        Duration::from_secs(30),
+    )?;
+    ap.interrupt(Duration::from_secs(10))?;
+    let out = std::fs::read_to_string(dir.join("autopilot.stdout"))?;
+    let what = format!("pymavlink:\n{py}\nautopilot:\n{out}");
+    assert_eq!(
+        figure(&py, "autopilot_heartbeat_signed"),
+        Some(1.0),
+        "{what}"
+    );
+    assert!(
+        out.contains("signing_refused: 4 (unsigned 2, bad_signature 1, replayed 1, stale 0)"),
+        "{what}"
+    );
+    Ok(())
+}
