@@ -91,13 +91,13 @@ fn spawn_reader(
     link: usize,
     conn: Conn,
     datagrams: bool,
-    mut checker: Option<policy_wire::signing::Checker>,
+    mut checker: Option<crate::signing::Reading>,
     tx: mpsc::Sender<Event>,
 ) {
     std::thread::spawn(move || {
         loop {
             let read = match checker.as_mut() {
-                Some(c) => crate::signing::recv_checked(&*conn, c),
+                Some(c) => c.recv(&*conn),
                 None => conn.recv().map(|(h, m)| crate::signing::Checked::Msg(h, m)),
             };
             let ev = match read {
@@ -161,7 +161,7 @@ struct Slot {
     link: PolicyLink,
     enc: Encoder,
     /// Signs what is sent (`--signing-key`).
-    signer: Option<policy_wire::signing::Signer>,
+    signer: Option<crate::signing::Sending>,
     closed: bool,
 }
 
@@ -169,7 +169,7 @@ impl Slot {
     fn send(&mut self, report: &mut RunReport, msg: &MavMessage) {
         let mut raw = *self.enc.encode(msg);
         if let Some(s) = self.signer.as_mut() {
-            raw = crate::signing::signed(s, &raw);
+            raw = s.sign(&raw);
         }
         if self.conn.send_raw(&MAVLinkMessageRaw::V2(raw)).is_err() {
             report.send_errors += 1;
@@ -294,10 +294,14 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
         let conn: Conn = Arc::new(conn);
         let datagrams = address.starts_with("udp");
         // Link k's signature link id is k (the spec: "normally the same as the channel").
-        let key = opts.signing_key.clone();
-        let checker = key.clone().map(policy_wire::signing::Checker::new);
+        let (checker, signer) = match opts.signing_key.clone() {
+            Some(key) => {
+                let (r, s) = crate::signing::link(key, k as u8);
+                (Some(r), Some(s))
+            }
+            None => (None, None),
+        };
         spawn_reader(k, conn.clone(), datagrams, checker, tx.clone());
-        let signer = key.map(|key| policy_wire::signing::Signer::new(key, k as u8));
         let link = PolicyLink::new(LinkConfig {
             sysid,
             ..opts.link.clone()

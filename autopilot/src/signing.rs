@@ -12,7 +12,9 @@
 use mavlink::dialects::common::MavMessage;
 use mavlink::error::MessageReadError;
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavConnection, MavHeader, Message};
-use policy_wire::signing::{Checker, Refusal, Signer, Verdict};
+use policy_wire::signing::{Checker, Refusal, SecretKey, Signer, Verdict};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// One frame read from a signed link. Not boxed: it is moved once, into the driver's event.
 #[derive(Debug)]
@@ -46,6 +48,60 @@ pub fn recv_checked(
     Ok(Checked::Msg(header, msg))
 }
 
+/// One link's signing, split between its reader thread ([`Reading`]) and its sender
+/// ([`Sending`]); they share the newest correctly signed timestamp received, which the sender
+/// never signs below (the spec, "Timestamp Handling": the local timestamp is replaced by a
+/// correctly signed incoming one that is greater, so that two ends with clocks apart keep
+/// within each other's minute).
+pub fn link(key: SecretKey, link_id: u8) -> (Reading, Sending) {
+    let newest = Arc::new(AtomicU64::new(0));
+    (
+        Reading {
+            checker: Checker::new(key.clone()),
+            newest: newest.clone(),
+        },
+        Sending {
+            signer: Signer::new(key, link_id),
+            newest,
+        },
+    )
+}
+
+/// The reader thread's part of a link's signing.
+#[derive(Debug)]
+pub struct Reading {
+    checker: Checker,
+    newest: Arc<AtomicU64>,
+}
+
+impl Reading {
+    /// Reads and checks the next frame of `conn` ([`recv_checked`]).
+    pub fn recv(
+        &mut self,
+        conn: &(impl MavConnection<MavMessage> + ?Sized),
+    ) -> Result<Checked, MessageReadError> {
+        let r = recv_checked(conn, &mut self.checker)?;
+        self.newest
+            .fetch_max(self.checker.newest(), Ordering::Relaxed);
+        Ok(r)
+    }
+}
+
+/// The sender's part of a link's signing.
+#[derive(Debug)]
+pub struct Sending {
+    signer: Signer,
+    newest: Arc<AtomicU64>,
+}
+
+impl Sending {
+    /// `frame` signed.
+    pub fn sign(&mut self, frame: &MAVLinkV2MessageRaw) -> MAVLinkV2MessageRaw {
+        self.signer.advance_to(self.newest.load(Ordering::Relaxed));
+        signed(&mut self.signer, frame)
+    }
+}
+
 /// `frame` signed by `signer`, as the crate's raw frame to send. A frame the signer does not
 /// sign (never the case for our encoder's MAVLink 2 frames) goes as it is.
 pub fn signed(signer: &mut Signer, frame: &MAVLinkV2MessageRaw) -> MAVLinkV2MessageRaw {
@@ -60,7 +116,7 @@ pub fn signed(signer: &mut Signer, frame: &MAVLinkV2MessageRaw) -> MAVLinkV2Mess
 #[cfg(test)]
 mod tests {
     use super::*;
-    use policy_wire::signing::{IFLAG_SIGNED, SecretKey};
+    use policy_wire::signing::IFLAG_SIGNED;
 
     #[test]
     fn a_signed_frame_is_the_crate_s_raw_frame_with_its_signature() {

@@ -5,8 +5,9 @@ Usage: signing_autopilot_check.py PORT KEYFILE
 Binds 127.0.0.1:PORT (the autopilot's `--connect udpout:127.0.0.1:PORT`), waits for the
 autopilot's heartbeat and checks it is signed with KEYFILE's key (pymavlink with that key
 drops anything else), then sends the autopilot five vehicle heartbeats: unsigned, signed with
-another key, correctly signed, the correctly signed one again (a replay), unsigned. Four are
-to be refused; the test reads the autopilot's count. Prints `name: value` figures.
+another key, correctly signed (ten minutes ahead), the correctly signed one again (a replay),
+unsigned. Four are to be refused; the test reads the autopilot's count. Then the autopilot's
+own timestamps must follow the newer one. Prints `name: value` figures.
 """
 
 import os
@@ -67,9 +68,26 @@ unsigned = vehicle(None, False)
 unsigned.send(heartbeat(unsigned))
 wrong = vehicle(bytes(b ^ 0xA5 for b in KEY), True)
 wrong.send(heartbeat(wrong))
+# The correctly signed one is ten minutes ahead of the clock: the autopilot must sign its
+# next frames at least that late (the spec: the local timestamp follows a correctly signed
+# greater one), or a vehicle with that clock would refuse them as more than a minute old.
+AHEAD = 600 * 100 * 1000
 good = vehicle(KEY, True)
+good.signing.timestamp = now + AHEAD
 kept = heartbeat(good).pack(good)
 sock.sendto(kept, peer)
 sock.sendto(kept, peer)
 unsigned.send(heartbeat(unsigned))
 print("sent: 5")
+
+end = time.time() + 30
+followed = False
+while time.time() < end and not followed:
+    try:
+        data, _ = sock.recvfrom(4096)
+    except socket.timeout:
+        continue
+    rx.parse_buffer(data)
+    followed = max(rx.signing.stream_timestamps.values()) >= now + AHEAD
+print(f"timestamp_follows_the_vehicle: {int(followed)}")
+assert followed, "the autopilot's timestamps did not follow the vehicle's newer one"

@@ -275,8 +275,9 @@ fn refused_senders_cannot_push_a_signed_ground_station_out() -> Result<()> {
     Ok(())
 }
 
-/// The autopilot's end: its frames are signed with the key, and what a vehicle sends it
-/// unsigned, with another key or again is refused and counted (`signing_refused`).
+/// The autopilot's end: its frames are signed with the key, what a vehicle sends it unsigned,
+/// with another key or again is refused and counted (`signing_refused`), and its timestamps
+/// follow a vehicle's newer correctly signed one.
 #[test]
 fn the_autopilot_signs_and_refuses_unsigned_wrong_key_and_replayed_frames() -> Result<()> {
     use integration_tests::wait_for_text;
