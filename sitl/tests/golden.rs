@@ -258,8 +258,10 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// amplification): the same PARAM_VALUEs, sent over 0.2 s instead of at once; the same steps,
 /// the same gates (0x57f4_ac25_dd3c_b2dc). The geofence (issue 15, item 3) then added six parameters (GF_PREDICT and the
 /// MPC_ACC_* / MPC_JERK_AUTO limits of its braking distance): the PARAM_VALUEs' count and indices
-/// changed, nothing else.
-const GOLDEN: (u64, u64, u64) = (0x5455_c4fd_c471_0b22, 49_142, 11);
+/// changed, nothing else (0x5455_c4fd_c471_0b22). Orbit (DO_ORBIT, issue 15 item 9) added two
+/// parameters (MC_ORBIT_RAD_MAX, MC_ORBIT_YAW_MOD) and a mode to the mode list: the same steps,
+/// the same gates.
+const GOLDEN: (u64, u64, u64) = (0x1d64_c0c3_0a17_67ed, 49_142, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {

@@ -6,7 +6,7 @@ Listens as a ground station does (`udpin:127.0.0.1:PORT`), waits for the vehicle
 then runs each named check; prints `check NAME: ok` or fails with an assertion naming what was
 expected and what was seen. Checks: heartbeat, telemetry, params, mission, unsupported,
 prearm, takeoff_land, qgc_takeoff, reposition, long_text, services, kill_fall, rtl, gcs_loss, malformed,
-fleet_home (needs `sitl --vehicles 2`), qgc_setup, qgc_plan.
+fleet_home (needs `sitl --vehicles 2`), qgc_setup, qgc_plan, orbit.
 """
 
 import math
@@ -590,6 +590,38 @@ def check_qgc_plan():
              "return, land and disarm")
     lp = recv("LOCAL_POSITION_NED", 3)
     assert math.hypot(lp.x, lp.y) < 1.5, f"landed {math.hypot(lp.x, lp.y):.1f} m from home"
+
+
+def check_orbit():
+    """QGroundControl's "Orbit at location": DO_ORBIT (COMMAND_INT, the centre in x/y, the
+    altitude AMSL in z); PX4 switches to POSCTL.ORBIT and circles at the radius and speed."""
+    # LOCAL_POSITION_NED at 10 Hz (1 Hz by default) to follow the circle.
+    assert command(m.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 100_000) == m.MAV_RESULT_ACCEPTED
+    takeoff()
+    lat0, lon0 = 47.397742, 8.545594
+    centre = (lat0 + 10 / 111_111, lon0)
+    conn.mav.command_int_send(conn.target_system, conn.target_component, m.MAV_FRAME_GLOBAL,
+                              m.MAV_CMD_DO_ORBIT, 0, 0, 4.0, 2.0, 0, math.nan,
+                              int(centre[0] * 1e7), int(centre[1] * 1e7), 488.0 + 5)
+    ack = recv("COMMAND_ACK", 3, lambda a: a.command == m.MAV_CMD_DO_ORBIT)
+    assert ack is not None and ack.result == m.MAV_RESULT_ACCEPTED, ack
+    hb = wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == conn.target_system
+                  and ((x.custom_mode >> 16) & 0xFF, (x.custom_mode >> 24) & 0xFF) == (3, 1), 5,
+                  "Orbit mode (POSCTL, sub mode ORBIT)")
+    assert hb is not None
+    # On the circle (10 m north, radius 4 m) for a while.
+    on = 0
+    end = time.time() + 60
+    while time.time() < end and on < 20:
+        lp = wait_for(lambda x: x.get_type() == "LOCAL_POSITION_NED", 5, "position")
+        r = math.hypot(lp.x - 10.0, lp.y)
+        on = on + 1 if abs(r - 4.0) < 0.7 and abs(-lp.z - 5.0) < 0.5 else 0
+    assert on >= 20, f"not circling: r = {r:.1f} m at {-lp.z:.1f} m"
+    # Out of range: refused with PX4's text.
+    assert command(m.MAV_CMD_DO_ORBIT, 5000.0, 1.0, 0, math.nan, math.nan, math.nan, math.nan) \
+        == m.MAV_RESULT_DENIED
+    pump(0.3)
+    assert any("Orbit radius limit exceeded" in t for t in TEXTS), TEXTS
 
 
 def command_to(sysid, cmd, *params, timeout=3.0):

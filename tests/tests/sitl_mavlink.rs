@@ -112,6 +112,12 @@ fn a_plain_qgc_plan_takes_off_to_its_height_and_returns_at_its_end() -> Result<(
 }
 
 #[test]
+fn do_orbit_circles_the_point_at_its_radius() -> Result<()> {
+    checks("sitl_orbit", &["orbit"], &["--speed", "2"])?;
+    Ok(())
+}
+
+#[test]
 fn each_vehicle_of_a_fleet_returns_to_its_own_pad() -> Result<()> {
     checks(
         "sitl_fleet_home",

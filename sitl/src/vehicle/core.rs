@@ -50,6 +50,7 @@ mod logger;
 mod mission_manager;
 mod navigator;
 mod offboard_control;
+mod orbit;
 #[cfg(test)]
 pub(super) mod test_sim;
 

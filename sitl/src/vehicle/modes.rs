@@ -19,6 +19,8 @@ pub const SUB_AUTO_MISSION: u8 = 4;
 pub const SUB_AUTO_RTL: u8 = 5;
 pub const SUB_AUTO_LAND: u8 = 6;
 pub const SUB_EXTERNAL1: u8 = 11;
+/// POSCTL sub mode ORBIT (`px4_custom_mode.h`, PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT).
+pub const SUB_POSCTL_ORBIT: u8 = 1;
 
 /// The modes this vehicle flies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -40,10 +42,12 @@ pub enum FlightMode {
     Offboard,
     /// AUTO.EXTERNAL1, offered by name as "Neural Control": the policy flies.
     NeuralControl,
+    /// POSCTL.ORBIT: circles a centre (MAV_CMD_DO_ORBIT).
+    Orbit,
 }
 
 impl FlightMode {
-    pub const ALL: [FlightMode; 8] = [
+    pub const ALL: [FlightMode; 9] = [
         FlightMode::Position,
         FlightMode::Takeoff,
         FlightMode::Hold,
@@ -52,6 +56,7 @@ impl FlightMode {
         FlightMode::Land,
         FlightMode::Offboard,
         FlightMode::NeuralControl,
+        FlightMode::Orbit,
     ];
 
     /// (main, sub) per px4_custom_mode.h.
@@ -65,6 +70,7 @@ impl FlightMode {
             FlightMode::Land => (MAIN_AUTO, SUB_AUTO_LAND),
             FlightMode::Offboard => (MAIN_OFFBOARD, 0),
             FlightMode::NeuralControl => (MAIN_AUTO, SUB_EXTERNAL1),
+            FlightMode::Orbit => (MAIN_POSCTL, SUB_POSCTL_ORBIT),
         }
     }
 
@@ -78,6 +84,7 @@ impl FlightMode {
     /// AUTO.READY is accepted as Hold (PX4's commander maps it to the loiter nav state).
     pub fn from_main_sub(main: u8, sub: u8) -> Option<FlightMode> {
         match (main, sub) {
+            (MAIN_POSCTL, SUB_POSCTL_ORBIT) => Some(FlightMode::Orbit),
             (MAIN_POSCTL, _) => Some(FlightMode::Position),
             (MAIN_AUTO, SUB_AUTO_TAKEOFF) => Some(FlightMode::Takeoff),
             (MAIN_AUTO, SUB_AUTO_LOITER) | (MAIN_AUTO, SUB_AUTO_READY) => Some(FlightMode::Hold),
@@ -114,6 +121,7 @@ impl FlightMode {
             FlightMode::Land => "Land",
             FlightMode::Offboard => "Offboard",
             FlightMode::NeuralControl => "Neural Control",
+            FlightMode::Orbit => "Orbit",
         }
     }
 
@@ -125,6 +133,7 @@ impl FlightMode {
             FlightMode::Mission => MavStandardMode::MAV_STANDARD_MODE_MISSION,
             FlightMode::Rtl => MavStandardMode::MAV_STANDARD_MODE_SAFE_RECOVERY,
             FlightMode::Land => MavStandardMode::MAV_STANDARD_MODE_LAND,
+            FlightMode::Orbit => MavStandardMode::MAV_STANDARD_MODE_ORBIT,
             _ => MavStandardMode::MAV_STANDARD_MODE_NON_STANDARD,
         }
     }
@@ -140,7 +149,9 @@ impl FlightMode {
     /// for the AUTO main mode's modes).
     pub fn properties(self) -> MavModeProperty {
         match self {
-            FlightMode::Position | FlightMode::Offboard => MavModeProperty::empty(),
+            FlightMode::Position | FlightMode::Offboard | FlightMode::Orbit => {
+                MavModeProperty::empty()
+            }
             _ => MavModeProperty::MAV_MODE_PROPERTY_AUTO_MODE,
         }
     }
@@ -154,7 +165,9 @@ impl FlightMode {
             | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
         f |= match self {
-            FlightMode::Position => MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+            FlightMode::Position | FlightMode::Orbit => {
+                MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            }
             _ => MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED,
         };
         if armed {
@@ -191,7 +204,7 @@ mod tests {
         assert_eq!(FlightMode::from_standard_mode(7), Some(FlightMode::Land));
         assert_eq!(FlightMode::from_standard_mode(5), Some(FlightMode::Rtl));
         assert_eq!(FlightMode::from_standard_mode(0), None);
-        assert_eq!(FlightMode::from_standard_mode(2), None); // orbit
+        assert_eq!(FlightMode::from_standard_mode(2), Some(FlightMode::Orbit));
     }
 
     #[test]

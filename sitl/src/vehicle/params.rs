@@ -192,6 +192,10 @@ params! {
     // MAV_TYPE_QUADROTOR (rc.mc_defaults).
     int MAV_TYPE = (2, 0, 22);
     int MC_AIRMODE = (0, 0, 2);
+    // Orbit: the largest radius, m, and the default yaw behaviour (PX4 flight_mode_manager
+    // tasks/Orbit/flight_task_orbit_params.c: 1000 m, 0 facing the centre).
+    real MC_ORBIT_RAD_MAX = (1000.0, 1.0, 10_000.0);
+    int MC_ORBIT_YAW_MOD = (0, 0, 4);
     // Attitude and rate control (PX4 mc_att_control, mc_rate_control); rate gains act on
     // normalised torque as in PX4.
     real MC_PITCHRATE_D = (0.003, 0.0, 0.1);

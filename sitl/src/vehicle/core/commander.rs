@@ -234,6 +234,7 @@ impl Vehicle {
             FlightMode::Land => self.begin_land(),
             FlightMode::Rtl => self.begin_rtl(),
             FlightMode::Hold | FlightMode::Position => self.begin_hold(),
+            FlightMode::Orbit => self.begin_orbit_here(),
             _ => {}
         }
         MavResult::MAV_RESULT_ACCEPTED

@@ -225,6 +225,7 @@ impl Vehicle {
             | MAV_CMD_DO_SET_STANDARD_MODE => self.cmd_mode(cmd, a),
             MAV_CMD_DO_REPOSITION => self.cmd_reposition(a),
             MAV_CMD_DO_CHANGE_SPEED => self.cmd_change_speed(a),
+            MAV_CMD_DO_ORBIT => self.cmd_orbit(&a.p, a.lat_lon_deg()),
             MAV_CMD_DO_FLIGHTTERMINATION => self.cmd_flight_termination(a),
             MAV_CMD_DO_SET_HOME => self.cmd_set_home(a),
             // REQUEST_AUTOPILOT_CAPABILITIES: superseded by REQUEST_MESSAGE (2019), still sent

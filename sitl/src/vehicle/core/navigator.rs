@@ -44,6 +44,8 @@ pub(super) enum Nav {
     Gates,
     /// On the ground, disarmed or idling.
     Idle,
+    /// Circle a centre (Orbit mode, `orbit`).
+    Orbit(super::orbit::Orbit),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,6 +81,10 @@ impl Vehicle {
                 }
             }
             Nav::Hold { pos, yaw } => Some(Setpoint::hold(pos, yaw, &g)),
+            Nav::Orbit(o) => {
+                let base = Setpoint::hold(p, yaw_of(&self.state.att), &g);
+                Some(o.setpoint(&p, yaw_of(&self.state.att), &base))
+            }
             Nav::Climb { xy, z, yaw, then } => self.climb(xy, z, yaw, then),
             Nav::Goto { pos, yaw, then } => self.goto(pos, yaw, then),
             Nav::Descend { xy, yaw } => {
