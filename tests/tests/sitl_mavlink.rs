@@ -275,6 +275,8 @@ fn mavsdk_finds_it_healthy_arms_takes_off_and_lands() -> Result<()> {
         "param_int",
         "arm",
         "takeoff",
+        "goto_location",
+        "do_orbit",
         "land_disarm",
     ] {
         assert!(
