@@ -50,6 +50,7 @@ mod logger;
 mod mission_manager;
 mod navigator;
 mod offboard_control;
+mod orbit;
 mod signing;
 #[cfg(test)]
 pub(super) mod test_sim;
