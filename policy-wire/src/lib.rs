@@ -4,7 +4,9 @@
 //! (HIL_STATE_QUATERNION [`state`], HIL_SENSOR [`sensor`], HIL_ACTUATOR_CONTROLS
 //! [`actuator`], HOME_POSITION [`home`]) and the autopilot's HEARTBEAT [`heartbeat`], the unit conversions of their integer fields
 //! ([`units`]: degE7, mm, cm/s, mG), the component ids ([`ids`]) and the fault limits both ends
-//! count against ([`limits`]). [`state::quantise`] runs a state through the wire's
+//! count against ([`limits`]), and MAVLink 2 message signing ([`signing`]: keys, signing,
+//! checking, stripping for logs), which both ends of the link and the vehicle's ground-station
+//! link use. [`state::quantise`] runs a state through the wire's
 //! quantisation (encode then decode) for users that never touch a socket (training).
 //! Does not own: framing and transport (the mavlink crate, the binaries' drivers), what either
 //! end does with a message (sitl's `vehicle::policy_link`, the autopilot's `link`), the
