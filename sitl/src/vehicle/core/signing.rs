@@ -8,17 +8,20 @@
 //! correctly signed and in order, except the few messages PX4 takes unsigned
 //! (`policy_wire::signing::ACCEPTED_UNSIGNED`).
 //!
-//! PX4 ≤ 1.17 chooses with MAV_SIGN_CFG (0: unsigned taken everywhere, 1: unsigned refused
-//! except on USB, 2: refused everywhere; `mavlink_sign_control.cpp`, `accept_unsigned`). Both
-//! links here are UDP, never USB, so 1 and 2 are the same; a key set always means 2, and there
-//! is no MAV_SIGN_CFG parameter (PX4 1.18 removed it too: signing is on when a key is).
+//! PX4's `mavlink_sign_control.cpp` (PX4/PX4-Autopilot at 01819ecf, `accept_unsigned`) chooses
+//! with MAV_SIGN_CFG (0: unsigned taken everywhere, 1: unsigned refused except on USB, 2:
+//! refused everywhere). Both links here are UDP, never USB, so 1 and 2 are the same; a key set
+//! always means 2, and there is no MAV_SIGN_CFG parameter (a later version of that file reads
+//! none either: signing is on when a key is; a parameter would also change every parameter
+//! list and the golden digest for no choice left to make).
 //!
 //! SETUP_SIGNING, on the ground-station link only (the policy link's key is the autopilot's
 //! `--signing-key`, set at start on both ends):
 //! - it must pass the checks like any frame: with a key set, only a frame signed with the
-//!   current key can change it (PX4 `check_for_signing` is reached only by frames the signing
-//!   check accepted); with no key, the first one sets it (PX4 does the same: trust on first
-//!   use, which is why the spec says to send it only over a secure link);
+//!   current key can change it (in PX4 the MAVLink parser's signing check comes before the
+//!   receiver, whose `check_for_signing` takes the key); with no key, the first one sets it
+//!   (PX4's `check_for_signing` does the same: trust on first use, which is why the spec says
+//!   to send it only over a secure link);
 //! - a blank key (32 zero bytes and timestamp 0) turns signing off, and only from a signed
 //!   frame (PX4: "Changing an active link to disabled requires a signed message");
 //! - refused while armed (design choice: a key change in flight would cut the ground station
