@@ -162,6 +162,14 @@ const SITL_GCS_PORT: u16 = 14550;
 
 /// The link addresses: the --connect ones, or with --vehicles N, N ports from the single one.
 fn links(connect: &[String], vehicles: Option<u16>) -> Result<Vec<String>> {
+    // Port 0 is no port: `udpin:...:0` would listen where no vehicle sends, silently.
+    for c in connect {
+        if (c.starts_with("udp") || c.starts_with("tcp"))
+            && c.rsplit_once(':').is_some_and(|(_, p)| p == "0")
+        {
+            bail!("--connect {c}: port 0 is not a port (expected 1 to 65535)");
+        }
+    }
     let Some(n) = vehicles else {
         return Ok(connect.to_vec());
     };

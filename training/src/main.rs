@@ -198,9 +198,17 @@ fn learn(
         bail!("give a budget: --time-budget-s S and/or --steps N");
     }
     if let Some(t) = budget.time_s
-        && !(t.is_finite() && t > 0.0)
+        && !(t.is_finite() && t > 0.0 && t <= MAX_SECONDS)
     {
-        bail!("--time-budget-s: {t} must be a positive number of seconds");
+        bail!("--time-budget-s: {t} must be a positive number of seconds, at most {MAX_SECONDS:e}");
+    }
+    if budget.env_steps == Some(0) {
+        bail!("--steps: 0 would export an untrained policy; expected at least 1 step");
+    }
+    // NaN compares false (no checkpoint would ever be written) and 0 or less writes one after
+    // every update.
+    if !(checkpoint_every_s.is_finite() && checkpoint_every_s > 0.0) {
+        bail!("--checkpoint-every-s: {checkpoint_every_s} must be a positive number of seconds");
     }
     let cfg = TrainConfig::from_file(config)?;
     let ck = match resume {
@@ -341,6 +349,12 @@ fn print_report(
     );
 }
 
+/// Most `--episodes` of `train eval`: the paper's figures use 100; a million take hours, and
+/// more is a typo.
+const MAX_EPISODES: usize = 1_000_000;
+/// Longest wall-clock budget (s): 10^7 s is 116 days; more is a typo.
+const MAX_SECONDS: f64 = 1e7;
+
 fn eval(
     policy: &Path,
     config: &Path,
@@ -348,8 +362,8 @@ fn eval(
     seed: u64,
     events: Option<&Path>,
 ) -> Result<()> {
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
+    if !(1..=MAX_EPISODES).contains(&episodes) {
+        bail!("--episodes {episodes}: expected 1 to {MAX_EPISODES}");
     }
     let cfg = TrainConfig::from_file(config)?;
     let mut p = Policy::load(policy)?;
@@ -420,8 +434,8 @@ fn write_events(path: &Path, e: &Evaluation) -> Result<()> {
 }
 
 fn bench(config: &Path, seconds: f64) -> Result<()> {
-    if !(seconds.is_finite() && seconds > 0.0) {
-        bail!("--seconds: {seconds} must be a positive number");
+    if !(seconds.is_finite() && seconds > 0.0 && seconds <= 3600.0) {
+        bail!("--seconds: {seconds} must be a positive number, at most 3600");
     }
     let cfg = TrainConfig::from_file(config)?;
     let mut t = Trainer::new(&cfg, 1, None)?;

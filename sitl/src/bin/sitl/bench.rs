@@ -15,20 +15,30 @@ use nalgebra::Vector3;
 
 use sitl::physics::{ModelKind, Preset, Quadcopter, State, step_batch, step_batch_serial};
 
+/// `--vehicles`: 1 to 1,000,000.
+fn vehicles(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=1_000_000).contains(&n) => Ok(n),
+        Ok(n) => Err(format!("{n}: expected 1 to 1000000 vehicles")),
+        Err(e) => Err(format!("{e}: expected 1 to 1000000 vehicles")),
+    }
+}
+
 /// Flags of `sitl bench`.
 #[derive(Debug, Clone, Args)]
 pub struct BenchArgs {
     /// Vehicle preset (built-in name or a TOML file).
     #[arg(long, default_value = "crazyflie")]
     pub preset: String,
-    /// Number of vehicles stepped together.
-    #[arg(long, default_value_t = 256)]
+    /// Number of vehicles stepped together, 1 to 1,000,000 (a million states are 0.3 GB;
+    /// more is an allocation failure, not a benchmark).
+    #[arg(long, default_value_t = 256, value_parser = vehicles)]
     pub vehicles: usize,
-    /// Physics step (s).
-    #[arg(long, default_value_t = 0.01)]
+    /// Physics step (s), in (0, 1]: a step beyond a second is not a physics step.
+    #[arg(long, default_value_t = 0.01, value_parser = |s: &str| crate::flags::positive_up_to(s, 1.0))]
     pub dt: f64,
-    /// Wall-clock duration of each measurement (s).
-    #[arg(long, default_value_t = 3.0)]
+    /// Wall-clock duration of each measurement (s), in (0, 3600].
+    #[arg(long, default_value_t = 3.0, value_parser = |s: &str| crate::flags::positive_up_to(s, 3600.0))]
     pub seconds: f64,
     /// Dynamics model: `rigid_body` (default) or `paper`.
     #[arg(long, default_value_t = ModelKind::RigidBody)]

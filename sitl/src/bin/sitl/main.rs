@@ -1,4 +1,5 @@
 mod bench;
+mod flags;
 
 use std::path::PathBuf;
 
@@ -28,7 +29,7 @@ enum Command {
 #[derive(Debug, Args)]
 struct RunArgs {
     /// GCS link: send to PARTNER:PORT (QGroundControl, pymavlink `udpin:0.0.0.0:PORT`).
-    #[arg(long, default_value_t = 14550)]
+    #[arg(long, default_value_t = 14550, value_parser = flags::port)]
     udp: u16,
     /// GCS link: the address its sockets bind. Loopback by default: only this host's ground
     /// stations connect. `0.0.0.0` (any) or an interface's address lets QGroundControl in a VM,
@@ -41,7 +42,7 @@ struct RunArgs {
     gcs_partner: std::net::IpAddr,
     /// Policy link: vehicle i listens on 127.0.0.1:(PORT + i) for the autopilot, skipping the
     /// GCS port (16 vehicles: 14540-14549 and 14551-14556).
-    #[arg(long, default_value_t = 14540)]
+    #[arg(long, default_value_t = 14540, value_parser = flags::port)]
     autopilot_port: u16,
     /// MAVLink system id of the first vehicle (the others follow).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=254))]
@@ -84,17 +85,20 @@ struct RunArgs {
     /// Home as LAT,LON,ALT (deg, deg, m AMSL); default PX4 SITL's (Zurich).
     #[arg(long)]
     home: Option<String>,
-    /// Physics rate (Hz).
-    #[arg(long, default_value_t = sitl::vehicle::core::DEFAULT_PHYSICS_RATE_HZ)]
+    /// Physics rate (Hz), 50 to 10000.
+    #[arg(long, default_value_t = sitl::vehicle::core::DEFAULT_PHYSICS_RATE_HZ,
+          value_parser = clap::value_parser!(u32).range(flags::PHYSICS_RATE_HZ))]
     physics_rate: u32,
-    /// Rate of the state stream on the policy link (Hz), until the autopilot asks for another.
-    #[arg(long, default_value_t = sitl::vehicle::core::DEFAULT_CONTROL_RATE_HZ)]
+    /// Rate of the state stream on the policy link (Hz), 1 to 1000 and at most the physics
+    /// rate, until the autopilot asks for another.
+    #[arg(long, default_value_t = sitl::vehicle::core::DEFAULT_CONTROL_RATE_HZ,
+          value_parser = clap::value_parser!(u32).range(flags::CONTROL_RATE_HZ))]
     control_rate: u32,
     /// Sensors without noise.
     #[arg(long)]
     no_noise: bool,
     /// Stop after this many seconds of simulation time (and print the figures).
-    #[arg(long)]
+    #[arg(long, value_parser = flags::duration_s)]
     duration_s: Option<f64>,
     /// Arm and start the loaded mission at once (unattended runs, benchmarks).
     #[arg(long)]
@@ -178,6 +182,13 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
     };
     if !(args.speed.is_finite() && args.speed > 0.0 && args.speed <= 10_000.0) {
         bail!("--speed {}: must be in (0, 10000]", args.speed);
+    }
+    if args.control_rate > args.physics_rate {
+        bail!(
+            "--control-rate {}: must not exceed --physics-rate {} (a state per physics step at most)",
+            args.control_rate,
+            args.physics_rate
+        );
     }
     let mission = if let Some(path) = &args.mission {
         let (_plan, m) = mission::plan::read_mission(path)?;

@@ -1,0 +1,212 @@
+//! Issue 16 (medium and low): numeric flags taken silently. Every numeric flag of `sitl`,
+//! `autopilot`, `train` and `mission` refuses NaN, 0 where 0 means nothing, negative, infinite
+//! and absurd values at once, with a message that names the flag, and the process exits
+//! non-zero. Before the fix `sitl --physics-rate 0` flew at 50 Hz, `--control-rate 0` at 1 kHz,
+//! `--duration-s nan` stopped at once with exit code 0, `--udp 0` sent to port 0,
+//! `sitl bench --seconds 1e300` panicked, `train learn --checkpoint-every-s nan` never wrote a
+//! checkpoint and `autopilot --connect udpin:127.0.0.1:0` listened where no vehicle sends.
+
+use std::process::Command;
+use std::time::Duration;
+
+use anyhow::Result;
+use integration_tests::{bin, repo_root, run_with_timeout, scratch_dir};
+
+/// Runs `name args`, expects a refusal (non-zero exit, no panic) whose stderr names `flag`.
+fn refused(name: &str, args: &[&str], flag: &str) -> Result<()> {
+    let mut c = Command::new(bin(name));
+    // `--flag -1` reads -1 as a flag: give negative values as `--flag=-1`.
+    let mut joined: Vec<String> = Vec::new();
+    for a in args {
+        match joined.last_mut() {
+            Some(prev) if prev.starts_with("--") && a.starts_with('-') && !a.starts_with("--") => {
+                prev.push('=');
+                prev.push_str(a);
+            }
+            _ => joined.push((*a).to_string()),
+        }
+    }
+    c.args(&joined);
+    // A flag wrongly taken must not hang the test: the run would go on, and time out here.
+    let out = run_with_timeout(c, Duration::from_secs(20))?;
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "{name} {args:?} was accepted:\n{err}"
+    );
+    assert!(
+        !err.contains("panicked"),
+        "{name} {args:?} panicked:\n{err}"
+    );
+    assert!(
+        err.contains(flag),
+        "{name} {args:?}: the message does not name {flag}:\n{err}"
+    );
+    Ok(())
+}
+
+#[test]
+fn sitl_physics_rate_zero_control_rate_zero_duration_nan_udp_zero_are_refused() -> Result<()> {
+    let bad_f64 = ["nan", "inf", "-inf", "-1", "0", "1e300"];
+    for v in bad_f64 {
+        refused("sitl", &["--duration-s", v], "--duration-s")?;
+    }
+    for v in ["0", "49", "10001", "-5", "4294967296"] {
+        refused("sitl", &["--physics-rate", v], "--physics-rate")?;
+    }
+    for v in ["0", "1001", "-1"] {
+        refused("sitl", &["--control-rate", v], "--control-rate")?;
+    }
+    // A state stream faster than the physics would repeat states.
+    refused(
+        "sitl",
+        &["--physics-rate", "100", "--control-rate", "500"],
+        "--control-rate",
+    )?;
+    for v in ["0", "65536", "-1"] {
+        refused("sitl", &["--udp", v], "--udp")?;
+        refused("sitl", &["--autopilot-port", v], "--autopilot-port")?;
+    }
+    for v in ["nan", "0", "-1", "inf", "10001"] {
+        refused("sitl", &["--speed", v], "--speed")?;
+    }
+    for v in ["0", "255"] {
+        refused("sitl", &["--sysid", v], "--sysid")?;
+    }
+    for v in ["0", "65"] {
+        refused("sitl", &["--vehicles", v], "--vehicles")?;
+    }
+    refused("sitl", &["--home", "nan,8,400"], "--home")?;
+    Ok(())
+}
+
+#[test]
+fn sitl_bench_absurd_seconds_dt_vehicles_are_refused() -> Result<()> {
+    for v in ["nan", "0", "-1", "inf", "1e300"] {
+        refused("sitl", &["bench", "--seconds", v], "--seconds")?;
+        refused("sitl", &["bench", "--dt", v], "--dt")?;
+    }
+    for v in ["0", "1000001", "-1"] {
+        refused("sitl", &["bench", "--vehicles", v], "--vehicles")?;
+    }
+    Ok(())
+}
+
+#[test]
+fn autopilot_rate_duration_port_zero_are_refused() -> Result<()> {
+    let policy = repo_root().join("policies/uav.onnx");
+    let p = policy.to_str().unwrap();
+    for v in ["nan", "0", "-1", "inf", "10001"] {
+        refused("autopilot", &["--policy", p, "--rate", v], "--rate")?;
+    }
+    for v in ["nan", "0", "-1", "inf", "1e300"] {
+        refused(
+            "autopilot",
+            &["--policy", p, "--duration-s", v],
+            "--duration-s",
+        )?;
+    }
+    for c in [
+        "udpin:127.0.0.1:0",
+        "udpout:127.0.0.1:0",
+        "tcpout:127.0.0.1:0",
+    ] {
+        refused(
+            "autopilot",
+            &["--policy", p, "--connect", c, "--duration-s", "2"],
+            "--connect",
+        )?;
+    }
+    for v in ["0", "256"] {
+        refused("autopilot", &["--policy", p, "--vehicles", v], "--vehicles")?;
+        refused("autopilot", &["--policy", p, "--sysid", v], "--sysid")?;
+    }
+    refused(
+        "autopilot",
+        &["--policy", p, "--bench", "--ticks", "0"],
+        "--ticks",
+    )?;
+    Ok(())
+}
+
+#[test]
+fn train_checkpoint_every_nan_steps_zero_episodes_absurd_are_refused() -> Result<()> {
+    let dir = scratch_dir("train_numeric_flags");
+    let out = dir.join("x.onnx");
+    let o = out.to_str().unwrap();
+    let config = repo_root().join("training/configs/shaped.toml");
+    let c = config.to_str().unwrap();
+    for v in ["nan", "0", "-1", "inf"] {
+        refused(
+            "train",
+            &[
+                "learn",
+                "--config",
+                c,
+                "--out",
+                o,
+                "--steps",
+                "10",
+                "--checkpoint-every-s",
+                v,
+            ],
+            "--checkpoint-every-s",
+        )?;
+    }
+    for v in ["nan", "0", "-1", "inf", "1e300"] {
+        refused(
+            "train",
+            &["learn", "--config", c, "--out", o, "--time-budget-s", v],
+            "--time-budget-s",
+        )?;
+        refused(
+            "train",
+            &["bench", "--config", c, "--seconds", v],
+            "--seconds",
+        )?;
+    }
+    refused(
+        "train",
+        &["learn", "--config", c, "--out", o, "--steps", "0"],
+        "--steps",
+    )?;
+    let policy = repo_root().join("policies/uav.onnx");
+    for v in ["0", "1000001"] {
+        refused(
+            "train",
+            &[
+                "eval",
+                "--policy",
+                policy.to_str().unwrap(),
+                "--config",
+                c,
+                "--episodes",
+                v,
+            ],
+            "--episodes",
+        )?;
+    }
+    assert!(!out.exists(), "a refused run wrote {}", out.display());
+    Ok(())
+}
+
+#[test]
+fn mission_checkpoints_out_of_range_are_refused() -> Result<()> {
+    let dir = scratch_dir("mission_numeric_flags");
+    let out = dir.join("m.plan");
+    for v in ["0", "201", "-1"] {
+        refused(
+            "mission",
+            &[
+                "generate",
+                "--checkpoints",
+                v,
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            "--checkpoints",
+        )?;
+    }
+    assert!(!out.exists());
+    Ok(())
+}
