@@ -24,9 +24,15 @@
 //! - The observation is built from HIL_STATE_QUATERNION alone (attitude, body rates, position,
 //!   velocity: what the contract's `VehicleView` holds); HIL_SENSOR is counted, not used.
 //! - Every policy output goes through the contract's action check; [`FAULT_RUN_LIMIT`]
-//!   consecutive faulty ticks stop the command stream for the rest of the run, so that the
-//!   flight controller's offboard-loss failsafe (PX4 `COM_OF_LOSS_T`) takes over, and a
-//!   STATUSTEXT says so.
+//!   consecutive faulty ticks stop the command stream for the rest of the run; the tick that
+//!   stops it and every state after it are answered with a release
+//!   (`policy_wire::actuator::release`: mode disarmed, controls NaN), so that the vehicle hands
+//!   control to its own controller at once instead of flying the last command until its
+//!   offboard-loss timeout (PX4 `COM_OF_LOSS_T`, 1 s: issue 16 measured 1.15 s and 73
+//!   degrees of tilt), and a STATUSTEXT says so.
+//! - A state with non-finite values (the observation had to replace some) is a faulty tick,
+//!   as a failed inference is: the last action is held and the fault run grows; it is not
+//!   flown on as if it were good.
 
 use crate::contract::{
     ACT_DIM, ActionCheck, GateView, OBS_DIM, ObservationInput, VehicleView,
@@ -136,6 +142,10 @@ pub struct LinkCounters {
     pub inference_errors: u64,
     /// Non-finite state values replaced in observations.
     pub bad_inputs: u64,
+    /// Ticks whose state had non-finite values (each a fault).
+    pub bad_states: u64,
+    /// Releases sent: states answered with "the policy no longer commands".
+    pub releases: u64,
     /// HIL_STATE_QUATERNION received from the vehicle.
     pub states_received: u64,
     /// HIL_SENSOR received from the vehicle.
@@ -155,6 +165,8 @@ impl std::ops::AddAssign for LinkCounters {
         self.out_of_range += o.out_of_range;
         self.inference_errors += o.inference_errors;
         self.bad_inputs += o.bad_inputs;
+        self.bad_states += o.bad_states;
+        self.releases += o.releases;
         self.states_received += o.states_received;
         self.sensors_received += o.sensors_received;
         self.missions_loaded += o.missions_loaded;
@@ -217,6 +229,8 @@ pub struct PolicyLink {
     /// `time_usec` of the state [`PolicyLink::prepare`] built the observation of, until
     /// [`PolicyLink::complete`] answers it.
     prepared: Option<u64>,
+    /// The prepared observation replaced non-finite state values.
+    prepared_bad: bool,
     fault_run: u32,
     stopped: bool,
     last_fault_text_ms: Option<u64>,
@@ -280,6 +294,7 @@ impl PolicyLink {
             last_action: [0.0; ACT_DIM],
             obs: [0.0; OBS_DIM],
             prepared: None,
+            prepared_bad: false,
             fault_run: 0,
             stopped: false,
             last_fault_text_ms: None,
@@ -581,6 +596,9 @@ impl PolicyLink {
             }
             MavMessage::HIL_STATE_QUATERNION(s) => {
                 self.counters.states_received += 1;
+                if self.stopped {
+                    self.release(s.time_usec);
+                }
                 self.newest = Some(StateSample {
                     msg: s.clone(),
                     received_ms: now_ms,
@@ -643,6 +661,15 @@ impl PolicyLink {
         self.drain_client(now_ms);
     }
 
+    /// Queues the release answering the state stamped `time_usec`: the policy no longer
+    /// commands (see the module docs).
+    fn release(&mut self, time_usec: u64) {
+        self.counters.releases += 1;
+        self.tx.push_back(MavMessage::HIL_ACTUATOR_CONTROLS(
+            policy_wire::actuator::release(time_usec, self.cfg.lockstep),
+        ));
+    }
+
     /// One control tick at `now_ms`: observation of the newest state, inference, checks, and
     /// the HIL_ACTUATOR_CONTROLS answering that state. `None` when nothing is to be sent (see
     /// [`Self::waiting`]). The path allocates nothing.
@@ -684,6 +711,7 @@ impl PolicyLink {
         let bad = write_observation(&input, &mut self.obs);
         self.counters.bad_inputs += bad as u64;
         self.prepared = Some(time_usec);
+        self.prepared_bad = bad > 0;
         true
     }
 
@@ -697,16 +725,24 @@ impl PolicyLink {
         raw: Result<[f32; ACT_DIM], RuntimeError>,
     ) -> Option<TickOutput> {
         let time_usec = self.prepared.take()?;
+        let bad_state = std::mem::take(&mut self.prepared_bad);
         let checked = match raw {
-            Ok(raw) => action_to_motor_command(&raw, &self.last_action),
-            Err(_) => {
-                // A failed inference is a fault of every component: hold the last action.
-                self.counters.inference_errors += 1;
+            // An output computed from a non-finite state is not flown, however it looks.
+            Ok(raw) if !bad_state => action_to_motor_command(&raw, &self.last_action),
+            r => {
+                // A failed inference (or a bad state) is a fault of every component: hold
+                // the last action.
+                if r.is_err() {
+                    self.counters.inference_errors += 1;
+                }
                 let mut c = action_to_motor_command(&self.last_action, &self.last_action);
                 c.check.non_finite = ACT_DIM as u8;
                 c
             }
         };
+        if bad_state {
+            self.counters.bad_states += 1;
+        }
         self.last_answered_time_usec = Some(time_usec);
         self.last_action = checked.action;
         if checked.check.is_fault() {
@@ -717,9 +753,10 @@ impl PolicyLink {
             if self.fault_run >= FAULT_RUN_LIMIT {
                 self.stopped = true;
                 self.say(
-                    MavSeverity::MAV_SEVERITY_WARNING,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
                     &format!("autopilot: {FAULT_RUN_LIMIT} faults in a row, commands stopped"),
                 );
+                self.release(time_usec);
                 return None;
             }
             let due = self
@@ -729,10 +766,14 @@ impl PolicyLink {
                 self.last_fault_text_ms = Some(now_ms);
                 self.say(
                     MavSeverity::MAV_SEVERITY_WARNING,
-                    &format!(
-                        "autopilot: fault: {} NaN/inf, {} out of range",
-                        checked.check.non_finite, checked.check.out_of_range
-                    ),
+                    &if bad_state {
+                        "autopilot: fault: non-finite state".to_string()
+                    } else {
+                        format!(
+                            "autopilot: fault: {} NaN/inf, {} out of range",
+                            checked.check.non_finite, checked.check.out_of_range
+                        )
+                    },
                 );
             }
         } else {

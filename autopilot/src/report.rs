@@ -94,6 +94,8 @@ impl RunReport {
         line("non_finite_outputs", c.non_finite.to_string());
         line("out_of_range_outputs", c.out_of_range.to_string());
         line("inference_errors", c.inference_errors.to_string());
+        line("bad_states", c.bad_states.to_string());
+        line("releases", c.releases.to_string());
         line("sensors_received", c.sensors_received.to_string());
         line("missions_loaded", c.missions_loaded.to_string());
         line("malformed_frames", self.malformed.to_string());

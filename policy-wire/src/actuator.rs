@@ -7,6 +7,13 @@
 //! `SimulatorMavlink::send_controls` sets it; `mode` is armed with a custom mode (the policy
 //! runs only armed). Quantisation: none, the commands are f32 on both ends.
 //!
+//! A **release** is a HIL_ACTUATOR_CONTROLS whose `mode` lacks `MAV_MODE_FLAG_SAFETY_ARMED`
+//! (the spec: `mode` is the sender's "system mode, includes arming state"; the policy runs only
+//! armed): the autopilot says its policy no longer commands (a run of faults stopped it), and
+//! the vehicle hands control back at once instead of waiting COM_OF_LOSS_T. Its controls are
+//! NaN, so that a vehicle that ignores `mode` rejects them as non-finite and falls back after
+//! its own run of rejections instead of flying them.
+//!
 //! Decoding checks nothing: whether a command is acceptable (finite, in range, answering a
 //! state that was sent) is the vehicle's judgement (sitl `vehicle::policy_link`).
 
@@ -49,6 +56,22 @@ pub fn encode(c: &ActuatorCommand) -> HIL_ACTUATOR_CONTROLS_DATA {
     }
 }
 
+/// The release answering the state stamped `time_us` (see the module docs).
+pub fn release(time_us: u64, lockstep: bool) -> HIL_ACTUATOR_CONTROLS_DATA {
+    let mut m = encode(&ActuatorCommand {
+        time_us,
+        motors: [f32::NAN; MOTORS],
+        lockstep,
+    });
+    m.mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+    m
+}
+
+/// Whether `m` is a release: the sender is not armed, so its controls command nothing.
+pub fn is_release(m: &HIL_ACTUATOR_CONTROLS_DATA) -> bool {
+    !m.mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+}
+
 /// The command `m` carries (unchecked; see the module docs).
 pub fn decode(m: &HIL_ACTUATOR_CONTROLS_DATA) -> ActuatorCommand {
     let mut motors = [0.0f32; MOTORS];
@@ -78,6 +101,17 @@ mod tests {
         let mut other = m.clone();
         other.flags = HilActuatorControlsFlags::from_bits_retain(0xFE);
         assert!(!decode(&other).lockstep);
+    }
+
+    #[test]
+    fn a_release_is_a_disarmed_mode_with_nan_controls() {
+        let r = release(42, true);
+        assert!(is_release(&r));
+        assert_eq!(r.time_usec, 42);
+        assert!(decode(&r).lockstep);
+        assert!(r.controls[..MOTORS].iter().all(|c| c.is_nan()));
+        let c = encode(&ActuatorCommand::default());
+        assert!(!is_release(&c));
     }
 
     proptest! {

@@ -179,7 +179,7 @@ fn policy_answer(s: &HIL_STATE_QUATERNION_DATA, hover: f64) -> MavMessage {
     MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
         time_usec: s.time_usec,
         controls,
-        mode: MavModeFlag::empty(),
+        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
         flags: HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
     })
 }

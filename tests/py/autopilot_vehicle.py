@@ -60,6 +60,7 @@ class Vehicle:
         self.mission_acked = 0
         self.statustexts = []
         self.answers = {}  # time_usec -> msg
+        self.releases = []  # time_usec of each release
         self.answer_order = []
         self.other_heartbeat = None
         self.next_1hz = 0.0
@@ -147,6 +148,10 @@ class Vehicle:
         elif t == "STATUSTEXT":
             self.statustexts.append(msg.text)
         elif t == "HIL_ACTUATOR_CONTROLS":
+            if not msg.mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+                # A release: the autopilot's policy no longer commands (policy_wire::actuator).
+                self.releases.append(msg.time_usec)
+                return
             self.answers[msg.time_usec] = msg
             self.answer_order.append(msg.time_usec)
 
@@ -229,6 +234,7 @@ def main() -> int:
     print(f"mission_downloads: {v.mission_acked}")
     print(f"states_sent: {len(sent)}")
     print(f"answers: {len(answers)}")
+    print(f"releases: {len(v.releases)}")
     print(f"answered_states: {len(sent_set & set(v.answers))}")
     print(f"unknown_answers: {sum(1 for t in v.answer_order if t not in sent_set)}")
     dup = len(v.answer_order) - len(set(v.answer_order))

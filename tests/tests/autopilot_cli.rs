@@ -241,8 +241,10 @@ fn nan_and_huge_outputs_never_leave_0_1_and_a_run_of_faults_stops_the_stream() -
             ],
             Duration::from_secs(60),
         )?;
-        // 9 clamped commands, then the 10th fault in a row stops the stream.
+        // 9 clamped commands, then the 10th fault in a row stops the stream: that state and
+        // the 10 after it are answered with a release (the vehicle falls back at once).
         assert_eq!(figure(&out, "answers"), Some(9.0), "{kind}: {out}");
+        assert_eq!(figure(&out, "releases"), Some(11.0), "{kind}: {out}");
         let lo = figure(&out, "control_min").unwrap();
         let hi = figure(&out, "control_max").unwrap();
         assert!(

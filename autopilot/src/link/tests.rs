@@ -646,3 +646,93 @@ fn statustext_is_cut_at_50_bytes_on_a_char_boundary() {
     };
     assert_eq!(t.text.to_str().unwrap(), "é".repeat(25));
 }
+
+/// The releases the link sent, by the `time_usec` they answer.
+fn releases(v: &Vehicle) -> Vec<u64> {
+    v.from_link
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::HIL_ACTUATOR_CONTROLS(c) if policy_wire::actuator::is_release(c) => {
+                Some(c.time_usec)
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+/// Issue 16: a failing policy kept control about 1.15 s (tilt 73 degrees) because the
+/// autopilot went silent and the vehicle waited its offboard-loss timeout. Now the tick that
+/// stops the stream, and every state after it, is answered with a release.
+#[test]
+fn a_failing_policy_tells_the_vehicle_at_once_with_a_release() {
+    let (mut link, mut v) = ready(true);
+    let mut actor = fixed([f32::NAN; 4]);
+    let mut flown = 0;
+    for k in 0..u64::from(FAULT_RUN_LIMIT) {
+        v.send(
+            10 + k,
+            &mut link,
+            state_msg(1000 * (k + 1), [0.0, 0.0, -2.0]),
+        );
+        flown += usize::from(link.tick(10 + k, &mut actor).is_some());
+    }
+    assert_eq!(flown, FAULT_RUN_LIMIT as usize - 1);
+    assert!(link.is_stopped());
+    v.pump(50, &mut link);
+    let stop_t = 1000 * u64::from(FAULT_RUN_LIMIT);
+    assert_eq!(
+        releases(&v),
+        [stop_t],
+        "the stopping tick answers with a release"
+    );
+    // Later states: each answered with a release, never with a command.
+    v.send(60, &mut link, state_msg(stop_t + 1000, [0.0, 0.0, -2.0]));
+    v.send(61, &mut link, state_msg(stop_t + 2000, [0.0, 0.0, -2.0]));
+    assert!(link.tick(62, &mut fixed([0.0; 4])).is_none());
+    v.pump(62, &mut link);
+    assert_eq!(releases(&v), [stop_t, stop_t + 1000, stop_t + 2000]);
+    assert_eq!(link.counters().releases, 3);
+}
+
+/// Issue 16: non-finite states were flown on without counting as faults (the observation
+/// replaced the values and the policy's output was sent as a good command).
+#[test]
+fn non_finite_states_are_faults_and_not_flown_on() {
+    let (mut link, mut v) = ready(true);
+    let mut good = fixed([0.5; 4]);
+    v.send(10, &mut link, state_msg(1000, [0.0, 0.0, -2.0]));
+    let first = link.tick(10, &mut good).unwrap();
+    assert!(!first.check.is_fault());
+    let mut nan_state = state_msg(2000, [0.0, 0.0, -2.0]);
+    if let MavMessage::HIL_STATE_QUATERNION(s) = &mut nan_state {
+        s.rollspeed = f32::NAN;
+        s.attitude_quaternion = [f32::NAN; 4];
+    }
+    v.send(11, &mut link, nan_state.clone());
+    // A policy that would answer full throttle is not asked: the last action is held.
+    let out = link.tick(11, &mut fixed([1.0; 4])).unwrap();
+    assert!(out.check.is_fault());
+    assert_eq!(&out.command.controls[..4], &first.command.controls[..4]);
+    assert_eq!(link.counters().bad_states, 1);
+    assert_eq!(link.counters().faults, 1);
+    v.pump(12, &mut link);
+    assert!(
+        v.statustexts()
+            .iter()
+            .any(|t| t == "autopilot: fault: non-finite state"),
+        "{:?}",
+        v.statustexts()
+    );
+    // A run of them stops the stream with a release, as any other fault run does.
+    for k in 2..=u64::from(FAULT_RUN_LIMIT) {
+        let mut m = nan_state.clone();
+        if let MavMessage::HIL_STATE_QUATERNION(s) = &mut m {
+            s.time_usec = 1000 * (k + 1);
+        }
+        v.send(10 + k, &mut link, m);
+        let _ = link.tick(10 + k, &mut good);
+    }
+    assert!(link.is_stopped());
+    v.pump(40, &mut link);
+    assert_eq!(releases(&v).len(), 1);
+}

@@ -51,6 +51,8 @@ mod mission_manager;
 mod navigator;
 mod offboard_control;
 #[cfg(test)]
+mod policy_failure_tests;
+#[cfg(test)]
 pub(super) mod test_sim;
 
 use commander::{Commander, Home};
@@ -221,6 +223,9 @@ pub struct Vehicle {
     next_policy_slow_us: u64,
     policy_heard_wall_us: Option<u64>,
     policy_flying: bool,
+    /// The policy flew a mission's gates and was lost (silent, faulty or released) on the
+    /// fast step: the failsafe's next check acts on it (COM_OBL_RC_ACT).
+    policy_dropped: bool,
     /// Wall time at which lockstep began waiting for an answer.
     waiting_since_wall_us: Option<u64>,
 
@@ -305,6 +310,7 @@ impl Vehicle {
             next_policy_slow_us: 0,
             policy_heard_wall_us: None,
             policy_flying: false,
+            policy_dropped: false,
             waiting_since_wall_us: None,
             gcs_heard_wall_us: None,
             wall_us: 0,
@@ -699,6 +705,16 @@ impl Vehicle {
                     && self.nav == Nav::Gates
                     && self.policy_present(wall)));
         let policy_ok = policy_wanted && self.policy_flying_allowed();
+        let in_gates = self.commander.armed
+            && self.commander.mode == FlightMode::Mission
+            && self.missions.running
+            && self.nav == Nav::Gates;
+        // Lost while flying the gates (not ended by the mission or the operator).
+        self.policy_dropped =
+            in_gates && (self.policy_dropped || (self.policy_flying && !policy_ok));
+        if policy_ok {
+            self.policy_dropped = false;
+        }
         if policy_ok != self.policy_flying {
             self.policy_flying = policy_ok;
             let t = if policy_ok {

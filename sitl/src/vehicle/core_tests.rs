@@ -120,7 +120,7 @@ fn lockstep_waits_for_the_answer_right_after_each_state() {
             MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
                 time_usec: t,
                 controls: [0.0; 16],
-                mode: MavModeFlag::empty(),
+                mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
                 flags: HilActuatorControlsFlags::empty(),
             }),
         );

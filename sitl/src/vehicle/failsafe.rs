@@ -34,6 +34,8 @@ pub enum Reason {
     GcsLinkRegained,
     PolicyLinkLost,
     PolicyCommandsFaulty,
+    /// The autopilot released control: its policy failed (`policy_wire::actuator::release`).
+    PolicyReleased,
     Geofence,
     BatteryLow,
     BatteryCritical,
@@ -51,6 +53,7 @@ impl Reason {
             Reason::PolicyCommandsFaulty => {
                 "Failsafe: policy commands faulty, own controller flies"
             }
+            Reason::PolicyReleased => "Failsafe: policy failed, own controller flies",
             Reason::Geofence => "Failsafe: geofence breached",
             Reason::BatteryLow => "Low battery level",
             Reason::BatteryCritical => "Failsafe: critical battery level",
@@ -119,6 +122,8 @@ pub struct Inputs {
     pub policy_silence_s: Option<f64>,
     /// Consecutive rejected policy commands.
     pub policy_fault_run: u32,
+    /// The latest policy message was a release (the autopilot's policy failed).
+    pub policy_released: bool,
     /// Battery remaining in [0, 1].
     pub battery_remaining: f64,
     /// Horizontal distance from home (m).
@@ -211,7 +216,9 @@ impl Failsafe {
                     7 => Action::Disarm,
                     _ => Action::Hold,
                 };
-                let r = if faulty && !silent {
+                let r = if i.policy_released && faulty {
+                    Reason::PolicyReleased
+                } else if faulty && !silent {
                     Reason::PolicyCommandsFaulty
                 } else {
                     Reason::PolicyLinkLost

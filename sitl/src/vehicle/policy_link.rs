@@ -9,7 +9,11 @@
 //! `SimulatorMavlink::send_controls` sets the same bit). A command is rejected and counted
 //! when it is non-finite, out of [0, 1], answers no state we sent (future), is older than
 //! the last accepted one (out of order or duplicate), or answers a state older than
-//! [`MAX_AGE_PERIODS`] control periods (late).
+//! [`MAX_AGE_PERIODS`] control periods (late). A release (`policy_wire::actuator::is_release`:
+//! the autopilot's policy failed and it no longer commands) is rejected too, and takes the
+//! fault run to [`REJECTED_RUN_LIMIT`] at once, so that the vehicle falls back on its next
+//! step instead of flying the last command until COM_OF_LOSS_T (issue 16: 1.15 s and 73
+//! degrees of tilt).
 
 use std::collections::VecDeque;
 
@@ -17,7 +21,7 @@ use mavlink::dialects::common::HIL_ACTUATOR_CONTROLS_DATA;
 
 /// The link's limits: lateness in control periods and the run of accepted commands that
 /// makes the stream steady (the contract both ends share).
-pub use policy_wire::limits::{MAX_AGE_PERIODS, STEADY_RUN};
+pub use policy_wire::limits::{MAX_AGE_PERIODS, REJECTED_RUN_LIMIT, STEADY_RUN};
 /// States remembered for matching answers.
 const SENT_WINDOW: usize = 64;
 
@@ -29,11 +33,18 @@ pub struct Rejections {
     pub late: u64,
     pub out_of_order: u64,
     pub unknown_state: u64,
+    /// Releases: the autopilot said its policy no longer commands.
+    pub released: u64,
 }
 
 impl Rejections {
     pub fn total(&self) -> u64 {
-        self.non_finite + self.out_of_range + self.late + self.out_of_order + self.unknown_state
+        self.non_finite
+            + self.out_of_range
+            + self.late
+            + self.out_of_order
+            + self.unknown_state
+            + self.released
     }
 }
 
@@ -45,6 +56,7 @@ pub enum Reject {
     Late,
     OutOfOrder,
     UnknownState,
+    Released,
 }
 
 #[derive(Debug, Clone)]
@@ -52,6 +64,8 @@ pub struct PolicyLink {
     control_period_us: u64,
     sent: VecDeque<u64>,
     last_accepted_time_us: Option<u64>,
+    /// The newest state a release answered (a lockstep vehicle need not wait for it again).
+    last_released_time_us: Option<u64>,
     /// Simulation time at which the last command was accepted.
     pub last_ok_sim_us: Option<u64>,
     /// Wall time at which anything arrived from the policy.
@@ -64,6 +78,8 @@ pub struct PolicyLink {
     pub cmd: [f64; 4],
     /// Whether the latest accepted command carried the lockstep flag.
     pub lockstep: bool,
+    /// Whether the latest command was a release.
+    pub released: bool,
 }
 
 impl PolicyLink {
@@ -72,6 +88,7 @@ impl PolicyLink {
             control_period_us: control_period_us.max(1),
             sent: VecDeque::with_capacity(SENT_WINDOW),
             last_accepted_time_us: None,
+            last_released_time_us: None,
             last_ok_sim_us: None,
             last_heard_wall_us: None,
             good_run: 0,
@@ -80,6 +97,7 @@ impl PolicyLink {
             rejections: Rejections::default(),
             cmd: [0.0; 4],
             lockstep: false,
+            released: false,
         }
     }
 
@@ -104,7 +122,8 @@ impl PolicyLink {
 
     /// Whether the newest state sent has been answered.
     pub fn latest_answered(&self) -> bool {
-        match (self.sent.back(), self.last_accepted_time_us) {
+        let answered = self.last_accepted_time_us.max(self.last_released_time_us);
+        match (self.sent.back(), answered) {
             (Some(s), Some(a)) => a >= *s,
             (None, _) => true,
             _ => false,
@@ -120,6 +139,7 @@ impl PolicyLink {
     ) -> Result<[f64; 4], Reject> {
         self.last_heard_wall_us = Some(wall_us);
         let r = self.check(m);
+        self.released = r == Err(Reject::Released);
         match r {
             Ok(cmd) => {
                 self.accepted += 1;
@@ -133,6 +153,14 @@ impl PolicyLink {
             Err(e) => {
                 self.good_run = 0;
                 self.fault_run = self.fault_run.saturating_add(1);
+                if e == Reject::Released {
+                    // The autopilot says so: no need to count a run of failures.
+                    self.fault_run = self.fault_run.max(REJECTED_RUN_LIMIT);
+                    if self.sent.contains(&m.time_usec) {
+                        self.last_released_time_us =
+                            self.last_released_time_us.max(Some(m.time_usec));
+                    }
+                }
                 let c = &mut self.rejections;
                 match e {
                     Reject::NonFinite => c.non_finite += 1,
@@ -140,6 +168,7 @@ impl PolicyLink {
                     Reject::Late => c.late += 1,
                     Reject::OutOfOrder => c.out_of_order += 1,
                     Reject::UnknownState => c.unknown_state += 1,
+                    Reject::Released => c.released += 1,
                 }
             }
         }
@@ -147,6 +176,9 @@ impl PolicyLink {
     }
 
     fn check(&self, m: &HIL_ACTUATOR_CONTROLS_DATA) -> Result<[f64; 4], Reject> {
+        if policy_wire::actuator::is_release(m) {
+            return Err(Reject::Released);
+        }
         let c = policy_wire::actuator::decode(m).motors;
         if c.iter().any(|x| !x.is_finite()) {
             return Err(Reject::NonFinite);
@@ -205,6 +237,7 @@ mod tests {
     fn cmd(t: u64, v: f32) -> HIL_ACTUATOR_CONTROLS_DATA {
         let mut m = HIL_ACTUATOR_CONTROLS_DATA {
             time_usec: t,
+            mode: mavlink::dialects::common::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
             ..Default::default()
         };
         m.controls[..4].copy_from_slice(&[v; 4]);

@@ -289,8 +289,9 @@ impl Vehicle {
         self.statustext(sev, reason.text());
         if matches!(
             reason,
-            Reason::PolicyLinkLost | Reason::PolicyCommandsFaulty
+            Reason::PolicyLinkLost | Reason::PolicyCommandsFaulty | Reason::PolicyReleased
         ) {
+            self.policy_dropped = false;
             self.policy_flying = false;
             self.policy.reset_runs();
             self.ctrl.reset();
@@ -360,10 +361,14 @@ impl Vehicle {
             gcs_silence_s: self
                 .gcs_heard_wall_us
                 .map(|t| self.wall_us.saturating_sub(t) as f64 * 1e-6),
+            // A mission's policy lost on the fast step (`update_who_flies`) still counts:
+            // the failsafe acts on it with COM_OBL_RC_ACT, as the README says.
             policy_in_control: self.policy_flying
+                || self.policy_dropped
                 || (self.commander.armed && self.commander.mode.policy_flies()),
             policy_silence_s: self.policy.silence_s(self.sim_us),
             policy_fault_run: self.policy.fault_run,
+            policy_released: self.policy.released,
             battery_remaining: self.battery.last().remaining,
             dist_home_hor_m: (p.x - self.home.ned_m.x).hypot(p.y - self.home.ned_m.y),
             height_above_home_m: self.home.ned_m.z - p.z,
