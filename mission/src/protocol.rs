@@ -7,7 +7,9 @@
 //! destination in `target_system`/`target_component`). Outcomes come out of `poll_event`.
 //!
 //! Timeouts and retries are the spec's ("Timeouts and Retries"): 1500 ms for a reply in
-//! general, 250 ms for a mission item after a request, 5 retries, then the transfer fails.
+//! general, 250 ms for a mission item after a request, 5 retries, then the transfer fails;
+//! the vehicle, receiving an upload, re-requests every 250 ms and gives up after 5 s without
+//! a message from the uploader, as PX4 does ([`UPLOAD_TIMEOUT_MS`]).
 //! A failed or cancelled upload leaves the old plan in place: items are only committed when
 //! the last one has arrived. All three plan types (mission, fence, rally; the `mission_type`
 //! extension) are stored and transferred independently, as the spec requires; PX4's
@@ -33,8 +35,15 @@ use std::collections::VecDeque;
 pub const TIMEOUT_MS: u64 = 1500;
 /// Time to wait for a mission item after requesting it, ms (spec).
 pub const ITEM_TIMEOUT_MS: u64 = 250;
-/// Resends before a transfer fails (spec).
+/// Resends before a transfer fails (spec), on the ground-station side.
 pub const MAX_RETRIES: u32 = 5;
+/// The vehicle gives up an upload when the uploader has been silent this long, ms, and
+/// re-requests the item it needs every [`ITEM_TIMEOUT_MS`] until then: PX4's
+/// `MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT` (5 s since the last message received) and
+/// `MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT` (250 ms), `src/modules/mavlink/mavlink_mission.h`,
+/// applied in `MavlinkMissionManager::send` (`mavlink_mission.cpp`). Five retries of 250 ms
+/// (1.5 s) gave up a transfer that PX4 would have finished on a link with a 2 s gap.
+pub const UPLOAD_TIMEOUT_MS: u64 = 5000;
 /// Largest plan a vehicle accepts (answered with `MAV_MISSION_NO_SPACE` beyond).
 pub const MAX_ITEMS: u16 = 2000;
 /// `MAV_COMP_ID_ALL`.

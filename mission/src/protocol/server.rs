@@ -49,6 +49,8 @@ enum ServerState {
         items: Vec<MISSION_ITEM_INT_DATA>,
         deadline_ms: u64,
         retries: u32,
+        /// When the uploading peer was last heard, for [`UPLOAD_TIMEOUT_MS`].
+        last_recv_ms: u64,
     },
     Sending {
         peer: Peer,
@@ -489,6 +491,7 @@ impl MissionServer {
             items: Vec::with_capacity(count as usize),
             deadline_ms: now_ms + ITEM_TIMEOUT_MS,
             retries: 0,
+            last_recv_ms: now_ms,
         };
         self.request(peer, mission_type, 0);
     }
@@ -501,6 +504,7 @@ impl MissionServer {
             items,
             deadline_ms,
             retries,
+            last_recv_ms,
         } = &mut self.state
         else {
             // Not receiving. If this repeats the last item of the upload just completed, our
@@ -525,6 +529,7 @@ impl MissionServer {
             return;
         }
         let (peer, mission_type, count) = (*p, *mission_type, *count);
+        *last_recv_ms = now_ms;
         if item.mission_type != mission_type {
             self.dropped += 1;
             return;
@@ -651,13 +656,16 @@ impl MissionServer {
                 items,
                 deadline_ms,
                 retries,
+                last_recv_ms,
                 ..
             } => {
                 if now_ms < *deadline_ms {
                     return;
                 }
                 let (peer, t, next) = (*peer, *mission_type, items.len() as u16);
-                if *retries < MAX_RETRIES {
+                // PX4 re-requests every 250 ms for as long as the sender was heard within
+                // its protocol timeout (5 s), then gives up.
+                if now_ms.saturating_sub(*last_recv_ms) < UPLOAD_TIMEOUT_MS {
                     *retries += 1;
                     *deadline_ms = now_ms + ITEM_TIMEOUT_MS;
                     self.request(peer, t, next);

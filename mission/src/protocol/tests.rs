@@ -272,8 +272,10 @@ fn a_dead_link_fails_the_upload_and_keeps_the_old_mission() {
     assert!(!l.server.is_busy());
 }
 
+/// Issue 16: the vehicle gave up an upload 1.5 s after the uploader fell silent (5 retries of
+/// 250 ms) where PX4 waits 5 s (`MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT`).
 #[test]
-fn the_vehicle_gives_up_after_5_re_requests_and_says_so() {
+fn a_mission_upload_gives_up_5_s_after_the_uploader_fell_silent_as_px4() {
     let old = mission_items(4);
     let mut l = Link::new();
     l.server
@@ -293,9 +295,9 @@ fn the_vehicle_gives_up_after_5_re_requests_and_says_so() {
             MavMissionResult::MAV_MISSION_OPERATION_CANCELLED
         )))
     );
-    // 250 ms per re-request, 5 of them, then the cancel.
+    // A re-request every 250 ms; the cancel 5 s after the last item arrived.
     assert!(
-        l.now_ms >= 6 * ITEM_TIMEOUT_MS && l.now_ms < 6 * ITEM_TIMEOUT_MS + 50,
+        l.now_ms >= UPLOAD_TIMEOUT_MS && l.now_ms < UPLOAD_TIMEOUT_MS + ITEM_TIMEOUT_MS + 50,
         "{}",
         l.now_ms
     );
@@ -495,7 +497,7 @@ fn server_ignores_messages_for_someone_else() {
 }
 
 #[test]
-fn server_re_requests_every_250_ms_then_cancels() {
+fn server_re_requests_every_250_ms_for_5_s_then_cancels() {
     let mut s = MissionServer::new(1, 1);
     let old = mission_items(10);
     s.set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, old.clone());
@@ -508,7 +510,8 @@ fn server_re_requests_every_250_ms_then_cancels() {
     assert!(matches!(drain(&mut s).as_slice(), [MavMessage::MISSION_REQUEST_INT(r)] if r.seq == 0));
     assert_eq!(s.poll_timeout(), Some(1250));
     let mut t = 1000;
-    for k in 1..=MAX_RETRIES {
+    // Re-requests until 5 s after the COUNT, the last message heard.
+    for k in 1..(UPLOAD_TIMEOUT_MS / ITEM_TIMEOUT_MS) {
         s.handle_timeout(t + 249);
         assert!(drain(&mut s).is_empty(), "no resend before 250 ms");
         t += 250;
