@@ -319,6 +319,18 @@ impl Plan {
             }
             None => return Err(field("mission.items", "missing".to_string())),
         };
+        // Each item is one MAVLink mission item; a plan the vehicle would answer with
+        // MAV_MISSION_NO_SPACE is refused here, before any item is parsed.
+        if items.len() > usize::from(crate::protocol::MAX_ITEMS) {
+            return Err(field(
+                "mission.items",
+                format!(
+                    "{} items, more than a vehicle takes ({})",
+                    items.len(),
+                    crate::protocol::MAX_ITEMS
+                ),
+            ));
+        }
         let items = items
             .iter()
             .enumerate()

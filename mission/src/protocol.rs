@@ -44,7 +44,12 @@ pub const MAX_RETRIES: u32 = 5;
 /// applied in `MavlinkMissionManager::send` (`mavlink_mission.cpp`). Five retries of 250 ms
 /// (1.5 s) gave up a transfer that PX4 would have finished on a link with a 2 s gap.
 pub const UPLOAD_TIMEOUT_MS: u64 = 5000;
-/// Largest plan a vehicle accepts (answered with `MAV_MISSION_NO_SPACE` beyond).
+/// Largest plan a vehicle accepts (answered with `MAV_MISSION_NO_SPACE` beyond), and the
+/// largest `.plan` file read. PX4's is its dataman's `CONFIG_NUM_MISSION_ITMES_SUPPORTED`
+/// (`src/modules/dataman/Kconfig`): 1000 on most flight-controller boards
+/// (`boards/px4/fmu-v6x/default.px4board`), 10000 in SITL (`boards/px4/sitl/default.px4board`);
+/// ours sits between, about ten times the items of the largest generated mission (`mission
+/// generate`: 200 gates).
 pub const MAX_ITEMS: u16 = 2000;
 /// `MAV_COMP_ID_ALL`.
 pub const COMP_ID_ALL: u8 = 0;

@@ -508,3 +508,31 @@ fn read_and_write_name_the_file() {
     assert!(e.to_string().contains("cannot write"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Issue 16: a `.plan` of 2001 items loaded, though no vehicle takes more than
+/// [`crate::protocol::MAX_ITEMS`] over MAVLink (PX4's dataman limit; ours is 2000).
+#[test]
+fn a_plan_of_2001_items_is_refused() {
+    let base = parse(QGC_PLAN).unwrap();
+    let with = |n: usize| {
+        let mut p = base.clone();
+        let wp = p.items[1].clone();
+        while p.items.len() < n {
+            p.items.insert(1, wp.clone());
+        }
+        p.items.truncate(n);
+        p.to_json()
+    };
+    let max = usize::from(crate::protocol::MAX_ITEMS);
+    match parse(&with(max + 1)) {
+        Err(PlanError::Field { field, problem, .. }) => {
+            assert_eq!(field, "mission.items");
+            assert!(problem.contains("2001 items"), "{problem}");
+        }
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+    // At the limit the count is not what is refused.
+    if let Err(PlanError::Field { field, .. }) = parse(&with(max)) {
+        assert_ne!(field, "mission.items");
+    }
+}

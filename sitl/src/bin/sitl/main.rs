@@ -196,6 +196,16 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         let wpath = mission::world_path(path);
         if wpath.exists() {
             world = mission::WorldFile::read(&wpath)?;
+        } else {
+            // A warning, not an error: a plan drawn in QGroundControl has no world file. But
+            // a generated plan whose world file went missing would fly through another
+            // world's buildings, so say loudly which world is flown.
+            eprintln!(
+                "sitl: warning: no world file {} beside the plan: flying --world {} (seed {}) instead of the plan's own world",
+                wpath.display(),
+                args.world,
+                args.seed
+            );
         }
         // The plan's planned home is where the vehicle stands, unless --home says otherwise.
         if args.home.is_none() {
