@@ -5,6 +5,8 @@
 //! themselves (`tests/tests/*.rs`) start the real `sitl`, `autopilot`, `mission` and `train`
 //! binaries and talk to them with real clients (pymavlink, MAVProxy) over loopback only.
 
+pub mod fuzz;
+
 use anyhow::{Context, Result, bail};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
