@@ -65,6 +65,12 @@ pub const MISSION_COMMANDS: [u16; 7] = [
     CMD_DO_CHANGE_SPEED,
 ];
 
+/// Highest altitude above home of a mission item, a take-off or a reposition, m: the largest
+/// vertical distance PX4's geofence can be set to keep (`GF_MAX_VER_DIST`, `@max 10000`,
+/// `src/modules/navigator/geofence_params.c`); beyond it no PX4 vehicle could be fenced, and
+/// a gate there is a typo (issue 16: 3.4e38 m was accepted).
+pub const MAX_HEIGHT_ABOVE_HOME_M: f64 = 10_000.0;
+
 /// Largest half width / half height of a gate (waypoint param2 / param3), m: far beyond any
 /// field we fly in, small enough that sizes stay finite numbers.
 pub const MAX_GATE_HALF_SIZE_M: f64 = 10_000.0;
@@ -256,6 +262,16 @@ fn check_position(it: &RawItem, home: &Geo) -> Result<f64, Problem> {
         return Err((
             "altitude (param7)",
             format!("{} is not a finite altitude", it.params[6]),
+            MavMissionResult::MAV_MISSION_INVALID_PARAM7,
+        ));
+    }
+    if rel_alt > MAX_HEIGHT_ABOVE_HOME_M {
+        return Err((
+            "altitude (param7)",
+            format!(
+                "altitude {rel_alt} m above home is higher than {MAX_HEIGHT_ABOVE_HOME_M} m \
+                 (PX4's highest GF_MAX_VER_DIST)"
+            ),
             MavMissionResult::MAV_MISSION_INVALID_PARAM7,
         ));
     }

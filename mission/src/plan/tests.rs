@@ -536,3 +536,32 @@ fn a_plan_of_2001_items_is_refused() {
         assert_ne!(field, "mission.items");
     }
 }
+
+/// Issue 16: no upper limit on a gate's or a take-off's altitude (3.4e38 m loaded). Now
+/// above [`crate::items::MAX_HEIGHT_ABOVE_HOME_M`] (10 km, PX4's highest GF_MAX_VER_DIST)
+/// is refused, in both frames.
+#[test]
+fn a_gate_or_takeoff_beyond_10_km_above_home_is_refused() {
+    let text = edit(
+        "[0, 0, 0, null, 47.397922, 8.545594, 10]",
+        "[0, 0, 0, null, 47.397922, 8.545594, 3.4e38]",
+    );
+    let (i, f, p) = item_error(&text);
+    assert_eq!((i, f.as_str()), (1, "params[6] (altitude)"));
+    assert!(p.contains("higher than 10000 m"), "{p}");
+    // AMSL frame: home is 488 m AMSL; 10,489 m AMSL is 10,001 m above it.
+    let (i, _, p) = item_error(&edit("8.545860, 500]", "8.545860, 10489]"));
+    assert_eq!(i, 2);
+    assert!(p.contains("higher than"), "{p}");
+    let text = edit(
+        "[0, 0, 0, null, 47.397742, 8.545594, 10]",
+        "[0, 0, 0, null, 47.397742, 8.545594, 10001]",
+    );
+    assert_eq!(item_error(&text).0, 0);
+    // At the limit is accepted.
+    let text = edit(
+        "[0, 0, 0, null, 47.397922, 8.545594, 10]",
+        "[0, 0, 0, null, 47.397922, 8.545594, 10000]",
+    );
+    assert!(parse(&text).is_ok());
+}

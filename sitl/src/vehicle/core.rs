@@ -46,6 +46,8 @@ mod commander;
 mod commands;
 mod fence;
 mod ftp;
+#[cfg(test)]
+mod height_limit_tests;
 mod logger;
 mod mission_manager;
 mod navigator;

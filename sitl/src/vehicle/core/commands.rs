@@ -261,6 +261,9 @@ impl Vehicle {
                 } else {
                     f64::from(self.params.f(Param::MIS_TAKEOFF_ALT))
                 };
+                if rel > mission::items::MAX_HEIGHT_ABOVE_HOME_M {
+                    return self.refuse_height("Takeoff", rel);
+                }
                 self.takeoff_or_wait(rel.max(0.5));
                 MAV_RESULT_ACCEPTED
             }
@@ -312,6 +315,19 @@ impl Vehicle {
     }
 
     /// DO_REPOSITION: fly to a point and hold there (navigator).
+    /// A take-off or reposition above [`mission::items::MAX_HEIGHT_ABOVE_HOME_M`]: refused,
+    /// with a text saying why.
+    fn refuse_height(&mut self, what: &str, above_home_m: f64) -> MavResult {
+        self.statustext(
+            MavSeverity::MAV_SEVERITY_CRITICAL,
+            &format!(
+                "{what} denied: {above_home_m:.0} m above home, max {:.0}",
+                mission::items::MAX_HEIGHT_ABOVE_HOME_M
+            ),
+        );
+        MavResult::MAV_RESULT_DENIED
+    }
+
     fn cmd_reposition(&mut self, a: &CmdArgs) -> MavResult {
         use MavResult::*;
         if !self.commander.armed || self.landed {
@@ -337,6 +353,9 @@ impl Vehicle {
         let target = self.origin.to_ned(&Geo::new(lat, lon, alt));
         if !target.iter().all(|c| c.is_finite()) {
             return MAV_RESULT_DENIED;
+        }
+        if alt - self.home.geo.alt_m > mission::items::MAX_HEIGHT_ABOVE_HOME_M {
+            return self.refuse_height("Reposition", alt - self.home.geo.alt_m);
         }
         // param4: yaw in radians, NaN keeps the heading (PX4 `navigator_main.cpp`,
         // VEHICLE_CMD_DO_REPOSITION; MAVSDK's `goto_location` sends radians too).
