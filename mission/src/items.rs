@@ -413,20 +413,24 @@ pub(crate) fn frame_from_u8(f: u8) -> MavFrame {
 }
 
 /// A vehicle's check of one received item of a plan of `mission_type` (what its MISSION_ACK
-/// says when an item is refused). Flight plans: [`check_item`] against a home at sea level
-/// for AMSL frames is not possible on a vehicle without a home, so only the relative-altitude
-/// rule is applied there; fence and rally plans: their commands and global frames.
+/// says when an item is refused). Flight plans: [`check_item`] against the vehicle's `home`;
+/// without one, an item in an AMSL frame (0, 5) cannot be judged and is refused (PX4's
+/// mission feasibility checks compare with home too, `MissionFeasibilityChecker`), relative
+/// ones are checked as usual. Fence and rally plans: their commands and global frames.
 pub fn vehicle_check(
     mission_type: MavMissionType,
     it: &MISSION_ITEM_INT_DATA,
+    home: Option<&Geo>,
 ) -> Result<(), MavMissionResult> {
     let raw = RawItem::from_mavlink(it);
     match mission_type {
         MavMissionType::MAV_MISSION_TYPE_MISSION => {
-            // AMSL frames compare with home; use a home at -inf altitude so only the
-            // relative-altitude rule applies.
-            let home = Geo::new(0.0, 0.0, f64::NEG_INFINITY);
-            match check_item(it.seq as usize, &raw, &home) {
+            // Without a home, one at -inf altitude: an AMSL item's height above it is not
+            // finite (refused), a relative item does not use it. (Until issue 16 this was
+            // used even where the vehicle knew its home: AMSL items were always refused.)
+            let unknown = Geo::new(0.0, 0.0, f64::NEG_INFINITY);
+            let home = home.unwrap_or(&unknown);
+            match check_item(it.seq as usize, &raw, home) {
                 Ok(_) => Ok(()),
                 Err(e) => Err(e.result),
             }

@@ -29,9 +29,11 @@ pub enum ServerEvent {
     },
 }
 
-/// Item check applied to every received item: `Err(result)` refuses the upload with that
-/// `MISSION_ACK` result.
-pub type ItemCheck = fn(MavMissionType, &MISSION_ITEM_INT_DATA) -> Result<(), MavMissionResult>;
+/// Item check applied to every received item, with the vehicle's home when it is known
+/// ([`MissionServer::set_home`]): `Err(result)` refuses the upload with that `MISSION_ACK`
+/// result.
+pub type ItemCheck =
+    fn(MavMissionType, &MISSION_ITEM_INT_DATA, Option<&crate::Geo>) -> Result<(), MavMissionResult>;
 
 /// Check of a whole received plan, run once its last item has arrived and before it replaces
 /// the stored one: `Err` refuses the upload with the error's `MISSION_ACK` result (and a
@@ -72,6 +74,8 @@ pub struct MissionServer {
     last_upload: Option<(Peer, MavMissionType, u16)>,
     check: ItemCheck,
     plan_check: Option<PlanCheck>,
+    /// The vehicle's home, for the item check.
+    home: Option<crate::Geo>,
     tx: VecDeque<MavMessage>,
     events: VecDeque<ServerEvent>,
     dropped: u64,
@@ -93,6 +97,7 @@ impl MissionServer {
             last_upload: None,
             check: vehicle_check,
             plan_check: None,
+            home: None,
             tx: VecDeque::new(),
             events: VecDeque::new(),
             dropped: 0,
@@ -103,6 +108,12 @@ impl MissionServer {
     pub fn with_item_check(mut self, check: ItemCheck) -> Self {
         self.check = check;
         self
+    }
+
+    /// The vehicle's home, against which items in AMSL frames are checked (none: such items
+    /// are refused, their height above home cannot be judged).
+    pub fn set_home(&mut self, home: crate::Geo) {
+        self.home = Some(home);
     }
 
     /// Check every completed upload as a whole with `check` (none by default).
@@ -548,7 +559,7 @@ impl MissionServer {
             self.request(peer, mission_type, next);
             return;
         }
-        if let Err(result) = (self.check)(mission_type, &item) {
+        if let Err(result) = (self.check)(mission_type, &item, self.home.as_ref()) {
             self.fail_upload(peer, mission_type, result, true);
             return;
         }

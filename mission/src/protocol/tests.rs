@@ -718,3 +718,48 @@ proptest! {
         prop_assert!(!l.server.is_busy());
     }
 }
+
+/// Issue 16: AMSL-frame waypoints (MAV_FRAME_GLOBAL 0 and GLOBAL_INT 5) were always refused
+/// over MAVLink (the vehicle checked them against a home at minus infinity). With the
+/// vehicle's home known they are checked against it: above home accepted, below refused.
+#[test]
+fn amsl_frame_waypoints_are_checked_against_the_vehicles_home() {
+    let home = crate::PX4_SITL_HOME;
+    let amsl = |frame, above_home_m: f64| {
+        let mut items = mission_items(1);
+        for it in items.iter_mut() {
+            if it.frame == MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+                || it.frame == MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+            {
+                it.frame = frame;
+                it.z = (home.alt_m + above_home_m) as f32;
+            }
+        }
+        items
+    };
+    let upload = |items: Vec<MISSION_ITEM_INT_DATA>, with_home: bool| {
+        let mut l = Link::new();
+        if with_home {
+            l.server.set_home(home);
+        }
+        l.client
+            .start_upload(0, MavMissionType::MAV_MISSION_TYPE_MISSION, items)
+            .unwrap();
+        l.run(60_000)
+    };
+    for frame in [MavFrame::MAV_FRAME_GLOBAL, MavFrame::MAV_FRAME_GLOBAL_INT] {
+        assert!(
+            matches!(upload(amsl(frame, 3.0), true), Some(Ok(_))),
+            "{frame:?} above home"
+        );
+        assert_eq!(
+            upload(amsl(frame, -5.0), true),
+            Some(Err(ClientError::Rejected(
+                MavMissionResult::MAV_MISSION_INVALID_PARAM7
+            ))),
+            "{frame:?} below home"
+        );
+        // Without a home the height above it cannot be judged.
+        assert!(matches!(upload(amsl(frame, 3.0), false), Some(Err(_))));
+    }
+}

@@ -538,6 +538,8 @@ impl Vehicle {
         if self.handle_offboard_setpoint(wall_us, msg) {
             return;
         }
+        // AMSL items are checked against where the vehicle's home is now.
+        self.missions.gcs.set_home(self.home.geo);
         if self
             .missions
             .gcs
@@ -563,6 +565,7 @@ impl Vehicle {
                 }
             }
             _ => {
+                self.missions.policy.set_home(self.home.geo);
                 if self
                     .missions
                     .policy
