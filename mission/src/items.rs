@@ -65,6 +65,12 @@ pub const MISSION_COMMANDS: [u16; 7] = [
     CMD_DO_CHANGE_SPEED,
 ];
 
+/// Highest altitude above home of a mission item, a take-off or a reposition, m: the largest
+/// vertical distance PX4's geofence can be set to keep (`GF_MAX_VER_DIST`, `@max 10000`,
+/// `src/modules/navigator/geofence_params.c`); beyond it no PX4 vehicle could be fenced, and
+/// a gate there is a typo (issue 16: 3.4e38 m was accepted).
+pub const MAX_HEIGHT_ABOVE_HOME_M: f64 = 10_000.0;
+
 /// Largest half width / half height of a gate (waypoint param2 / param3), m: far beyond any
 /// field we fly in, small enough that sizes stay finite numbers.
 pub const MAX_GATE_HALF_SIZE_M: f64 = 10_000.0;
@@ -259,6 +265,16 @@ fn check_position(it: &RawItem, home: &Geo) -> Result<f64, Problem> {
             MavMissionResult::MAV_MISSION_INVALID_PARAM7,
         ));
     }
+    if rel_alt > MAX_HEIGHT_ABOVE_HOME_M {
+        return Err((
+            "altitude (param7)",
+            format!(
+                "altitude {rel_alt} m above home is higher than {MAX_HEIGHT_ABOVE_HOME_M} m \
+                 (PX4's highest GF_MAX_VER_DIST)"
+            ),
+            MavMissionResult::MAV_MISSION_INVALID_PARAM7,
+        ));
+    }
     if it.command != CMD_NAV_LAND && rel_alt < 0.0 {
         return Err((
             "altitude (param7)",
@@ -397,20 +413,24 @@ pub(crate) fn frame_from_u8(f: u8) -> MavFrame {
 }
 
 /// A vehicle's check of one received item of a plan of `mission_type` (what its MISSION_ACK
-/// says when an item is refused). Flight plans: [`check_item`] against a home at sea level
-/// for AMSL frames is not possible on a vehicle without a home, so only the relative-altitude
-/// rule is applied there; fence and rally plans: their commands and global frames.
+/// says when an item is refused). Flight plans: [`check_item`] against the vehicle's `home`;
+/// without one, an item in an AMSL frame (0, 5) cannot be judged and is refused (PX4's
+/// mission feasibility checks compare with home too, `MissionFeasibilityChecker`), relative
+/// ones are checked as usual. Fence and rally plans: their commands and global frames.
 pub fn vehicle_check(
     mission_type: MavMissionType,
     it: &MISSION_ITEM_INT_DATA,
+    home: Option<&Geo>,
 ) -> Result<(), MavMissionResult> {
     let raw = RawItem::from_mavlink(it);
     match mission_type {
         MavMissionType::MAV_MISSION_TYPE_MISSION => {
-            // AMSL frames compare with home; use a home at -inf altitude so only the
-            // relative-altitude rule applies.
-            let home = Geo::new(0.0, 0.0, f64::NEG_INFINITY);
-            match check_item(it.seq as usize, &raw, &home) {
+            // Without a home, one at -inf altitude: an AMSL item's height above it is not
+            // finite (refused), a relative item does not use it. (Until issue 16 this was
+            // used even where the vehicle knew its home: AMSL items were always refused.)
+            let unknown = Geo::new(0.0, 0.0, f64::NEG_INFINITY);
+            let home = home.unwrap_or(&unknown);
+            match check_item(it.seq as usize, &raw, home) {
                 Ok(_) => Ok(()),
                 Err(e) => Err(e.result),
             }

@@ -29,9 +29,11 @@ pub enum ServerEvent {
     },
 }
 
-/// Item check applied to every received item: `Err(result)` refuses the upload with that
-/// `MISSION_ACK` result.
-pub type ItemCheck = fn(MavMissionType, &MISSION_ITEM_INT_DATA) -> Result<(), MavMissionResult>;
+/// Item check applied to every received item, with the vehicle's home when it is known
+/// ([`MissionServer::set_home`]): `Err(result)` refuses the upload with that `MISSION_ACK`
+/// result.
+pub type ItemCheck =
+    fn(MavMissionType, &MISSION_ITEM_INT_DATA, Option<&crate::Geo>) -> Result<(), MavMissionResult>;
 
 /// Check of a whole received plan, run once its last item has arrived and before it replaces
 /// the stored one: `Err` refuses the upload with the error's `MISSION_ACK` result (and a
@@ -49,6 +51,8 @@ enum ServerState {
         items: Vec<MISSION_ITEM_INT_DATA>,
         deadline_ms: u64,
         retries: u32,
+        /// When the uploading peer was last heard, for [`UPLOAD_TIMEOUT_MS`].
+        last_recv_ms: u64,
     },
     Sending {
         peer: Peer,
@@ -70,6 +74,8 @@ pub struct MissionServer {
     last_upload: Option<(Peer, MavMissionType, u16)>,
     check: ItemCheck,
     plan_check: Option<PlanCheck>,
+    /// The vehicle's home, for the item check.
+    home: Option<crate::Geo>,
     tx: VecDeque<MavMessage>,
     events: VecDeque<ServerEvent>,
     dropped: u64,
@@ -91,6 +97,7 @@ impl MissionServer {
             last_upload: None,
             check: vehicle_check,
             plan_check: None,
+            home: None,
             tx: VecDeque::new(),
             events: VecDeque::new(),
             dropped: 0,
@@ -101,6 +108,12 @@ impl MissionServer {
     pub fn with_item_check(mut self, check: ItemCheck) -> Self {
         self.check = check;
         self
+    }
+
+    /// The vehicle's home, against which items in AMSL frames are checked (none: such items
+    /// are refused, their height above home cannot be judged).
+    pub fn set_home(&mut self, home: crate::Geo) {
+        self.home = Some(home);
     }
 
     /// Check every completed upload as a whole with `check` (none by default).
@@ -489,6 +502,7 @@ impl MissionServer {
             items: Vec::with_capacity(count as usize),
             deadline_ms: now_ms + ITEM_TIMEOUT_MS,
             retries: 0,
+            last_recv_ms: now_ms,
         };
         self.request(peer, mission_type, 0);
     }
@@ -501,6 +515,7 @@ impl MissionServer {
             items,
             deadline_ms,
             retries,
+            last_recv_ms,
         } = &mut self.state
         else {
             // Not receiving. If this repeats the last item of the upload just completed, our
@@ -525,6 +540,7 @@ impl MissionServer {
             return;
         }
         let (peer, mission_type, count) = (*p, *mission_type, *count);
+        *last_recv_ms = now_ms;
         if item.mission_type != mission_type {
             self.dropped += 1;
             return;
@@ -543,7 +559,7 @@ impl MissionServer {
             self.request(peer, mission_type, next);
             return;
         }
-        if let Err(result) = (self.check)(mission_type, &item) {
+        if let Err(result) = (self.check)(mission_type, &item, self.home.as_ref()) {
             self.fail_upload(peer, mission_type, result, true);
             return;
         }
@@ -651,13 +667,16 @@ impl MissionServer {
                 items,
                 deadline_ms,
                 retries,
+                last_recv_ms,
                 ..
             } => {
                 if now_ms < *deadline_ms {
                     return;
                 }
                 let (peer, t, next) = (*peer, *mission_type, items.len() as u16);
-                if *retries < MAX_RETRIES {
+                // PX4 re-requests every 250 ms for as long as the sender was heard within
+                // its protocol timeout (5 s), then gives up.
+                if now_ms.saturating_sub(*last_recv_ms) < UPLOAD_TIMEOUT_MS {
                     *retries += 1;
                     *deadline_ms = now_ms + ITEM_TIMEOUT_MS;
                     self.request(peer, t, next);
