@@ -53,9 +53,9 @@ mod mission_manager;
 mod navigator;
 mod offboard_control;
 mod orbit;
-mod signing;
 #[cfg(test)]
 mod policy_failure_tests;
+mod signing;
 #[cfg(test)]
 pub(super) mod test_sim;
 
