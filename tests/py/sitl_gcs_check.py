@@ -10,6 +10,7 @@ fleet_home (needs `sitl --vehicles 2`), qgc_setup, qgc_plan, orbit.
 """
 
 import math
+import re
 import os
 import socket
 import struct
@@ -217,9 +218,21 @@ def check_params():
     # The build's git hash where PX4 puts its own, as QGroundControl reads it (bytes reversed).
     head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                           cwd=os.path.dirname(os.path.abspath(__file__)))
+    # PX4's layout: the whole hash in middleware_custom_version; in flight_custom_version the
+    # hash's first 10 hex digits and, in bytes 2, 1, 0, the vendor version QGC shows (0.1.0).
+    full = bytes(v.middleware_custom_version)[::-1].hex()
     shown = bytes(v.flight_custom_version)[::-1].hex()
     if head.returncode == 0:
-        assert shown == head.stdout.strip()[:16], (shown, head.stdout)
+        assert full == head.stdout.strip()[:16], (full, head.stdout)
+        assert shown[:10] == head.stdout.strip()[:10], (shown, head.stdout)
+    cv = v.flight_custom_version
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    with open(os.path.join(root, "Cargo.toml")) as f:
+        ours = re.search(r'^version = "(\d+)\.(\d+)\.(\d+)"', f.read(), re.M).groups()
+    assert (cv[2], cv[1], cv[0]) == tuple(int(x) for x in ours), (cv, ours)
+    for cap in (m.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET, m.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION,
+                m.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT, m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT):
+        assert v.capabilities & cap, (cap, v.capabilities)
     assert (v.flight_sw_version >> 24, (v.flight_sw_version >> 16) & 0xFF) == (1, 15), v
 
 

@@ -452,6 +452,9 @@ pub fn frame_origin(v: &View<'_>) -> MavMessage {
 /// AUTOPILOT_VERSION: the capabilities QGroundControl and MAVSDK look for; FTP only when the
 /// storage directory is served (the FTP spec's "Protocol Discovery": set by a component that
 /// supports FTP v1, by no other).
+// PX4 still sets MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT (deprecated in common.xml in 2022 for the
+// PARAM_ENCODE_* bits); an older ground station looks for it.
+#[allow(deprecated)]
 pub fn autopilot_version(uid: u64, ftp: bool) -> MavMessage {
     use MavProtocolCapability as C;
     let ftp = if ftp {
@@ -462,11 +465,16 @@ pub fn autopilot_version(uid: u64, ftp: bool) -> MavMessage {
     let mut uid2 = [0u8; 18];
     uid2[..8].copy_from_slice(&uid.to_le_bytes());
     MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+        // PX4's set (`Mavlink::send_autopilot_capabilities`), FTP only when it is served.
         capabilities: C::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
             | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | C::MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
             | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
             | C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | C::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
             | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | C::MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
             | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
             | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
             | ftp,
@@ -474,15 +482,15 @@ pub fn autopilot_version(uid: u64, ftp: bool) -> MavMessage {
         // PX4 encodes versions as major << 24 | minor << 16 | patch << 8 | type (255 = release).
         // 1.15.0: the PX4 release whose MAVLink behaviour we follow, which ground stations gate
         // features on (QGroundControl's PX4 plugin compares it); the build is told apart by
-        // its git hash in `flight_custom_version`.
+        // its git hash and our own version in the custom versions, as PX4 fills them.
         flight_sw_version: (1 << 24) | (15 << 16) | 0xFF,
         middleware_sw_version: (1 << 24) | (15 << 16) | 0xFF,
         os_sw_version: 0,
         board_version: 0,
         vendor_id: 0,
         product_id: 0,
-        flight_custom_version: git_hash_binary(),
-        middleware_custom_version: [0; 8],
+        flight_custom_version: flight_custom_version(),
+        middleware_custom_version: git_hash_binary(),
         os_custom_version: [0; 8],
         uid2,
     })
@@ -509,6 +517,18 @@ pub fn git_hash_binary() -> [u8; 8] {
     let hex = env!("SITL_GIT_HASH16");
     let v = u64::from_str_radix(hex, 16).unwrap_or(0);
     v.to_le_bytes()
+}
+
+/// `flight_custom_version` as PX4 fills it (`mavlink_main.cpp`): the git hash's first 10 hex
+/// digits in the high 5 bytes and the vendor version (here this crate's, major.minor.patch) in
+/// the low 3, which QGroundControl shows as the custom firmware version (bytes 2, 1, 0).
+pub fn flight_custom_version() -> [u8; 8] {
+    let hash = u64::from_le_bytes(git_hash_binary()) & 0xFFFF_FFFF_FF00_0000;
+    let part = |s: &str| s.parse::<u64>().unwrap_or(0) & 0xFF;
+    let vendor = (part(env!("CARGO_PKG_VERSION_MAJOR")) << 16)
+        | (part(env!("CARGO_PKG_VERSION_MINOR")) << 8)
+        | part(env!("CARGO_PKG_VERSION_PATCH"));
+    (hash | vendor).to_le_bytes()
 }
 
 /// PROTOCOL_VERSION: deprecated in the spec (2025), still requested by older ground stations.
