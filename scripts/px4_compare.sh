@@ -2,7 +2,7 @@
 # px4_compare.sh: run the same QGroundControl/MAVSDK-style ground-station checks (parameter download,
 # AUTOPILOT_VERSION, HOME_POSITION at boot and after arming 5 m away, a QGC mission flown, DO_ORBIT,
 # DO_CHANGE_SPEED / DO_FLIGHTTERMINATION / SET_MESSAGE_INTERVAL acks, REQUEST_MESSAGE(SYSTEM_TIME),
-# geofence upload and breach) against a real PX4 SITL (SIH) and against our `sitl`, and print a
+# geofence upload and breach, and a second run: a fence breach flown in OFFBOARD with velocity setpoints) against a real PX4 SITL (SIH) and against our `sitl`, and print a
 # table `check | PX4 | ours | same?`. Builds nothing.
 #
 # usage: scripts/px4_compare.sh [OUTDIR]
@@ -12,7 +12,7 @@
 #   SPEED     sim speed factor of both (default 2)
 #   GCS_PORT / AP_PORT  ports of our sitl (default 34550 / 34540)
 #   PY        a python with pymavlink (default $PX4_WORK/venv/bin/python3)
-#   ONLY      px4 | ours (run one side only; the table then uses the other side's previous output)
+#   ONLY      px4 | ours | table (run one side only, or nothing; the table uses the previous output of what is not run)
 set -u
 HERE=$(cd "$(dirname "$0")/.." && pwd)
 OUT=${1:-/tmp/px4-compare}
@@ -615,16 +615,308 @@ out("all_statustext_count", len(L.texts))
 L.stop = True
 out("done", f"{time.time()-T0:.0f} s wall")
 CLIENT_PY
+OFFB=$PX4_WORK/fence_offboard.py
+cat > "$OFFB" <<'OFFB_PY'
+#!/usr/bin/env python3
+"""Ground-station checks, QGC/MAVSDK style, against a PX4-like autopilot on a GCS UDP link.
+Prints `name: value` lines on stdout (diagnostics on stderr). Timeouts are in the autopilot's
+simulated time (time_boot_ms), with a wall-clock cap."""
+import argparse
+import math
+import os
+import struct
+import sys
+import threading
+import time
 
-if [ "$ONLY" != ours ]; then
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+ap = argparse.ArgumentParser()
+ap.add_argument("--url", default="udpin:0.0.0.0:14550")
+ap.add_argument("--speed", type=float, default=1.0, help="nominal sim speed (wall cap only)")
+args = ap.parse_args()
+mav = mavutil.mavlink
+NAN = float("nan")
+R_E = 6371000.0
+PARAMS = ["SYS_AUTOSTART", "MAV_SYS_ID", "CAL_ACC0_ID", "CAL_GYRO0_ID", "CAL_MAG0_ID", "COM_RC_IN_MODE",
+          "RC_MAP_ROLL", "COM_FLTMODE1", "BAT1_SOURCE", "BAT1_N_CELLS", "SDLOG_MODE", "NAV_DLL_ACT",
+          "COM_LOW_BAT_ACT", "RTL_RETURN_ALT", "RTL_DESCEND_ALT", "NAV_ACC_RAD", "MIS_TAKEOFF_ALT",
+          "COM_DL_LOSS_T", "GF_ACTION", "GF_PREDICT", "MC_ORBIT_RAD_MAX", "MPC_XY_CRUISE"]
+T0 = time.time()
+
+
+def out(name, value):
+    print(f"{name}: {value}", flush=True)
+
+
+def log(*a):
+    print(f"[{time.time()-T0:7.1f}w {L.t_sim:8.2f}s]", *a, file=sys.stderr, flush=True)
+
+
+def mode_name(cm):
+    main, sub = (cm >> 16) & 0xff, (cm >> 24) & 0xff
+    mains = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
+             9: "TERMINATION"}
+    autos = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW",
+             9: "PRECLAND"}
+    posc = {0: "POSCTL", 1: "ORBIT", 2: "SLOW"}
+    n = mains.get(main, str(main))
+    if main == 4:
+        n += "." + autos.get(sub, str(sub))
+    elif main == 3:
+        n += "." + posc.get(sub, str(sub))
+    return f"{n}({main}/{sub})"
+
+
+class Link:
+    def __init__(self, url):
+        self.t_sim = 0.0
+        self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190)
+        self.cv = threading.Condition()
+        self.msgs = []
+        self.pos = None
+        self.armed = False
+        self.cm = None
+        self.modes = []  # (t_sim, cm, armed)
+        self.texts = []  # (t_sim, severity, text)
+        self.sys = None
+        self.comp = None
+        self.stop = False
+        self.hb_count = 0
+        self.last_hb_wall = None
+
+    def start(self):
+        hb = self.m.wait_heartbeat(timeout=60)
+        if hb is None:
+            out("heartbeat", "none within 60 s")
+            sys.exit(1)
+        self.sys, self.comp = hb.get_srcSystem(), hb.get_srcComponent()
+        out("heartbeat", f"sys={self.sys} comp={self.comp} type={hb.type} autopilot={hb.autopilot}")
+        threading.Thread(target=self._rx, daemon=True).start()
+        threading.Thread(target=self._hb, daemon=True).start()
+
+    def _hb(self):
+        while not self.stop:
+            self.m.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            time.sleep(1.0)
+
+    def _rx(self):
+        while not self.stop:
+            msg = self.m.recv_match(blocking=True, timeout=0.1)
+            if msg is None:
+                continue
+            t = msg.get_type()
+            if t == "BAD_DATA" or msg.get_srcSystem() != self.sys:
+                continue
+            with self.cv:
+                tb = getattr(msg, "time_boot_ms", None)
+                if tb is not None and msg.get_srcComponent() == self.comp and tb / 1000.0 > self.t_sim:
+                    self.t_sim = tb / 1000.0
+                if t == "GLOBAL_POSITION_INT":
+                    self.pos = msg
+                elif t == "HEARTBEAT" and msg.get_srcComponent() == self.comp:
+                    self.hb_count += 1
+                    self.last_hb_wall = time.time()
+                    armed = bool(msg.base_mode & 128)
+                    if msg.custom_mode != self.cm or armed != self.armed:
+                        self.modes.append((self.t_sim, msg.custom_mode, armed))
+                        log("MODE", mode_name(msg.custom_mode), "armed" if armed else "disarmed")
+                    self.cm, self.armed = msg.custom_mode, armed
+                elif t == "STATUSTEXT":
+                    sid = getattr(msg, "id", 0)
+                    if sid and self.texts and self.texts[-1][3] == sid:
+                        t_, sev_, txt_, _ = self.texts[-1]
+                        self.texts[-1] = (t_, sev_, txt_ + msg.text, sid)
+                    else:
+                        self.texts.append((self.t_sim, msg.severity, msg.text, sid))
+                    log("STATUSTEXT", msg.severity, msg.text)
+                self.msgs.append(msg)
+                self.cv.notify_all()
+
+    def mark(self):
+        with self.cv:
+            return (id(self.msgs[-1]) if self.msgs else None), len(self.msgs), self.t_sim
+
+    def wait(self, pred, timeout, since=None):
+        """wait for a message (after `since` = self.mark()) satisfying pred; timeout in sim-s."""
+        t_start_sim = self.t_sim
+        wall_end = time.time() + timeout / max(args.speed, 0.1) * 3 + 5
+        # scan from the position of 'since'
+        with self.cv:
+            idx = len(self.msgs)
+            if since is not None:
+                idx = max(0, min(len(self.msgs), since[1]))
+                # adjust for trimming
+                if since[0] is not None:
+                    for i in range(len(self.msgs) - 1, -1, -1):
+                        if id(self.msgs[i]) == since[0]:
+                            idx = i + 1
+                            break
+            while True:
+                while idx < len(self.msgs):
+                    msg = self.msgs[idx]
+                    idx += 1
+                    if pred(msg):
+                        return msg
+                if self.t_sim - t_start_sim > timeout or time.time() > wall_end:
+                    return None
+                if idx > len(self.msgs):
+                    idx = len(self.msgs)
+                self.cv.wait(0.1)
+
+    def sleep_sim(self, s):
+        t0 = self.t_sim
+        wall_end = time.time() + s / max(args.speed, 0.1) * 3 + 5
+        while self.t_sim - t0 < s and time.time() < wall_end:
+            time.sleep(0.02)
+
+    # ---- commands
+    def cmd_long(self, command, *p, timeout=3.0, retries=3):
+        p = list(p) + [0] * (7 - len(p))
+        for attempt in range(retries):
+            mk = self.mark()
+            self.m.mav.command_long_send(self.sys, self.comp, command, attempt, *p)
+            ack = self.wait(lambda x: x.get_type() == "COMMAND_ACK" and x.command == command and x.result != 5,
+                            timeout, mk)
+            if ack is not None:
+                return ack.result
+        return None
+
+    def cmd_int(self, command, frame, p1, p2, p3, p4, x, y, z, timeout=3.0, retries=3):
+        for attempt in range(retries):
+            mk = self.mark()
+            self.m.mav.command_int_send(self.sys, self.comp, frame, command, 0, 0, p1, p2, p3, p4, x, y, z)
+            ack = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command and m.result != 5,
+                            timeout, mk)
+            if ack is not None:
+                return ack.result
+        return None
+
+    def cmd_int_qgc(self, name, command, p1, p2, p3, p4, x, y, z):
+        """as QGC: COMMAND_INT in MAV_FRAME_GLOBAL; if not accepted, again in MAV_FRAME_GLOBAL_INT"""
+        r = self.cmd_int(command, mav.MAV_FRAME_GLOBAL, p1, p2, p3, p4, x, y, z)
+        out(f"{name}.ack_frame_GLOBAL(0)", r)
+        if r != 0:
+            r = self.cmd_int(command, mav.MAV_FRAME_GLOBAL_INT, p1, p2, p3, p4, x, y, z)
+            out(f"{name}.ack_frame_GLOBAL_INT(5)", r)
+        return r
+
+    def request(self, msgid, typ, timeout=3.0):
+        mk = self.mark()
+        res = self.cmd_long(mav.MAV_CMD_REQUEST_MESSAGE, msgid, timeout=timeout, retries=1)
+        msg = self.wait(lambda m: m.get_type() == typ, timeout, mk)
+        return res, msg
+
+    def param_set(self, name, value, ptype):
+        if ptype == mav.MAV_PARAM_TYPE_INT32:
+            fv = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        else:
+            fv = float(value)
+        for _ in range(3):
+            mk = self.mark()
+            self.m.mav.param_set_send(self.sys, self.comp, name.encode(), fv, ptype)
+            pv = self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 3.0, mk)
+            if pv is not None:
+                return decode(pv)
+        return None
+
+
+def decode(pv):
+    if pv.param_type in (mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_REAL64):
+        return ("FLOAT", round(pv.param_value, 6))
+    raw = struct.pack("<f", pv.param_value)
+    if pv.param_type in (mav.MAV_PARAM_TYPE_INT32,):
+        return ("INT32", struct.unpack("<i", raw)[0])
+    if pv.param_type == mav.MAV_PARAM_TYPE_UINT32:
+        return ("UINT32", struct.unpack("<I", raw)[0])
+    return (f"type{pv.param_type}", struct.unpack("<i", raw)[0])
+
+
+
+L = Link(args.url)
+L.start()
+time.sleep(1.5)
+for mid in (30, 31, 32, 1, 24, 74, 147, 245, 230, 231, 83, 85, 141, 241, 29, 132):
+    L.cmd_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1000000, timeout=1.0, retries=1)
+L.cmd_long(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 100000, timeout=1.0, retries=1)
+L.sleep_sim(2)
+p = L.pos
+lat0, lon0 = p.lat, p.lon
+def ne(lat, lon):
+    dn = (lat - lat0) * 1e-7 * math.pi / 180 * R_E
+    de = (lon - lon0) * 1e-7 * math.pi / 180 * R_E * math.cos(lat0 * 1e-7 * math.pi / 180)
+    return dn, de
+def offs(lat, lon, dn, de):
+    return (int(round(lat + dn / R_E * 180 / math.pi * 1e7)),
+            int(round(lon + de / (R_E * math.cos(lat * 1e-7 * math.pi / 180)) * 180 / math.pi * 1e7)))
+def item(cmd, frame, p=(0, 0, 0, 0), x=0, y=0, z=0.0):
+    return dict(cmd=cmd, frame=frame, p=[float(v) for v in p], x=x, y=y, z=float(z))
+def upload(items, mtype):
+    mk = L.mark()
+    L.m.mav.mission_count_send(L.sys, L.comp, len(items), mtype)
+    while True:
+        msg = L.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
+                     and getattr(m, "mission_type", 0) == mtype, 5.0, mk)
+        if msg is None:
+            return "timeout"
+        mk = L.mark()
+        if msg.get_type() == "MISSION_ACK":
+            return msg.type
+        it = items[msg.seq]
+        L.m.mav.mission_item_int_send(L.sys, L.comp, msg.seq, it["frame"], it["cmd"], 0, 1, *it["p"], it["x"], it["y"], it["z"], mtype)
+# clear the mission (PX4 checks stored mission waypoints against the fence)
+out("offb.mission_clear", L.cmd_long(0) if False else upload([], 0))
+FV = mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+corners = [offs(lat0, lon0, n_, e_) for n_, e_ in ((20, -20), (20, 20), (-20, 20), (-20, -20))]
+out("offb.fence.square.ack", upload([item(FV, 0, (4, 0, 0, 0), c[0], c[1], 0) for c in corners], 1))
+out("offb.GF_ACTION=3", L.param_set("GF_ACTION", 3, mav.MAV_PARAM_TYPE_INT32))
+t0 = L.t_sim
+while True:
+    r = L.cmd_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=2.0, retries=1)
+    if r == 0 or L.t_sim - t0 > 30:
+        break
+    L.sleep_sim(1)
+out("offb.arm", r)
+out("offb.takeoff", L.cmd_long(mav.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, NAN, NAN, NAN, NAN))
+L.sleep_sim(8)
+stop_sp = [False]
+def sp():
+    while not stop_sp[0]:
+        # velocity 3 m/s north, LOCAL_NED; type_mask: ignore pos, acc, yaw, yaw rate
+        L.m.mav.set_position_target_local_ned_send(0, L.sys, L.comp, mav.MAV_FRAME_LOCAL_NED, 0b110111000111,
+                                                   0, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0)
+        time.sleep(0.05)
+threading.Thread(target=sp, daemon=True).start()
+L.sleep_sim(1)
+ntext, nmode, tr = len(L.texts), len(L.modes), L.t_sim
+out("offb.set_mode_offboard", L.cmd_long(mav.MAV_CMD_DO_SET_MODE, 1, 6, 0))
+maxn = -1e9
+while L.t_sim - tr < 30:
+    dn, de = ne(L.pos.lat, L.pos.lon)
+    maxn = max(maxn, dn)
+    time.sleep(0.05)
+stop_sp[0] = True
+out("offb.modes_after", " -> ".join(f"{mode_name(cm)}@{t-tr:.1f}s" for t, cm, a in L.modes[nmode:]) or "none")
+out("offb.statustext_after", " | ".join(f"{t-tr:.1f}s {x.strip()}" for t, s_, x, _ in L.texts[ntext:]) or "none")
+out("offb.max_north", f"{maxn:.2f} m (fence edge 20 m)")
+out("offb.mode_at_end", mode_name(L.cm))
+L.cmd_long(mav.MAV_CMD_NAV_LAND)
+L.stop = True
+OFFB_PY
+
+if [ "$ONLY" != ours ] && [ "$ONLY" != table ]; then
 	[ -x "$PX4_WORK/PX4-Autopilot/build/px4_sitl_sih/bin/px4" ] || { echo "no PX4 build under $PX4_WORK"; exit 1; }
 	echo "== PX4 SITL (SIH) at speed $SPEED =="
 	WORK=$PX4_WORK SMOKE=$CLIENT timeout 1200 bash "$PX4_RUN" "$SPEED" --speed "$SPEED" \
 		> "$OUT/px4.out" 2> "$OUT/px4.err"
 	echo "px4: rc=$? ($OUT/px4.out, client log $OUT/px4.err)"
 	cp "$PX4_WORK/run_speed$SPEED/px4.log" "$OUT/px4.log" 2>/dev/null || true
+	WORK=$PX4_WORK SMOKE=$OFFB timeout 600 bash "$PX4_RUN" "$SPEED" --speed "$SPEED" \
+		> "$OUT/px4-offb.out" 2> "$OUT/px4-offb.err"
+	echo "px4 (offboard fence breach): rc=$? ($OUT/px4-offb.out)"
 fi
-if [ "$ONLY" != px4 ]; then
+if [ "$ONLY" != px4 ] && [ "$ONLY" != table ]; then
 	[ -x "$SITL" ] || { echo "no sitl binary at $SITL"; exit 1; }
 	echo "== ours: $SITL --speed $SPEED =="
 	rm -rf "$OUT/ours-storage"
@@ -635,8 +927,18 @@ if [ "$ONLY" != px4 ]; then
 	timeout 1200 "$PY" "$CLIENT" --url "udpin:127.0.0.1:$GCS_PORT" --speed "$SPEED" > "$OUT/ours.out" 2> "$OUT/ours.err"
 	echo "ours: rc=$? ($OUT/ours.out, client log $OUT/ours.err)"
 	kill "$SITL_PID" 2>/dev/null; wait "$SITL_PID" 2>/dev/null
+	rm -rf "$OUT/ours-storage"
+	"$SITL" --udp "$GCS_PORT" --autopilot-port "$AP_PORT" --speed "$SPEED" --storage "$OUT/ours-storage" \
+		> "$OUT/sitl-offb.log" 2>&1 &
+	SITL_PID=$!
+	sleep 1
+	timeout 600 "$PY" "$OFFB" --url "udpin:127.0.0.1:$GCS_PORT" --speed "$SPEED" > "$OUT/ours-offb.out" 2> "$OUT/ours-offb.err"
+	echo "ours (offboard fence breach): rc=$? ($OUT/ours-offb.out)"
+	kill "$SITL_PID" 2>/dev/null; wait "$SITL_PID" 2>/dev/null
 fi
-"$PY" - "$OUT/px4.out" "$OUT/ours.out" <<'TABLE_PY' | tee "$OUT/table.md"
+cat "$OUT/px4.out" "$OUT/px4-offb.out" > "$OUT/px4.all" 2>/dev/null
+cat "$OUT/ours.out" "$OUT/ours-offb.out" > "$OUT/ours.all" 2>/dev/null
+"$PY" - "$OUT/px4.all" "$OUT/ours.all" <<'TABLE_PY' | tee "$OUT/table.md"
 import sys
 def load(p):
     d, order = {}, []
