@@ -507,6 +507,10 @@ def check_rtl():
              "RTL to land and disarm")
     lp = recv("LOCAL_POSITION_NED", 3)
     assert math.hypot(lp.x, lp.y) < 1.5, f"landed {math.hypot(lp.x, lp.y):.1f} m from home"
+    # Disarmed, PX4 is back in a mode one may arm in: Hold (AUTO.LOITER), as PX4 SIH showed.
+    wait_for(lambda x: x.get_type() == "HEARTBEAT" and x.get_srcSystem() == conn.target_system
+             and ((x.custom_mode >> 16) & 0xFF, (x.custom_mode >> 24) & 0xFF) == (4, 3), 5,
+             "Hold after the disarm")
 
 
 def check_gcs_loss():

@@ -833,6 +833,7 @@ impl Vehicle {
             }
         }
         self.auto_disarm();
+        self.update_home_while_landed();
 
         self.run_failsafes();
         self.check_offboard_loss();

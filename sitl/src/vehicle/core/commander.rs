@@ -196,7 +196,36 @@ impl Vehicle {
         self.missions.running = false;
         self.nav = Nav::Idle;
         self.statustext(MavSeverity::MAV_SEVERITY_INFO, why);
+        self.mode_after_disarm();
         MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// After a disarm, PX4 returns to the last mode one may arm in
+    /// (`UserModeIntention::onDisarm`): a vehicle that landed in Return, Land, Takeoff or at
+    /// the end of a mission is in Hold again (what PX4 SIH showed after a QGC mission's RTL,
+    /// `scripts/px4_compare.sh`).
+    fn mode_after_disarm(&mut self) {
+        if matches!(
+            self.commander.mode,
+            FlightMode::Rtl | FlightMode::Land | FlightMode::Takeoff | FlightMode::Mission
+        ) {
+            self.set_mode(FlightMode::Hold);
+        }
+    }
+
+    /// PX4 moves home to where a landed, disarmed vehicle now stands once it has moved from it
+    /// (`HomePosition::update` with `hasMovedFromCurrentHomeLocation`: more than
+    /// kMinHomePositionChangeEPH = 1 m horizontally or kMinHomePositionChangeEPV = 1.5 m
+    /// vertically, `HomePosition.hpp`), unless home was set by hand or a mission is in progress.
+    pub(super) fn update_home_while_landed(&mut self) {
+        if self.commander.armed || !self.landed || self.home.manual || self.missions.running {
+            return;
+        }
+        let d = self.state.pos_ned_m - self.home.ned_m;
+        if d.xy().norm() > 1.0 || d.z.abs() > 1.5 {
+            self.home = Home::at(&self.origin, self.state.pos_ned_m);
+            self.send_home(Link::Gcs);
+        }
     }
 
     /// A mode asked for by the operator (or the autopilot); PX4's rules for OFFBOARD
@@ -781,7 +810,7 @@ mod tests {
     }
 
     #[test]
-    fn home_is_set_again_where_the_vehicle_arms() {
+    fn home_is_set_again_where_the_vehicle_lands_and_arms() {
         let mut s = on_pad(1, Vector3::zeros());
         s.run(0.5);
         s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
@@ -801,8 +830,11 @@ mod tests {
             (spot - Vector3::new(-8.0, 5.0, 0.0)).norm() < 0.5,
             "{spot:?}"
         );
-        // Home stays at the pad until the next arming, then moves to where it armed.
-        assert_eq!(s.v.home(), s.v.origin());
+        // Landed and disarmed more than 1 m from home: home moves there (PX4's
+        // `HomePosition::update`), and arming there keeps it there; the mode is Hold again.
+        s.run(0.5);
+        assert_eq!(s.v.home(), s.v.origin().from_ned(&s.v.state().pos_ned_m));
+        assert_eq!(s.v.mode(), FlightMode::Hold);
         s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
         assert_eq!(s.v.home(), s.v.origin().from_ned(&spot));
         s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
