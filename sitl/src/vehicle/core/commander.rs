@@ -463,52 +463,14 @@ mod tests {
         s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
         s.run(6.0);
         // No stream: refused.
-        let r = s.command(
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 4.0, 11.0, 0.0, 0.0, 0.0, 0.0],
-        );
+        let r = s.command(MavCmd::MAV_CMD_DO_SET_MODE, SET_NEURAL_CONTROL);
         assert_eq!(r, MavResult::MAV_RESULT_DENIED);
         // A policy that answers every state with the hover command.
-        let hover = s.v.params().f(Param::MPC_THR_HOVER);
-        let answer = |s: &mut Sim| {
-            let states: Vec<u64> = s
-                .policy_rx
-                .drain(..)
-                .filter_map(|m| match m {
-                    MavMessage::HIL_STATE_QUATERNION(h) => Some(h.time_usec),
-                    _ => None,
-                })
-                .collect();
-            for t in states {
-                let mut controls = [0.0f32; 16];
-                controls[..4].fill(hover);
-                s.send(
-                    Link::Policy,
-                    1,
-                    191,
-                    MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
-                        time_usec: t,
-                        controls,
-                        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-                        flags: HilActuatorControlsFlags::empty(),
-                    }),
-                );
-            }
-        };
         s.send(Link::Policy, 1, 191, heartbeat_gcs());
-        for _ in 0..50 {
-            s.run(0.01);
-            answer(&mut s);
-        }
-        let r = s.command(
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 4.0, 11.0, 0.0, 0.0, 0.0, 0.0],
-        );
+        s.run_answering(0.5);
+        let r = s.command(MavCmd::MAV_CMD_DO_SET_MODE, SET_NEURAL_CONTROL);
         assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
-        for _ in 0..20 {
-            s.run(0.01);
-            answer(&mut s);
-        }
+        s.run_answering(0.2);
         assert!(s.v.policy_flying());
         // Stream stops: after COM_OF_LOSS_T (1 s) the own controller flies again.
         s.run(1.5);

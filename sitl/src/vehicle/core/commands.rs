@@ -953,49 +953,7 @@ mod tests {
     /// repeated request flapped who flies.
     #[test]
     fn a_repeated_state_interval_request_keeps_the_policy_flying() {
-        let mut s = airborne();
-        let hover = s.v.params().f(crate::vehicle::params::Param::MPC_THR_HOVER);
-        let answer = |s: &mut Sim| {
-            let states: Vec<u64> = s
-                .policy_rx
-                .drain(..)
-                .filter_map(|m| match m {
-                    MavMessage::HIL_STATE_QUATERNION(h) => Some(h.time_usec),
-                    _ => None,
-                })
-                .collect();
-            for t in states {
-                let mut controls = [0.0f32; 16];
-                controls[..4].fill(hover);
-                s.send(
-                    Link::Policy,
-                    1,
-                    191,
-                    MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
-                        time_usec: t,
-                        controls,
-                        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-                        flags: HilActuatorControlsFlags::empty(),
-                    }),
-                );
-            }
-        };
-        s.send(Link::Policy, 1, 191, heartbeat_gcs());
-        for _ in 0..50 {
-            s.run(0.01);
-            answer(&mut s);
-        }
-        // Neural Control (AUTO, sub mode EXTERNAL1): the policy flies.
-        let r = s.command(
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, 4.0, 11.0, 0.0, 0.0, 0.0, 0.0],
-        );
-        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
-        for _ in 0..20 {
-            s.run(0.01);
-            answer(&mut s);
-        }
-        assert!(s.v.policy_flying());
+        let mut s = Sim::policy_in_neural_control();
         let interval = s.v.control_period_us() as f32;
         let mut p = [0.0; 7];
         p[0] = HIL_STATE_QUATERNION_DATA::ID as f32;
@@ -1008,7 +966,7 @@ mod tests {
             );
             s.policy_rx.extend(states);
             s.run(0.01);
-            answer(&mut s);
+            s.answer_hover();
             assert!(s.v.policy_flying(), "the request flapped who flies");
         }
     }

@@ -503,36 +503,13 @@ mod tests {
     #[test]
     fn in_offboard_a_streaming_policy_never_flies() {
         let mut s = airborne();
-        let hover = s.v.params().f(Param::MPC_THR_HOVER);
         // A policy answering every state (a hover command), as the autopilot does.
         s.send(Link::Policy, 1, 191, heartbeat_gcs());
         let sp = local(POS_ONLY, [3.0, 0.0, -3.0], [0.0; 3], 0.0);
         stream(&mut s, &sp, 0.2);
         s.command(MavCmd::MAV_CMD_DO_SET_MODE, SET_OFFBOARD);
         for _ in 0..160 {
-            let states: Vec<u64> = s
-                .policy_rx
-                .drain(..)
-                .filter_map(|m| match m {
-                    MavMessage::HIL_STATE_QUATERNION(h) => Some(h.time_usec),
-                    _ => None,
-                })
-                .collect();
-            for t in states {
-                let mut controls = [0.0f32; 16];
-                controls[..4].fill(hover);
-                s.send(
-                    Link::Policy,
-                    1,
-                    191,
-                    MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
-                        time_usec: t,
-                        controls,
-                        mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-                        flags: HilActuatorControlsFlags::empty(),
-                    }),
-                );
-            }
+            s.answer_hover();
             stream(&mut s, &sp, 0.05);
             assert!(!s.v.policy_flying());
         }

@@ -18,69 +18,13 @@ fn set_param_int(s: &mut Sim, name: &str, v: i32) {
     }));
 }
 
-/// The states the vehicle sent since the last call.
-fn new_states(s: &mut Sim) -> Vec<u64> {
-    s.policy_rx
-        .drain(..)
-        .filter_map(|m| match m {
-            MavMessage::HIL_STATE_QUATERNION(h) => Some(h.time_usec),
-            _ => None,
-        })
-        .collect()
-}
-
-/// An autopilot that answers every new state with the hover command (and a heartbeat).
-fn answer_hover(s: &mut Sim) {
-    let hover = s.v.params().f(Param::MPC_THR_HOVER);
-    for t in new_states(s) {
-        let mut controls = [0.0f32; 16];
-        controls[..4].fill(hover);
-        s.send(
-            Link::Policy,
-            1,
-            191,
-            MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
-                time_usec: t,
-                controls,
-                mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-                flags: HilActuatorControlsFlags::empty(),
-            }),
-        );
-    }
-}
-
-/// Armed, 2.5 m up, the policy flying in Neural Control.
-fn policy_in_neural_control() -> Sim {
-    let mut s = Sim::new();
-    s.run(0.2);
-    s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
-    s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [f32::NAN; 7]);
-    s.run(6.0);
-    s.send(Link::Policy, 1, 191, heartbeat_gcs());
-    for _ in 0..50 {
-        s.run(0.01);
-        answer_hover(&mut s);
-    }
-    let r = s.command(
-        MavCmd::MAV_CMD_DO_SET_MODE,
-        [1.0, 4.0, 11.0, 0.0, 0.0, 0.0, 0.0],
-    );
-    assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
-    for _ in 0..20 {
-        s.run(0.01);
-        answer_hover(&mut s);
-    }
-    assert!(s.v.policy_flying());
-    s
-}
-
 #[test]
 fn a_failing_policy_released_by_its_autopilot_hands_back_control_at_once() {
-    let mut s = policy_in_neural_control();
+    let mut s = Sim::policy_in_neural_control();
     s.gcs_rx.clear();
     // The autopilot's policy failed: it answers the newest state with a release.
     s.run(0.01);
-    let t = *new_states(&mut s).last().expect("a state");
+    let t = *s.new_states().last().expect("a state");
     s.send(
         Link::Policy,
         1,
@@ -104,7 +48,7 @@ fn a_failing_policy_released_by_its_autopilot_hands_back_control_at_once() {
     // Releases keep it from taking control again.
     for _ in 0..30 {
         s.run(0.01);
-        for t in new_states(&mut s) {
+        for t in s.new_states() {
             s.send(
                 Link::Policy,
                 1,
@@ -146,7 +90,7 @@ fn losing_the_policy_in_a_mission_runs_the_failsafe_with_com_obl_rc_act() {
     let mut waited = 0;
     while !s.v.policy_flying() {
         s.run(0.01);
-        answer_hover(&mut s);
+        s.answer_hover();
         if waited % 100 == 0 {
             s.send(Link::Policy, 1, 191, heartbeat_gcs());
         }

@@ -4,6 +4,7 @@
 use mavlink::dialects::common::*;
 
 use super::{Config, Link, Vehicle};
+use crate::vehicle::params::Param;
 use crate::vehicle::wire::{LinkStats, decode_datagram, encode_v2};
 // What the tests of the vehicle's parts use besides their module's names (`use test_sim::*`).
 pub(crate) use crate::physics::{Preset, SensorNoise};
@@ -147,7 +148,68 @@ impl Sim {
     pub(crate) fn height(&self) -> f64 {
         -self.v.state().pos_ned_m.z
     }
+
+    /// The `time_usec` of the states the vehicle sent the policy since the last call.
+    pub(crate) fn new_states(&mut self) -> Vec<u64> {
+        self.policy_rx
+            .drain(..)
+            .filter_map(|m| match m {
+                MavMessage::HIL_STATE_QUATERNION(h) => Some(h.time_usec),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// An autopilot (1/191) that answers every new state with the hover command.
+    pub(crate) fn answer_hover(&mut self) {
+        let hover = self.v.params().f(Param::MPC_THR_HOVER);
+        for t in self.new_states() {
+            let mut controls = [0.0f32; 16];
+            controls[..4].fill(hover);
+            self.send(
+                Link::Policy,
+                1,
+                191,
+                MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+                    time_usec: t,
+                    controls,
+                    mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                    flags: HilActuatorControlsFlags::empty(),
+                }),
+            );
+        }
+    }
+
+    /// The hover-answering autopilot heard, then `seconds` of it answering.
+    pub(crate) fn run_answering(&mut self, seconds: f64) {
+        let n = (seconds / 0.01).round() as usize;
+        for _ in 0..n {
+            self.run(0.01);
+            self.answer_hover();
+        }
+    }
+
+    /// Armed, 2.5 m up (MIS_TAKEOFF_ALT), the policy flying in Neural Control.
+    pub(crate) fn policy_in_neural_control() -> Sim {
+        let mut s = Sim::new();
+        s.run(0.2);
+        s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+        s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+        s.run(6.0);
+        s.send(Link::Policy, 1, 191, heartbeat_gcs());
+        s.run_answering(0.5);
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_DO_SET_MODE, SET_NEURAL_CONTROL),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        s.run_answering(0.2);
+        assert!(s.v.policy_flying());
+        s
+    }
 }
+
+/// DO_SET_MODE's params for Neural Control (AUTO, sub mode EXTERNAL1).
+pub(crate) const SET_NEURAL_CONTROL: [f32; 7] = [1.0, 4.0, 11.0, 0.0, 0.0, 0.0, 0.0];
 
 pub(crate) fn heartbeat_gcs() -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
