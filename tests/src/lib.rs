@@ -283,3 +283,43 @@ pub fn wait_for_datagram(port: u16, timeout: Duration) -> Result<()> {
         .with_context(|| format!("no datagram on port {port} within {timeout:?}"))?;
     Ok(())
 }
+
+/// Starts the `sitl` binary for test `test` on two free loopback ports (the GCS link's and the
+/// policy link's) with `extra` flags; returns the process, the GCS port, the policy port and
+/// the test's scratch directory (where the process's output is).
+pub fn spawn_sitl(test: &str, extra: &[&str]) -> Result<(Proc, u16, u16, PathBuf)> {
+    let dir = scratch_dir(test);
+    let port = free_udp_port();
+    let ap = free_udp_port();
+    let mut c = Command::new(bin("sitl"));
+    c.args([
+        "--udp",
+        &port.to_string(),
+        "--autopilot-port",
+        &ap.to_string(),
+    ]);
+    c.args(extra);
+    let p = Proc::spawn("sitl", c, &dir)?;
+    Ok((p, port, ap, dir))
+}
+
+/// Runs the named checks of the pymavlink script `script` (`SCRIPT PORT CHECK...`, each
+/// printing `check NAME: ok`) against a `sitl` started with `extra`; fails naming the first
+/// check that did not pass, or if sitl did not exit cleanly. Returns the script's output.
+pub fn sitl_checks(script: &str, test: &str, names: &[&str], extra: &[&str]) -> Result<String> {
+    let (mut p, port, _, _) = spawn_sitl(test, extra)?;
+    let port_s = port.to_string();
+    let mut args = vec![port_s.as_str()];
+    args.extend_from_slice(names);
+    let out = run_py(script, &args, Duration::from_secs(240));
+    let status = p.interrupt(Duration::from_secs(5))?;
+    let out = out?;
+    for n in names {
+        anyhow::ensure!(
+            out.contains(&format!("check {n}: ok")),
+            "{n} did not pass:\n{out}"
+        );
+    }
+    anyhow::ensure!(status.success(), "sitl exited with {status}");
+    Ok(out)
+}

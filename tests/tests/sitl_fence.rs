@@ -6,53 +6,29 @@
 //! SYS_STATUS, the return).
 
 use anyhow::Result;
-use integration_tests::{Proc, bin, figure, free_udp_port, run_py, scratch_dir};
+use integration_tests::{figure, run_py, scratch_dir, sitl_checks, spawn_sitl};
 use std::process::Command;
 use std::time::Duration;
 
-fn sitl(test: &str, extra: &[&str]) -> Result<(Proc, u16)> {
-    let dir = scratch_dir(test);
-    let port = free_udp_port();
-    let ap = free_udp_port();
-    let mut c = Command::new(bin("sitl"));
-    c.args([
-        "--udp",
-        &port.to_string(),
-        "--autopilot-port",
-        &ap.to_string(),
-    ]);
-    c.args(extra);
-    let p = Proc::spawn("sitl", c, &dir)?;
-    Ok((p, port))
-}
-
-fn checks(test: &str, names: &[&str], extra: &[&str]) -> Result<String> {
-    let (mut p, port) = sitl(test, extra)?;
-    let port_s = port.to_string();
-    let mut args = vec![port_s.as_str()];
-    args.extend_from_slice(names);
-    let out = run_py("fence_check.py", &args, Duration::from_secs(240));
-    let status = p.interrupt(Duration::from_secs(5))?;
-    let out = out?;
-    for n in names {
-        assert!(
-            out.contains(&format!("check {n}: ok")),
-            "{n} did not pass:\n{out}"
-        );
-    }
-    assert!(status.success(), "sitl exited with {status}");
-    Ok(out)
-}
-
 #[test]
 fn a_bad_fence_is_refused_and_arming_outside_the_fence_too() -> Result<()> {
-    checks("sitl_fence_refused", &["refused", "prearm"], &[])?;
+    sitl_checks(
+        "fence_check.py",
+        "sitl_fence_refused",
+        &["refused", "prearm"],
+        &[],
+    )?;
     Ok(())
 }
 
 #[test]
 fn leaving_the_fence_returns_and_lands_at_the_rally_point() -> Result<()> {
-    let out = checks("sitl_fence_breach", &["breach"], &["--speed", "2"])?;
+    let out = sitl_checks(
+        "fence_check.py",
+        "sitl_fence_breach",
+        &["breach"],
+        &["--speed", "2"],
+    )?;
     let d = figure(&out, "fence_landing_from_rally_m").expect("the landing's distance");
     assert!(d < 2.0, "{out}");
     eprintln!("{out}");
@@ -61,7 +37,7 @@ fn leaving_the_fence_returns_and_lands_at_the_rally_point() -> Result<()> {
 
 #[test]
 fn mavsdk_uploads_a_geofence_and_the_breach_returns_home() -> Result<()> {
-    let (mut p, port) = sitl("sitl_fence_mavsdk", &["--speed", "2"])?;
+    let (mut p, port, _, _) = spawn_sitl("sitl_fence_mavsdk", &["--speed", "2"])?;
     let out = run_py(
         "fence_mavsdk_check.py",
         &[&port.to_string()],
@@ -111,7 +87,7 @@ fn mavproxy_loads_a_fence_and_sees_the_breach_and_the_return() -> Result<()> {
     let dir = scratch_dir("sitl_fence_mavproxy");
     std::fs::write(dir.join("bad.txt"), fence_file(30.0, 2, 2))?;
     std::fs::write(dir.join("good.txt"), fence_file(30.0, 4, 4))?;
-    let (mut p, port) = sitl("sitl_fence_mavproxy_sitl", &["--speed", "2"])?;
+    let (mut p, port, _, _) = spawn_sitl("sitl_fence_mavproxy_sitl", &["--speed", "2"])?;
     let mavproxy = python()
         .parent()
         .ok_or_else(|| anyhow::anyhow!("venv bin"))?

@@ -7,28 +7,12 @@
 
 use anyhow::{Context, Result};
 use integration_tests::{
-    Proc, bin, free_udp_port, python, run_py, scratch_dir, wait_for, wait_for_text,
+    Proc, bin, free_udp_port, python, run_py, scratch_dir, spawn_sitl, wait_for, wait_for_text,
 };
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
-
-fn sitl(test: &str, extra: &[&str]) -> Result<(Proc, u16, PathBuf)> {
-    let dir = scratch_dir(test);
-    let port = free_udp_port();
-    let ap = free_udp_port();
-    let mut c = Command::new(bin("sitl"));
-    c.args([
-        "--udp",
-        &port.to_string(),
-        "--autopilot-port",
-        &ap.to_string(),
-    ]);
-    c.args(extra);
-    let p = Proc::spawn("sitl", c, &dir)?;
-    Ok((p, port, dir))
-}
 
 /// The MAVLink CRC32 (mavlink-devguide `en/guide/crc.md`: reflected 0x04C11DB7, no initial or
 /// final inversion), bit by bit: an oracle independent of the server's table.
@@ -51,7 +35,7 @@ fn mavlink_crc32(data: &[u8]) -> u32 {
 fn pymavlink_transfers_files_and_hostile_requests_are_refused() -> Result<()> {
     let dir = scratch_dir("sitl_ftp_pymavlink_storage");
     let storage = dir.join("root");
-    let (mut p, port, _) = sitl(
+    let (mut p, port, _, _) = spawn_sitl(
         "sitl_ftp_pymavlink",
         &["--storage", storage.to_str().context("path")?],
     )?;
@@ -85,7 +69,7 @@ fn pymavlink_transfers_files_and_hostile_requests_are_refused() -> Result<()> {
 fn a_flight_leaves_a_ulog_that_the_log_protocol_downloads_and_pyulog_reads() -> Result<()> {
     let dir = scratch_dir("sitl_ftp_ulog_storage");
     let storage = dir.join("root");
-    let (mut p, port, _) = sitl(
+    let (mut p, port, _, _) = spawn_sitl(
         "sitl_ftp_ulog",
         &["--storage", storage.to_str().context("path")?],
     )?;
@@ -123,7 +107,7 @@ fn has_parameters(out: &Path) -> bool {
 fn mavproxy_ftp_put_list_crc_get_rm_log_download_and_its_parameters_at_connect() -> Result<()> {
     let dir = scratch_dir("sitl_ftp_mavproxy");
     let storage = dir.join("root");
-    let (mut p, port, _) = sitl(
+    let (mut p, port, _, _) = spawn_sitl(
         "sitl_ftp_mavproxy_sitl",
         &["--storage", storage.to_str().context("path")?],
     )?;

@@ -4,49 +4,16 @@
 
 use anyhow::{Context, Result};
 use integration_tests::{
-    Proc, bin, figure, free_udp_port, python, run_py, run_with_timeout, scratch_dir,
+    bin, figure, python, run_py, run_with_timeout, scratch_dir, sitl_checks, spawn_sitl,
     wait_for_datagram, wait_for_text,
 };
 use std::process::Command;
 use std::time::Duration;
 
-fn sitl(test: &str, extra: &[&str]) -> Result<(Proc, u16, std::path::PathBuf)> {
-    let dir = scratch_dir(test);
-    let port = free_udp_port();
-    let ap = free_udp_port();
-    let mut c = Command::new(bin("sitl"));
-    c.args([
-        "--udp",
-        &port.to_string(),
-        "--autopilot-port",
-        &ap.to_string(),
-    ]);
-    c.args(extra);
-    let p = Proc::spawn("sitl", c, &dir)?;
-    Ok((p, port, dir))
-}
-
-fn checks(test: &str, names: &[&str], extra: &[&str]) -> Result<String> {
-    let (mut p, port, _dir) = sitl(test, extra)?;
-    let port_s = port.to_string();
-    let mut args = vec![port_s.as_str()];
-    args.extend_from_slice(names);
-    let out = run_py("sitl_gcs_check.py", &args, Duration::from_secs(240));
-    let status = p.interrupt(Duration::from_secs(5))?;
-    let out = out?;
-    for n in names {
-        assert!(
-            out.contains(&format!("check {n}: ok")),
-            "{n} did not pass:\n{out}"
-        );
-    }
-    assert!(status.success(), "sitl exited with {status}");
-    Ok(out)
-}
-
 #[test]
 fn heartbeat_telemetry_parameters_and_commands() -> Result<()> {
-    checks(
+    sitl_checks(
+        "sitl_gcs_check.py",
         "sitl_basics",
         &[
             "heartbeat",
@@ -65,61 +32,92 @@ fn heartbeat_telemetry_parameters_and_commands() -> Result<()> {
 
 #[test]
 fn mission_upload_download_clear_and_a_refused_upload() -> Result<()> {
-    checks("sitl_mission", &["mission"], &[])?;
+    sitl_checks("sitl_gcs_check.py", "sitl_mission", &["mission"], &[])?;
     Ok(())
 }
 
 #[test]
 fn arming_is_refused_when_a_prearm_check_fails() -> Result<()> {
-    checks("sitl_prearm", &["prearm"], &[])?;
+    sitl_checks("sitl_gcs_check.py", "sitl_prearm", &["prearm"], &[])?;
     Ok(())
 }
 
 #[test]
 fn takeoff_to_mis_takeoff_alt_then_land_and_auto_disarm() -> Result<()> {
-    checks("sitl_takeoff_land", &["takeoff_land"], &["--speed", "3"])?;
+    sitl_checks(
+        "sitl_gcs_check.py",
+        "sitl_takeoff_land",
+        &["takeoff_land"],
+        &["--speed", "3"],
+    )?;
     Ok(())
 }
 
 #[test]
 fn qgc_takeoff_slider_takes_off_to_the_height_asked_for() -> Result<()> {
-    checks("sitl_qgc_takeoff", &["qgc_takeoff"], &["--speed", "3"])?;
+    sitl_checks(
+        "sitl_gcs_check.py",
+        "sitl_qgc_takeoff",
+        &["qgc_takeoff"],
+        &["--speed", "3"],
+    )?;
     Ok(())
 }
 
 #[test]
 fn reposition_without_a_position_changes_height_and_heading_only() -> Result<()> {
-    checks("sitl_reposition", &["reposition"], &["--speed", "3"])?;
+    sitl_checks(
+        "sitl_gcs_check.py",
+        "sitl_reposition",
+        &["reposition"],
+        &["--speed", "3"],
+    )?;
     Ok(())
 }
 
 #[test]
 fn a_fall_after_a_kill_is_a_crash() -> Result<()> {
-    checks("sitl_kill_fall", &["kill_fall"], &["--speed", "3"])?;
+    sitl_checks(
+        "sitl_gcs_check.py",
+        "sitl_kill_fall",
+        &["kill_fall"],
+        &["--speed", "3"],
+    )?;
     Ok(())
 }
 
 #[test]
 fn return_to_launch_lands_at_home() -> Result<()> {
-    checks("sitl_rtl", &["rtl"], &["--speed", "3"])?;
+    sitl_checks("sitl_gcs_check.py", "sitl_rtl", &["rtl"], &["--speed", "3"])?;
     Ok(())
 }
 
 #[test]
 fn a_plain_qgc_plan_takes_off_to_its_height_and_returns_at_its_end() -> Result<()> {
-    checks("sitl_qgc_plan", &["qgc_plan"], &["--speed", "3"])?;
+    sitl_checks(
+        "sitl_gcs_check.py",
+        "sitl_qgc_plan",
+        &["qgc_plan"],
+        &["--speed", "3"],
+    )?;
     Ok(())
 }
 
 #[test]
 fn do_orbit_circles_the_point_at_its_radius() -> Result<()> {
-    checks("sitl_orbit", &["orbit"], &["--speed", "2"])?;
+    sitl_checks(
+        "sitl_gcs_check.py",
+        "sitl_orbit",
+        &["orbit"],
+        &["--speed", "2"],
+    )?;
     Ok(())
 }
 
 #[test]
 fn each_vehicle_of_a_fleet_returns_to_its_own_pad() -> Result<()> {
-    checks(
+    sitl_checks(
+        "sitl_gcs_check.py",
         "sitl_fleet_home",
         &["fleet_home"],
         &["--vehicles", "2", "--speed", "3"],
@@ -130,7 +128,12 @@ fn each_vehicle_of_a_fleet_returns_to_its_own_pad() -> Result<()> {
 #[test]
 fn ground_station_loss_triggers_nav_dll_act() -> Result<()> {
     // Wall-clock failsafe even when simulation runs faster than real time.
-    checks("sitl_gcs_loss", &["gcs_loss"], &["--speed", "3"])?;
+    sitl_checks(
+        "sitl_gcs_check.py",
+        "sitl_gcs_loss",
+        &["gcs_loss"],
+        &["--speed", "3"],
+    )?;
     Ok(())
 }
 
@@ -138,7 +141,8 @@ fn ground_station_loss_triggers_nav_dll_act() -> Result<()> {
 fn mavproxy_arms_it_and_the_tlog_records_the_session() -> Result<()> {
     let dir = scratch_dir("sitl_mavproxy");
     let tlog = dir.join("run.tlog");
-    let (mut p, port, _) = sitl("sitl_mavproxy_sitl", &["--tlog", tlog.to_str().unwrap()])?;
+    let (mut p, port, _, _) =
+        spawn_sitl("sitl_mavproxy_sitl", &["--tlog", tlog.to_str().unwrap()])?;
     let mavproxy = python().parent().context("venv bin")?.join("mavproxy.py");
     // An operator's session: MAVProxy connects, then the operator types `arm throttle`.
     let mut c = Command::new(python());
@@ -261,7 +265,7 @@ fn mavproxy_arms_it_and_the_tlog_records_the_session() -> Result<()> {
 
 #[test]
 fn mavsdk_finds_it_healthy_arms_takes_off_and_lands() -> Result<()> {
-    let (mut p, port, _dir) = sitl("sitl_mavsdk", &["--speed", "2"])?;
+    let (mut p, port, _, _dir) = spawn_sitl("sitl_mavsdk", &["--speed", "2"])?;
     let out = run_py(
         "sitl_mavsdk_check.py",
         &[&port.to_string()],
@@ -290,7 +294,7 @@ fn mavsdk_finds_it_healthy_arms_takes_off_and_lands() -> Result<()> {
 
 #[test]
 fn exit_report_counts_what_was_dropped() -> Result<()> {
-    let (mut p, port, dir) = sitl("sitl_report", &[])?;
+    let (mut p, port, _, dir) = spawn_sitl("sitl_report", &[])?;
     // Until it talks to the ground station's port: its run loop and signal handlers are up.
     wait_for_datagram(port, Duration::from_secs(30))?;
     p.interrupt(Duration::from_secs(5))?;
@@ -364,7 +368,7 @@ fn sigint_and_sigterm_stop_a_busy_lockstep_fleet_with_its_figures() -> Result<()
     for sig in ["INT", "TERM"] {
         let name = format!("sitl_signal_{sig}");
         let tlog = scratch_dir(&name).join("run.tlog");
-        let (mut p, port, dir) = sitl(
+        let (mut p, port, _, dir) = spawn_sitl(
             &name,
             &[
                 "--lockstep",

@@ -5,26 +5,10 @@
 
 use anyhow::{Context, Result};
 use integration_tests::{
-    Proc, bin, figure, file_contains, free_udp_port, repo_root, run_py, scratch_dir, wait_for,
+    Proc, bin, figure, file_contains, repo_root, run_py, spawn_sitl, wait_for,
 };
 use std::process::Command;
 use std::time::Duration;
-
-fn sitl(test: &str, extra: &[&str]) -> Result<(Proc, u16, u16, std::path::PathBuf)> {
-    let dir = scratch_dir(test);
-    let port = free_udp_port();
-    let ap = free_udp_port();
-    let mut c = Command::new(bin("sitl"));
-    c.args([
-        "--udp",
-        &port.to_string(),
-        "--autopilot-port",
-        &ap.to_string(),
-    ]);
-    c.args(extra);
-    let p = Proc::spawn("sitl", c, &dir)?;
-    Ok((p, port, ap, dir))
-}
 
 /// Runs one part of offboard_check.py and checks that each of `steps` passed.
 fn checks(which: &str, port: u16, steps: &[&str]) -> Result<String> {
@@ -57,7 +41,7 @@ const MAVSDK_STEPS: &[&str] = &[
 
 #[test]
 fn mavsdk_flies_velocity_and_a_square_of_positions_in_offboard() -> Result<()> {
-    let (mut p, port, _, _dir) = sitl("sitl_offboard_mavsdk", &["--speed", "2"])?;
+    let (mut p, port, _, _dir) = spawn_sitl("sitl_offboard_mavsdk", &["--speed", "2"])?;
     let out = checks("mavsdk", port, MAVSDK_STEPS);
     p.interrupt(Duration::from_secs(5))?;
     out?;
@@ -66,7 +50,7 @@ fn mavsdk_flies_velocity_and_a_square_of_positions_in_offboard() -> Result<()> {
 
 #[test]
 fn pymavlink_sees_the_refusal_without_a_stream_and_the_loss_failsafe() -> Result<()> {
-    let (mut p, port, _, _dir) = sitl("sitl_offboard_pymavlink", &["--speed", "2"])?;
+    let (mut p, port, _, _dir) = spawn_sitl("sitl_offboard_pymavlink", &["--speed", "2"])?;
     let out = checks(
         "pymavlink",
         port,
@@ -87,7 +71,7 @@ fn with_an_autopilot_streaming_offboard_flies_the_ground_stations_setpoints() ->
     // The shipped policy, streaming steady commands on the policy link all along: before the
     // fix, OFFBOARD handed it the motors and it flew off to its gates.
     let policy = repo_root().join("policies/uav.onnx");
-    let (mut s, port, ap, dir) = sitl("sitl_offboard_autopilot", &["--default-mission"])?;
+    let (mut s, port, ap, dir) = spawn_sitl("sitl_offboard_autopilot", &["--default-mission"])?;
     let mut a = Command::new(bin("autopilot"));
     a.arg("--policy")
         .arg(&policy)
