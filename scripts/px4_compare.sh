@@ -26,7 +26,8 @@ PY=${PY:-$PX4_WORK/venv/bin/python3}
 ONLY=${ONLY:-}
 mkdir -p "$OUT"
 CLIENT=$PX4_WORK/gcs_checks.py   # under PX4_WORK: run.sh remounts /tmp, PX4_WORK stays visible
-cat > "$CLIENT" <<'CLIENT_PY'
+LINK=$PX4_WORK/gcs_link.py   # the start both clients share: written once, put before each
+cat > "$LINK" <<'LINK_PY'
 #!/usr/bin/env python3
 """Ground-station checks, QGC/MAVSDK style, against a PX4-like autopilot on a GCS UDP link.
 Prints `name: value` lines on stdout (diagnostics on stderr). Timeouts are in the autopilot's
@@ -241,8 +242,8 @@ def decode(pv):
     if pv.param_type == mav.MAV_PARAM_TYPE_UINT32:
         return ("UINT32", struct.unpack("<I", raw)[0])
     return (f"type{pv.param_type}", struct.unpack("<i", raw)[0])
-
-
+LINK_PY
+cat "$LINK" - > "$CLIENT" <<'CLIENT_PY'
 L = Link(args.url)
 L.start()
 mk0 = L.mark()
@@ -616,224 +617,7 @@ L.stop = True
 out("done", f"{time.time()-T0:.0f} s wall")
 CLIENT_PY
 OFFB=$PX4_WORK/fence_offboard.py
-cat > "$OFFB" <<'OFFB_PY'
-#!/usr/bin/env python3
-"""Ground-station checks, QGC/MAVSDK style, against a PX4-like autopilot on a GCS UDP link.
-Prints `name: value` lines on stdout (diagnostics on stderr). Timeouts are in the autopilot's
-simulated time (time_boot_ms), with a wall-clock cap."""
-import argparse
-import math
-import os
-import struct
-import sys
-import threading
-import time
-
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
-ap = argparse.ArgumentParser()
-ap.add_argument("--url", default="udpin:0.0.0.0:14550")
-ap.add_argument("--speed", type=float, default=1.0, help="nominal sim speed (wall cap only)")
-args = ap.parse_args()
-mav = mavutil.mavlink
-NAN = float("nan")
-R_E = 6371000.0
-PARAMS = ["SYS_AUTOSTART", "MAV_SYS_ID", "CAL_ACC0_ID", "CAL_GYRO0_ID", "CAL_MAG0_ID", "COM_RC_IN_MODE",
-          "RC_MAP_ROLL", "COM_FLTMODE1", "BAT1_SOURCE", "BAT1_N_CELLS", "SDLOG_MODE", "NAV_DLL_ACT",
-          "COM_LOW_BAT_ACT", "RTL_RETURN_ALT", "RTL_DESCEND_ALT", "NAV_ACC_RAD", "MIS_TAKEOFF_ALT",
-          "COM_DL_LOSS_T", "GF_ACTION", "GF_PREDICT", "MC_ORBIT_RAD_MAX", "MPC_XY_CRUISE"]
-T0 = time.time()
-
-
-def out(name, value):
-    print(f"{name}: {value}", flush=True)
-
-
-def log(*a):
-    print(f"[{time.time()-T0:7.1f}w {L.t_sim:8.2f}s]", *a, file=sys.stderr, flush=True)
-
-
-def mode_name(cm):
-    main, sub = (cm >> 16) & 0xff, (cm >> 24) & 0xff
-    mains = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
-             9: "TERMINATION"}
-    autos = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW",
-             9: "PRECLAND"}
-    posc = {0: "POSCTL", 1: "ORBIT", 2: "SLOW"}
-    n = mains.get(main, str(main))
-    if main == 4:
-        n += "." + autos.get(sub, str(sub))
-    elif main == 3:
-        n += "." + posc.get(sub, str(sub))
-    return f"{n}({main}/{sub})"
-
-
-class Link:
-    def __init__(self, url):
-        self.t_sim = 0.0
-        self.m = mavutil.mavlink_connection(url, source_system=255, source_component=190)
-        self.cv = threading.Condition()
-        self.msgs = []
-        self.pos = None
-        self.armed = False
-        self.cm = None
-        self.modes = []  # (t_sim, cm, armed)
-        self.texts = []  # (t_sim, severity, text)
-        self.sys = None
-        self.comp = None
-        self.stop = False
-        self.hb_count = 0
-        self.last_hb_wall = None
-
-    def start(self):
-        hb = self.m.wait_heartbeat(timeout=60)
-        if hb is None:
-            out("heartbeat", "none within 60 s")
-            sys.exit(1)
-        self.sys, self.comp = hb.get_srcSystem(), hb.get_srcComponent()
-        out("heartbeat", f"sys={self.sys} comp={self.comp} type={hb.type} autopilot={hb.autopilot}")
-        threading.Thread(target=self._rx, daemon=True).start()
-        threading.Thread(target=self._hb, daemon=True).start()
-
-    def _hb(self):
-        while not self.stop:
-            self.m.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            time.sleep(1.0)
-
-    def _rx(self):
-        while not self.stop:
-            msg = self.m.recv_match(blocking=True, timeout=0.1)
-            if msg is None:
-                continue
-            t = msg.get_type()
-            if t == "BAD_DATA" or msg.get_srcSystem() != self.sys:
-                continue
-            with self.cv:
-                tb = getattr(msg, "time_boot_ms", None)
-                if tb is not None and msg.get_srcComponent() == self.comp and tb / 1000.0 > self.t_sim:
-                    self.t_sim = tb / 1000.0
-                if t == "GLOBAL_POSITION_INT":
-                    self.pos = msg
-                elif t == "HEARTBEAT" and msg.get_srcComponent() == self.comp:
-                    self.hb_count += 1
-                    self.last_hb_wall = time.time()
-                    armed = bool(msg.base_mode & 128)
-                    if msg.custom_mode != self.cm or armed != self.armed:
-                        self.modes.append((self.t_sim, msg.custom_mode, armed))
-                        log("MODE", mode_name(msg.custom_mode), "armed" if armed else "disarmed")
-                    self.cm, self.armed = msg.custom_mode, armed
-                elif t == "STATUSTEXT":
-                    sid = getattr(msg, "id", 0)
-                    if sid and self.texts and self.texts[-1][3] == sid:
-                        t_, sev_, txt_, _ = self.texts[-1]
-                        self.texts[-1] = (t_, sev_, txt_ + msg.text, sid)
-                    else:
-                        self.texts.append((self.t_sim, msg.severity, msg.text, sid))
-                    log("STATUSTEXT", msg.severity, msg.text)
-                self.msgs.append(msg)
-                self.cv.notify_all()
-
-    def mark(self):
-        with self.cv:
-            return (id(self.msgs[-1]) if self.msgs else None), len(self.msgs), self.t_sim
-
-    def wait(self, pred, timeout, since=None):
-        """wait for a message (after `since` = self.mark()) satisfying pred; timeout in sim-s."""
-        t_start_sim = self.t_sim
-        wall_end = time.time() + timeout / max(args.speed, 0.1) * 3 + 5
-        # scan from the position of 'since'
-        with self.cv:
-            idx = len(self.msgs)
-            if since is not None:
-                idx = max(0, min(len(self.msgs), since[1]))
-                # adjust for trimming
-                if since[0] is not None:
-                    for i in range(len(self.msgs) - 1, -1, -1):
-                        if id(self.msgs[i]) == since[0]:
-                            idx = i + 1
-                            break
-            while True:
-                while idx < len(self.msgs):
-                    msg = self.msgs[idx]
-                    idx += 1
-                    if pred(msg):
-                        return msg
-                if self.t_sim - t_start_sim > timeout or time.time() > wall_end:
-                    return None
-                if idx > len(self.msgs):
-                    idx = len(self.msgs)
-                self.cv.wait(0.1)
-
-    def sleep_sim(self, s):
-        t0 = self.t_sim
-        wall_end = time.time() + s / max(args.speed, 0.1) * 3 + 5
-        while self.t_sim - t0 < s and time.time() < wall_end:
-            time.sleep(0.02)
-
-    # ---- commands
-    def cmd_long(self, command, *p, timeout=3.0, retries=3):
-        p = list(p) + [0] * (7 - len(p))
-        for attempt in range(retries):
-            mk = self.mark()
-            self.m.mav.command_long_send(self.sys, self.comp, command, attempt, *p)
-            ack = self.wait(lambda x: x.get_type() == "COMMAND_ACK" and x.command == command and x.result != 5,
-                            timeout, mk)
-            if ack is not None:
-                return ack.result
-        return None
-
-    def cmd_int(self, command, frame, p1, p2, p3, p4, x, y, z, timeout=3.0, retries=3):
-        for attempt in range(retries):
-            mk = self.mark()
-            self.m.mav.command_int_send(self.sys, self.comp, frame, command, 0, 0, p1, p2, p3, p4, x, y, z)
-            ack = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command and m.result != 5,
-                            timeout, mk)
-            if ack is not None:
-                return ack.result
-        return None
-
-    def cmd_int_qgc(self, name, command, p1, p2, p3, p4, x, y, z):
-        """as QGC: COMMAND_INT in MAV_FRAME_GLOBAL; if not accepted, again in MAV_FRAME_GLOBAL_INT"""
-        r = self.cmd_int(command, mav.MAV_FRAME_GLOBAL, p1, p2, p3, p4, x, y, z)
-        out(f"{name}.ack_frame_GLOBAL(0)", r)
-        if r != 0:
-            r = self.cmd_int(command, mav.MAV_FRAME_GLOBAL_INT, p1, p2, p3, p4, x, y, z)
-            out(f"{name}.ack_frame_GLOBAL_INT(5)", r)
-        return r
-
-    def request(self, msgid, typ, timeout=3.0):
-        mk = self.mark()
-        res = self.cmd_long(mav.MAV_CMD_REQUEST_MESSAGE, msgid, timeout=timeout, retries=1)
-        msg = self.wait(lambda m: m.get_type() == typ, timeout, mk)
-        return res, msg
-
-    def param_set(self, name, value, ptype):
-        if ptype == mav.MAV_PARAM_TYPE_INT32:
-            fv = struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        else:
-            fv = float(value)
-        for _ in range(3):
-            mk = self.mark()
-            self.m.mav.param_set_send(self.sys, self.comp, name.encode(), fv, ptype)
-            pv = self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 3.0, mk)
-            if pv is not None:
-                return decode(pv)
-        return None
-
-
-def decode(pv):
-    if pv.param_type in (mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_REAL64):
-        return ("FLOAT", round(pv.param_value, 6))
-    raw = struct.pack("<f", pv.param_value)
-    if pv.param_type in (mav.MAV_PARAM_TYPE_INT32,):
-        return ("INT32", struct.unpack("<i", raw)[0])
-    if pv.param_type == mav.MAV_PARAM_TYPE_UINT32:
-        return ("UINT32", struct.unpack("<I", raw)[0])
-    return (f"type{pv.param_type}", struct.unpack("<i", raw)[0])
-
-
-
+cat "$LINK" - > "$OFFB" <<'OFFB_PY'
 L = Link(args.url)
 L.start()
 time.sleep(1.5)
