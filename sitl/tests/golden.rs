@@ -260,8 +260,11 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// MPC_ACC_* / MPC_JERK_AUTO limits of its braking distance): the PARAM_VALUEs' count and indices
 /// changed, nothing else (0x5455_c4fd_c471_0b22). Orbit (DO_ORBIT, issue 15 item 9) added two
 /// parameters (MC_ORBIT_RAD_MAX, MC_ORBIT_YAW_MOD) and a mode to the mode list: the same steps,
-/// the same gates.
-const GOLDEN: (u64, u64, u64) = (0x1d64_c0c3_0a17_67ed, 49_142, 11);
+/// the same gates (0x1d64_c0c3_0a17_67ed, 49,142 steps). Issue 17's battery sag (the rotors
+/// slow with the pack's loaded voltage below 3.7 V per cell: at full throttle, 45 A through
+/// 40 mOhm) made the full-throttle climbs a little weaker: the mission takes 103 steps (0.1 s)
+/// longer, the same 11 gates.
+const GOLDEN: (u64, u64, u64) = (0x0b9c_38ce_5535_09d1, 49_245, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
@@ -273,8 +276,10 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
 
 /// Recorded from the code before the vehicle's split (issue 14), commit 7a2ff26:
 /// 0xd7b3_b98a_81a4_9dce, kept by the split; issue 15's message changes (see [`GOLDEN`]) changed
-/// bytes only: the same steps, flown by the policy.
-const GOLDEN_POLICY: (u64, u64, u64) = (0xec1a_1120_dac9_87b4, 30_000, 27_847);
+/// bytes only: the same steps, flown by the policy (0xec1a_1120_dac9_87b4, 27,847 by the policy).
+/// Issue 17's battery sag slowed the own controller's full-throttle take-off: the policy takes
+/// over 8 steps later.
+const GOLDEN_POLICY: (u64, u64, u64) = (0x2a23_c0ba_66d7_6fc5, 30_000, 27_839);
 
 #[test]
 fn lockstep_policy_flight_hashes_to_the_golden_digest() {

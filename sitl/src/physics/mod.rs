@@ -15,19 +15,25 @@ pub mod integrator;
 pub mod mixer;
 pub mod motor;
 pub mod paper_model;
+pub mod perturbation;
 pub mod preset;
 pub mod quadcopter;
 pub mod rigid_body;
 pub mod sensors;
 pub mod state;
+pub mod wind;
 
 pub use batch::{step_batch, step_batch_serial};
 pub use contact::{CRASH_TOUCHDOWN_M_S, Contact, CrashKind};
 pub use mixer::{Mixer, Wrench};
-pub use motor::{MotorLag, MotorSchedule, command_to_rotor_speed, rotor_speed_to_command};
+pub use motor::{
+    MotorLag, MotorSchedule, command_at_voltage, command_to_rotor_speed, rotor_speed_to_command,
+};
 pub use paper_model::{PaperInputs, PaperModel};
+pub use perturbation::ModelScale;
 pub use preset::{BUILTIN_PRESETS, DEFAULT_PRESET, GRAVITY_M_S2, Preset, PresetError};
 pub use quadcopter::{Dynamics, FixedStep, ModelKind, Quadcopter};
 pub use rigid_body::RigidBody;
 pub use sensors::{BaroSample, GpsSample, ImuSample, SensorNoise, Sensors};
 pub use state::State;
+pub use wind::{Turbulence, Wind, WindConfig};

@@ -29,6 +29,24 @@ pub fn rotor_speed_to_command(w_rad_s: f64, preset: &Preset) -> f64 {
     }
 }
 
+/// The command that gives, at `voltage_scale` of the reference voltage, the rotor speed
+/// reference the nominal map gives `u` times that scale: a brushless motor's speed is about
+/// Kv x voltage x duty cycle (no-load; e.g. Chapman, "Electric Machinery Fundamentals", DC motor
+/// speed equation), so a sagging battery slows every rotor in proportion and its thrust k_f w^2
+/// falls with the square. `voltage_scale` is clamped to [0, 1]: a battery never makes a rotor
+/// faster than the preset's map (whose limits are measured on a full pack).
+pub fn command_at_voltage(u: f64, voltage_scale: f64, preset: &Preset) -> f64 {
+    let k = if voltage_scale.is_finite() {
+        voltage_scale.clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    if k == 1.0 {
+        return u;
+    }
+    rotor_speed_to_command(k * command_to_rotor_speed(u, preset), preset)
+}
+
 /// First-order motor lag dw/dt = (w_ref - w) / tau, with tau = `motor_time_constant_s` when
 /// speeding up and `motor_time_constant_down_s` when slowing down (Gazebo
 /// `MulticopterMotorModel`'s timeConstantUp/Down; L2F `crazyflie.h` uses one constant).

@@ -202,7 +202,7 @@ impl Quadcopter {
         let wr = self.mixer.wrench(&state.rotor_speed_rad_s);
         let mut f = Vector3::new(0.0, 0.0, -wr.thrust_n);
         if self.kind == ModelKind::RigidBody {
-            let vb = state.vel_frd_m_s();
+            let vb = state.airspeed_frd_m_s();
             let d = self.preset.linear_drag;
             f -= Vector3::new(d[0] * vb.x, d[1] * vb.y, d[2] * vb.z);
         }

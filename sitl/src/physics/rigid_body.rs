@@ -37,8 +37,14 @@ impl RigidBody {
 
     /// Time derivative of the state vector under the given wrench.
     #[inline(always)]
-    pub(crate) fn derivative(&self, x: &RbVec, wr: &Wrench) -> RbVec {
+    pub(crate) fn derivative(&self, x: &RbVec, wr: &Wrench, wind_ned_m_s: &[f64; 3]) -> RbVec {
         let (vx, vy, vz) = (x[3], x[4], x[5]);
+        // Drag acts on the velocity relative to the air (the wind is held over the step).
+        let (ux, uy, uz) = (
+            vx - wind_ned_m_s[0],
+            vy - wind_ned_m_s[1],
+            vz - wind_ned_m_s[2],
+        );
         let (qw, qx, qy, qz) = (x[6], x[7], x[8], x[9]);
         let (wx, wy, wz) = (x[10], x[11], x[12]);
         // Rotation matrix body -> world of the (near-unit) quaternion.
@@ -51,10 +57,10 @@ impl RigidBody {
         let r20 = 2.0 * (qx * qz - qw * qy);
         let r21 = 2.0 * (qy * qz + qw * qx);
         let r22 = 1.0 - 2.0 * (qx * qx + qy * qy);
-        // Body velocity v_b = R^T v and body force.
-        let vbx = r00 * vx + r10 * vy + r20 * vz;
-        let vby = r01 * vx + r11 * vy + r21 * vz;
-        let vbz = r02 * vx + r12 * vy + r22 * vz;
+        // Body air-relative velocity v_b = R^T (v - v_wind) and body force.
+        let vbx = r00 * ux + r10 * uy + r20 * uz;
+        let vby = r01 * ux + r11 * uy + r21 * uz;
+        let vbz = r02 * ux + r12 * uy + r22 * uz;
         let fbx = -self.drag[0] * vbx;
         let fby = -self.drag[1] * vby;
         let fbz = -wr.thrust_n - self.drag[2] * vbz;
@@ -84,6 +90,11 @@ impl RigidBody {
         let wm = mixer.wrench(&motors.mid);
         let w1 = mixer.wrench(&motors.end);
         let q = state.att.quaternion();
+        let wind = [
+            state.wind_ned_m_s.x,
+            state.wind_ned_m_s.y,
+            state.wind_ned_m_s.z,
+        ];
         let x: RbVec = [
             state.pos_ned_m.x,
             state.pos_ned_m.y,
@@ -105,7 +116,7 @@ impl RigidBody {
                 Stage::Mid => &wm,
                 Stage::End => &w1,
             };
-            self.derivative(x, wr)
+            self.derivative(x, wr, &wind)
         });
         state.pos_ned_m = Vector3::new(y[0], y[1], y[2]);
         state.vel_ned_m_s = Vector3::new(y[3], y[4], y[5]);
@@ -142,7 +153,7 @@ mod tests {
             thrust_n: 0.0,
             torque_frd_n_m: Vector3::zeros(),
         };
-        let d = rb.derivative(&x, &wr);
+        let d = rb.derivative(&x, &wr, &[0.0; 3]);
         assert!(d[10].abs() < 1e-15 && d[11].abs() < 1e-15 && d[12].abs() < 1e-15);
         // quaternion rate about z: dq = 1/2 (0, 0, 0, 2)
         assert!((d[9] - 1.0).abs() < 1e-15);
@@ -161,7 +172,7 @@ mod tests {
             thrust_n: 0.0,
             torque_frd_n_m: Vector3::zeros(),
         };
-        let d = rb.derivative(&x, &wr);
+        let d = rb.derivative(&x, &wr, &[0.0; 3]);
         assert!((d[12] + 1.0 / 3.0).abs() < 1e-15, "{}", d[12]);
     }
 
@@ -176,8 +187,33 @@ mod tests {
             thrust_n: 0.0,
             torque_frd_n_m: Vector3::zeros(),
         };
-        let d = rb.derivative(&x, &wr);
+        let d = rb.derivative(&x, &wr, &[0.0; 3]);
         assert!((d[3] + 3.0 * p.linear_drag[0] / p.mass_kg).abs() < 1e-12);
         assert!((d[5] - GRAVITY_M_S2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn drag_acts_on_the_velocity_relative_to_the_air() {
+        // At rest in a 3 m/s wind towards +x: pushed along +x as hard as moving at -3 m/s in
+        // still air; moving with the wind: no drag.
+        let p = Preset::builtin("px4_quad").unwrap();
+        let rb = RigidBody::new(&p);
+        let wr = Wrench {
+            thrust_n: 0.0,
+            torque_frd_n_m: Vector3::zeros(),
+        };
+        let rest: RbVec = [
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        ];
+        let d = rb.derivative(&rest, &wr, &[3.0, 0.0, 0.0]);
+        assert!(
+            (d[3] - 3.0 * p.linear_drag[0] / p.mass_kg).abs() < 1e-12,
+            "{}",
+            d[3]
+        );
+        let mut with = rest;
+        with[3] = 3.0;
+        let d = rb.derivative(&with, &wr, &[3.0, 0.0, 0.0]);
+        assert!(d[3].abs() < 1e-15);
     }
 }

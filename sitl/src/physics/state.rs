@@ -23,6 +23,10 @@ pub struct State {
     /// Speed (m/s) at the latest touchdown; 0 before any. Lets a caller tell a landing
     /// from a crash.
     pub touchdown_speed_m_s: f64,
+    /// Velocity of the air at the vehicle, local NED (m/s): the mean wind plus gusts, set
+    /// between steps by a [`super::wind::Wind`] (zero: still air). Drag acts on the velocity
+    /// relative to it.
+    pub wind_ned_m_s: Vector3<f64>,
 }
 
 impl Default for State {
@@ -43,6 +47,7 @@ impl State {
             rotor_speed_rad_s: [0.0; 4],
             on_ground: true,
             touchdown_speed_m_s: 0.0,
+            wind_ned_m_s: Vector3::zeros(),
         }
     }
 
@@ -58,6 +63,7 @@ impl State {
             rotor_speed_rad_s: [w; 4],
             on_ground: false,
             touchdown_speed_m_s: 0.0,
+            wind_ned_m_s: Vector3::zeros(),
         }
     }
 
@@ -74,6 +80,12 @@ impl State {
     /// Velocity in the body FRD frame (m/s).
     pub fn vel_frd_m_s(&self) -> Vector3<f64> {
         self.att.inverse_transform_vector(&self.vel_ned_m_s)
+    }
+
+    /// Velocity relative to the air, in the body FRD frame (m/s): what drag acts on.
+    pub fn airspeed_frd_m_s(&self) -> Vector3<f64> {
+        self.att
+            .inverse_transform_vector(&(self.vel_ned_m_s - self.wind_ned_m_s))
     }
 
     /// True when every number of the state is finite.

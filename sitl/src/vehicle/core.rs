@@ -40,7 +40,10 @@ use super::policy_link::PolicyLink;
 use super::telemetry::{self, Streams};
 use super::wire::{LinkStats, decode_datagram, encode_v2};
 use crate::physics::contact::{self, Contact, CrashKind};
-use crate::physics::{ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State};
+use crate::physics::perturbation::ModelScale;
+use crate::physics::{
+    ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State, Wind, WindConfig,
+};
 
 mod commander;
 mod commands;
@@ -118,6 +121,14 @@ pub struct Config {
     /// Unix time at simulation time 0, us (0: unknown). SYSTEM_TIME reports this plus the
     /// simulation time: the binary sets it from the host's clock at start, a test leaves it 0.
     pub unix_base_us: u64,
+    /// The physics' departure from the nominal preset (`--perturb`): only the simulated body
+    /// is scaled; what the vehicle says it is and the own controller's tuning stay nominal.
+    pub model_scale: ModelScale,
+    /// Mean wind and turbulence (`--wind`).
+    pub wind: WindConfig,
+    /// Delay between a motor command (the policy's or the own controller's) and the ESCs,
+    /// us of simulation time (`--latency-ms`), rounded to whole physics steps.
+    pub actuator_latency_us: u64,
     /// Lockstep: hold the simulation at its start until an autopilot has been heard on the
     /// policy link (`--wait-for-policy`), so an unattended run (`--auto-start`) is flown by
     /// the policy from its first step instead of racing ahead before the autopilot is up.
@@ -142,6 +153,9 @@ impl Config {
             lockstep: false,
             wait_for_policy: false,
             unix_base_us: 0,
+            model_scale: ModelScale::NOMINAL,
+            wind: WindConfig::calm(),
+            actuator_latency_us: 0,
         }
     }
 }
@@ -180,6 +194,12 @@ pub struct Vehicle {
     state: State,
     prev_pos: Vector3<f64>,
     sensors: Sensors,
+    /// The air the vehicle flies in (`physics::wind`).
+    wind: Wind,
+    /// Motor commands on their way to the ESCs (`Config::actuator_latency_us`), oldest first.
+    cmd_delay: VecDeque<[f64; 4]>,
+    /// Length of that delay, physics steps.
+    cmd_delay_steps: usize,
     battery: Battery,
     land: LandDetector,
     landed: bool,
@@ -259,7 +279,8 @@ impl Vehicle {
         tuning.push((Param::MAV_SYS_ID, f32::from(cfg.sysid)));
         let params = ParamStore::new(&tuning);
         let gains = Gains::from_params(&params);
-        let quad = Quadcopter::new(cfg.preset.clone(), cfg.model);
+        // The simulated body may differ from the nominal preset; everything else uses it.
+        let quad = Quadcopter::new(cfg.model_scale.apply(&cfg.preset), cfg.model);
         let mut state = State::landed(cfg.start_ned_m, 0.0);
         state.pos_ned_m.z = 0.0;
         let sensors = Sensors::new(cfg.noise, cfg.seed, cfg.home.alt_m);
@@ -273,7 +294,12 @@ impl Vehicle {
         let physics_rate = cfg.physics_rate_hz.clamp(50, 10_000);
         let step_us = 1_000_000 / u64::from(physics_rate);
         let control_period_us = control_period_us(cfg.control_rate_hz, step_us);
+        let cmd_delay_steps =
+            usize::try_from((cfg.actuator_latency_us + step_us / 2) / step_us).unwrap_or(0);
         let mut v = Vehicle {
+            wind: Wind::new(cfg.wind, cfg.seed),
+            cmd_delay: VecDeque::with_capacity(cmd_delay_steps + 1),
+            cmd_delay_steps,
             sysid: cfg.sysid,
             ctrl: Controller::new(&cfg.preset),
             ctrl_out: Output {
@@ -671,8 +697,11 @@ impl Vehicle {
 
         self.update_who_flies(wall);
 
-        // Motor commands.
+        // Motor commands, through the actuator delay, at the battery's voltage.
         let cmd = self.motor_command(dt);
+        let cmd = self.delayed(cmd);
+        let cmd = self.at_battery_voltage(cmd);
+        self.wind.update(&mut self.state, dt);
 
         // Physics.
         self.prev_pos = self.state.pos_ned_m;
@@ -714,6 +743,35 @@ impl Vehicle {
         {
             self.slow_update(20_000.0 * 1e-6);
         }
+    }
+
+    /// `cmd` after the actuator latency: the command of `cmd_delay_steps` steps ago.
+    fn delayed(&mut self, cmd: [f64; 4]) -> [f64; 4] {
+        if self.cmd_delay_steps == 0 {
+            return cmd;
+        }
+        self.cmd_delay.push_back(cmd);
+        if self.cmd_delay.len() > self.cmd_delay_steps {
+            self.cmd_delay.pop_front().unwrap_or(cmd)
+        } else {
+            [0.0; 4]
+        }
+    }
+
+    /// `cmd` as the motors turn it at the battery's loaded voltage (`motor::command_at_voltage`).
+    /// The preset's ESC range is taken as what the motors reach at the pack's nominal voltage,
+    /// 3.7 V per cell (the LiPo cell's nominal voltage, e.g. IEC 61960; design choice): a fuller
+    /// pack's extra headroom is not modelled, a pack sagging below it slows every rotor in
+    /// proportion.
+    fn at_battery_voltage(&self, cmd: [f64; 4]) -> [f64; 4] {
+        let nominal_v = 3.7 * f64::from(self.battery.cells);
+        let v = self.battery.last().voltage_v;
+        if !self.commander.armed || v >= nominal_v {
+            return cmd;
+        }
+        let k = v / nominal_v;
+        let p = self.quad.preset();
+        cmd.map(|u| crate::physics::motor::command_at_voltage(u, k, p))
     }
 
     /// Who flies this step, the policy or the own controller (and the messages of a change).

@@ -46,6 +46,34 @@ pub fn positive_up_to(s: &str, max: f64) -> Result<f64, String> {
     }
 }
 
+/// `--wind SPEED[,FROM_DEG[,TURBULENCE]]` (`physics::WindConfig::parse`).
+pub fn wind(s: &str) -> Result<sitl::physics::WindConfig, String> {
+    sitl::physics::WindConfig::parse(s)
+}
+
+/// `--perturb KEY=FACTOR,...` (`physics::ModelScale::parse`).
+pub fn perturb(s: &str) -> Result<sitl::physics::ModelScale, String> {
+    sitl::physics::ModelScale::parse(s)
+}
+
+/// Longest actuator latency, ms (design choice: a link slower than half a second is lost, the
+/// vehicle's offboard-loss timeout is 0.5-1 s).
+pub const MAX_LATENCY_MS: f64 = 500.0;
+
+/// `--latency-ms`: a finite number of milliseconds in `[0, MAX_LATENCY_MS]`.
+pub fn latency_ms(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .parse()
+        .map_err(|e| format!("{e}: expected milliseconds"))?;
+    if v.is_finite() && (0.0..=MAX_LATENCY_MS).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!(
+            "{s}: expected milliseconds in [0, {MAX_LATENCY_MS}]"
+        ))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -56,6 +84,18 @@ mod tests {
         assert!(port("-1").is_err());
         assert!(port("65536").is_err());
         assert_eq!(port("14550"), Ok(14550));
+    }
+
+    #[test]
+    fn latency_wind_perturb_are_checked() {
+        for bad in ["-1", "nan", "501", "x"] {
+            assert!(latency_ms(bad).is_err(), "{bad}");
+        }
+        assert_eq!(latency_ms("20"), Ok(20.0));
+        assert!(wind("5,90,moderate").is_ok());
+        assert!(wind("50").is_err());
+        assert!(perturb("mass=1.2").is_ok());
+        assert!(perturb("mass=-1").is_err());
     }
 
     #[test]

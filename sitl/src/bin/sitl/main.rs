@@ -97,6 +97,21 @@ struct RunArgs {
     /// Sensors without noise.
     #[arg(long)]
     no_noise: bool,
+    /// Wind as SPEED[,FROM_DEG[,TURBULENCE]]: a mean wind of SPEED m/s (0 to 30) blowing from
+    /// FROM_DEG (0 north, 90 east; default 0), with Dryden turbulence of MIL-F-8785C's
+    /// severity none, light, moderate or severe (default none). E.g. `--wind 5,270,moderate`.
+    #[arg(long, value_parser = flags::wind, value_name = "SPEED[,FROM_DEG[,TURBULENCE]]")]
+    wind: Option<sitl::physics::WindConfig>,
+    /// The simulated body differs from the preset by these factors, KEY=FACTOR,... with keys
+    /// mass, inertia, thrust, torque, motor-lag (0.25 to 4), e.g. `--perturb mass=1.2`. What the
+    /// vehicle says it is (its airframe parameters) and the own controller's tuning stay the
+    /// preset's, as a real airframe's configuration does.
+    #[arg(long, value_parser = flags::perturb, value_name = "KEY=FACTOR,...")]
+    perturb: Option<sitl::physics::ModelScale>,
+    /// Delay from every motor command (policy or own controller) to the motors, ms of
+    /// simulation time (0 to 500), in whole physics steps.
+    #[arg(long, default_value_t = 0.0, value_parser = flags::latency_ms)]
+    latency_ms: f64,
     /// Stop after this many seconds of simulation time (and print the figures).
     #[arg(long, value_parser = flags::duration_s)]
     duration_s: Option<f64>,
@@ -253,6 +268,9 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         if args.no_noise {
             c.noise = SensorNoise::ideal();
         }
+        c.wind = args.wind.unwrap_or_default();
+        c.model_scale = args.perturb.unwrap_or_default();
+        c.actuator_latency_us = (args.latency_ms * 1000.0).round() as u64;
         c.mission = mission.clone();
         c.lockstep = args.lockstep;
         c.wait_for_policy = args.wait_for_policy;
