@@ -31,7 +31,7 @@ pub enum ConfigError {
         /// File or origin.
         origin: String,
         /// `section.field`.
-        field: &'static str,
+        field: String,
         /// The value found.
         value: String,
         /// The allowed range and its source.
@@ -171,6 +171,154 @@ pub struct TaskConfig {
     /// Hover: termination when the position error exceeds this, m.
     #[serde(default = "default_hover_bound")]
     pub hover_bound_m: f64,
+    /// Domain randomisation for transfer to a real vehicle: the body, the motors, the
+    /// battery, the latency, the wind and the estimator's errors differ from episode to
+    /// episode (`[task.domain]`; all off by default).
+    #[serde(default)]
+    pub domain: DomainConfig,
+}
+
+/// Domain randomisation (`[task.domain]`, issue 17). Factor ranges `[lo, hi]` are drawn
+/// uniformly; `[1, 1]` (the default) is the nominal vehicle. The body's factors make
+/// [`DomainConfig::VARIANTS`] vehicles at the start (one drawn per episode); the rest is drawn
+/// per episode. Observation errors model what an estimator hands the policy: a bias held for
+/// the episode (EKF2's slowly wandering GPS and attitude errors) plus white noise each step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DomainConfig {
+    /// Factor range of the mass.
+    pub mass: [f64; 2],
+    /// Factor range of the inertia (all three axes by one factor).
+    pub inertia: [f64; 2],
+    /// Factor range of the thrust coefficient k_f.
+    pub thrust: [f64; 2],
+    /// Factor range of the rotor drag-torque coefficient k_m.
+    pub torque: [f64; 2],
+    /// Factor range of the motor time constants.
+    pub motor_lag: [f64; 2],
+    /// A body drawn with a hover command above this (too heavy for its motors: no margin to
+    /// fly) is drawn again.
+    pub max_hover_command: f64,
+    /// Rotor-speed scale of a sagging battery, `[lo, hi]` within (0, 1]
+    /// (`sitl::physics::command_at_voltage`).
+    pub voltage: [f64; 2],
+    /// Actuator latency, ms, uniform in `[lo, hi]`, rounded to physics sub-steps; at most two
+    /// control periods.
+    pub latency_ms: [f64; 2],
+    /// Mean wind speed, m/s, uniform in `[lo, hi]`, from a uniformly random direction.
+    pub wind_m_s: [f64; 2],
+    /// Probabilities of light and of moderate Dryden turbulence (`sitl::physics::wind`); the
+    /// rest of the episodes have none.
+    pub turbulence: [f64; 2],
+    /// White observation noise, standard deviations: position m, velocity m/s, attitude rad
+    /// (a random small rotation), body rate rad/s.
+    pub obs_noise: [f64; 4],
+    /// Per-episode observation bias, standard deviations, same slots.
+    pub obs_bias: [f64; 4],
+}
+
+impl Default for DomainConfig {
+    fn default() -> Self {
+        DomainConfig {
+            mass: [1.0, 1.0],
+            inertia: [1.0, 1.0],
+            thrust: [1.0, 1.0],
+            torque: [1.0, 1.0],
+            motor_lag: [1.0, 1.0],
+            max_hover_command: 1.0,
+            voltage: [1.0, 1.0],
+            latency_ms: [0.0, 0.0],
+            wind_m_s: [0.0, 0.0],
+            turbulence: [0.0, 0.0],
+            obs_noise: [0.0; 4],
+            obs_bias: [0.0; 4],
+        }
+    }
+}
+
+impl DomainConfig {
+    /// Vehicle bodies drawn at the start when the body is randomised.
+    pub const VARIANTS: usize = 256;
+
+    /// Whether the body (mass, inertia, coefficients, motors) is randomised.
+    pub fn body_randomised(&self) -> bool {
+        [
+            self.mass,
+            self.inertia,
+            self.thrust,
+            self.torque,
+            self.motor_lag,
+        ]
+        .iter()
+        .any(|r| *r != [1.0, 1.0])
+    }
+
+    fn validate(&self, origin: &str) -> Result<(), ConfigError> {
+        let oor = |field: &str, value: String, bound| {
+            out_of_range(origin, &format!("task.domain.{field}"), value, bound)
+        };
+        let range_ok = |r: &[f64; 2], lo: f64, hi: f64| {
+            r.iter().all(|v| v.is_finite() && (lo..=hi).contains(v)) && r[0] <= r[1]
+        };
+        for (name, r) in [
+            ("mass", &self.mass),
+            ("inertia", &self.inertia),
+            ("thrust", &self.thrust),
+            ("torque", &self.torque),
+            ("motor_lag", &self.motor_lag),
+        ] {
+            if !range_ok(r, 0.25, 4.0) {
+                return oor(
+                    name,
+                    format!("{r:?}"),
+                    "[lo, hi] within [0.25, 4], lo <= hi",
+                );
+            }
+        }
+        if !(self.max_hover_command > 0.0 && self.max_hover_command <= 1.0) {
+            return oor(
+                "max_hover_command",
+                self.max_hover_command.to_string(),
+                "(0, 1]",
+            );
+        }
+        if !range_ok(&self.voltage, 0.5, 1.0) {
+            return oor(
+                "voltage",
+                format!("{:?}", self.voltage),
+                "[lo, hi] within [0.5, 1]",
+            );
+        }
+        if !range_ok(&self.latency_ms, 0.0, 200.0) {
+            return oor(
+                "latency_ms",
+                format!("{:?}", self.latency_ms),
+                "[lo, hi] within [0, 200] ms",
+            );
+        }
+        if !range_ok(&self.wind_m_s, 0.0, sitl::physics::wind::MAX_MEAN_WIND_M_S) {
+            return oor(
+                "wind_m_s",
+                format!("{:?}", self.wind_m_s),
+                "[lo, hi] within [0, 30] m/s",
+            );
+        }
+        if !(self.turbulence.iter().all(|p| (0.0..=1.0).contains(p))
+            && self.turbulence[0] + self.turbulence[1] <= 1.0)
+        {
+            return oor(
+                "turbulence",
+                format!("{:?}", self.turbulence),
+                "probabilities in [0, 1] summing to at most 1",
+            );
+        }
+        for (name, v) in [("obs_noise", &self.obs_noise), ("obs_bias", &self.obs_bias)] {
+            if v.iter().any(|x| !(0.0..=10.0).contains(x)) {
+                return oor(name, format!("{v:?}"), "[0, 10] each");
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The reward (seed paper Table 1, eqs. 14-19, Table 2).
@@ -444,6 +592,7 @@ impl TrainConfig {
         if t.randomize.iter().any(|v| !(0.0..0.5).contains(v)) {
             return oor("task.randomize", format!("{:?}", t.randomize), "[0, 0.5)");
         }
+        t.domain.validate(origin)?;
         if t.gate_start_noise.iter().any(|v| !(0.0..=10.0).contains(v)) {
             return oor(
                 "task.gate_start_noise",
@@ -566,13 +715,13 @@ impl TrainConfig {
 /// `field` = `value` is outside `bound` (in the file `origin`).
 fn out_of_range(
     origin: &str,
-    field: &'static str,
+    field: &str,
     value: String,
     bound: &'static str,
 ) -> Result<(), ConfigError> {
     Err(ConfigError::OutOfRange {
         origin: origin.to_string(),
-        field,
+        field: field.to_string(),
         value,
         bound,
     })

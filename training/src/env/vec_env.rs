@@ -17,9 +17,12 @@ use autopilot::contract::{
     ACT_DIM, OBS_DIM, ObservationInput, VehicleView, action_to_motor_command, write_observation,
 };
 use mission::rng::Pcg64;
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
-use sitl::physics::{ModelKind, Preset, Quadcopter, State};
+use sitl::physics::{
+    ModelKind, ModelScale, Preset, Quadcopter, State, Turbulence, Wind, WindConfig,
+    command_at_voltage,
+};
 
 /// Extra (privileged) inputs of the centralised critic, after the actor's observation:
 /// noise-free position error to the current target in NED (3), rotor speeds / max (4),
@@ -110,6 +113,35 @@ pub(super) struct Agent {
     pub(super) course: usize,
     /// Evaluation: the current episode's gate events (see [`VecEnv::take_events`]).
     pub(super) events: Vec<GateEvent>,
+    /// The episode's disturbances and estimator errors (`[task.domain]`).
+    pub(super) domain: EpisodeDomain,
+}
+
+/// What `[task.domain]` drew for one agent's episode.
+#[derive(Debug, Clone)]
+pub(super) struct EpisodeDomain {
+    /// The air (mean wind and turbulence).
+    pub(super) wind: Wind,
+    /// Actuator latency, physics sub-steps.
+    pub(super) latency_substeps: usize,
+    /// The last three motor commands, newest first (the latency's pipeline).
+    pub(super) cmd_hist: [[f64; 4]; 3],
+    /// Rotor-speed scale of the battery.
+    pub(super) voltage: f64,
+    /// Observation biases: position, velocity, attitude (rotation vector), body rate.
+    pub(super) bias: [[f64; 3]; 4],
+}
+
+impl EpisodeDomain {
+    fn new(seed: u64) -> EpisodeDomain {
+        EpisodeDomain {
+            wind: Wind::new(WindConfig::calm(), seed),
+            latency_substeps: 0,
+            cmd_hist: [[0.0; 4]; 3],
+            voltage: 1.0,
+            bias: [[0.0; 3]; 4],
+        }
+    }
 }
 
 /// Read-only context of a step.
@@ -196,8 +228,37 @@ impl VecEnv {
         let (courses, course_seeds): (Vec<Course>, Vec<u64>) = courses.into_iter().unzip();
         let mut vr = Pcg64::new(seed, 7);
         let r = cfg.task.randomize;
+        let d = &cfg.task.domain;
         let mut quads = vec![Quadcopter::new(preset.clone(), ModelKind::RigidBody)];
-        if r.iter().any(|&x| x > 0.0) {
+        if d.body_randomised() {
+            // Every variant drawn from the ranges (a fixed factor, `[1.2, 1.2]`, evaluates one
+            // perturbed body); a body with no margin to fly (hover command above
+            // `max_hover_command`) is drawn again, up to a bound (then kept: the ranges are
+            // the user's).
+            let mut draw = |r: [f64; 2]| {
+                if r[0] == r[1] {
+                    r[0]
+                } else {
+                    vr.range(r[0], r[1])
+                }
+            };
+            quads.clear();
+            let mut tries = 0;
+            while quads.len() < crate::config::DomainConfig::VARIANTS {
+                tries += 1;
+                let m = ModelScale {
+                    mass: draw(d.mass),
+                    inertia: draw(d.inertia),
+                    thrust: draw(d.thrust),
+                    torque: draw(d.torque),
+                    motor_lag: draw(d.motor_lag),
+                };
+                let p = m.apply(&preset);
+                if p.hover_command() <= d.max_hover_command || tries > 100_000 {
+                    quads.push(Quadcopter::new(p, ModelKind::RigidBody));
+                }
+            }
+        } else if r.iter().any(|&x| x > 0.0) {
             for _ in 1..VARIANTS {
                 let mut p = preset.clone();
                 p.mass_kg *= 1.0 + vr.range(-r[0], r[0]);
@@ -228,6 +289,7 @@ impl VecEnv {
                 target: Vector3::zeros(),
                 course: i % courses_len,
                 events: Vec::new(),
+                domain: EpisodeDomain::new(seed ^ (0x9e37_79b9 * (i as u64 + 1))),
             })
             .collect();
         let mut env = VecEnv {
@@ -416,7 +478,53 @@ fn reset(ctx: &Ctx, a: &mut Agent, failed: bool) {
     a.attempt = Attempt::default();
     let h = ctx.hover_action;
     a.last_action = [h; ACT_DIM];
+    draw_domain(ctx, a);
     ctx.task.reset(ctx, a, failed);
+}
+
+/// Draws the episode's battery, latency, wind and observation biases (`[task.domain]`). Draws
+/// nothing from the agent's stream for what is not randomised, so a config without a domain
+/// trains exactly as before.
+fn draw_domain(ctx: &Ctx, a: &mut Agent) {
+    let d = &ctx.cfg.task.domain;
+    let rng = &mut a.rng;
+    let draw = |r: [f64; 2], rng: &mut Pcg64| {
+        if r[0] == r[1] {
+            r[0]
+        } else {
+            rng.range(r[0], r[1])
+        }
+    };
+    let e = &mut a.domain;
+    e.voltage = draw(d.voltage, rng);
+    let substep_ms = 1000.0 * ctx.dt_phys_s;
+    let max_substeps = 2 * ctx.cfg.task.physics_substeps;
+    e.latency_substeps =
+        ((draw(d.latency_ms, rng) / substep_ms).round() as usize).min(max_substeps);
+    // The pipeline starts full of the hover command (the start is a hovering vehicle).
+    let hover_cmd = f64::from((ctx.hover_action + 1.0) / 2.0);
+    e.cmd_hist = [[hover_cmd; 4]; 3];
+    if d.wind_m_s != [0.0, 0.0] || d.turbulence != [0.0, 0.0] {
+        let speed = draw(d.wind_m_s, rng);
+        let from_deg = rng.range(0.0, 360.0);
+        let t = rng.range(0.0, 1.0);
+        let turbulence = if t < d.turbulence[0] {
+            Turbulence::Light
+        } else if t < d.turbulence[0] + d.turbulence[1] {
+            Turbulence::Moderate
+        } else {
+            Turbulence::None
+        };
+        e.wind
+            .set_config(WindConfig::from_direction(speed, from_deg, turbulence));
+    }
+    for (slot, sd) in e.bias.iter_mut().zip(d.obs_bias) {
+        if sd > 0.0 {
+            *slot = [sd * rng.normal(), sd * rng.normal(), sd * rng.normal()];
+        } else {
+            *slot = [0.0; 3];
+        }
+    }
 }
 
 fn noisy(v: Vector3<f64>, sd: f64, r: &mut Pcg64) -> [f64; 3] {
@@ -429,6 +537,40 @@ fn noisy(v: Vector3<f64>, sd: f64, r: &mut Pcg64) -> [f64; 3] {
     } else {
         [v.x, v.y, v.z]
     }
+}
+
+/// The domain's estimator errors on every slot of the vehicle's state: the episode's bias
+/// plus white noise (position, velocity, attitude as a small rotation, body rate).
+fn estimator_errors(ctx: &Ctx, a: &mut Agent, v: &mut VehicleView) {
+    let d = &ctx.cfg.task.domain;
+    if d.obs_noise == [0.0; 4] && d.obs_bias == [0.0; 4] {
+        return;
+    }
+    let b = a.domain.bias;
+    let r = &mut a.rng;
+    let err = |slot: usize, r: &mut Pcg64| -> [f64; 3] {
+        let sd = d.obs_noise[slot];
+        let mut e = b[slot];
+        if sd > 0.0 {
+            for x in &mut e {
+                *x += sd * r.normal();
+            }
+        }
+        e
+    };
+    let add = |x: &mut [f64; 3], e: [f64; 3]| {
+        for (x, e) in x.iter_mut().zip(e) {
+            *x += e;
+        }
+    };
+    add(&mut v.pos_ned_m, err(0, r));
+    add(&mut v.vel_ned_m_s, err(1, r));
+    let e = err(2, r);
+    let [w, x, y, z] = v.q_wxyz;
+    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z))
+        * UnitQuaternion::from_scaled_axis(Vector3::new(e[0], e[1], e[2]));
+    v.q_wxyz = [q.w, q.i, q.j, q.k];
+    add(&mut v.omega_frd_rad_s, err(3, r));
 }
 
 /// `v` as the autopilot reads it off the policy link: sitl's encoder (policy-wire) around sitl's
@@ -460,6 +602,7 @@ fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
         q_wxyz: [q.w, q.i, q.j, q.k],
         omega_frd_rad_s: noisy(s.omega_frd_rad_s, sw, &mut a.rng),
     };
+    estimator_errors(ctx, a, &mut vehicle);
     if ctx.cfg.task.obs_wire_quantised {
         vehicle = through_the_link(&vehicle);
     }
@@ -514,8 +657,26 @@ fn step_agent(
     let quad = &ctx.quads[a.variant];
     let p0 = a.state.pos_ned_m;
     let was_on_ground = a.state.on_ground;
-    for _ in 0..ctx.cfg.task.physics_substeps {
-        quad.step(&mut a.state, &cmd, ctx.dt_phys_s);
+    let e = &mut a.domain;
+    let cmd = if e.voltage == 1.0 {
+        cmd
+    } else {
+        cmd.map(|u| command_at_voltage(u, e.voltage, quad.preset()))
+    };
+    e.wind.update(&mut a.state, ctx.dt_ctrl_s);
+    let n_sub = ctx.cfg.task.physics_substeps;
+    if e.latency_substeps == 0 {
+        for _ in 0..n_sub {
+            quad.step(&mut a.state, &cmd, ctx.dt_phys_s);
+        }
+    } else {
+        // Sub-step j of this period still runs the command of ceil((L - j) / n) periods ago.
+        e.cmd_hist = [cmd, e.cmd_hist[0], e.cmd_hist[1]];
+        let l = e.latency_substeps;
+        for j in 0..n_sub {
+            let back = if l > j { (l - j).div_ceil(n_sub) } else { 0 };
+            quad.step(&mut a.state, &e.cmd_hist[back.min(2)], ctx.dt_phys_s);
+        }
     }
     let p1 = a.state.pos_ned_m;
     a.t_s += ctx.dt_ctrl_s;
@@ -569,3 +730,6 @@ mod digest;
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod domain_tests;
