@@ -22,6 +22,11 @@ else
   echo "# (no policies/uav.onnx: nothing to compare)"
 fi
 
+echo "# robustness (issue 17): the shipped policy and the baseline under each perturbation, default missions of seeds 1-20 per world, lockstep (goal: policy >= 0.95 everywhere, no more crashes than the baseline, faster)"
+if [[ -f policies/uav.onnx ]]; then
+  .venv/bin/python scripts/robustness.py --first 1 --last 20 --jobs 2 2>/dev/null
+fi
+
 echo "# fleet: 16 vehicles fly the default open mission with the shipped policy, one autopilot process (batch inference)"
 if [[ -f policies/uav.onnx ]]; then
   GCS_PORT=24554 POLICY_PORT=24600 scripts/fleet.sh 16 open 1 2>/dev/null \

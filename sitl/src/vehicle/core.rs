@@ -47,6 +47,8 @@ use crate::physics::{
 
 mod commander;
 mod commands;
+#[cfg(test)]
+mod disturbance_tests;
 mod fence;
 mod ftp;
 #[cfg(test)]
