@@ -263,8 +263,10 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// the same gates (0x1d64_c0c3_0a17_67ed, 49,142 steps). Issue 17's battery sag (the rotors
 /// slow with the pack's loaded voltage below 3.7 V per cell: at full throttle, 45 A through
 /// 40 mOhm) made the full-throttle climbs a little weaker: the mission takes 103 steps (0.1 s)
-/// longer, the same 11 gates.
-const GOLDEN: (u64, u64, u64) = (0x0b9c_38ce_5535_09d1, 49_245, 11);
+/// longer, the same 11 gates (0x0b9c_38ce_5535_09d1). The airframe description of the policy
+/// handshake (issue 17: SIH_* and SIM_GZ_EC_MIN/MAX1..4, read-only) added eighteen parameters:
+/// the PARAM_VALUEs' count and indices changed, nothing else; the same steps, the same gates.
+const GOLDEN: (u64, u64, u64) = (0xa69d_35f8_b142_394f, 49_245, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {

@@ -110,9 +110,12 @@ impl Gains {
 /// Tuning of each built-in preset, as parameter overrides of PX4's defaults. The px4_quad
 /// (x500) keeps PX4's multicopter defaults, which PX4 ships tuned for the x500 in Gazebo;
 /// MPC_THR_HOVER is the preset's hover command. The Crazyflie's 0.15 s motor lag (its preset)
-/// needs a slower attitude loop: gains found by the step-response tests below.
+/// needs a slower attitude loop: gains found by the step-response tests below. The airframe
+/// description the vehicle serves (SYS_AUTOSTART, SIH_*, SIM_GZ_EC_*: `super::airframe`) is
+/// part of it, so that the tuning and the description come from the same (nominal) preset.
 pub fn preset_tuning(preset: &Preset) -> Vec<(Param, f32)> {
-    let mut t = vec![
+    let mut t = super::airframe::param_overrides(preset);
+    t.extend_from_slice(&[
         (
             Param::MPC_THR_HOVER,
             preset.hover_command().clamp(0.1, 0.8) as f32,
@@ -125,7 +128,7 @@ pub fn preset_tuning(preset: &Preset) -> Vec<(Param, f32)> {
             Param::BAT1_CAPACITY,
             preset.battery_capacity_mah.clamp(50.0, 100_000.0) as f32,
         ),
-    ];
+    ]);
     if preset.name == "crazyflie" {
         t.extend_from_slice(&[
             (Param::MC_ROLL_P, 4.0),

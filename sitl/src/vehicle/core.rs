@@ -275,6 +275,8 @@ pub struct Vehicle {
 impl Vehicle {
     /// A disarmed vehicle on the ground at its start position.
     pub fn new(cfg: Config) -> Vehicle {
+        // The nominal preset: the parameters (and the airframe description the policy
+        // handshake reads, `airframe`) say what the vehicle is, whatever physics it flies.
         let mut tuning = preset_tuning(&cfg.preset);
         tuning.push((Param::MAV_SYS_ID, f32::from(cfg.sysid)));
         let params = ParamStore::new(&tuning);

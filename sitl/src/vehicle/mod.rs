@@ -1,6 +1,7 @@
 //! The emulated flight controller: a sans-IO MAVLink state machine ([`Vehicle`]) and its
 //! parts.
 
+pub mod airframe;
 pub mod battery;
 pub mod controller;
 pub mod core;

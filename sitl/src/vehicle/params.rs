@@ -49,6 +49,9 @@ pub struct ParamDef {
     pub default: f64,
     pub min: f64,
     pub max: f64,
+    /// Served, never written by PARAM_SET: the airframe description (`policy_wire::airframe`),
+    /// which says what the simulated vehicle is and cannot change it (see [`ParamError::ReadOnly`]).
+    pub read_only: bool,
 }
 
 /// Why a PARAM_SET was refused.
@@ -67,6 +70,13 @@ pub enum ParamError {
     NotInteger { name: &'static str, value: f64 },
     #[error("{name}: value is not finite")]
     NotFinite { name: &'static str },
+    /// The airframe description is read-only: PX4 SIH re-reads its SIH_* parameters and flies
+    /// the new mass, but our physics is the preset's (`--preset`), so a written SIH_MASS would
+    /// only make the vehicle say it is something it is not (the policy handshake trusts it).
+    #[error(
+        "{name} is read-only: it describes the airframe (--preset), which a parameter cannot change"
+    )]
+    ReadOnly { name: &'static str },
     /// PARAM_SET's `param_type` is not the parameter's (PX4 refuses it the same way,
     /// `mavlink_parameters.cpp`: "param types mismatch").
     #[error("{name}: param type mismatch (sent {sent:?}, the parameter is {kind:?})")]
@@ -94,6 +104,7 @@ const fn real(name: &'static str, default: f32, min: f32, max: f32) -> ParamDef 
         default: default as f64,
         min: min as f64,
         max: max as f64,
+        read_only: false,
     }
 }
 
@@ -104,6 +115,23 @@ const fn int(name: &'static str, default: i32, min: i32, max: i32) -> ParamDef {
         default: default as f64,
         min: min as f64,
         max: max as f64,
+        read_only: false,
+    }
+}
+
+/// A read-only real32 (the airframe description).
+const fn real_ro(name: &'static str, default: f32, min: f32, max: f32) -> ParamDef {
+    ParamDef {
+        read_only: true,
+        ..real(name, default, min, max)
+    }
+}
+
+/// A read-only int32 (the airframe description).
+const fn int_ro(name: &'static str, default: i32, min: i32, max: i32) -> ParamDef {
+    ParamDef {
+        read_only: true,
+        ..int(name, default, min, max)
     }
 }
 
@@ -356,11 +384,38 @@ params! {
     int SDLOG_MODE = (1, -1, 4);
     int SENS_BOARD_ROT = (0, -1, 40);
     real SENS_DPRES_OFF = (0.001, -f32::MAX, f32::MAX);
+    // The airframe description (policy_wire::airframe, issue 17's handshake), read-only: PX4
+    // SIH's model parameters with PX4's defaults and minimums (src/modules/simulation/
+    // simulator_sih/sih_params.c; PX4 gives no maximum: f32::MAX), overridden from the preset
+    // (`airframe::describe`). SIH_VEHICLE_TYPE 0 = quadcopter.
+    real_ro SIH_IXX = (0.025, 0.0, f32::MAX);
+    real_ro SIH_IYY = (0.025, 0.0, f32::MAX);
+    real_ro SIH_IZZ = (0.030, 0.0, f32::MAX);
+    real_ro SIH_L_PITCH = (0.2, 0.0, f32::MAX);
+    real_ro SIH_L_ROLL = (0.2, 0.0, f32::MAX);
+    real_ro SIH_MASS = (1.0, 0.0, f32::MAX);
+    real_ro SIH_Q_MAX = (0.1, 0.0, f32::MAX);
+    real_ro SIH_T_MAX = (5.0, 0.0, f32::MAX);
+    real_ro SIH_T_TAU = (0.05, 0.0, f32::MAX);
+    int_ro SIH_VEHICLE_TYPE = (0, 0, 5);
     // PX4 SITL's simulated battery never drains below this (SIM_BAT_MIN_PCT, default 50 %).
     real SIM_BAT_MIN_PCT = (50.0, 0.0, 100.0);
+    // ESC output range of PX4's Gazebo bridge, rad/s (gz_bridge/module.yaml, SIM_GZ_EC: default
+    // 0 and 1000, range 0..1000; 4001_gz_x500 sets 150 and 1000), read-only as above. Departure:
+    // the range ends at 65535, generate_params.py's bound for output-group parameters, since the
+    // Crazyflie's 2273 rad/s is beyond the x500's 1000.
+    int_ro SIM_GZ_EC_MAX1 = (1000, 0, 65_535);
+    int_ro SIM_GZ_EC_MAX2 = (1000, 0, 65_535);
+    int_ro SIM_GZ_EC_MAX3 = (1000, 0, 65_535);
+    int_ro SIM_GZ_EC_MAX4 = (1000, 0, 65_535);
+    int_ro SIM_GZ_EC_MIN1 = (0, 0, 65_535);
+    int_ro SIM_GZ_EC_MIN2 = (0, 0, 65_535);
+    int_ro SIM_GZ_EC_MIN3 = (0, 0, 65_535);
+    int_ro SIM_GZ_EC_MIN4 = (0, 0, 65_535);
     int SYS_AUTOCONFIG = (0, 0, 1);
-    // Airframe (PX4 x500 SITL airframe 4001_gz_x500): QGC's Airframe page is complete when != 0.
-    int SYS_AUTOSTART = (4001, 0, 9_999_999);
+    // Airframe id (PX4 x500 SITL airframe 4001_gz_x500; the preset's, `airframe::describe`):
+    // QGC's Airframe page is complete when != 0. Read-only: part of the airframe description.
+    int_ro SYS_AUTOSTART = (4001, 0, 9_999_999);
     // Failure injection (MAV_CMD_INJECT_FAILURE) is refused unless enabled (PX4).
     int SYS_FAILURE_EN = (0, 0, 1);
     int SYS_HAS_MAG = (1, 0, 4);
@@ -422,6 +477,9 @@ impl ParamStore {
     fn set_value(&mut self, name: &str, value: f64) -> Result<usize, ParamError> {
         let i = index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
         let d = &DEFS[i];
+        if d.read_only {
+            return Err(ParamError::ReadOnly { name: d.name });
+        }
         if !value.is_finite() {
             return Err(ParamError::NotFinite { name: d.name });
         }
