@@ -88,6 +88,9 @@ fn ready_link(policy: &Policy, rate_hz: f64) -> Result<(PolicyLink, MavHeader, G
         rate_hz,
         lockstep: true,
         policy_name: name,
+        // The bench's synthetic vehicle does not describe itself: no handshake.
+        expect: None,
+        allow_mismatch: false,
     });
     let home = mission::PX4_SITL_HOME;
     let vehicle = MavHeader {

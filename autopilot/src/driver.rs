@@ -8,7 +8,7 @@
 
 use crate::contract::{ACT_DIM, OBS_DIM};
 use crate::encoder::Encoder;
-use crate::link::{LinkConfig, PolicyLink, Waiting};
+use crate::link::{LinkConfig, PolicyLink, Verdict, Waiting};
 use crate::recorder::Recorder;
 use crate::runtime::{Policy, RuntimeError};
 use crate::scheduler::{Scheduler, Step};
@@ -379,6 +379,23 @@ impl Driver {
                     }
                 }
             }
+            // The handshake's refusal (and an --allow-mismatch override) is always printed,
+            // whole: it is why the vehicle is not flown.
+            match s.link.poll_verdict() {
+                Some(Verdict::Refused(r)) => {
+                    eprintln!(
+                        "autopilot: error: vehicle {} refused: {r}; --allow-mismatch flies anyway",
+                        r.sysid
+                    );
+                }
+                Some(Verdict::Overridden(r)) => {
+                    eprintln!(
+                        "autopilot: warning: vehicle {} flown with --allow-mismatch: {r}",
+                        r.sysid
+                    );
+                }
+                _ => {}
+            }
         }
     }
 
@@ -493,6 +510,13 @@ impl Driver {
         }
         let now_ms = ms_since(self.start, Instant::now());
         self.timeouts(now_ms);
+        if self.slots.iter().all(|s| s.link.is_refused() || s.closed)
+            && self.slots.iter().any(|s| s.link.is_refused())
+        {
+            // Sent first: the refusal's STATUSTEXT.
+            self.flush();
+            return Some(ExitReason::Refused);
+        }
         if self.slots.iter().all(|s| s.link.vehicle_lost(now_ms)) {
             return Some(ExitReason::VehicleLost);
         }
@@ -509,6 +533,11 @@ impl Driver {
                 s.send(&mut self.report, &m);
             }
             self.report.counters += *s.link.counters();
+            match s.link.verdict() {
+                Verdict::Refused(_) => self.report.refused += 1,
+                Verdict::Overridden(_) => self.report.mismatch_allowed += 1,
+                Verdict::Pending | Verdict::Passed => {}
+            }
         }
         self.report.missed_deadlines = self.sched.missed_deadlines();
         self.report.timer_slots = self.sched.timer_slots();

@@ -10,6 +10,7 @@ pub mod bench;
 pub mod contract;
 pub mod driver;
 pub mod encoder;
+pub mod handshake;
 pub mod latency;
 pub mod link;
 pub mod realtime;

@@ -33,11 +33,19 @@
 //! - A state with non-finite values (the observation had to replace some) is a faulty tick,
 //!   as a failed inference is: the last action is held and the fault run grows; it is not
 //!   flown on as if it were good.
+//! - The pre-flight handshake (`crate::handshake`, issue 17): from the vehicle's first message
+//!   on, its airframe parameters, its type and its state interval are read; no command is sent
+//!   until they match the model ([`LinkConfig::expect`]). A vehicle of another airframe, or one
+//!   that does not describe itself within `handshake::DEADLINE_MS`, is refused for the run:
+//!   the link never commands it, tells it once (STATUSTEXT) and goes silent (no heartbeat, so
+//!   a lockstep vehicle does not wait for an autopilot that will never answer).
+//!   [`LinkConfig::allow_mismatch`] flies anyway, with a warning.
 
 use crate::contract::{
-    ACT_DIM, ActionCheck, GateView, OBS_DIM, ObservationInput, VehicleView,
+    ACT_DIM, ActionCheck, GateView, ModelMetadata, OBS_DIM, ObservationInput, VehicleView,
     action_to_motor_command, write_observation,
 };
+use crate::handshake::{Handshake, Refusal};
 use crate::runtime::RuntimeError;
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
@@ -83,6 +91,24 @@ pub struct LinkConfig {
     pub lockstep: bool,
     /// Name of the policy, for the start STATUSTEXT.
     pub policy_name: String,
+    /// The model whose airframe the vehicle must be (the handshake, `crate::handshake`);
+    /// `None`: no handshake (the link's other tests, the bench).
+    pub expect: Option<ModelMetadata>,
+    /// Fly a vehicle the handshake refused, with a warning (`--allow-mismatch`).
+    pub allow_mismatch: bool,
+}
+
+/// The handshake's outcome on a link.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    /// Not decided yet.
+    Pending,
+    /// The vehicle is the model's airframe (or no check was asked for).
+    Passed,
+    /// It is not, or did not say, and `allow_mismatch` flies it anyway.
+    Overridden(Refusal),
+    /// It is not, or did not say: never commanded.
+    Refused(Refusal),
 }
 
 /// What maps an observation to a raw action: the ONNX policy in the binary, anything in tests.
@@ -112,6 +138,10 @@ pub enum Waiting {
     StaleState,
     /// The command stream was stopped after a run of faults.
     Stopped,
+    /// The vehicle has not described its airframe yet (the handshake).
+    Handshake,
+    /// The handshake refused the vehicle: another airframe, or undescribed.
+    Refused,
 }
 
 impl std::fmt::Display for Waiting {
@@ -123,6 +153,8 @@ impl std::fmt::Display for Waiting {
             Waiting::NoGate => "no gate at the current mission item",
             Waiting::StaleState => "newest state is stale",
             Waiting::Stopped => "command stream stopped after a run of faults",
+            Waiting::Handshake => "waiting for the vehicle to describe its airframe",
+            Waiting::Refused => "vehicle refused: its airframe is not the policy's",
         })
     }
 }
@@ -235,6 +267,10 @@ pub struct PolicyLink {
     stopped: bool,
     last_fault_text_ms: Option<u64>,
     counters: LinkCounters,
+    handshake: Handshake,
+    verdict: Verdict,
+    /// Whether [`Self::poll_verdict`] has told the decision.
+    verdict_told: bool,
 }
 
 /// STATUSTEXT with `text` cut to the field's 50 bytes at a character boundary.
@@ -273,7 +309,6 @@ impl PolicyLink {
     pub fn new(cfg: LinkConfig) -> Self {
         let client = MissionClient::new(cfg.sysid, AUTOPILOT_COMPID, cfg.sysid, VEHICLE_COMPID);
         PolicyLink {
-            cfg,
             tx: VecDeque::new(),
             log: VecDeque::new(),
             started: false,
@@ -299,7 +334,84 @@ impl PolicyLink {
             stopped: false,
             last_fault_text_ms: None,
             counters: LinkCounters::default(),
+            handshake: Handshake::default(),
+            verdict: if cfg.expect.is_some() {
+                Verdict::Pending
+            } else {
+                Verdict::Passed
+            },
+            verdict_told: true,
+            cfg,
         }
+    }
+
+    /// The handshake's outcome so far.
+    pub fn verdict(&self) -> &Verdict {
+        &self.verdict
+    }
+
+    /// The handshake's decision, once, when it has been made (for the driver to print).
+    pub fn poll_verdict(&mut self) -> Option<&Verdict> {
+        if self.verdict_told {
+            return None;
+        }
+        self.verdict_told = true;
+        Some(&self.verdict)
+    }
+
+    /// Whether the handshake refused the vehicle (the link never commands it).
+    pub fn is_refused(&self) -> bool {
+        matches!(self.verdict, Verdict::Refused(_))
+    }
+
+    /// What the vehicle said in the handshake, and how many requests it took.
+    pub fn handshake(&self) -> &Handshake {
+        &self.handshake
+    }
+
+    /// Decides the handshake when everything is in or the deadline passed.
+    fn decide(&mut self, now_ms: u64) {
+        if self.verdict != Verdict::Pending
+            || !self.handshake.started()
+            || !(self.handshake.complete() || self.handshake.expired(now_ms))
+        {
+            return;
+        }
+        let Some(model) = self.cfg.expect.as_ref() else {
+            return;
+        };
+        let result = crate::handshake::compare(
+            model,
+            self.cfg.rate_hz,
+            self.cfg.sysid,
+            self.handshake.says(),
+        );
+        let preset = model.preset.clone();
+        self.verdict = match result {
+            Ok(()) => {
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("autopilot: airframe matches the policy ({preset})"),
+                );
+                Verdict::Passed
+            }
+            Err(r) if self.cfg.allow_mismatch => {
+                self.tx.push_back(statustext(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("autopilot: airframe mismatch ({preset}), flying"),
+                ));
+                Verdict::Overridden(r)
+            }
+            Err(r) => {
+                // Short for the vehicle's STATUSTEXT; the whole text is the driver's to print.
+                self.tx.push_back(statustext(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    &format!("autopilot: refused, airframe is not {preset}"),
+                ));
+                Verdict::Refused(r)
+            }
+        };
+        self.verdict_told = false;
     }
 
     /// The link's configuration.
@@ -384,6 +496,9 @@ impl PolicyLink {
         if self.stopped {
             return Some(Waiting::Stopped);
         }
+        if self.is_refused() {
+            return Some(Waiting::Refused);
+        }
         let Some(s) = &self.newest else {
             return Some(Waiting::State);
         };
@@ -395,6 +510,9 @@ impl PolicyLink {
         }
         if self.state_gate().is_none() {
             return Some(Waiting::NoGate);
+        }
+        if self.verdict == Verdict::Pending {
+            return Some(Waiting::Handshake);
         }
         if !self.state_pending() {
             return Some(Waiting::State);
@@ -423,7 +541,16 @@ impl PolicyLink {
 
     /// When [`Self::handle_timeout`] must next be called, ms.
     pub fn poll_timeout(&self) -> u64 {
+        if self.is_refused() {
+            // Silent for the rest of the run: nothing to time.
+            return u64::MAX;
+        }
         let mut t = self.next_heartbeat_ms;
+        if self.verdict == Verdict::Pending
+            && let Some(h) = self.handshake.poll_timeout()
+        {
+            t = t.min(h);
+        }
         if !self.interval_acked || self.vehicle_seen() {
             t = t.min(self.next_interval_ms);
         }
@@ -464,6 +591,21 @@ impl PolicyLink {
     /// Advances the timers to `now_ms`: heartbeat, the message-interval request, the mission
     /// download and its retries. The first call also sends the start messages.
     pub fn handle_timeout(&mut self, now_ms: u64) {
+        if self.is_refused() {
+            return;
+        }
+        if self.verdict == Verdict::Pending {
+            self.handshake.handle_timeout(
+                now_ms,
+                self.cfg.sysid,
+                self.interval_acked,
+                &mut self.tx,
+            );
+            self.decide(now_ms);
+            if self.is_refused() {
+                return;
+            }
+        }
         if !self.started {
             self.started = true;
             self.next_heartbeat_ms = now_ms;
@@ -589,6 +731,17 @@ impl PolicyLink {
             );
         }
         self.vehicle_last_seen_ms = Some(now_ms);
+        if self.is_refused() {
+            return;
+        }
+        if self.verdict == Verdict::Pending {
+            self.handshake.start(now_ms);
+            let taken = self.handshake.handle_message(msg);
+            self.decide(now_ms);
+            if taken || self.is_refused() {
+                return;
+            }
+        }
         let (sys, comp) = (self.cfg.sysid, VEHICLE_COMPID);
         match msg {
             MavMessage::HEARTBEAT(h) => {
@@ -621,6 +774,7 @@ impl PolicyLink {
             {
                 if a.result == MavResult::MAV_RESULT_ACCEPTED {
                     self.interval_acked = true;
+                    self.handshake.interval_acked(now_ms);
                 } else if !self.interval_acked {
                     self.say(
                         MavSeverity::MAV_SEVERITY_WARNING,

@@ -66,6 +66,12 @@ struct Cli {
     /// frames are refused and counted (`signing_refused`).
     #[arg(long, value_name = "FILE", conflicts_with = "bench")]
     signing_key: Option<PathBuf>,
+    /// Fly a vehicle whose airframe does not match the model's (or that does not describe
+    /// itself), with a warning, instead of refusing it: for experiments. The handshake reads
+    /// the vehicle's SYS_AUTOSTART, SIH_* and SIM_GZ_EC_* parameters, its type and its state
+    /// rate before the first command.
+    #[arg(long, conflicts_with = "bench")]
+    allow_mismatch: bool,
     /// Ticks measured by --bench.
     #[arg(long, value_name = "N", default_value_t = 10_000, requires = "bench")]
     ticks: u64,
@@ -160,6 +166,8 @@ fn real_main() -> Result<()> {
             rate_hz,
             lockstep: cli.lockstep,
             policy_name: name,
+            expect: Some(meta.clone()),
+            allow_mismatch: cli.allow_mismatch,
         },
         duration,
         verbose: !cli.quiet,
@@ -168,6 +176,15 @@ fn real_main() -> Result<()> {
     };
     let report = driver::run(&mut policy, &opts)?;
     print!("{}", report.figures());
+    if report.refused > 0 {
+        // As a PX4 module failing its pre-flight check: never commanded; the reason was
+        // printed when the handshake decided.
+        bail!(
+            "{} of {} vehicles refused: their airframe is not the policy's (--allow-mismatch flies anyway)",
+            report.refused,
+            report.links
+        );
+    }
     Ok(())
 }
 
@@ -225,8 +242,10 @@ fn contract_text() -> String {
          input: {INPUT_NAME} float32 [N, {OBS_DIM}]\n\
          output: {OUTPUT_NAME} float32 [N, {ACT_DIM}]\n\
          metadata_keys: {}\n\
+         optional_metadata_keys: {}\n\
          obs_layout: {}\n",
         keys::ALL.join(","),
+        keys::OPTIONAL.join(","),
         obs_layout()
     )
 }

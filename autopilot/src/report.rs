@@ -15,6 +15,8 @@ pub enum ExitReason {
     Duration,
     /// The connection was closed (TCP end of stream).
     Closed,
+    /// The handshake refused every vehicle (`crate::handshake`): nothing is left to fly.
+    Refused,
 }
 
 impl std::fmt::Display for ExitReason {
@@ -24,6 +26,7 @@ impl std::fmt::Display for ExitReason {
             ExitReason::VehicleLost => "vehicle_lost",
             ExitReason::Duration => "duration",
             ExitReason::Closed => "connection_closed",
+            ExitReason::Refused => "refused",
         })
     }
 }
@@ -54,6 +57,10 @@ pub struct RunReport {
     pub exit: Option<ExitReason>,
     /// Vehicles served (links).
     pub links: usize,
+    /// Vehicles the handshake refused (never commanded).
+    pub refused: usize,
+    /// Vehicles flown although the handshake found a mismatch (`--allow-mismatch`).
+    pub mismatch_allowed: usize,
 }
 
 impl RunReport {
@@ -69,6 +76,8 @@ impl RunReport {
             tick: LatencyHistogram::new(),
             exit: None,
             links: 1,
+            refused: 0,
+            mismatch_allowed: 0,
         }
     }
 
@@ -83,6 +92,8 @@ impl RunReport {
             s.push('\n');
         };
         line("links", self.links.to_string());
+        line("refused", self.refused.to_string());
+        line("mismatch_allowed", self.mismatch_allowed.to_string());
         line("ticks", c.ticks.to_string());
         // One per tick with one link; with several, one batched run serves them all.
         line("inferences", self.inference.count().to_string());

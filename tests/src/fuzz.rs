@@ -176,6 +176,12 @@ pub fn link_after(data: &[u8]) -> autopilot::link::PolicyLink {
         rate_hz: 100.0,
         lockstep: data.first().is_some_and(|b| b & 1 == 1),
         policy_name: "fuzz.onnx".into(),
+        // Bit 1: the handshake runs too (its PARAM_VALUE / MESSAGE_INTERVAL decoding).
+        expect: data
+            .first()
+            .is_some_and(|b| b & 2 == 2)
+            .then(|| autopilot::contract::ModelMetadata::new("px4_quad", 100.0, 150.0, 1000.0)),
+        allow_mismatch: false,
     });
     let mut b = Bytes(data);
     let mut now_ms = 0u64;

@@ -12,6 +12,18 @@
 //! | `rotor_speed_min_rad_s`  | rotor speed at motor command 0, rad/s             |
 //! | `rotor_speed_max_rad_s`  | rotor speed at motor command 1, rad/s             |
 //!
+//! Optional keys, the airframe the policy was trained on (issue 17's handshake; the
+//! vehicle's side of each is in `policy_wire::airframe`). Models exported before them (the
+//! shipped `policies/uav.onnx`) have none: the handshake compares what a model has.
+//!
+//! | key                      | value                                             |
+//! |--------------------------|---------------------------------------------------|
+//! | `airframe_id`            | PX4 airframe id (`SYS_AUTOSTART`), decimal        |
+//! | `mass_kg`                | mass, kg (`SIH_MASS`)                             |
+//! | `inertia_xx_kg_m2` (yy, zz) | principal inertia, kg m^2 (`SIH_IXX`...)       |
+//! | `rotor_thrust_max_n`     | one rotor at full speed, N (`SIH_T_MAX`)          |
+//! | `motor_time_constant_s`  | motor time constant, s (`SIH_T_TAU`)              |
+//!
 //! Unknown keys are kept in [`ModelMetadata::extra`] (a producer may add its own, e.g. a
 //! training record's name), never rejected.
 
@@ -37,7 +49,27 @@ pub mod keys {
     pub const ROTOR_SPEED_MIN: &str = "rotor_speed_min_rad_s";
     /// Rotor speed at command 1 key.
     pub const ROTOR_SPEED_MAX: &str = "rotor_speed_max_rad_s";
-    /// All keys the contract defines.
+    /// Airframe id key (optional).
+    pub const AIRFRAME_ID: &str = "airframe_id";
+    /// Mass key (optional).
+    pub const MASS: &str = "mass_kg";
+    /// Inertia keys (optional).
+    pub const INERTIA: [&str; 3] = ["inertia_xx_kg_m2", "inertia_yy_kg_m2", "inertia_zz_kg_m2"];
+    /// Largest rotor thrust key (optional).
+    pub const ROTOR_THRUST_MAX: &str = "rotor_thrust_max_n";
+    /// Motor time constant key (optional).
+    pub const MOTOR_TIME_CONSTANT: &str = "motor_time_constant_s";
+    /// The optional keys: the airframe the policy was trained on.
+    pub const OPTIONAL: [&str; 7] = [
+        AIRFRAME_ID,
+        MASS,
+        INERTIA[0],
+        INERTIA[1],
+        INERTIA[2],
+        ROTOR_THRUST_MAX,
+        MOTOR_TIME_CONSTANT,
+    ];
+    /// All keys the contract requires.
     pub const ALL: [&str; 8] = [
         CONTRACT_VERSION,
         OBS_LAYOUT,
@@ -117,8 +149,105 @@ pub struct ModelMetadata {
     pub rotor_speed_min_rad_s: f64,
     /// Rotor speed at motor command 1, rad/s.
     pub rotor_speed_max_rad_s: f64,
+    /// The airframe the policy was trained on, as far as the model says (optional keys).
+    pub airframe: ModelAirframe,
     /// Other keys the producer wrote (kept, not checked).
     pub extra: BTreeMap<String, String>,
+}
+
+/// The optional airframe keys of a model; `None` where the model does not say.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ModelAirframe {
+    /// PX4 airframe id (`SYS_AUTOSTART`).
+    pub airframe_id: Option<i32>,
+    /// Mass, kg.
+    pub mass_kg: Option<f64>,
+    /// Principal inertia about body x, y, z, kg m^2.
+    pub inertia_kg_m2: [Option<f64>; 3],
+    /// Thrust of one rotor at full speed, N.
+    pub rotor_thrust_max_n: Option<f64>,
+    /// Motor time constant, s.
+    pub motor_time_constant_s: Option<f64>,
+}
+
+impl ModelAirframe {
+    /// All of it, from the vehicle-side description of the preset trained on (the trainer's
+    /// export).
+    pub fn from_description(a: &policy_wire::airframe::Airframe) -> Self {
+        ModelAirframe {
+            airframe_id: Some(a.airframe_id),
+            mass_kg: Some(a.mass_kg),
+            inertia_kg_m2: a.inertia_kg_m2.map(Some),
+            rotor_thrust_max_n: Some(a.rotor_thrust_max_n),
+            motor_time_constant_s: Some(a.motor_time_constant_s),
+        }
+    }
+
+    /// The (key, value) pairs of the keys present.
+    fn props(&self) -> Vec<(String, String)> {
+        let mut v = Vec::new();
+        let mut put = |k: &str, x: Option<String>| {
+            if let Some(x) = x {
+                v.push((k.to_string(), x));
+            }
+        };
+        put(keys::AIRFRAME_ID, self.airframe_id.map(|i| i.to_string()));
+        put(keys::MASS, self.mass_kg.map(|x| x.to_string()));
+        for (k, j) in keys::INERTIA.iter().zip(self.inertia_kg_m2) {
+            put(k, j.map(|x| x.to_string()));
+        }
+        put(
+            keys::ROTOR_THRUST_MAX,
+            self.rotor_thrust_max_n.map(|x| x.to_string()),
+        );
+        put(
+            keys::MOTOR_TIME_CONSTANT,
+            self.motor_time_constant_s.map(|x| x.to_string()),
+        );
+        v
+    }
+
+    /// Takes the optional keys out of `map`, each checked: an id is an int32, a quantity a
+    /// finite number above 0.
+    fn take(map: &mut BTreeMap<String, String>) -> Result<Self, ContractError> {
+        let id = match map.remove(keys::AIRFRAME_ID) {
+            None => None,
+            Some(s) => Some(
+                s.trim()
+                    .parse::<i32>()
+                    .map_err(|_| ContractError::BadValue {
+                        key: keys::AIRFRAME_ID,
+                        expected: "a PX4 airframe id (SYS_AUTOSTART), a whole number".into(),
+                        found: s.clone(),
+                    })?,
+            ),
+        };
+        let mut positive = |key: &'static str, what: &str| -> Result<Option<f64>, ContractError> {
+            let Some(s) = map.remove(key) else {
+                return Ok(None);
+            };
+            let x = parse_f64(key, &s)?;
+            if !(x.is_finite() && x > 0.0) {
+                return Err(ContractError::BadValue {
+                    key,
+                    expected: format!("a finite {what} above 0"),
+                    found: s,
+                });
+            }
+            Ok(Some(x))
+        };
+        Ok(ModelAirframe {
+            airframe_id: id,
+            mass_kg: positive(keys::MASS, "mass in kg")?,
+            inertia_kg_m2: [
+                positive(keys::INERTIA[0], "inertia in kg m^2")?,
+                positive(keys::INERTIA[1], "inertia in kg m^2")?,
+                positive(keys::INERTIA[2], "inertia in kg m^2")?,
+            ],
+            rotor_thrust_max_n: positive(keys::ROTOR_THRUST_MAX, "thrust in N")?,
+            motor_time_constant_s: positive(keys::MOTOR_TIME_CONSTANT, "time constant in s")?,
+        })
+    }
 }
 
 impl ModelMetadata {
@@ -136,6 +265,7 @@ impl ModelMetadata {
             control_rate_hz,
             rotor_speed_min_rad_s,
             rotor_speed_max_rad_s,
+            airframe: ModelAirframe::default(),
             extra: BTreeMap::new(),
         }
     }
@@ -176,8 +306,9 @@ impl ModelMetadata {
                 self.rotor_speed_max_rad_s.to_string(),
             ),
         ];
+        v.extend(self.airframe.props());
         for (k, val) in &self.extra {
-            if !keys::ALL.contains(&k.as_str()) {
+            if !keys::ALL.contains(&k.as_str()) && !keys::OPTIONAL.contains(&k.as_str()) {
                 v.push((k.clone(), val.clone()));
             }
         }
@@ -249,6 +380,7 @@ impl ModelMetadata {
         let rotor_speed_min_rad_s = parse_f64(keys::ROTOR_SPEED_MIN, &wmin_s)?;
         let wmax_s = take(keys::ROTOR_SPEED_MAX, "a rotor speed in rad/s".into())?;
         let rotor_speed_max_rad_s = parse_f64(keys::ROTOR_SPEED_MAX, &wmax_s)?;
+        let airframe = ModelAirframe::take(&mut map)?;
         let md = ModelMetadata {
             contract_version,
             obs_layout: layout,
@@ -256,6 +388,7 @@ impl ModelMetadata {
             control_rate_hz,
             rotor_speed_min_rad_s,
             rotor_speed_max_rad_s,
+            airframe,
             extra: map,
         };
         md.validate()?;
@@ -423,6 +556,56 @@ mod tests {
                 ..
             }
         ));
+    }
+
+    #[test]
+    fn the_airframe_keys_are_optional_and_round_trip() {
+        // Old models (the shipped uav.onnx) have none.
+        let md = ModelMetadata::from_props(good().to_props()).unwrap();
+        assert_eq!(md.airframe, ModelAirframe::default());
+        let mut md = good();
+        md.airframe = ModelAirframe {
+            airframe_id: Some(4901),
+            mass_kg: Some(0.027),
+            inertia_kg_m2: [Some(3.85e-6), Some(3.85e-6), Some(5.9675e-6)],
+            rotor_thrust_max_n: Some(0.148829),
+            motor_time_constant_s: Some(0.15),
+        };
+        let props = md.to_props();
+        for k in keys::OPTIONAL {
+            assert!(props.iter().any(|(p, _)| p == k), "{k}");
+        }
+        let back = ModelMetadata::from_props(props).unwrap();
+        assert_eq!(back, md);
+        assert!(back.extra.is_empty(), "{:?}", back.extra);
+        // One key alone is fine too.
+        let mut one = good().to_props();
+        one.push((keys::MASS.into(), "2.0643".into()));
+        let md = ModelMetadata::from_props(one).unwrap();
+        assert_eq!(md.airframe.mass_kg, Some(2.0643));
+        assert_eq!(md.airframe.airframe_id, None);
+    }
+
+    #[test]
+    fn bad_airframe_values_are_refused_by_key() {
+        for (key, val) in [
+            (keys::AIRFRAME_ID, "x500"),
+            (keys::AIRFRAME_ID, "1e12"),
+            (keys::MASS, "0"),
+            (keys::MASS, "-2"),
+            (keys::MASS, "inf"),
+            (keys::INERTIA[2], "NaN"),
+            (keys::ROTOR_THRUST_MAX, "heavy"),
+            (keys::MOTOR_TIME_CONSTANT, "0"),
+        ] {
+            let mut p = good().to_props();
+            p.push((key.into(), val.into()));
+            let msg = ModelMetadata::from_props(p).unwrap_err().to_string();
+            assert!(
+                msg.contains(key) && msg.contains("expected"),
+                "{key}={val}: {msg}"
+            );
+        }
     }
 
     #[test]

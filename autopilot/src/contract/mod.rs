@@ -12,7 +12,7 @@ pub mod metadata;
 pub mod observation;
 
 pub use action::{ActionCheck, ActionMap, CheckedAction, action_to_motor_command};
-pub use metadata::{ContractError, ModelMetadata};
+pub use metadata::{ContractError, ModelAirframe, ModelMetadata};
 pub use observation::{GateView, ObservationInput, VehicleView, write_observation};
 
 /// Version of the contract (observation layout + action mapping). Bumped on any change.

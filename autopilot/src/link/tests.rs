@@ -2,6 +2,7 @@
 //! side of the mission protocol is the mission crate's real `MissionServer`.
 
 use super::*;
+
 use crate::contract::OBS_SLOTS;
 use mavlink::dialects::common::{
     COMMAND_ACK_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MissionState,
@@ -22,6 +23,8 @@ fn cfg(lockstep: bool) -> LinkConfig {
         rate_hz: 100.0,
         lockstep,
         policy_name: "test.onnx".into(),
+        expect: None,
+        allow_mismatch: false,
     }
 }
 
@@ -735,4 +738,275 @@ fn non_finite_states_are_faults_and_not_flown_on() {
     assert!(link.is_stopped());
     v.pump(40, &mut link);
     assert_eq!(releases(&v).len(), 1);
+}
+
+// ------------------------------------------------------------------------------------------
+// The handshake (issue 17): the vehicle's airframe checked before the first command.
+// ------------------------------------------------------------------------------------------
+
+/// The link's model: an old one (preset, rate, rotor limits), as the shipped uav.onnx.
+fn checked_cfg(allow_mismatch: bool) -> LinkConfig {
+    LinkConfig {
+        expect: Some(ModelMetadata::new("px4_quad", 100.0, 150.0, 1000.0)),
+        allow_mismatch,
+        ..cfg(true)
+    }
+}
+
+fn airframe(id: i32, mass_kg: f64, w_min: f64, w_max: f64) -> policy_wire::airframe::Airframe {
+    policy_wire::airframe::Airframe {
+        airframe_id: id,
+        mass_kg,
+        inertia_kg_m2: [0.02, 0.02, 0.04],
+        rotor_thrust_max_n: 8.5,
+        rotor_torque_max_nm: 0.14,
+        arm_roll_m: 0.174,
+        arm_pitch_m: 0.174,
+        motor_time_constant_s: 0.0125,
+        rotor_speed_min_rad_s: [w_min; 4],
+        rotor_speed_max_rad_s: [w_max; 4],
+    }
+}
+
+fn interval_ack() -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        result: MavResult::MAV_RESULT_ACCEPTED,
+        progress: 0,
+        result_param2: 0,
+        target_system: S,
+        target_component: AUTOPILOT_COMPID,
+    })
+}
+
+/// Answers every handshake request the link sent since `*seen` as a vehicle of `airframe`
+/// (None: one that knows none of the parameters, as a PX4 without SIH) streaming at
+/// `interval_us`.
+fn answer_requests(
+    v: &mut Vehicle,
+    link: &mut PolicyLink,
+    now_ms: u64,
+    seen: &mut usize,
+    airframe: Option<&policy_wire::airframe::Airframe>,
+    interval_us: i32,
+) {
+    let params: std::collections::BTreeMap<&str, f64> = airframe
+        .map(|a| a.to_params().into_iter().collect())
+        .unwrap_or_default();
+    let asked: Vec<MavMessage> = v.from_link[*seen..].to_vec();
+    *seen = v.from_link.len();
+    for m in asked {
+        match m {
+            MavMessage::PARAM_REQUEST_READ(r) => {
+                let name = r.param_id.to_str().unwrap().to_string();
+                let Some(&x) = params.get(name.as_str()) else {
+                    continue;
+                };
+                let int = policy_wire::airframe::is_int(&name).unwrap();
+                v.send(
+                    now_ms,
+                    link,
+                    MavMessage::PARAM_VALUE(mavlink::dialects::common::PARAM_VALUE_DATA {
+                        param_value: if int {
+                            f32::from_bits(x as i32 as u32)
+                        } else {
+                            x as f32
+                        },
+                        param_count: 200,
+                        param_index: 0,
+                        param_id: name.as_str().into(),
+                        param_type: if int {
+                            mavlink::dialects::common::MavParamType::MAV_PARAM_TYPE_INT32
+                        } else {
+                            mavlink::dialects::common::MavParamType::MAV_PARAM_TYPE_REAL32
+                        },
+                    }),
+                );
+            }
+            MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                v.send(
+                    now_ms,
+                    link,
+                    MavMessage::MESSAGE_INTERVAL(
+                        mavlink::dialects::common::MESSAGE_INTERVAL_DATA {
+                            interval_us,
+                            message_id: c.param2 as u16,
+                        },
+                    ),
+                );
+            }
+            _ => {}
+        }
+    }
+}
+
+/// A checked link with home, mission and a state, whose vehicle answers as `airframe`; the
+/// clock runs to `until_ms` in 10 ms steps.
+fn handshake_with(
+    cfg: LinkConfig,
+    airframe: Option<&policy_wire::airframe::Airframe>,
+    until_ms: u64,
+) -> (PolicyLink, Vehicle) {
+    let mut link = PolicyLink::new(cfg);
+    let mut v = Vehicle::new(two_gates());
+    let mut seen = 0;
+    link.handle_timeout(0);
+    v.pump(0, &mut link);
+    v.send(1, &mut link, vehicle_heartbeat());
+    v.send(1, &mut link, interval_ack());
+    v.send(1, &mut link, home_msg(HOME));
+    let current = v.server.current_message();
+    v.send(2, &mut link, current);
+    v.send(2, &mut link, state_msg(1_000, [0.0, 0.0, -1.0]));
+    let mut t = 2;
+    while t <= until_ms {
+        if t >= link.poll_timeout() {
+            link.handle_timeout(t);
+            v.pump(t, &mut link);
+        }
+        answer_requests(&mut v, &mut link, t, &mut seen, airframe, 10_000);
+        t += 10;
+    }
+    (link, v)
+}
+
+fn commands_sent(v: &Vehicle) -> usize {
+    v.from_link
+        .iter()
+        .filter(|m| matches!(m, MavMessage::HIL_ACTUATOR_CONTROLS(_)))
+        .count()
+}
+
+#[test]
+fn no_command_until_the_vehicle_has_described_itself_then_the_same_airframe_flies() {
+    let x500 = airframe(4001, 2.0643, 150.0, 1000.0);
+    let mut actor = fixed([0.0; 4]);
+    // Nothing answered yet: the link waits for the handshake, however ready otherwise.
+    let (mut link, _) = handshake_with(checked_cfg(false), None, 2);
+    assert_eq!(link.waiting(2), Some(Waiting::Handshake));
+    assert!(link.tick(2, &mut actor).is_none());
+    assert!(actor.seen.is_empty());
+    assert_eq!(link.poll_verdict(), None);
+    // The x500 answers: it flies.
+    let (mut link, v) = handshake_with(checked_cfg(false), Some(&x500), 50);
+    assert_eq!(link.verdict(), &Verdict::Passed);
+    assert_eq!(link.poll_verdict(), Some(&Verdict::Passed));
+    assert_eq!(link.poll_verdict(), None, "told once");
+    assert_eq!(link.waiting(50), None);
+    assert!(link.tick(50, &mut actor).is_some());
+    // Every parameter was asked for by name, and answered at the first asking.
+    let reads = v
+        .from_link
+        .iter()
+        .filter(|m| matches!(m, MavMessage::PARAM_REQUEST_READ(_)))
+        .count();
+    assert_eq!(reads, policy_wire::airframe::PARAMS.len());
+    assert!(
+        v.statustexts()
+            .iter()
+            .any(|t| t == "autopilot: airframe matches the policy (px4_quad)"),
+        "{:?}",
+        v.statustexts()
+    );
+}
+
+#[test]
+fn another_airframe_is_refused_never_commanded_and_the_link_goes_silent() {
+    let crazyflie = airframe(4901, 0.027, 0.0, 2273.0);
+    let (mut link, mut v) = handshake_with(checked_cfg(false), Some(&crazyflie), 50);
+    let Verdict::Refused(r) = link.verdict().clone() else {
+        panic!("{:?}", link.verdict())
+    };
+    let text = r.to_string();
+    assert!(
+        text.starts_with("policy trained for px4_quad: rotors 150-1000 rad/s, 100 Hz; vehicle 1 is: airframe 4901, 0.027 kg, rotors 0-2273 rad/s"),
+        "{text}"
+    );
+    assert!(matches!(link.poll_verdict(), Some(Verdict::Refused(_))));
+    let mut actor = fixed([0.0; 4]);
+    assert_eq!(link.waiting(60), Some(Waiting::Refused));
+    for k in 0..50u64 {
+        let t = 60 + k * 100;
+        v.send(
+            t,
+            &mut link,
+            state_msg(2_000 + k * 10_000, [0.0, 0.0, -1.0]),
+        );
+        assert!(link.tick(t, &mut actor).is_none());
+        if t >= link.poll_timeout() {
+            link.handle_timeout(t);
+        }
+        v.pump(t, &mut link);
+    }
+    assert_eq!(commands_sent(&v), 0, "no HIL_ACTUATOR_CONTROLS ever");
+    assert!(actor.seen.is_empty());
+    assert_eq!(link.poll_timeout(), u64::MAX);
+    // It told the vehicle once, then said nothing more: no heartbeat after the refusal.
+    let texts = v.statustexts();
+    assert!(
+        texts
+            .iter()
+            .any(|t| t == "autopilot: refused, airframe is not px4_quad"),
+        "{texts:?}"
+    );
+    let after = v
+        .from_link
+        .iter()
+        .rposition(|m| matches!(m, MavMessage::STATUSTEXT(_)))
+        .unwrap();
+    assert!(
+        v.from_link[after..]
+            .iter()
+            .all(|m| !matches!(m, MavMessage::HEARTBEAT(_))),
+        "silent after the refusal"
+    );
+}
+
+#[test]
+fn allow_mismatch_flies_another_airframe_with_a_warning() {
+    let crazyflie = airframe(4901, 0.027, 0.0, 2273.0);
+    let (mut link, v) = handshake_with(checked_cfg(true), Some(&crazyflie), 50);
+    assert!(matches!(link.verdict(), Verdict::Overridden(_)));
+    assert!(matches!(link.poll_verdict(), Some(Verdict::Overridden(_))));
+    assert!(
+        v.statustexts()
+            .iter()
+            .any(|t| t == "autopilot: airframe mismatch (px4_quad), flying"),
+        "{:?}",
+        v.statustexts()
+    );
+    let mut actor = fixed([0.0; 4]);
+    assert!(link.tick(60, &mut actor).is_some());
+}
+
+#[test]
+fn a_vehicle_that_does_not_describe_itself_is_refused_at_the_deadline_naming_the_parameters() {
+    use crate::handshake::{DEADLINE_MS, RETRY_MS};
+    let (link, v) = handshake_with(checked_cfg(false), None, DEADLINE_MS - 10);
+    assert_eq!(link.verdict(), &Verdict::Pending, "not before the deadline");
+    let (link, v2) = handshake_with(checked_cfg(false), None, DEADLINE_MS + 20);
+    let Verdict::Refused(r) = link.verdict() else {
+        panic!("{:?}", link.verdict())
+    };
+    assert_eq!(r.missing.len(), policy_wire::airframe::PARAMS.len());
+    let text = r.to_string();
+    assert!(
+        text.contains("does not describe its airframe: no SYS_AUTOSTART, SIH_MASS"),
+        "{text}"
+    );
+    // Retried, and bounded.
+    let reads = |v: &Vehicle| {
+        v.from_link
+            .iter()
+            .filter(|m| matches!(m, MavMessage::PARAM_REQUEST_READ(_)))
+            .count()
+    };
+    let rounds = (DEADLINE_MS / RETRY_MS + 1) as usize;
+    assert!(reads(&v) > policy_wire::airframe::PARAMS.len());
+    assert!(
+        reads(&v2) <= rounds * policy_wire::airframe::PARAMS.len(),
+        "{}",
+        reads(&v2)
+    );
+    assert_eq!(commands_sent(&v2), 0);
 }
