@@ -6,9 +6,15 @@
 //! IR version 8 (the IR of ONNX 1.13, the release that introduced opset 18; opset 17 is valid
 //! from IR 8, ONNX `docs/Versioning.md`). Protobuf types are `tract-onnx`'s prost-generated
 //! `pb` module (onnx.proto3), so no hand-written encoder is involved.
+//!
+//! The metadata ([`metadata_for`]) says the airframe the policy was trained on: the preset's
+//! name, the control rate, the rotor speed limits and (issue 17) the airframe description the
+//! vehicle serves for the same preset (`sitl::vehicle::airframe::describe`: PX4 airframe id,
+//! mass, inertia, largest rotor thrust, motor time constant), which the autopilot's handshake
+//! compares with what the vehicle says before it commands it.
 
 use crate::rl::policy::ActorCritic;
-use autopilot::contract::{INPUT_NAME, ModelMetadata, OUTPUT_NAME};
+use autopilot::contract::{INPUT_NAME, ModelAirframe, ModelMetadata, OUTPUT_NAME};
 use prost::Message;
 use std::path::Path;
 use tract_onnx::pb;
@@ -170,6 +176,20 @@ pub fn policy_model(
     })
 }
 
+/// The contract's metadata of a policy trained on `preset` at `control_rate_hz`, with the
+/// airframe description the vehicle of that preset serves (from the preset as given: the
+/// nominal one, not a perturbed copy).
+pub fn metadata_for(preset: &sitl::physics::Preset, control_rate_hz: f64) -> ModelMetadata {
+    let mut m = ModelMetadata::new(
+        &preset.name,
+        control_rate_hz,
+        preset.rotor_speed_min_rad_s,
+        preset.rotor_speed_max_rad_s,
+    );
+    m.airframe = ModelAirframe::from_description(&sitl::vehicle::airframe::describe(preset));
+    m
+}
+
 /// The serialised model.
 pub fn policy_bytes(
     ac: &ActorCritic,
@@ -278,6 +298,39 @@ mod tests {
             .map(|p| (p.key.clone(), p.value.clone()))
             .collect();
         assert_eq!(props, meta.to_props());
+    }
+
+    /// The exported model says its airframe with the values the vehicle of the same preset
+    /// serves (the handshake's two sides from one description).
+    #[test]
+    fn the_airframe_description_is_written_for_both_presets() {
+        let od = autopilot::contract::OBS_DIM;
+        let ac = policy(od);
+        for (name, id, mass, t_max) in [
+            ("px4_quad", 4001, 2.0643, 8.54858),
+            ("crazyflie", 4901, 0.027, 0.148829),
+        ] {
+            let preset = sitl::physics::Preset::builtin(name).unwrap();
+            let meta = metadata_for(&preset, 50.0);
+            let m = policy_model(&ac, &meta, od, 4).unwrap();
+            let back = ModelMetadata::from_props(
+                m.metadata_props
+                    .iter()
+                    .map(|p| (p.key.clone(), p.value.clone())),
+            )
+            .unwrap();
+            assert_eq!(back, meta);
+            let a = back.airframe;
+            assert_eq!(a.airframe_id, Some(id), "{name}");
+            assert_eq!(a.mass_kg, Some(mass), "{name}");
+            assert_eq!(a.inertia_kg_m2.map(Option::unwrap), preset.inertia_kg_m2);
+            assert!(
+                (a.rotor_thrust_max_n.unwrap() - t_max).abs() < 1e-5,
+                "{name}"
+            );
+            assert_eq!(a.motor_time_constant_s, Some(preset.motor_time_constant_s));
+            assert_eq!(back.rotor_speed_max_rad_s, preset.rotor_speed_max_rad_s);
+        }
     }
 
     #[test]

@@ -172,12 +172,7 @@ fn metadata(
     t: &Trainer,
 ) -> Result<autopilot::contract::ModelMetadata> {
     let preset = sitl::physics::Preset::load(&cfg.task.preset)?;
-    let mut m = autopilot::contract::ModelMetadata::new(
-        &preset.name,
-        cfg.task.control_rate_hz,
-        preset.rotor_speed_min_rad_s,
-        preset.rotor_speed_max_rad_s,
-    );
+    let mut m = export::metadata_for(&preset, cfg.task.control_rate_hz);
     m.extra.insert("training_config".into(), cfg.name.clone());
     m.extra.insert("training_seed".into(), seed.to_string());
     m.extra
