@@ -107,7 +107,10 @@ def finish(kind, nodes, inits, obs_dim, out_name, slots, rate_hz) -> onnx.ModelP
             "act_dim": "4",
             "preset": "px4_quad",
             "control_rate_hz": repr(rate_hz),
-            "rotor_speed_min_rad_s": "0",
+            # px4_quad's rotor limits (sitl/presets/px4_quad.toml, PX4's 4001_gz_x500), which
+            # the hover model assumes and sitl's handshake reports (issue 17; it was 0 before
+            # the handshake compared it).
+            "rotor_speed_min_rad_s": "150",
             "rotor_speed_max_rad_s": "1000",
         }
         for k, v in props.items():

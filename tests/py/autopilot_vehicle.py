@@ -1,7 +1,7 @@
 """Plays the vehicle's side of the policy link with pymavlink, for the autopilot's tests.
 
 usage: autopilot_vehicle.py --port P [--sysid S] [--states N] [--realtime HZ]
-                            [--switch-at K] [--answer-timeout S]
+                            [--switch-at K] [--answer-timeout S] [--airframe KIND]
 
 Listens on udpin:127.0.0.1:P (the autopilot connects with udpout: and talks first), answers its
 SET_MESSAGE_INTERVAL, sends HEARTBEAT (PX4 quadrotor in Neural Control, the policy's mode),
@@ -12,12 +12,19 @@ lockstep (the default) it waits for each state's HIL_ACTUATOR_CONTROLS before th
 (--switch-at) the current mission item is 1. Prints `name: value` lines; exits non-zero when the
 link never came up.
 
+The handshake (issue 17): the vehicle answers PARAM_REQUEST_READ of its airframe parameters
+(SYS_AUTOSTART, SIH_*, SIM_GZ_EC_*) and MAV_CMD_REQUEST_MESSAGE(MESSAGE_INTERVAL) as PX4 does.
+--airframe test (default) describes the airframe of the test models (px4_quad, rotors 150-1000
+rad/s, autopilot_make_model.py); crazyflie a Crazyflie; none answers no parameter (a PX4 without
+SIH), so the autopilot refuses it.
+
 Mission: item 0 = gate 10 m north of home at 5 m, facing north; item 1 = gate 10 m north and
 10 m east at 6 m, facing east; both 3 m wide (param2 = 1.5) and 2 m high (param3 = 1.0).
 """
 import argparse
 import math
 import os
+import struct
 import sys
 import time
 
@@ -41,6 +48,28 @@ def offset_e7(north_m, east_m):
     return int(round(lat * 1e7)), int(round(lon * 1e7))
 
 
+# The airframe parameters (policy_wire::airframe): name -> (value, int32).
+X500 = {
+    "SYS_AUTOSTART": (4001, True), "SIH_MASS": (2.0643, False), "SIH_IXX": (0.023891, False),
+    "SIH_IYY": (0.023891, False), "SIH_IZZ": (0.044, False), "SIH_T_MAX": (8.54858, False),
+    "SIH_Q_MAX": (0.1367773, False), "SIH_L_ROLL": (0.174, False), "SIH_L_PITCH": (0.174, False),
+    "SIH_T_TAU": (0.0125, False),
+}
+AIRFRAMES = {
+    # The test models' rotor limits: 150-1000 rad/s.
+    "test": dict(X500, **{f"SIM_GZ_EC_MIN{i}": (150, True) for i in range(1, 5)},
+                 **{f"SIM_GZ_EC_MAX{i}": (1000, True) for i in range(1, 5)}),
+    "crazyflie": dict(
+        {"SYS_AUTOSTART": (4901, True), "SIH_MASS": (0.027, False), "SIH_IXX": (3.85e-6, False),
+         "SIH_IYY": (3.85e-6, False), "SIH_IZZ": (5.9675e-6, False),
+         "SIH_T_MAX": (0.148829, False), "SIH_Q_MAX": (8.877e-4, False),
+         "SIH_L_ROLL": (0.028, False), "SIH_L_PITCH": (0.028, False),
+         "SIH_T_TAU": (0.15, False)},
+        **{f"SIM_GZ_EC_MIN{i}": (0, True) for i in range(1, 5)},
+        **{f"SIM_GZ_EC_MAX{i}": (2273, True) for i in range(1, 5)}),
+    "none": {},
+}
+
 GATES = [  # (north m, east m, altitude above home m, yaw deg)
     (10.0, 0.0, 5.0, 0.0),
     (10.0, 10.0, 6.0, 90.0),
@@ -48,7 +77,7 @@ GATES = [  # (north m, east m, altitude above home m, yaw deg)
 
 
 class Vehicle:
-    def __init__(self, port, sysid):
+    def __init__(self, port, sysid, airframe="test"):
         self.m = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=1,
             dialect="common",
@@ -64,6 +93,8 @@ class Vehicle:
         self.answer_order = []
         self.other_heartbeat = None
         self.next_1hz = 0.0
+        self.params = AIRFRAMES[airframe]
+        self.param_reads = 0
 
     def from_autopilot(self, msg):
         return (msg.get_srcSystem() == self.sysid
@@ -133,6 +164,24 @@ class Vehicle:
                 msg.command, mavutil.mavlink.MAV_RESULT_ACCEPTED, 0, 0,
                 msg.get_srcSystem(), msg.get_srcComponent(),
             )
+        elif t == "PARAM_REQUEST_READ":
+            self.param_reads += 1
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+            if name in self.params:  # an unknown name is not answered (PX4 the same)
+                value, is_int = self.params[name]
+                if is_int:  # int32 bytewise, as PX4 sends it
+                    field = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+                    ptype = mavutil.mavlink.MAV_PARAM_TYPE_INT32
+                else:
+                    field, ptype = float(value), mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+                mav.param_value_send(name.encode(), field, ptype, len(self.params), 0)
+        elif t == "COMMAND_LONG" and msg.command == mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE:
+            mav.command_ack_send(
+                msg.command, mavutil.mavlink.MAV_RESULT_ACCEPTED, 0, 0,
+                msg.get_srcSystem(), msg.get_srcComponent(),
+            )
+            if int(msg.param1) == 244 and int(msg.param2) == 115:  # MESSAGE_INTERVAL
+                mav.message_interval_send(115, int(self.interval_us or 10_000))
         elif t == "MISSION_REQUEST_LIST":
             self.mission_requests += 1
             mav.mission_count_send(
@@ -181,8 +230,9 @@ def main() -> int:
     ap.add_argument("--realtime", type=float, default=0.0, metavar="HZ")
     ap.add_argument("--switch-at", type=int, default=-1)
     ap.add_argument("--answer-timeout", type=float, default=1.0)
+    ap.add_argument("--airframe", choices=sorted(AIRFRAMES), default="test")
     a = ap.parse_args()
-    v = Vehicle(a.port, a.sysid)
+    v = Vehicle(a.port, a.sysid, a.airframe)
 
     # The autopilot talks first; then the setup: interval, home, mission download.
     deadline = time.monotonic() + 15.0
@@ -232,6 +282,7 @@ def main() -> int:
     print(f"autopilot_status: {v.other_heartbeat.system_status}")
     print(f"interval_us: {v.interval_us}")
     print(f"mission_downloads: {v.mission_acked}")
+    print(f"param_reads: {v.param_reads}")
     print(f"states_sent: {len(sent)}")
     print(f"answers: {len(answers)}")
     print(f"releases: {len(v.releases)}")

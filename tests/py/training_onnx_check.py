@@ -19,7 +19,10 @@ def main() -> int:
     assert opset >= 17, f"opset {opset} < 17"
     props = {p.key: p.value for p in model.metadata_props}
     for key in ("contract_version", "obs_layout", "obs_dim", "act_dim", "preset",
-                "control_rate_hz", "rotor_speed_min_rad_s", "rotor_speed_max_rad_s"):
+                "control_rate_hz", "rotor_speed_min_rad_s", "rotor_speed_max_rad_s",
+                # The airframe trained on, for the autopilot's handshake (issue 17).
+                "airframe_id", "mass_kg", "inertia_xx_kg_m2", "inertia_yy_kg_m2",
+                "inertia_zz_kg_m2", "rotor_thrust_max_n", "motor_time_constant_s"):
         assert key in props, f"metadata key {key} missing: {sorted(props)}"
     assert int(props["obs_dim"]) == obs_dim, props["obs_dim"]
     assert len(props["obs_layout"].split(",")) == obs_dim
@@ -36,6 +39,7 @@ def main() -> int:
     print(f"opset: {opset}")
     print(f"ir_version: {model.ir_version}")
     print(f"preset: {props['preset']}")
+    print(f"airframe_id: {props['airframe_id']}")
     print("onnx_checker: ok")
     return 0
 

@@ -516,3 +516,44 @@ fn a_zero_length_or_foreign_datagram_does_not_end_the_autopilot() -> Result<()> 
     assert_eq!(figure(&summary, "malformed_frames"), Some(1.0), "{summary}");
     Ok(())
 }
+
+/// Issue 17: a vehicle that does not describe its airframe (a PX4 without SIH: pymavlink's
+/// vehicle answering no parameter) is refused once the handshake's deadline passes, naming
+/// the parameters it lacks; it is never commanded, and the autopilot exits non-zero. The
+/// same vehicle describing the test models' airframe is flown (the tests above).
+#[test]
+fn a_vehicle_that_does_not_describe_its_airframe_is_refused_naming_what_is_missing() -> Result<()> {
+    let dir = scratch_dir("autopilot_cli_undescribed");
+    let model = make_model(&dir, "linear")?;
+    let port = free_udp_port();
+    let mut ap = spawn_autopilot(&dir, "autopilot", &model, port, &["--lockstep"])?;
+    let out = run_py(
+        "autopilot_vehicle.py",
+        &[
+            "--port",
+            &port.to_string(),
+            "--states",
+            "5",
+            "--airframe",
+            "none",
+        ],
+        Duration::from_secs(60),
+    )?;
+    assert_eq!(figure(&out, "answers"), Some(0.0), "{out}");
+    assert_eq!(figure(&out, "releases"), Some(0.0), "{out}");
+    // Asked by name, again for those not answered, and bounded (18 names, 3 s, every 250 ms).
+    let reads = figure(&out, "param_reads").context("param_reads")?;
+    assert!((18.0 * 2.0..=18.0 * 13.0).contains(&reads), "{out}");
+    let status = ap.wait("the refusal", Duration::from_secs(30))?;
+    let err = stderr_of(&dir, "autopilot");
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("vehicle 1 is: undescribed, 100 Hz; the vehicle does not describe its airframe: no SYS_AUTOSTART, SIH_MASS, SIH_IXX"),
+        "{err}"
+    );
+    assert!(err.contains("SIM_GZ_EC_MAX4"), "{err}");
+    let summary = stdout_of(&dir, "autopilot");
+    assert_eq!(figure(&summary, "ticks"), Some(0.0), "{summary}");
+    assert!(summary.contains("exit: refused"), "{summary}");
+    Ok(())
+}
