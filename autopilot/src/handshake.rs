@@ -162,6 +162,9 @@ fn vehicle_side(v: &VehicleSays) -> String {
     if let Some(t) = p("SIH_T_MAX") {
         parts.push(format!("{} N per rotor", num(t)));
     }
+    if v.params.is_empty() {
+        parts.push("undescribed".into());
+    }
     if let Some(us) = v.state_interval_us.filter(|&us| us > 0) {
         parts.push(format!("{} Hz", num(1e6 / f64::from(us))));
     }
@@ -170,11 +173,7 @@ fn vehicle_side(v: &VehicleSays) -> String {
     {
         parts.push(format!("{t:?}"));
     }
-    if parts.is_empty() {
-        "undescribed".into()
-    } else {
-        parts.join(", ")
-    }
+    parts.join(", ")
 }
 
 /// One relative comparison: `Some(text)` when `found` is beyond `tol` of `want` (or not a
