@@ -379,6 +379,10 @@ impl Driver {
                     }
                 }
             }
+            while let Some(w) = s.link.poll_warning() {
+                let w = w.strip_prefix("autopilot: ").unwrap_or(&w);
+                eprintln!("autopilot: warning: vehicle {}: {w}", s.link.config().sysid);
+            }
             // The handshake's refusal (and an --allow-mismatch override) is always printed,
             // whole: it is why the vehicle is not flown.
             match s.link.poll_verdict() {

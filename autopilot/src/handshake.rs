@@ -298,6 +298,58 @@ fn param_value(p: &PARAM_VALUE_DATA) -> f64 {
     }
 }
 
+/// Consecutive state steps measured by [`StreamCheck`].
+pub const STREAM_SAMPLES: u32 = 10;
+
+/// What the vehicle actually streams, after what it said: the shortest `time_usec` step
+/// between consecutive HIL_STATE_QUATERNIONs of the first [`STREAM_SAMPLES`] steps (the
+/// shortest, so that a dropped datagram does not count as a slow stream; simulation time, so
+/// `--speed` and lockstep measure the same; the first step is not counted, as it may straddle
+/// the vehicle's change of rate), compared once with the run's rate within
+/// [`RATE_TOLERANCE`]. A warning, not a refusal: by then the policy may be flying, and
+/// MESSAGE_INTERVAL was the pre-flight check.
+#[derive(Debug, Clone, Default)]
+pub struct StreamCheck {
+    last_time_usec: Option<u64>,
+    min_step_us: Option<u64>,
+    samples: u32,
+    /// Steps seen, the first one not counted.
+    steps: u32,
+    done: bool,
+}
+
+impl StreamCheck {
+    /// Takes one state's `time_usec`; once the period is measured, `Some(text)` if it is not
+    /// `rate_hz`'s (said once).
+    pub fn observe(&mut self, time_usec: u64, rate_hz: f64) -> Option<String> {
+        if self.done {
+            return None;
+        }
+        let last = self.last_time_usec.replace(time_usec);
+        let step = time_usec.checked_sub(last?).filter(|&d| d > 0)?;
+        self.steps += 1;
+        if self.steps == 1 {
+            return None;
+        }
+        self.min_step_us = Some(self.min_step_us.map_or(step, |m| m.min(step)));
+        self.samples += 1;
+        if self.samples < STREAM_SAMPLES {
+            return None;
+        }
+        self.done = true;
+        let period_us = self.min_step_us? as f64;
+        let hz = 1e6 / period_us;
+        relative("stream", "Hz", hz, rate_hz, RATE_TOLERANCE).map(|_| {
+            format!(
+                "autopilot: the vehicle streams a state every {} ms ({} Hz), the policy runs at {} Hz",
+                num(period_us / 1000.0),
+                num(hz),
+                num(rate_hz)
+            )
+        })
+    }
+}
+
 /// The handshake's progress on one link.
 #[derive(Debug, Clone, Default)]
 pub struct Handshake {
@@ -701,6 +753,38 @@ mod tests {
 
     fn is_int(n: &str) -> bool {
         policy_wire::airframe::is_int(n).unwrap()
+    }
+
+    #[test]
+    fn the_stream_is_measured_once_and_a_wrong_rate_is_said() {
+        let mut c = StreamCheck::default();
+        // 50 Hz as asked, one state dropped, a duplicate: nothing to say.
+        let mut t = 0u64;
+        let mut said = Vec::new();
+        for k in 0..30 {
+            t += if k == 4 { 40_000 } else { 20_000 };
+            said.extend(c.observe(t, 50.0));
+            said.extend(c.observe(t, 50.0));
+        }
+        assert!(said.is_empty(), "{said:?}");
+        // 100 Hz where 50 was asked: said once.
+        let mut c = StreamCheck::default();
+        let said: Vec<String> = (1..40u64)
+            .filter_map(|k| c.observe(k * 10_000, 50.0))
+            .collect();
+        assert_eq!(
+            said,
+            [
+                "autopilot: the vehicle streams a state every 10 ms (100 Hz), the policy runs at 50 Hz"
+            ]
+        );
+        // Time going backwards (a restarted vehicle) is no step.
+        let mut c = StreamCheck::default();
+        assert!(
+            (0..40u64)
+                .rev()
+                .all(|k| c.observe(k * 10_000, 50.0).is_none())
+        );
     }
 
     #[test]

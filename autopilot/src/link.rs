@@ -45,7 +45,7 @@ use crate::contract::{
     ACT_DIM, ActionCheck, GateView, ModelMetadata, OBS_DIM, ObservationInput, VehicleView,
     action_to_motor_command, write_observation,
 };
-use crate::handshake::{Handshake, Refusal};
+use crate::handshake::{Handshake, Refusal, StreamCheck};
 use crate::runtime::RuntimeError;
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
@@ -268,6 +268,10 @@ pub struct PolicyLink {
     last_fault_text_ms: Option<u64>,
     counters: LinkCounters,
     handshake: Handshake,
+    /// The state stream's measured rate (`handshake::StreamCheck`).
+    stream: StreamCheck,
+    /// Warnings for the operator, always printed by the driver ([`Self::poll_warning`]).
+    warnings: VecDeque<String>,
     verdict: Verdict,
     /// Whether [`Self::poll_verdict`] has told the decision.
     verdict_told: bool,
@@ -335,6 +339,8 @@ impl PolicyLink {
             last_fault_text_ms: None,
             counters: LinkCounters::default(),
             handshake: Handshake::default(),
+            stream: StreamCheck::default(),
+            warnings: VecDeque::new(),
             verdict: if cfg.expect.is_some() {
                 Verdict::Pending
             } else {
@@ -357,6 +363,11 @@ impl PolicyLink {
         }
         self.verdict_told = true;
         Some(&self.verdict)
+    }
+
+    /// The next warning for the operator (the driver prints it whatever `--quiet` says).
+    pub fn poll_warning(&mut self) -> Option<String> {
+        self.warnings.pop_front()
     }
 
     /// Whether the handshake refused the vehicle (the link never commands it).
@@ -749,6 +760,15 @@ impl PolicyLink {
             }
             MavMessage::HIL_STATE_QUATERNION(s) => {
                 self.counters.states_received += 1;
+                // Measured from the acknowledgement of our interval on: before it the vehicle
+                // streams at its own default rate.
+                if self.cfg.expect.is_some()
+                    && self.interval_acked
+                    && let Some(w) = self.stream.observe(s.time_usec, self.cfg.rate_hz)
+                {
+                    self.say(MavSeverity::MAV_SEVERITY_WARNING, &w);
+                    self.warnings.push_back(w);
+                }
                 if self.stopped {
                     self.release(s.time_usec);
                 }
@@ -773,6 +793,9 @@ impl PolicyLink {
                     && a.target_system == self.cfg.sysid =>
             {
                 if a.result == MavResult::MAV_RESULT_ACCEPTED {
+                    if !self.interval_acked {
+                        self.stream = StreamCheck::default();
+                    }
                     self.interval_acked = true;
                     self.handshake.interval_acked(now_ms);
                 } else if !self.interval_acked {

@@ -1010,3 +1010,25 @@ fn a_vehicle_that_does_not_describe_itself_is_refused_at_the_deadline_naming_the
     );
     assert_eq!(commands_sent(&v2), 0);
 }
+
+#[test]
+fn a_stream_at_another_rate_than_asked_is_warned_about_once() {
+    let x500 = airframe(4001, 2.0643, 150.0, 1000.0);
+    let (mut link, mut v) = handshake_with(checked_cfg(false), Some(&x500), 50);
+    assert_eq!(link.verdict(), &Verdict::Passed);
+    // The model runs at 100 Hz; the vehicle said 100 Hz but streams every 20 ms.
+    for k in 1..=30u64 {
+        v.send(
+            60 + k,
+            &mut link,
+            state_msg(1_000 + k * 20_000, [0.0, 0.0, -1.0]),
+        );
+    }
+    let w = link.poll_warning().expect("a warning");
+    assert_eq!(
+        w,
+        "autopilot: the vehicle streams a state every 20 ms (50 Hz), the policy runs at 100 Hz"
+    );
+    assert_eq!(link.poll_warning(), None, "once");
+    assert!(v.statustexts().iter().any(|t| w.starts_with(t.as_str())));
+}
