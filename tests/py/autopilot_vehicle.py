@@ -254,7 +254,8 @@ def main() -> int:
 
     sent = []
     last_gate0 = None
-    dt_us = 10_000
+    # The states' time steps are the stream's own (the autopilot measures its rate from them).
+    dt_us = int(round(1e6 / a.realtime)) if a.realtime > 0 else 10_000
     period = 1.0 / a.realtime if a.realtime > 0 else 0.0
     t_next = time.monotonic()
     for i in range(a.states):
