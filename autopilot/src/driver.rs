@@ -521,7 +521,12 @@ impl Driver {
             self.flush();
             return Some(ExitReason::Refused);
         }
-        if self.slots.iter().all(|s| s.link.vehicle_lost(now_ms)) {
+        // A refused vehicle may go on talking; it is not flown, so it does not keep the run.
+        if self
+            .slots
+            .iter()
+            .all(|s| s.link.vehicle_lost(now_ms) || s.link.is_refused())
+        {
             return Some(ExitReason::VehicleLost);
         }
         if self.end.is_some_and(|e| Instant::now() >= e) {

@@ -2,8 +2,9 @@
 //!
 //! Owns: the typed encode and decode of the four messages of the link
 //! (HIL_STATE_QUATERNION [`state`], HIL_SENSOR [`sensor`], HIL_ACTUATOR_CONTROLS
-//! [`actuator`], HOME_POSITION [`home`]) and the autopilot's HEARTBEAT [`heartbeat`], the airframe description the vehicle serves as
-//! parameters and the autopilot checks before its first command ([`airframe`]), the unit conversions of their integer fields
+//! [`actuator`], HOME_POSITION [`home`]) and the autopilot's HEARTBEAT [`heartbeat`], the
+//! airframe description the vehicle serves as parameters and the autopilot checks before its
+//! first command ([`airframe`]), the unit conversions of their integer fields
 //! ([`units`]: degE7, mm, cm/s, mG), the component ids ([`ids`]) and the fault limits both ends
 //! count against ([`limits`]), and MAVLink 2 message signing ([`signing`]: keys, signing,
 //! checking, stripping for logs), which both ends of the link and the vehicle's ground-station
