@@ -193,8 +193,33 @@ mod tests {
         }
     }
 
-    /// A perturbed physics must not change what the vehicle says: the description reads the
-    /// preset it is given, and the vehicle gives it its nominal `Config.preset`.
+    /// A perturbed body (`--perturb`: mass x1.2, thrust x0.8, ...) flies differently but says
+    /// the same airframe: the description is the nominal `Config.preset`'s.
+    #[test]
+    fn a_perturbed_vehicle_says_its_nominal_airframe() {
+        use crate::physics::perturbation::ModelScale;
+        let mut cfg = crate::vehicle::Config::new(
+            1,
+            Preset::builtin("px4_quad").unwrap(),
+            mission::World::generate(mission::WorldKind::Open, 1),
+            mission::PX4_SITL_HOME,
+        );
+        cfg.model_scale = ModelScale {
+            mass: 1.2,
+            inertia: 1.2,
+            thrust: 0.8,
+            torque: 0.8,
+            motor_lag: 1.5,
+        };
+        let v = crate::vehicle::Vehicle::new(cfg);
+        let nominal = served("px4_quad");
+        for (n, _) in PARAMS {
+            assert_eq!(v.params().get(n), nominal.get(n), "{n}");
+        }
+        close(v.params().f(Param::SIH_MASS), 2.0643, "nominal mass");
+    }
+
+    /// A written SIH_MASS would not change the physics: refused.
     #[test]
     fn the_description_is_written_once_and_cannot_be_set() {
         let mut p = served("crazyflie");
