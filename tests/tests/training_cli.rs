@@ -351,3 +351,56 @@ fn ctrl_c_saves_the_checkpoint_policy_and_record() -> Result<()> {
     }
     Ok(())
 }
+
+#[test]
+fn export_of_the_final_checkpoint_is_the_model_learn_wrote() -> Result<()> {
+    let dir = scratch_dir("training_cli_export");
+    let cfg = small_config(&dir, "hover.toml", 32);
+    let out = dir.join("hover.onnx");
+    let c = cfg.to_str().unwrap();
+    succeeded(&train(&[
+        "learn",
+        "--config",
+        c,
+        "--out",
+        out.to_str().unwrap(),
+        "--steps",
+        "4096",
+        "--seed",
+        "5",
+        "--quiet",
+    ])?);
+    let again = dir.join("again.onnx");
+    let ck = dir.join("hover.ckpt.json");
+    let s = succeeded(&train(&[
+        "export",
+        "--checkpoint",
+        ck.to_str().unwrap(),
+        "--config",
+        c,
+        "--out",
+        again.to_str().unwrap(),
+        "--seed",
+        "5",
+    ])?);
+    assert!(s.contains("policy: "), "{s}");
+    assert_eq!(
+        std::fs::read(&out)?,
+        std::fs::read(&again)?,
+        "not the same model"
+    );
+    // A checkpoint that is not one is refused with its name.
+    std::fs::write(dir.join("bad.ckpt.json"), "{")?;
+    let o = train(&[
+        "export",
+        "--checkpoint",
+        dir.join("bad.ckpt.json").to_str().unwrap(),
+        "--config",
+        c,
+        "--out",
+        dir.join("x.onnx").to_str().unwrap(),
+    ])?;
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("bad.ckpt.json"));
+    Ok(())
+}

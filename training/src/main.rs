@@ -71,6 +71,22 @@ enum Cmd {
         #[arg(long)]
         events: Option<PathBuf>,
     },
+    /// Export the policy of a checkpoint to ONNX, with the metadata `learn` writes (for a
+    /// checkpoint written by an older `train`, so that the model carries what this one adds).
+    Export {
+        /// The checkpoint (`<out>.ckpt.json` of `learn`).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The configuration it was trained with (its task: the preset and the control rate).
+        #[arg(long)]
+        config: PathBuf,
+        /// Output model.
+        #[arg(long)]
+        out: PathBuf,
+        /// The seed recorded in the metadata (the last stage's `--seed`).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Throughput of the whole training loop (rollouts and updates).
     Bench {
         /// The configuration.
@@ -97,6 +113,27 @@ fn main() {
 
 fn run() -> Result<()> {
     match Cli::parse().cmd {
+        Cmd::Export {
+            checkpoint,
+            config,
+            out,
+            seed,
+        } => {
+            let cfg = TrainConfig::from_file(&config)?;
+            let ck = Checkpoint::load(&checkpoint)?;
+            let t = Trainer::new(&cfg, seed, Some(ck))?;
+            let meta = metadata(&cfg, seed, &t)?;
+            export::write_policy(
+                &out,
+                &t.ppo.ac,
+                &meta,
+                autopilot::contract::OBS_DIM,
+                autopilot::contract::ACT_DIM,
+            )?;
+            println!("policy: {}", out.display());
+            println!("env_steps: {}", t.env_steps);
+            Ok(())
+        }
         Cmd::Learn {
             config,
             out,
