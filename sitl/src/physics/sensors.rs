@@ -30,6 +30,27 @@ pub const EARTH_FIELD_GAUSS: f64 = 0.48;
 pub const MAG_INCLINATION_RAD: f64 = 63.3 * std::f64::consts::PI / 180.0;
 pub const MAG_DECLINATION_RAD: f64 = 2.6 * std::f64::consts::PI / 180.0;
 
+/// Sensor rates of PX4's simulated sensors (`src/modules/simulation/`): the IMU at 250 Hz
+/// (SIH samples it at min(IMU_GYRO_RATEMAX, IMU_INTEG_RATE), `simulator_sih/sih.cpp`,
+/// 200-400 Hz; 250 Hz divides our 1 kHz physics), the magnetometer at 50 Hz
+/// (`sensor_mag_sim/SensorMagSim.cpp`, `ScheduleOnInterval(20_ms)`), the barometer at 20 Hz
+/// (`sensor_baro_sim/SensorBaroSim.cpp`, 50 ms) and GPS at 8 Hz
+/// (`sensor_gps_sim/SensorGpsSim.cpp`, 125 ms).
+pub const IMU_RATE_HZ: u32 = 250;
+pub const MAG_RATE_HZ: u32 = 50;
+pub const BARO_RATE_HZ: u32 = 20;
+pub const GPS_RATE_HZ: u32 = 8;
+/// Latency of a GPS fix, from measurement to the flight controller, us: what EKF2 assumes
+/// by default (`EKF2_GPS_DELAY`, `src/modules/ekf2/params_gnss.yaml`: 110 ms). The
+/// barometer's and magnetometer's are 0 (`EKF2_BARO_DELAY`, `EKF2_MAG_DELAY`).
+pub const GPS_LATENCY_US: u64 = 110_000;
+
+/// Full-scale ranges of the IMUs PX4's drivers configure (the ICM-42688-P at +-16 g and
+/// +-2000 deg/s, `src/drivers/imu/invensense/icm42688p/ICM42688P.cpp`): each axis
+/// saturates there.
+pub const ACCEL_RANGE_M_S2: f64 = 16.0 * GRAVITY_M_S2;
+pub const GYRO_RANGE_RAD_S: f64 = 2000.0 * std::f64::consts::PI / 180.0;
+
 /// Noise figures. Defaults: PX4's Gazebo Classic plugins (see the module doc).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorNoise {
@@ -221,6 +242,20 @@ impl Sensors {
 
     /// An IMU sample of `state` taken `dt_s` after the previous one.
     pub fn imu(&mut self, quad: &Quadcopter, state: &State, dt_s: f64) -> ImuSample {
+        self.imu_of(state, &quad.specific_force_frd(state), dt_s)
+    }
+
+    /// An IMU sample of `state` whose true specific force is `specific_force_frd_m_s2`:
+    /// for an accelerometer that reports what it integrated over its interval (PX4's IMU
+    /// drivers publish delta velocities, `sensor_accel_fifo` -> `vehicle_imu`), including the
+    /// ground's push at a touchdown. Each axis saturates at the sensor's full scale
+    /// ([`ACCEL_RANGE_M_S2`], [`GYRO_RANGE_RAD_S`]).
+    pub fn imu_of(
+        &mut self,
+        state: &State,
+        specific_force_frd_m_s2: &Vector3<f64>,
+        dt_s: f64,
+    ) -> ImuSample {
         let n = self.noise;
         let dt = dt_s.max(1e-6);
         gauss_markov(
@@ -241,9 +276,11 @@ impl Sensors {
         let gyro = state.omega_frd_rad_s
             + self.gyro_bias
             + normal3(&mut self.rng, n.gyro_noise_density * white);
-        let accel = quad.specific_force_frd(state)
+        let accel = specific_force_frd_m_s2
             + self.accel_bias
             + normal3(&mut self.rng, n.accel_noise_density * white);
+        let accel = accel.map(|a| a.clamp(-ACCEL_RANGE_M_S2, ACCEL_RANGE_M_S2));
+        let gyro = gyro.map(|w| w.clamp(-GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S));
         let mag = body_from_world(&state.att, &earth_field_ned_gauss())
             + normal3(&mut self.rng, n.mag_noise_gauss);
         ImuSample {
