@@ -4,6 +4,7 @@
 pub mod battery;
 pub mod controller;
 pub mod core;
+pub mod estimator;
 pub mod failsafe;
 pub mod geofence;
 pub mod guidance;
