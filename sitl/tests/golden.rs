@@ -260,8 +260,11 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// MPC_ACC_* / MPC_JERK_AUTO limits of its braking distance): the PARAM_VALUEs' count and indices
 /// changed, nothing else (0x5455_c4fd_c471_0b22). Orbit (DO_ORBIT, issue 15 item 9) added two
 /// parameters (MC_ORBIT_RAD_MAX, MC_ORBIT_YAW_MOD) and a mode to the mode list: the same steps,
-/// the same gates.
-const GOLDEN: (u64, u64, u64) = (0x1d64_c0c3_0a17_67ed, 49_142, 11);
+/// the same gates (0x1d64_c0c3_0a17_67ed, 49 142 steps). The estimator (issue 17) then put
+/// sensor noise into the flight: the own controller, the navigator, the land detector and the
+/// telemetry read the estimate fused from noisy, biased, delayed sensors instead of the true
+/// state, so the flight itself changed: 48 997 steps, the same 11 gates.
+const GOLDEN: (u64, u64, u64) = (0x4527_75af_2785_2774, 48_997, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
@@ -273,8 +276,10 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
 
 /// Recorded from the code before the vehicle's split (issue 14), commit 7a2ff26:
 /// 0xd7b3_b98a_81a4_9dce, kept by the split; issue 15's message changes (see [`GOLDEN`]) changed
-/// bytes only: the same steps, flown by the policy.
-const GOLDEN_POLICY: (u64, u64, u64) = (0xec1a_1120_dac9_87b4, 30_000, 27_847);
+/// bytes only: the same steps, flown by the policy (0xec1a_1120_dac9_87b4, 27 847 steps by the
+/// policy). The estimator (issue 17): HIL_STATE_QUATERNION carries the estimate and the own
+/// controller flies the climb on it, so the policy takes over 32 steps later.
+const GOLDEN_POLICY: (u64, u64, u64) = (0x8532_66bb_d9d2_e1be, 30_000, 27_815);
 
 #[test]
 fn lockstep_policy_flight_hashes_to_the_golden_digest() {

@@ -30,6 +30,7 @@ use nalgebra::Vector3;
 
 use super::battery::Battery;
 use super::controller::{Controller, Gains, Output, preset_tuning};
+use super::estimator::{Estimator, EstimatorParams};
 use super::failsafe;
 use super::land_detector::{LandDetector, Sample};
 use super::modes::FlightMode;
@@ -40,10 +41,15 @@ use super::policy_link::PolicyLink;
 use super::telemetry::{self, Streams};
 use super::wire::{LinkStats, decode_datagram, encode_v2};
 use crate::physics::contact::{self, Contact, CrashKind};
-use crate::physics::{ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State};
+use crate::physics::{
+    BaroSample, ImuSample, ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State,
+};
 
 mod commander;
 mod commands;
+mod estimation;
+#[cfg(test)]
+mod estimator_flight_tests;
 mod fence;
 mod ftp;
 #[cfg(test)]
@@ -180,6 +186,13 @@ pub struct Vehicle {
     state: State,
     prev_pos: Vector3<f64>,
     sensors: Sensors,
+    /// The state estimator (`estimation`, `vehicle::estimator`) and its output as a state:
+    /// what the controllers, the navigator, the land detector and the telemetry read.
+    est: Estimator,
+    est_state: State,
+    sensor_clock: estimation::SensorClock,
+    imu_last: ImuSample,
+    baro_last: BaroSample,
     battery: Battery,
     land: LandDetector,
     landed: bool,
@@ -262,7 +275,14 @@ impl Vehicle {
         let quad = Quadcopter::new(cfg.preset.clone(), cfg.model);
         let mut state = State::landed(cfg.start_ned_m, 0.0);
         state.pos_ned_m.z = 0.0;
-        let sensors = Sensors::new(cfg.noise, cfg.seed, cfg.home.alt_m);
+        let mut sensors = Sensors::new(cfg.noise, cfg.seed, cfg.home.alt_m);
+        let imu_last = sensors.imu(&quad, &state, 1e-3);
+        let baro_last = sensors.baro(&state);
+        let est = Estimator::new(
+            EstimatorParams::default(),
+            cfg.home.alt_m,
+            crate::physics::sensors::earth_field_ned_gauss(),
+        );
         let mut battery = Battery::new(
             params.i(Param::BAT1_N_CELLS).max(1) as u32,
             f64::from(params.f(Param::BAT1_CAPACITY)),
@@ -284,8 +304,13 @@ impl Vehicle {
             fixed: quad.fixed_step(step_us as f64 * 1e-6),
             quad,
             prev_pos: state.pos_ned_m,
+            est_state: state,
             state,
             sensors,
+            est,
+            sensor_clock: estimation::SensorClock::default(),
+            imu_last,
+            baro_last,
             battery,
             land: LandDetector::default(),
             landed: true,
@@ -331,6 +356,7 @@ impl Vehicle {
             stats: VehicleStats::default(),
             uid: 0x5349_544c_0000_0000 ^ (u64::from(cfg.sysid) << 8) ^ cfg.seed,
         };
+        v.boot_estimator();
         if let Some(m) = cfg.mission {
             v.missions.load_at_start(m);
         }
@@ -344,6 +370,8 @@ impl Vehicle {
     pub fn sysid(&self) -> u8 {
         self.sysid
     }
+    /// The true state (physics, contact, gates, scoring); the controllers fly on
+    /// [`Vehicle::estimate`].
     pub fn state(&self) -> &State {
         &self.state
     }
@@ -687,6 +715,7 @@ impl Vehicle {
             self.state = State::landed(Vector3::new(p.x, p.y, 0.0), 0.0);
             self.on_crash("Critical failure: simulation diverged");
         }
+        self.sense();
 
         // Contacts: the one crash definition (`physics::contact`). Armed or not: a vehicle that
         // falls after a kill (a forced disarm in the air) and hits the ground hard has crashed
@@ -769,7 +798,7 @@ impl Vehicle {
                 }
                 let sp = self.navigate();
                 self.ctrl_out = match sp {
-                    Some(sp) => self.ctrl.update(&self.state, &sp, &self.gains, cdt),
+                    Some(sp) => self.ctrl.update(&self.est_state, &sp, &self.gains, cdt),
                     None => Output {
                         cmd: [0.0; 4],
                         thrust_n: 0.0,
@@ -808,7 +837,7 @@ impl Vehicle {
         self.battery
             .update(if self.commander.armed { power } else { 0.0 }, dt);
 
-        let v = self.state.vel_ned_m_s;
+        let v = self.est_state.vel_ned_m_s;
         let thrust_over_hover = if self.policy_flying {
             let u: f64 = self.policy.cmd.iter().sum::<f64>() / 4.0;
             u / self.gains.thr_hover.max(1e-3)
@@ -821,7 +850,7 @@ impl Vehicle {
                 armed: self.commander.armed,
                 vz_m_s: v.z,
                 v_xy_m_s: v.x.hypot(v.y),
-                rate_rad_s: self.state.omega_frd_rad_s.norm(),
+                rate_rad_s: self.est_state.omega_frd_rad_s.norm(),
                 thrust_over_hover,
             },
         ) || (self.state.on_ground && !self.commander.armed);
@@ -888,10 +917,11 @@ impl Vehicle {
         self.send(link, m);
     }
 
+    /// HIL_STATE_QUATERNION (the estimate) and HIL_SENSOR (the latest IMU, magnetometer and
+    /// barometer samples, as the estimator got them).
     fn send_policy_state(&mut self) {
-        let period_s = self.control_period_us as f64 * 1e-6;
-        let imu = self.sensors.imu(&self.quad, &self.state, period_s);
-        let baro = self.sensors.baro(&self.state);
+        let imu = self.imu_last;
+        let baro = self.baro_last;
         let t = self.sim_us;
         let hs = telemetry::hil_state_quaternion(&self.view(), t);
         self.send(Link::Policy, hs);
@@ -909,8 +939,8 @@ impl Vehicle {
             GLOBAL_POSITION_INT_DATA::ID => telemetry::global_position_int(&self.view()),
             LOCAL_POSITION_NED_DATA::ID => telemetry::local_position_ned(&self.view()),
             GPS_RAW_INT_DATA::ID => {
-                let dt = 0.2;
-                let gps = self.sensors.gps(&self.state, dt);
+                // The newest fix the flight controller received (the boot guarantees one).
+                let gps = self.sensor_clock.gps_last?;
                 telemetry::gps_raw_int(&self.view(), &gps)
             }
             VFR_HUD_DATA::ID => telemetry::vfr_hud(&self.view()),
@@ -933,7 +963,8 @@ impl Vehicle {
         };
         telemetry::View {
             sim_us: self.sim_us,
-            state: &self.state,
+            state: &self.est_state,
+            specific_force_frd_m_s2: self.estimated_specific_force_frd(),
             quad: &self.quad,
             params: &self.params,
             origin: self.origin,

@@ -18,7 +18,10 @@ use crate::physics::{BaroSample, GpsSample, ImuSample, Quadcopter, State};
 /// telemetry depends on the values and not on the vehicle (no import cycle).
 pub struct View<'a> {
     pub sim_us: u64,
+    /// The estimated state (`vehicle::estimator`): what PX4 reports is its estimate.
     pub state: &'a State,
+    /// The bias-corrected accelerometer, body FRD, m/s^2.
+    pub specific_force_frd_m_s2: Vector3<f64>,
     pub quad: &'a Quadcopter,
     pub params: &'a ParamStore,
     /// The origin of the local NED frame (the world's and the mission's, fixed).
@@ -90,7 +93,7 @@ impl View<'_> {
         self.thrust_fraction
     }
     fn specific_force_frd(&self) -> Vector3<f64> {
-        self.quad.specific_force_frd(self.state)
+        self.specific_force_frd_m_s2
     }
 }
 

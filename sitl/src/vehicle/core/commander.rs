@@ -130,6 +130,7 @@ impl Vehicle {
         let crit = f64::from(self.params.f(Param::BAT_CRIT_THR));
         self.commander
             .prearm_failure(rem, crit, self.landed)
+            .or_else(|| self.estimator_prearm_failure())
             .or_else(|| self.fence_prearm_failure())
     }
 
@@ -149,7 +150,7 @@ impl Vehicle {
         // PX4 sets home where it arms (Commander::arm, COM_HOME_EN default 1), unless a
         // mission is in progress or home was set by hand.
         if !self.home.manual && !self.missions.running {
-            self.home = Home::at(&self.origin, self.state.pos_ned_m);
+            self.home = Home::at(&self.origin, self.est_state.pos_ned_m);
         }
         self.commander.landed_since_us = Some(self.sim_us);
         self.ctrl.reset();
@@ -221,9 +222,9 @@ impl Vehicle {
         if self.commander.armed || !self.landed || self.home.manual || self.missions.running {
             return;
         }
-        let d = self.state.pos_ned_m - self.home.ned_m;
+        let d = self.est_state.pos_ned_m - self.home.ned_m;
         if d.xy().norm() > 1.0 || d.z.abs() > 1.5 {
-            self.home = Home::at(&self.origin, self.state.pos_ned_m);
+            self.home = Home::at(&self.origin, self.est_state.pos_ned_m);
             self.send_home(Link::Gcs);
         }
     }
@@ -794,11 +795,17 @@ mod tests {
         );
         // Landed and disarmed more than 1 m from home: home moves there (PX4's
         // `HomePosition::update`), and arming there keeps it there; the mode is Hold again.
+        // Home is where the estimate says the vehicle stands, as PX4 sets it.
         s.run(0.5);
-        assert_eq!(s.v.home(), s.v.origin().from_ned(&s.v.state().pos_ned_m));
+        // (set when it moved there; the estimate settles by centimetres since).
+        let est = s.v.estimate().pos_ned_m;
+        let home = s.v.origin().to_ned(&s.v.home());
+        assert!((home - est).norm() < 0.1, "home {home:?}, estimate {est:?}");
+        assert!((est - spot).norm() < 0.3, "{est:?} vs {spot:?}");
         assert_eq!(s.v.mode(), FlightMode::Hold);
         s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
-        assert_eq!(s.v.home(), s.v.origin().from_ned(&spot));
+        let est = s.v.estimate().pos_ned_m;
+        assert_eq!(s.v.home(), s.v.origin().from_ned(&est));
         s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
         s.run(6.0);
         reposition(&mut s, Vector3::new(0.0, 0.0, 0.0), 3.0);

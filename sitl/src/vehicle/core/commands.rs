@@ -335,7 +335,7 @@ impl Vehicle {
             return MAV_RESULT_DENIED;
         }
         let (lat, lon) = a.lat_lon_deg();
-        let here = self.origin.from_ned(&self.state.pos_ned_m);
+        let here = self.origin.from_ned(&self.est_state.pos_ned_m);
         let lat = if lat.is_finite() && lat != 0.0 {
             lat
         } else {
@@ -363,7 +363,7 @@ impl Vehicle {
         let yaw = if a.p[3].is_finite() {
             f64::from(a.p[3])
         } else {
-            yaw_of(&self.state.att)
+            yaw_of(&self.est_state.att)
         };
         self.set_mode(FlightMode::Hold);
         self.nav = Nav::Goto {
@@ -410,7 +410,7 @@ impl Vehicle {
     fn cmd_set_home(&mut self, a: &CmdArgs) -> MavResult {
         use MavResult::*;
         let ned = if a.p[0] > 0.5 {
-            self.state.pos_ned_m
+            self.est_state.pos_ned_m
         } else {
             let (lat, lon) = a.lat_lon_deg();
             let g = Geo::new(lat, lon, f64::from(a.p[6]));

@@ -106,7 +106,7 @@ impl Vehicle {
     /// The point the geofence tests: the position, or with GF_PREDICT = 1 PX4's point one
     /// braking distance ahead (`navigator_main.cpp` `geofence_breach_check`).
     fn fence_test_point(&self) -> Vector3<f64> {
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         if self.params.i(Param::GF_PREDICT) == 0 {
             return p;
         }
@@ -118,7 +118,7 @@ impl Vehicle {
             acc_down_max: f(Param::MPC_ACC_DOWN_MAX),
             jerk: f(Param::MPC_JERK_AUTO),
         };
-        geofence::predicted_point(&p, &self.state.vel_ned_m_s, &b)
+        geofence::predicted_point(&p, &self.est_state.vel_ned_m_s, &b)
     }
 
     /// The geofence check of this slow step: returns the test point and whether it is outside
@@ -160,7 +160,7 @@ impl Vehicle {
             return None;
         }
         let v = geofence::check(
-            &self.state.pos_ned_m,
+            &self.est_state.pos_ned_m,
             &self.geofence.ned,
             &self.fence_limits(),
         );
@@ -191,7 +191,7 @@ impl Vehicle {
             .iter()
             .map(|p| [p.0[0] - home.ned_m.x, p.0[1] - home.ned_m.y])
             .collect();
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         let dest = match geofence::rtl_destination([p.x - home.ned_m.x, p.y - home.ned_m.y], &xy) {
             Some(i) => {
                 self.statustext(

@@ -330,7 +330,7 @@ impl Vehicle {
     /// One sample of every topic.
     fn log_sample(&self) -> Vec<u8> {
         let t = self.sim_us.to_le_bytes();
-        let s = &self.state;
+        let s = &self.est_state;
         let mut b = Vec::new();
         let mut lp = t.to_vec();
         for x in [

@@ -217,13 +217,13 @@ impl Vehicle {
                 self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Mission finished, landing");
                 match at {
                     Some((lat, lon)) => {
-                        let p = self.state.pos_ned_m;
+                        let p = self.est_state.pos_ned_m;
                         let alt = self.origin.alt_m - p.z;
                         let mut t = self.origin.to_ned(&mission::Geo::new(lat, lon, alt));
                         t.z = p.z;
                         self.nav = Nav::Goto {
                             pos: t,
-                            yaw: yaw_of(&self.state.att),
+                            yaw: yaw_of(&self.est_state.att),
                             then: AfterGoto::Land,
                         };
                     }

@@ -66,7 +66,7 @@ impl Vehicle {
     /// The own controller's setpoint for this control step; `None` = motors idle.
     pub(super) fn navigate(&mut self) -> Option<Setpoint> {
         let g = self.gains;
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         match self.nav {
             Nav::Idle => {
                 if self.landed {
@@ -75,15 +75,15 @@ impl Vehicle {
                     // Airborne with nothing to do: hold here.
                     self.nav = Nav::Hold {
                         pos: p,
-                        yaw: yaw_of(&self.state.att),
+                        yaw: yaw_of(&self.est_state.att),
                     };
                     self.navigate()
                 }
             }
             Nav::Hold { pos, yaw } => Some(Setpoint::hold(pos, yaw, &g)),
             Nav::Orbit(o) => {
-                let base = Setpoint::hold(p, yaw_of(&self.state.att), &g);
-                Some(o.setpoint(&p, yaw_of(&self.state.att), &base))
+                let base = Setpoint::hold(p, yaw_of(&self.est_state.att), &g);
+                Some(o.setpoint(&p, yaw_of(&self.est_state.att), &base))
             }
             Nav::Climb { xy, z, yaw, then } => self.climb(xy, z, yaw, then),
             Nav::Goto { pos, yaw, then } => self.goto(pos, yaw, then),
@@ -118,7 +118,7 @@ impl Vehicle {
                     None => {
                         self.nav = Nav::Hold {
                             pos: p,
-                            yaw: yaw_of(&self.state.att),
+                            yaw: yaw_of(&self.est_state.att),
                         };
                         self.navigate()
                     }
@@ -130,13 +130,13 @@ impl Vehicle {
     /// Climb: the take-off setpoint, and what follows once at height (and settled).
     fn climb(&mut self, xy: [f64; 2], z: f64, yaw: f64, then: AfterClimb) -> Option<Setpoint> {
         let g = self.gains;
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         let mut sp = Setpoint::hold(Vector3::new(xy[0], xy[1], z), yaw, &g);
         sp.speed_up_m_s = self.hot.tko_speed;
         // A mission's gates start once the vehicle has also settled (slow, not
         // turning), so that a policy taking over is handed a calm vehicle.
-        let settled = self.state.vel_ned_m_s.norm() < CLIMB_SETTLED_SPEED_M_S
-            && self.state.omega_frd_rad_s.norm() < CLIMB_SETTLED_RATE_RAD_S;
+        let settled = self.est_state.vel_ned_m_s.norm() < CLIMB_SETTLED_SPEED_M_S
+            && self.est_state.omega_frd_rad_s.norm() < CLIMB_SETTLED_RATE_RAD_S;
         if (p.z - z).abs() < 0.3 && (settled || !matches!(then, AfterClimb::Gates)) {
             match then {
                 AfterClimb::Hold => {
@@ -165,11 +165,11 @@ impl Vehicle {
     /// Goto: hold the target at cruise speed, then what follows once there and slow.
     fn goto(&mut self, pos: Vector3<f64>, yaw: f64, then: AfterGoto) -> Option<Setpoint> {
         let g = self.gains;
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         let mut sp = Setpoint::hold(pos, yaw, &g);
         sp.speed_xy_m_s = self.cruise_speed();
         let d = pos - p;
-        if d.norm() < self.hot.acc_rad.min(1.0) && self.state.vel_ned_m_s.norm() < 0.5 {
+        if d.norm() < self.hot.acc_rad.min(1.0) && self.est_state.vel_ned_m_s.norm() < 0.5 {
             match then {
                 AfterGoto::Hold => self.nav = Nav::Hold { pos, yaw },
                 AfterGoto::Land => {
@@ -185,12 +185,12 @@ impl Vehicle {
 
     pub(super) fn takeoff_to(&mut self, rel_alt_m: f64) {
         self.set_mode(FlightMode::Takeoff);
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         // Heights are above home, whose down coordinate is 0 in the local frame.
         self.nav = Nav::Climb {
             xy: [p.x, p.y],
             z: -rel_alt_m,
-            yaw: yaw_of(&self.state.att),
+            yaw: yaw_of(&self.est_state.att),
             then: AfterClimb::Hold,
         };
     }
@@ -198,8 +198,8 @@ impl Vehicle {
     pub(super) fn begin_hold(&mut self) {
         if self.commander.armed && !self.landed {
             self.nav = Nav::Hold {
-                pos: self.state.pos_ned_m,
-                yaw: yaw_of(&self.state.att),
+                pos: self.est_state.pos_ned_m,
+                yaw: yaw_of(&self.est_state.att),
             };
         } else {
             self.nav = Nav::Idle;
@@ -207,13 +207,13 @@ impl Vehicle {
     }
 
     pub(super) fn begin_land(&mut self) {
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         self.nav = if self.landed {
             Nav::Idle
         } else {
             Nav::Descend {
                 xy: [p.x, p.y],
-                yaw: yaw_of(&self.state.att),
+                yaw: yaw_of(&self.est_state.att),
             }
         };
     }
@@ -223,7 +223,7 @@ impl Vehicle {
             self.nav = Nav::Idle;
             return;
         }
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         let ret = f64::from(self.params.f(Param::RTL_RETURN_ALT));
         // Home or the closest rally point (`rtl.cpp`); the climb is relative to it: PX4
         // returns at RTL_RETURN_ALT above the destination's altitude, which is `dest_h` above
@@ -236,7 +236,7 @@ impl Vehicle {
         self.nav = Nav::Climb {
             xy: [p.x, p.y],
             z,
-            yaw: yaw_of(&self.state.att),
+            yaw: yaw_of(&self.est_state.att),
             then: AfterClimb::RtlGoHome,
         };
     }
@@ -258,7 +258,7 @@ impl Vehicle {
         self.missions
             .policy
             .set_mission_state(MissionState::MISSION_STATE_ACTIVE);
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         // The plan's TAKEOFF height, or a gate mission's take-off point.
         let height = self
             .missions
@@ -298,7 +298,7 @@ impl Vehicle {
             .mission
             .as_ref()
             .and_then(|m| m.gates.get(self.missions.progress.next_gate()))
-            .map(|g| yaw_towards(g, &self.state.pos_ned_m))
+            .map(|g| yaw_towards(g, &self.est_state.pos_ned_m))
             .unwrap_or(0.0)
     }
 }
@@ -356,7 +356,13 @@ mod tests {
             s.command(MavCmd::MAV_CMD_NAV_LAND, NAN7),
             MavResult::MAV_RESULT_ACCEPTED
         );
-        s.run(10.0);
+        // The land detector reads the estimate, which settles within seconds of the
+        // touchdown: wait for the auto-disarm with a deadline.
+        let mut t = 0.0;
+        while s.v.armed() && t < 20.0 {
+            s.run(0.5);
+            t += 0.5;
+        }
         assert!(s.v.landed(), "height {}", s.height());
         assert!(!s.v.armed(), "auto-disarm after landing");
         assert!(!s.v.crashed(), "{:?}", s.texts());

@@ -26,7 +26,7 @@ impl Vehicle {
     /// Returns whether `msg` was one (so that nothing else reads it).
     pub(super) fn handle_offboard_setpoint(&mut self, wall_us: u64, msg: &MavMessage) -> bool {
         let ctx = Context {
-            yaw_rad: yaw_of(&self.state.att),
+            yaw_rad: yaw_of(&self.est_state.att),
             // The local frame's origin (our flat ground is at home's altitude too).
             home: self.origin,
         };
@@ -100,14 +100,14 @@ impl Vehicle {
     /// The own controller's output for the latest setpoint, one control step of `dt_s`.
     pub(super) fn offboard_output(&mut self, dt_s: f64) -> Output {
         let g = self.gains;
-        let yaw_now = yaw_of(&self.state.att);
+        let yaw_now = yaw_of(&self.est_state.att);
         let held_yaw = self.offboard.yaw_sp_rad.unwrap_or(yaw_now);
         match self.offboard.target {
             None => {
                 // Armed in OFFBOARD with no setpoint yet: hold here.
                 self.offboard.yaw_sp_rad = Some(held_yaw);
-                let sp = Setpoint::hold(self.state.pos_ned_m, held_yaw, &g);
-                self.ctrl.update(&self.state, &sp, &g, dt_s)
+                let sp = Setpoint::hold(self.est_state.pos_ned_m, held_yaw, &g);
+                self.ctrl.update(&self.est_state, &sp, &g, dt_s)
             }
             Some(Target::Trajectory {
                 pos_m,
@@ -138,7 +138,7 @@ impl Vehicle {
                     speed_down_m_s: g.z_vel_max_dn,
                 };
                 if acc_m_s2.iter().all(Option::is_none) {
-                    return self.ctrl.update(&self.state, &sp, &g, dt_s);
+                    return self.ctrl.update(&self.est_state, &sp, &g, dt_s);
                 }
                 let a = |i: usize| acc_m_s2[i].unwrap_or(0.0);
                 let ff = AccelFeedforward {
@@ -146,12 +146,12 @@ impl Vehicle {
                     vel_controlled: [0, 1, 2].map(|i| pos_m[i].is_some() || vel_m_s[i].is_some()),
                 };
                 self.ctrl
-                    .update_feedforward(&self.state, &sp, &ff, &g, dt_s)
+                    .update_feedforward(&self.est_state, &sp, &ff, &g, dt_s)
             }
             Some(Target::Attitude { q, thrust }) => {
                 let t = self.offboard_thrust(thrust);
                 self.offboard.yaw_sp_rad = Some(yaw_now);
-                self.ctrl.update_attitude(&self.state, &q, t, &g, dt_s)
+                self.ctrl.update_attitude(&self.est_state, &q, t, &g, dt_s)
             }
             Some(Target::Rates {
                 rates_rad_s,
@@ -160,8 +160,13 @@ impl Vehicle {
                 let t = self.offboard_thrust(thrust);
                 self.offboard.yaw_sp_rad = Some(yaw_now);
                 let r = rates_rad_s.map(|x| x.unwrap_or(0.0));
-                self.ctrl
-                    .update_rates(&self.state, &Vector3::new(r[0], r[1], r[2]), t, &g, dt_s)
+                self.ctrl.update_rates(
+                    &self.est_state,
+                    &Vector3::new(r[0], r[1], r[2]),
+                    t,
+                    &g,
+                    dt_s,
+                )
             }
         }
     }

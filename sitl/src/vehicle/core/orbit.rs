@@ -104,7 +104,7 @@ impl Vehicle {
         if !self.commander.armed || self.landed {
             return MavResult::MAV_RESULT_DENIED;
         }
-        let pos = self.state.pos_ned_m;
+        let pos = self.est_state.pos_ned_m;
         let max_r = f64::from(self.params.f(Param::MC_ORBIT_RAD_MAX));
         let (mut radius, mut clockwise) = (RADIUS_MIN_M, true);
         if p[0].is_finite() {
@@ -149,7 +149,7 @@ impl Vehicle {
         if !(z < 0.0 && z > -10_000.0) {
             return MavResult::MAV_RESULT_DENIED;
         }
-        let yaw_now = yaw_of(&self.state.att);
+        let yaw_now = yaw_of(&self.est_state.att);
         let mode = if p[2].is_finite() {
             p[2].round() as i32
         } else {
@@ -174,7 +174,7 @@ impl Vehicle {
 
     /// Orbit by a mode change: around where the vehicle is, PX4's defaults.
     pub(super) fn begin_orbit_here(&mut self) {
-        let p = self.state.pos_ned_m;
+        let p = self.est_state.pos_ned_m;
         if self.landed || !self.commander.armed {
             self.begin_hold();
             return;
@@ -186,7 +186,7 @@ impl Vehicle {
             speed_m_s: DEFAULT_SPEED_M_S,
             yaw: yaw_behaviour(
                 self.params.i(Param::MC_ORBIT_YAW_MOD),
-                yaw_of(&self.state.att),
+                yaw_of(&self.est_state.att),
             ),
         });
     }
