@@ -263,8 +263,10 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// the same gates (0x1d64_c0c3_0a17_67ed, 49 142 steps). The estimator (issue 17) then put
 /// sensor noise into the flight: the own controller, the navigator, the land detector and the
 /// telemetry read the estimate fused from noisy, biased, delayed sensors instead of the true
-/// state, so the flight itself changed: 48 997 steps, the same 11 gates.
-const GOLDEN: (u64, u64, u64) = (0x4527_75af_2785_2774, 48_997, 11);
+/// state, so the flight itself changed: 48 997 steps, the same 11 gates
+/// (0x4527_75af_2785_2774). Then the covariance was predicted every 8 ms (EKF2_PREDICT_US)
+/// instead of with every IMU sample, for speed: 48 988 steps, the same 11 gates.
+const GOLDEN: (u64, u64, u64) = (0xfa5d_ba24_1551_9612, 48_988, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
@@ -278,8 +280,10 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
 /// 0xd7b3_b98a_81a4_9dce, kept by the split; issue 15's message changes (see [`GOLDEN`]) changed
 /// bytes only: the same steps, flown by the policy (0xec1a_1120_dac9_87b4, 27 847 steps by the
 /// policy). The estimator (issue 17): HIL_STATE_QUATERNION carries the estimate and the own
-/// controller flies the climb on it, so the policy takes over 32 steps later.
-const GOLDEN_POLICY: (u64, u64, u64) = (0x8532_66bb_d9d2_e1be, 30_000, 27_815);
+/// controller flies the climb on it, so the policy takes over 32 steps later
+/// (0x8532_66bb_d9d2_e1be); the covariance predicted every 8 ms changed the bytes of the
+/// estimate, not the steps.
+const GOLDEN_POLICY: (u64, u64, u64) = (0x9b97_8a49_7600_ac42, 30_000, 27_815);
 
 #[test]
 fn lockstep_policy_flight_hashes_to_the_golden_digest() {

@@ -57,6 +57,10 @@ const IBH: usize = 15;
 /// common.h: 110 ms).
 const HISTORY: usize = 64;
 
+/// Covariance prediction period, s (`EKF2_PREDICT_US`: 10 ms, a whole number of IMU
+/// samples: two at 250 Hz).
+const COV_PERIOD_S: f64 = 0.008;
+
 // A sample beyond the IMU's full scale (`physics::sensors`) cannot come from the sensor and
 // is dropped.
 use crate::physics::sensors::{ACCEL_RANGE_M_S2, GYRO_RANGE_RAD_S};
@@ -222,6 +226,9 @@ pub struct Estimator {
 
     x: Nominal,
     cov: Px,
+    /// Time since the covariance was last predicted, s, and the latest specific force.
+    cov_dt: f64,
+    last_accel: Vector3<f64>,
     omega: Vector3<f64>,
     history: [HistoryEntry; HISTORY],
     history_len: usize,
@@ -260,6 +267,8 @@ impl Estimator {
                 bh: 0.0,
             },
             cov: Px::zeros(),
+            cov_dt: 0.0,
+            last_accel: Vector3::zeros(),
             omega: Vector3::zeros(),
             history: [HistoryEntry {
                 t_us: 0,
@@ -335,10 +344,10 @@ impl Estimator {
             self.align(accel_frd_m_s2, gyro_frd_rad_s);
             return;
         }
-        let (x0, c0) = (self.x, self.cov);
+        let x0 = self.x;
         self.predict(accel_frd_m_s2, gyro_frd_rad_s, dt);
-        if !self.x.is_finite() || !self.cov.iter().all(|v| v.is_finite()) {
-            (self.x, self.cov) = (x0, c0);
+        if !self.x.is_finite() {
+            self.x = x0;
             self.omega = Vector3::zeros();
             self.rejected.imu += 1;
             return;
@@ -402,12 +411,11 @@ impl Estimator {
         let w = gyro - self.x.bg;
         self.omega = w;
         let f = accel - self.x.ba;
+        self.last_accel = *accel;
         let r = *self.x.q.to_rotation_matrix().matrix();
         let q_new = self.x.q * UnitQuaternion::from_scaled_axis(w * dt);
-        // Mean rotation over the step for the acceleration (trapezoidal).
-        let r_mid = *(self.x.q * UnitQuaternion::from_scaled_axis(w * (0.5 * dt)))
-            .to_rotation_matrix()
-            .matrix();
+        // The mean rotation over the step for the acceleration (trapezoidal).
+        let r_mid = (r + *q_new.to_rotation_matrix().matrix()) * 0.5;
         self.x.q = q_new;
         if !self.pos_aligned {
             return;
@@ -416,16 +424,57 @@ impl Estimator {
         self.x.pos += self.x.vel * dt + a * (0.5 * dt * dt);
         self.x.vel += a * dt;
 
-        // F = I + A dt: d(dp) = dv; d(dv) = -[R f]x dth - R dba; d(dth) = -R dbg.
-        let mut fm = Px::identity();
-        let i3 = Matrix3::identity();
-        fm.fixed_view_mut::<3, 3>(IP, IV).copy_from(&(i3 * dt));
-        let rf = r * f;
-        fm.fixed_view_mut::<3, 3>(IV, ITH)
-            .copy_from(&(-skew(&rf) * dt));
-        fm.fixed_view_mut::<3, 3>(IV, IBA).copy_from(&(-r * dt));
-        fm.fixed_view_mut::<3, 3>(ITH, IBG).copy_from(&(-r * dt));
-        let mut c = fm * self.cov * fm.transpose();
+        // The covariance follows at EKF2's prediction period (`EKF2_PREDICT_US`, module.yaml:
+        // 10 ms, "an integer multiple of the IMU time delta": 8 ms at 250 Hz).
+        self.cov_dt += dt;
+        if self.cov_dt >= COV_PERIOD_S - 1e-6 {
+            self.predict_covariance(&r, &(r * f));
+        }
+    }
+
+    /// Propagates the error covariance over the time accumulated since its last prediction:
+    /// P <- F P F^T + Q with F = I + A dt, d(dp) = dv, d(dv) = -[R f]x dth - R dba,
+    /// d(dth) = -R dbg (Sola eq. 269 with a global angle error, as derivation.py's
+    /// `predict_covariance`). F is sparse: its blocks are applied to rows, then to columns.
+    fn predict_covariance(&mut self, r: &Matrix3<f64>, rf: &Vector3<f64>) {
+        let dt = self.cov_dt;
+        self.cov_dt = 0.0;
+        if dt <= 0.0 {
+            return;
+        }
+        let a_vth = -skew(rf) * dt;
+        let a_vba = -r * dt;
+        let a_thbg = -r * dt;
+        // F P, in place, each block row from rows not yet changed: position from velocity,
+        // velocity from attitude and accelerometer bias, attitude from gyro bias.
+        let c = &mut self.cov;
+        for j in 0..NX {
+            let v = Vector3::new(c[(IV, j)], c[(IV + 1, j)], c[(IV + 2, j)]);
+            let th = Vector3::new(c[(ITH, j)], c[(ITH + 1, j)], c[(ITH + 2, j)]);
+            let ba = Vector3::new(c[(IBA, j)], c[(IBA + 1, j)], c[(IBA + 2, j)]);
+            let bg = Vector3::new(c[(IBG, j)], c[(IBG + 1, j)], c[(IBG + 2, j)]);
+            let dv = a_vth * th + a_vba * ba;
+            let dth = a_thbg * bg;
+            for i in 0..3 {
+                c[(IP + i, j)] += v[i] * dt;
+                c[(IV + i, j)] += dv[i];
+                c[(ITH + i, j)] += dth[i];
+            }
+        }
+        // (F P) F^T, in place, by columns the same way.
+        for i in 0..NX {
+            let v = Vector3::new(c[(i, IV)], c[(i, IV + 1)], c[(i, IV + 2)]);
+            let th = Vector3::new(c[(i, ITH)], c[(i, ITH + 1)], c[(i, ITH + 2)]);
+            let ba = Vector3::new(c[(i, IBA)], c[(i, IBA + 1)], c[(i, IBA + 2)]);
+            let bg = Vector3::new(c[(i, IBG)], c[(i, IBG + 1)], c[(i, IBG + 2)]);
+            let dv = a_vth * th + a_vba * ba;
+            let dth = a_thbg * bg;
+            for j in 0..3 {
+                c[(i, IP + j)] += v[j] * dt;
+                c[(i, IV + j)] += dv[j];
+                c[(i, ITH + j)] += dth[j];
+            }
+        }
         // Process noise as EKF2's covariance prediction adds it (covariance.cpp): the IMU
         // noise as (noise dt)^2 on the velocity and the angle, the biases' random walks as
         // (noise dt)^2, the height bias as nsd^2 dt.
@@ -440,7 +489,19 @@ impl Estimator {
             c[(IBA + i, IBA + i)] += qba;
         }
         c[(IBH, IBH)] += self.p.gps_hgt_bias_nsd.powi(2) * dt;
-        self.cov = (c + c.transpose()) * 0.5;
+        if !c.iter().all(|v| v.is_finite()) {
+            // Never keep a poisoned covariance: back to the initial uncertainties.
+            self.reset_covariance();
+        }
+    }
+
+    /// Brings the covariance up to the present before a measurement is fused.
+    fn flush_covariance(&mut self) {
+        if self.cov_dt > 0.0 {
+            let r = *self.x.q.to_rotation_matrix().matrix();
+            let rf = r * (self.last_accel - self.x.ba);
+            self.predict_covariance(&r, &rf);
+        }
     }
 
     fn push_history(&mut self) {
@@ -487,6 +548,7 @@ impl Estimator {
         if !self.pos_aligned {
             return;
         }
+        self.flush_covariance();
         let var = self.p.mag_noise_gauss.powi(2);
         let e = self.earth_field_ned_gauss;
         for axis in 0..3 {
@@ -531,6 +593,7 @@ impl Estimator {
             self.initialise_position(pos_ned_m, vel_ned_m_s, pos_sd, hgt_sd, vel_sd);
             return;
         }
+        self.flush_covariance();
         let t_meas = t_us.saturating_sub((self.p.gps_delay_s * 1e6) as u64);
         let (p_then, v_then) = self.state_at(t_meas);
         let mut dx_sum = Vx::zeros();
@@ -604,6 +667,7 @@ impl Estimator {
         if !self.pos_aligned {
             return;
         }
+        self.flush_covariance();
         let z = -(pressure_alt_amsl_m - self.origin_alt_amsl_m);
         let z_then = if self.p.baro_delay_s > 0.0 {
             let t = t_us.saturating_sub((self.p.baro_delay_s * 1e6) as u64);
@@ -630,6 +694,16 @@ impl Estimator {
         self.x.vel = *vel;
         self.x.ba = Vector3::zeros();
         self.x.bh = 0.0;
+        self.cov = self.initial_covariance(pos_sd, hgt_sd, vel_sd);
+        self.cov_dt = 0.0;
+        self.history_len = 0;
+        self.pos_aligned = true;
+        self.push_history();
+    }
+
+    /// The uncertainties a filter starts with (EKF2's `initialiseCovariance` and its
+    /// `EKF2_*_INIT` parameters).
+    fn initial_covariance(&self, pos_sd: f64, hgt_sd: f64, vel_sd: f64) -> Px {
         let p = &self.p;
         let mut c = Px::zeros();
         for i in 0..3 {
@@ -641,17 +715,26 @@ impl Estimator {
         }
         c[(IP + 2, IP + 2)] = hgt_sd * hgt_sd;
         c[(IBH, IBH)] = hgt_sd * hgt_sd;
-        self.cov = c;
-        self.history_len = 0;
-        self.pos_aligned = true;
-        self.push_history();
+        c
+    }
+
+    fn reset_covariance(&mut self) {
+        let sd = self.p.gps_pos_noise_m;
+        self.cov = self.initial_covariance(sd, 1.5 * sd, self.p.gps_vel_noise_m_s);
     }
 
     /// One scalar Kalman update of the error state with innovation `innov` and observation
     /// variance `var`; returns the error-state correction (not yet injected), `None` when
     /// outside the gate or not finite. Updates the covariance.
     fn fuse_scalar(&mut self, h: &Hx, innov: f64, var: f64) -> Option<Vx> {
-        let ph = self.cov * h.transpose();
+        // P h^T from the few non-zero entries of h; P is symmetric, so h P = (P h^T)^T and
+        // the update P - P h^T h P / s stays symmetric.
+        let mut ph = Vx::zeros();
+        for (j, hj) in h.iter().enumerate() {
+            if *hj != 0.0 {
+                ph += self.cov.column(j) * *hj;
+            }
+        }
         let s = (h * ph)[0] + var;
         if !s.is_finite() || s <= 0.0 || !innov.is_finite() {
             return None;
@@ -662,15 +745,13 @@ impl Estimator {
         }
         let k = ph / s;
         let dx = k * innov;
-        let c = self.cov - k * (h * self.cov);
-        if !dx.iter().all(|v| v.is_finite()) || !c.iter().all(|v| v.is_finite()) {
+        if !dx.iter().all(|v| v.is_finite()) || !k.iter().all(|v| v.is_finite()) {
             return None;
         }
-        let mut c = (c + c.transpose()) * 0.5;
+        self.cov.ger(-1.0, &k, &ph, 1.0);
         for i in 0..NX {
-            c[(i, i)] = c[(i, i)].max(1e-12);
+            self.cov[(i, i)] = self.cov[(i, i)].max(1e-12);
         }
-        self.cov = c;
         Some(dx)
     }
 
