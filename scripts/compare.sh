@@ -3,7 +3,8 @@
 # the world's default mission flown in lockstep once by the flight controller's own cascaded
 # controller alone and once by `autopilot --policy`. A policy flight counts as a success only if
 # the policy flew all 11 gates itself, with no crash.
-# Usage: scripts/compare.sh [FIRST_SEED=1] [LAST_SEED=10]; POLICY=... flies another model.
+# Usage: scripts/compare.sh [FIRST_SEED=1] [LAST_SEED=10]; POLICY=... flies another model,
+# SITL_ARGS=... passes more flags to every sitl (e.g. SITL_ARGS=--no-noise: ideal sensors).
 # Prints one `#` line per flight pair, then `name: value` lines per world: success rates, the
 # mean mission time of the completed missions, and on how many seeds both completed and the
 # policy was faster.
@@ -25,8 +26,9 @@ source scripts/flights.sh
 for world in open urban; do
   n=0 p_ok=0 b_ok=0 faster=0 p_sum=0 b_sum=0
   for ((seed = first; seed <= last; seed++)); do
+    # shellcheck disable=SC2086
     "$bin/sitl" --world "$world" --seed "$seed" --lockstep --default-mission --auto-start \
-      --exit-when-done --duration-s 300 --udp "$gcs" --autopilot-port "$port" \
+      ${SITL_ARGS:-} --exit-when-done --duration-s 300 --udp "$gcs" --autopilot-port "$port" \
       >"$tmp/b.out" 2>/dev/null
     policy_flight "$world" "$seed" "$tmp/p.out"
     bt=$(field mission_time_s "$tmp/b.out")
