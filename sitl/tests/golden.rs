@@ -260,13 +260,16 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// MPC_ACC_* / MPC_JERK_AUTO limits of its braking distance): the PARAM_VALUEs' count and indices
 /// changed, nothing else (0x5455_c4fd_c471_0b22). Orbit (DO_ORBIT, issue 15 item 9) added two
 /// parameters (MC_ORBIT_RAD_MAX, MC_ORBIT_YAW_MOD) and a mode to the mode list: the same steps,
-/// the same gates (0x1d64_c0c3_0a17_67ed, 49 142 steps). The estimator (issue 17) then put
+/// the same gates (0x1d64_c0c3_0a17_67ed, 49,142 steps). Issue 17's battery sag (the rotors
+/// slow with the pack's loaded voltage below 3.7 V per cell: at full throttle, 45 A through
+/// 40 mOhm) made the full-throttle climbs a little weaker: the mission takes 103 steps (0.1 s)
+/// longer, the same 11 gates (0x0b9c_38ce_5535_09d1). The airframe description of the policy
+/// handshake (issue 17: SIH_* and SIM_GZ_EC_MIN/MAX1..4, read-only) added eighteen parameters:
+/// the PARAM_VALUEs' count and indices changed, nothing else; the same steps, the same gates (0xa69d_35f8_b142_394f, 49,245 steps). The estimator (issue 17) then put
 /// sensor noise into the flight: the own controller, the navigator, the land detector and the
 /// telemetry read the estimate fused from noisy, biased, delayed sensors instead of the true
-/// state, so the flight itself changed: 48 997 steps, the same 11 gates
-/// (0x4527_75af_2785_2774). Then the covariance was predicted every 8 ms (EKF2_PREDICT_US)
-/// instead of with every IMU sample, for speed: 48 988 steps, the same 11 gates.
-const GOLDEN: (u64, u64, u64) = (0xfa5d_ba24_1551_9612, 48_988, 11);
+/// state, so the flight itself changed: 49,102 steps, the same 11 gates.
+const GOLDEN: (u64, u64, u64) = (0xe640_8fe6_3ffc_2d11, 49_102, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
@@ -278,12 +281,11 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
 
 /// Recorded from the code before the vehicle's split (issue 14), commit 7a2ff26:
 /// 0xd7b3_b98a_81a4_9dce, kept by the split; issue 15's message changes (see [`GOLDEN`]) changed
-/// bytes only: the same steps, flown by the policy (0xec1a_1120_dac9_87b4, 27 847 steps by the
-/// policy). The estimator (issue 17): HIL_STATE_QUATERNION carries the estimate and the own
-/// controller flies the climb on it, so the policy takes over 32 steps later
-/// (0x8532_66bb_d9d2_e1be); the covariance predicted every 8 ms changed the bytes of the
-/// estimate, not the steps.
-const GOLDEN_POLICY: (u64, u64, u64) = (0x9b97_8a49_7600_ac42, 30_000, 27_815);
+/// bytes only: the same steps, flown by the policy (0xec1a_1120_dac9_87b4, 27,847 by the policy).
+/// Issue 17's battery sag slowed the own controller's full-throttle take-off: the policy takes
+/// over 8 steps later (0x2a23_c0ba_66d7_6fc5). The estimator (issue 17): HIL_STATE_QUATERNION carries
+/// the estimate and the own controller flies the climb on it: the policy takes over 32 steps later.
+const GOLDEN_POLICY: (u64, u64, u64) = (0x2e1e_fee7_8079_471f, 30_000, 27_807);
 
 #[test]
 fn lockstep_policy_flight_hashes_to_the_golden_digest() {
