@@ -265,8 +265,11 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// 40 mOhm) made the full-throttle climbs a little weaker: the mission takes 103 steps (0.1 s)
 /// longer, the same 11 gates (0x0b9c_38ce_5535_09d1). The airframe description of the policy
 /// handshake (issue 17: SIH_* and SIM_GZ_EC_MIN/MAX1..4, read-only) added eighteen parameters:
-/// the PARAM_VALUEs' count and indices changed, nothing else; the same steps, the same gates.
-const GOLDEN: (u64, u64, u64) = (0xa69d_35f8_b142_394f, 49_245, 11);
+/// the PARAM_VALUEs' count and indices changed, nothing else; the same steps, the same gates (0xa69d_35f8_b142_394f, 49,245 steps). The estimator (issue 17) then put
+/// sensor noise into the flight: the own controller, the navigator, the land detector and the
+/// telemetry read the estimate fused from noisy, biased, delayed sensors instead of the true
+/// state, so the flight itself changed: 49,102 steps, the same 11 gates.
+const GOLDEN: (u64, u64, u64) = (0xe640_8fe6_3ffc_2d11, 49_102, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
@@ -280,8 +283,9 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
 /// 0xd7b3_b98a_81a4_9dce, kept by the split; issue 15's message changes (see [`GOLDEN`]) changed
 /// bytes only: the same steps, flown by the policy (0xec1a_1120_dac9_87b4, 27,847 by the policy).
 /// Issue 17's battery sag slowed the own controller's full-throttle take-off: the policy takes
-/// over 8 steps later.
-const GOLDEN_POLICY: (u64, u64, u64) = (0x2a23_c0ba_66d7_6fc5, 30_000, 27_839);
+/// over 8 steps later (0x2a23_c0ba_66d7_6fc5). The estimator (issue 17): HIL_STATE_QUATERNION carries
+/// the estimate and the own controller flies the climb on it: the policy takes over 32 steps later.
+const GOLDEN_POLICY: (u64, u64, u64) = (0x2e1e_fee7_8079_471f, 30_000, 27_807);
 
 #[test]
 fn lockstep_policy_flight_hashes_to_the_golden_digest() {

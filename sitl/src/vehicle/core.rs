@@ -30,6 +30,7 @@ use nalgebra::Vector3;
 
 use super::battery::Battery;
 use super::controller::{Controller, Gains, Output, preset_tuning};
+use super::estimator::{Estimator, EstimatorParams};
 use super::failsafe;
 use super::land_detector::{LandDetector, Sample};
 use super::modes::FlightMode;
@@ -42,13 +43,17 @@ use super::wire::{LinkStats, decode_datagram, encode_v2};
 use crate::physics::contact::{self, Contact, CrashKind};
 use crate::physics::perturbation::ModelScale;
 use crate::physics::{
-    ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State, Wind, WindConfig,
+    BaroSample, ImuSample, ModelKind, Preset, Quadcopter, SensorNoise, Sensors, State, Wind,
+    WindConfig,
 };
 
 mod commander;
 mod commands;
 #[cfg(test)]
 mod disturbance_tests;
+mod estimation;
+#[cfg(test)]
+mod estimator_flight_tests;
 mod fence;
 mod ftp;
 #[cfg(test)]
@@ -196,6 +201,13 @@ pub struct Vehicle {
     state: State,
     prev_pos: Vector3<f64>,
     sensors: Sensors,
+    /// The state estimator (`estimation`, `vehicle::estimator`) and its output as a state:
+    /// what the controllers, the navigator, the land detector and the telemetry read.
+    est: Estimator,
+    est_state: State,
+    sensor_clock: estimation::SensorClock,
+    imu_last: ImuSample,
+    baro_last: BaroSample,
     /// The air the vehicle flies in (`physics::wind`).
     wind: Wind,
     /// Motor commands on their way to the ESCs (`Config::actuator_latency_us`), oldest first.
@@ -287,7 +299,14 @@ impl Vehicle {
         let quad = Quadcopter::new(cfg.model_scale.apply(&cfg.preset), cfg.model);
         let mut state = State::landed(cfg.start_ned_m, 0.0);
         state.pos_ned_m.z = 0.0;
-        let sensors = Sensors::new(cfg.noise, cfg.seed, cfg.home.alt_m);
+        let mut sensors = Sensors::new(cfg.noise, cfg.seed, cfg.home.alt_m);
+        let imu_last = sensors.imu(&quad, &state, 1e-3);
+        let baro_last = sensors.baro(&state);
+        let est = Estimator::new(
+            EstimatorParams::default(),
+            cfg.home.alt_m,
+            crate::physics::sensors::earth_field_ned_gauss(),
+        );
         let mut battery = Battery::new(
             params.i(Param::BAT1_N_CELLS).max(1) as u32,
             f64::from(params.f(Param::BAT1_CAPACITY)),
@@ -314,8 +333,13 @@ impl Vehicle {
             fixed: quad.fixed_step(step_us as f64 * 1e-6),
             quad,
             prev_pos: state.pos_ned_m,
+            est_state: state,
             state,
             sensors,
+            est,
+            sensor_clock: estimation::SensorClock::default(),
+            imu_last,
+            baro_last,
             battery,
             land: LandDetector::default(),
             landed: true,
@@ -361,6 +385,7 @@ impl Vehicle {
             stats: VehicleStats::default(),
             uid: 0x5349_544c_0000_0000 ^ (u64::from(cfg.sysid) << 8) ^ cfg.seed,
         };
+        v.boot_estimator();
         if let Some(m) = cfg.mission {
             v.missions.load_at_start(m);
         }
@@ -374,6 +399,8 @@ impl Vehicle {
     pub fn sysid(&self) -> u8 {
         self.sysid
     }
+    /// The true state (physics, contact, gates, scoring); the controllers fly on
+    /// [`Vehicle::estimate`].
     pub fn state(&self) -> &State {
         &self.state
     }
@@ -720,6 +747,7 @@ impl Vehicle {
             self.state = State::landed(Vector3::new(p.x, p.y, 0.0), 0.0);
             self.on_crash("Critical failure: simulation diverged");
         }
+        self.sense();
 
         // Contacts: the one crash definition (`physics::contact`). Armed or not: a vehicle that
         // falls after a kill (a forced disarm in the air) and hits the ground hard has crashed
@@ -831,7 +859,7 @@ impl Vehicle {
                 }
                 let sp = self.navigate();
                 self.ctrl_out = match sp {
-                    Some(sp) => self.ctrl.update(&self.state, &sp, &self.gains, cdt),
+                    Some(sp) => self.ctrl.update(&self.est_state, &sp, &self.gains, cdt),
                     None => Output {
                         cmd: [0.0; 4],
                         thrust_n: 0.0,
@@ -870,7 +898,7 @@ impl Vehicle {
         self.battery
             .update(if self.commander.armed { power } else { 0.0 }, dt);
 
-        let v = self.state.vel_ned_m_s;
+        let v = self.est_state.vel_ned_m_s;
         let thrust_over_hover = if self.policy_flying {
             let u: f64 = self.policy.cmd.iter().sum::<f64>() / 4.0;
             u / self.gains.thr_hover.max(1e-3)
@@ -883,7 +911,7 @@ impl Vehicle {
                 armed: self.commander.armed,
                 vz_m_s: v.z,
                 v_xy_m_s: v.x.hypot(v.y),
-                rate_rad_s: self.state.omega_frd_rad_s.norm(),
+                rate_rad_s: self.est_state.omega_frd_rad_s.norm(),
                 thrust_over_hover,
             },
         ) || (self.state.on_ground && !self.commander.armed);
@@ -950,10 +978,11 @@ impl Vehicle {
         self.send(link, m);
     }
 
+    /// HIL_STATE_QUATERNION (the estimate) and HIL_SENSOR (the latest IMU, magnetometer and
+    /// barometer samples, as the estimator got them).
     fn send_policy_state(&mut self) {
-        let period_s = self.control_period_us as f64 * 1e-6;
-        let imu = self.sensors.imu(&self.quad, &self.state, period_s);
-        let baro = self.sensors.baro(&self.state);
+        let imu = self.imu_last;
+        let baro = self.baro_last;
         let t = self.sim_us;
         let hs = telemetry::hil_state_quaternion(&self.view(), t);
         self.send(Link::Policy, hs);
@@ -971,8 +1000,8 @@ impl Vehicle {
             GLOBAL_POSITION_INT_DATA::ID => telemetry::global_position_int(&self.view()),
             LOCAL_POSITION_NED_DATA::ID => telemetry::local_position_ned(&self.view()),
             GPS_RAW_INT_DATA::ID => {
-                let dt = 0.2;
-                let gps = self.sensors.gps(&self.state, dt);
+                // The newest fix the flight controller received (the boot guarantees one).
+                let gps = self.sensor_clock.gps_last?;
                 telemetry::gps_raw_int(&self.view(), &gps)
             }
             VFR_HUD_DATA::ID => telemetry::vfr_hud(&self.view()),
@@ -995,7 +1024,8 @@ impl Vehicle {
         };
         telemetry::View {
             sim_us: self.sim_us,
-            state: &self.state,
+            state: &self.est_state,
+            specific_force_frd_m_s2: self.estimated_specific_force_frd(),
             quad: &self.quad,
             params: &self.params,
             origin: self.origin,

@@ -5,6 +5,7 @@ pub mod airframe;
 pub mod battery;
 pub mod controller;
 pub mod core;
+pub mod estimator;
 pub mod failsafe;
 pub mod geofence;
 pub mod guidance;
