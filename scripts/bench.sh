@@ -22,10 +22,13 @@ else
   echo "# (no policies/uav.onnx: nothing to compare)"
 fi
 
-echo "# robustness (issue 17): the shipped policy and the baseline under each perturbation, default missions of seeds 1-20 per world, lockstep (goal: policy >= 0.95 everywhere, no more crashes than the baseline, faster)"
-if [[ -f policies/uav.onnx ]]; then
-  .venv/bin/python scripts/robustness.py --first 1 --last 20 --jobs 2 2>/dev/null
-fi
+echo "# robustness (issue 17): the shipped policies (default and robust) and the baseline under each perturbation, default missions of seeds 1-20 per world, lockstep (goal: policy >= 0.95 everywhere, no more crashes than the baseline, faster)"
+for model in uav uav_robust; do
+  if [[ -f "policies/$model.onnx" ]]; then
+    .venv/bin/python scripts/robustness.py --first 1 --last 20 --jobs 2 \
+      --policy "policies/$model.onnx" 2>/dev/null | sed "s/^/${model}_/"
+  fi
+done
 
 echo "# fleet: 16 vehicles fly the default open mission with the shipped policy, one autopilot process (batch inference)"
 if [[ -f policies/uav.onnx ]]; then

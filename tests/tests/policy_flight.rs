@@ -21,6 +21,16 @@ use std::time::Duration;
 /// `sitl_args` against one `autopilot --policy policies/uav.onnx --lockstep` with `ap_args`;
 /// returns both outputs.
 fn flight(test: &str, sitl_args: &[&str], ap_args: &[&str]) -> Result<(String, String)> {
+    flight_of("policies/uav.onnx", test, sitl_args, ap_args)
+}
+
+/// [`flight`] with another model of the repository.
+fn flight_of(
+    policy: &str,
+    test: &str,
+    sitl_args: &[&str],
+    ap_args: &[&str],
+) -> Result<(String, String)> {
     let dir = scratch_dir(test);
     let mut s = Command::new(bin("sitl"));
     s.args(["--udp", &free_udp_port().to_string()])
@@ -36,7 +46,7 @@ fn flight(test: &str, sitl_args: &[&str], ap_args: &[&str]) -> Result<(String, S
     let mut sitl = Proc::spawn("sitl", s, &dir)?;
     let mut a = Command::new(bin("autopilot"));
     a.arg("--policy")
-        .arg(repo_root().join("policies/uav.onnx"))
+        .arg(repo_root().join(policy))
         .args(["--lockstep", "--quiet"])
         .args(ap_args);
     let mut ap = Proc::spawn("autopilot", a, &dir)?;
@@ -227,5 +237,41 @@ fn a_rogue_process_on_the_policy_port_cannot_take_the_motors() -> Result<()> {
     );
     assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");
     assert_eq!(figure(&out, "gates_passed_by_policy"), Some(11.0), "{what}");
+    Ok(())
+}
+
+/// The robust policy (`policies/uav_robust.onnx`, trained with `[task.domain]`, issue 17) flies
+/// the default open mission on a vehicle 20 % heavier and on one whose rotors give 15 % less
+/// thrust than the model the vehicle says it is, on the estimator's noisy output: every gate by
+/// the policy, no crash. The default policy does not: on the weaker vehicle it passes 3 gates
+/// of this mission in 300 s (`scripts/robustness.py`, policies/README.md).
+#[test]
+fn the_robust_policy_flies_a_heavier_and_a_weaker_vehicle_through_the_estimator() -> Result<()> {
+    for perturb in ["mass=1.2", "thrust=0.85"] {
+        let port = free_udp_port().to_string();
+        let connect = format!("udpout:127.0.0.1:{port}");
+        let sitl_args = [
+            "--autopilot-port",
+            &port,
+            "--world",
+            "open",
+            "--seed",
+            "1",
+            "--perturb",
+            perturb,
+        ];
+        let (out, ap) = flight_of(
+            "policies/uav_robust.onnx",
+            &format!("policy_flight_robust_{perturb}"),
+            &sitl_args,
+            &["--connect", &connect],
+        )?;
+        let what = format!("--perturb {perturb}:\n{out}\nautopilot:\n{ap}");
+        assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");
+        assert_eq!(figure(&out, "gates_passed_by_policy"), Some(11.0), "{what}");
+        assert_eq!(figure(&out, "missions_completed"), Some(1.0), "{what}");
+        // The handshake passed: the vehicle still says it is the nominal x500.
+        assert_eq!(figure(&ap, "refused"), Some(0.0), "{what}");
+    }
     Ok(())
 }
