@@ -210,3 +210,34 @@ fn mission_checkpoints_out_of_range_are_refused() -> Result<()> {
     assert!(!out.exists());
     Ok(())
 }
+
+/// Issue 17's disturbance flags: out-of-range wind, factors and latency are refused naming the
+/// flag and what was expected.
+#[test]
+fn sitl_wind_perturb_and_latency_out_of_range_are_refused() -> Result<()> {
+    for v in [
+        "nan",
+        "-1",
+        "31",
+        "5,abc",
+        "5,0,stormy",
+        "5,0,light,extra",
+        "5,1e9",
+    ] {
+        refused("sitl", &["--wind", v], "--wind")?;
+    }
+    for v in [
+        "mass",
+        "mass=0",
+        "mass=nan",
+        "mass=10",
+        "wings=2",
+        "thrust=-1",
+    ] {
+        refused("sitl", &["--perturb", v], "--perturb")?;
+    }
+    for v in ["nan", "-1", "501", "inf"] {
+        refused("sitl", &["--latency-ms", v], "--latency-ms")?;
+    }
+    Ok(())
+}
