@@ -42,7 +42,7 @@
 //!   [`LinkConfig::allow_mismatch`] flies anyway, with a warning.
 
 use crate::contract::{
-    ACT_DIM, ActionCheck, GateView, ModelMetadata, OBS_DIM, ObservationInput, VehicleView,
+    ACT_DIM, ActionCheck, ModelMetadata, OBS_DIM, ObservationInput, VehicleView,
     action_to_motor_command, write_observation,
 };
 use crate::handshake::{Handshake, Refusal, StreamCheck};
@@ -52,9 +52,8 @@ use mavlink::dialects::common::{
     COMMAND_LONG_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, HIL_STATE_QUATERNION_DATA,
     MavCmd, MavMessage, MavMissionType, MavResult, MavSeverity, STATUSTEXT_DATA,
 };
-use mission::items::CMD_NAV_WAYPOINT;
+use mission::Geo;
 use mission::protocol::{ClientEvent, Completed, MissionClient};
-use mission::{Geo, Mission};
 use policy_wire::ActuatorCommand;
 use std::collections::VecDeque;
 
@@ -223,15 +222,6 @@ struct StateSample {
     /// MISSION_CURRENT that arrives after it (a gate passed in the next physics step) is for
     /// the next state, whenever the tick happens to read it.
     item: Option<u16>,
-}
-
-/// The mission as the policy follows it.
-#[derive(Debug, Clone)]
-struct FollowedMission {
-    gates: Vec<GateView>,
-    /// For each mission item, the gate it stands for: the first waypoint at or after it (a
-    /// take-off item leads to the first gate); `None` past the last gate.
-    gate_of_item: Vec<Option<usize>>,
 }
 
 /// The autopilot's end of the policy link.
@@ -489,8 +479,7 @@ impl PolicyLink {
     }
 
     fn gate_of_item(&self, seq: u16) -> Option<usize> {
-        let m = self.mission.as_ref()?;
-        m.gate_of_item.get(seq as usize).copied().flatten()
+        self.mission.as_ref()?.gate_of_item(seq)
     }
 
     /// Whether a state waits for its answer (lockstep mode: tick now).
@@ -699,7 +688,7 @@ impl PolicyLink {
         };
         match mission::items_to_mission(home, items) {
             Ok(m) => {
-                let followed = follow(&m, items);
+                let followed = FollowedMission::new(&m, items);
                 if announce {
                     self.counters.missions_loaded += 1;
                     self.say(
@@ -980,39 +969,6 @@ pub fn vehicle_view(home: &Geo, s: &HIL_STATE_QUATERNION_DATA) -> VehicleView {
     }
 }
 
-/// Gates of a converted mission and which gate each item stands for.
-fn follow(
-    m: &Mission,
-    items: &[mavlink::dialects::common::MISSION_ITEM_INT_DATA],
-) -> FollowedMission {
-    let gates: Vec<GateView> = m
-        .gates
-        .iter()
-        .map(|g| GateView {
-            center_ned_m: [g.center_ned_m.x, g.center_ned_m.y, g.center_ned_m.z],
-            yaw_rad: g.yaw_rad,
-            pitch_rad: g.pitch_rad,
-            width_m: g.width_m,
-            height_m: g.height_m,
-        })
-        .collect();
-    // items_to_mission makes one gate per waypoint item, in order.
-    let mut gate_of_item = vec![None; items.len()];
-    let mut next_gate = gates.len();
-    for (i, it) in items.iter().enumerate().rev() {
-        if it.command as u16 == CMD_NAV_WAYPOINT {
-            next_gate = next_gate.saturating_sub(1);
-            gate_of_item[i] = Some(next_gate);
-        } else if next_gate < gates.len() {
-            gate_of_item[i] = Some(next_gate);
-        }
-    }
-    FollowedMission {
-        gates,
-        gate_of_item,
-    }
-}
-
 /// `100` rather than `100.0`, `62.5` as is.
 fn trim_float(x: f64) -> String {
     if x.fract() == 0.0 && x.abs() < 1e15 {
@@ -1021,6 +977,9 @@ fn trim_float(x: f64) -> String {
         format!("{x}")
     }
 }
+
+mod followed;
+use followed::FollowedMission;
 
 #[cfg(test)]
 mod tests;

@@ -10,6 +10,7 @@ use mavlink::dialects::common::{
 use mavlink::dialects::common::{
     HilActuatorControlsFlags, MavAutopilot, MavModeFlag, MavState, MavType,
 };
+use mission::items::CMD_NAV_WAYPOINT;
 use mission::items::{CMD_NAV_TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT, RawItem, raw_to_mavlink};
 use mission::protocol::MissionServer;
 use nalgebra::Vector3;
