@@ -704,17 +704,11 @@ mod tests {
 
     /// Vehicle `sysid` on the pad at `pad` (m NED from the frame origin), ideal sensors.
     fn on_pad(sysid: u8, pad: Vector3<f64>) -> Sim {
-        let mut c = super::super::Config::new(
-            sysid,
-            Preset::builtin("px4_quad").unwrap(),
-            World::generate(WorldKind::Open, 1),
-            PX4_SITL_HOME,
-        );
-        c.noise = SensorNoise::ideal();
-        c.start_ned_m = pad;
-        let mut s = Sim::new();
-        s.v = super::super::Vehicle::new(c);
-        s
+        Sim::with(|c| {
+            c.sysid = sysid;
+            c.seed = u64::from(sysid);
+            c.start_ned_m = pad;
+        })
     }
 
     /// DO_REPOSITION to `ned` (m from the frame origin) at `height` m above the origin.

@@ -1,28 +1,10 @@
 //! The vehicle under issue 17's disturbances: wind and turbulence, a body off its nominal
 //! model, actuator latency. The own controller takes off and holds; the true state is watched.
 
+use super::Config;
 use super::test_sim::*;
-use super::{Config, Vehicle};
 use crate::physics::{ModelScale, WindConfig};
 use mavlink::dialects::common::MavCmd;
-
-fn sim_with(f: impl FnOnce(&mut Config)) -> Sim {
-    let mut c = Config::new(
-        1,
-        Preset::builtin("px4_quad").unwrap(),
-        World::generate(WorldKind::Open, 1),
-        PX4_SITL_HOME,
-    );
-    c.noise = SensorNoise::ideal();
-    f(&mut c);
-    Sim {
-        v: Vehicle::new(c),
-        wall_us: 0,
-        gcs_rx: Vec::new(),
-        policy_rx: Vec::new(),
-        seq: 0,
-    }
-}
 
 /// Takes off (MIS_TAKEOFF_ALT, 2.5 m), settles 8 s, then holds 20 s: the largest horizontal
 /// and vertical distance from the hold point over the hold, m, and the mean motor command at
@@ -47,8 +29,8 @@ fn hold(mut s: Sim) -> (f64, f64, f64) {
 
 #[test]
 fn the_own_controller_holds_in_wind_and_turbulence() {
-    let (h0, v0, _) = hold(sim_with(|_| {}));
-    let (h1, v1, _) = hold(sim_with(|c| {
+    let (h0, v0, _) = hold(Sim::with(|_| {}));
+    let (h1, v1, _) = hold(Sim::with(|c| {
         c.wind = WindConfig::parse("5,90,moderate").unwrap();
     }));
     eprintln!("calm: {h0:.3} m / {v0:.3} m; 5 m/s moderate: {h1:.3} m / {v1:.3} m");
@@ -60,7 +42,7 @@ fn the_own_controller_holds_in_wind_and_turbulence() {
 
 #[test]
 fn a_heavier_body_and_latency_are_flown_by_the_nominal_tuning() {
-    let (_, _, nominal_cmd) = hold(sim_with(|_| {}));
+    let (_, _, nominal_cmd) = hold(Sim::with(|_| {}));
     // Hover command ratio: the rotor speed must rise by sqrt(mass / k_f) (thrust k_f w^2).
     for (what, speed_ratio, f) in [
         (
@@ -80,11 +62,11 @@ fn a_heavier_body_and_latency_are_flown_by_the_nominal_tuning() {
             Box::new(|c: &mut Config| c.actuator_latency_us = 20_000),
         ),
     ] {
-        let s = sim_with(f);
+        let s = Sim::with(f);
         // The vehicle still says it is the nominal x500.
         assert_eq!(
             s.v.params().f(crate::vehicle::params::Param::MPC_THR_HOVER),
-            sim_with(|_| {})
+            Sim::with(|_| {})
                 .v
                 .params()
                 .f(crate::vehicle::params::Param::MPC_THR_HOVER)

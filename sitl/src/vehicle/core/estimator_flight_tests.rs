@@ -8,7 +8,7 @@ use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
 use super::test_sim::*;
-use super::{Config, Vehicle};
+use super::Vehicle;
 
 /// RMS and maximum of an error, per axis and of its norm.
 #[derive(Debug, Default, Clone, Copy)]
@@ -103,26 +103,13 @@ impl Errors {
 }
 
 fn noisy_sim(seed: u64, mission: bool) -> Sim {
-    let world = World::generate(WorldKind::Open, 1);
-    let m = world.default_mission().unwrap();
-    let mut c = Config::new(
-        1,
-        Preset::builtin("px4_quad").unwrap(),
-        world,
-        PX4_SITL_HOME,
-    );
-    c.noise = SensorNoise::default();
-    c.seed = seed;
-    if mission {
-        c.mission = Some(m);
-    }
-    Sim {
-        v: Vehicle::new(c),
-        wall_us: 0,
-        gcs_rx: Vec::new(),
-        policy_rx: Vec::new(),
-        seq: 0,
-    }
+    Sim::with(|c| {
+        c.noise = SensorNoise::default();
+        c.seed = seed;
+        if mission {
+            c.mission = Some(c.world.default_mission().unwrap());
+        }
+    })
 }
 
 fn hover(seed: u64) -> Errors {

@@ -22,7 +22,13 @@ pub(crate) struct Sim {
 }
 
 impl Sim {
+    /// An x500 (sysid 1) in the open world of seed 1, ideal sensors.
     pub(crate) fn new() -> Sim {
+        Sim::with(|_| {})
+    }
+
+    /// [`Sim::new`] with its config changed by `f` first.
+    pub(crate) fn with(f: impl FnOnce(&mut Config)) -> Sim {
         let mut c = Config::new(
             1,
             Preset::builtin("px4_quad").unwrap(),
@@ -30,6 +36,7 @@ impl Sim {
             PX4_SITL_HOME,
         );
         c.noise = SensorNoise::ideal();
+        f(&mut c);
         Sim {
             v: Vehicle::new(c),
             wall_us: 0,
