@@ -7,8 +7,8 @@
 use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
-use super::test_sim::*;
 use super::Vehicle;
+use super::test_sim::*;
 
 /// RMS and maximum of an error, per axis and of its norm.
 #[derive(Debug, Default, Clone, Copy)]
