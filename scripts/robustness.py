@@ -40,6 +40,8 @@ PERTURBATIONS = {
     "wind5-moderate": lambda seed: ["--no-noise", "--wind", f"5,{(seed * 137) % 360},moderate"],
     "estimator-noise": lambda seed: [],
     "latency-20ms": lambda seed: ["--no-noise", "--latency-ms", "20"],
+    # The state the policy sees is 20 ms old (the own controller flies on the current one).
+    "state-latency-20ms": lambda seed: ["--no-noise", "--state-latency-ms", "20"],
 }
 
 _port_lock = threading.Lock()

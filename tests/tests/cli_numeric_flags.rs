@@ -238,6 +238,7 @@ fn sitl_wind_perturb_and_latency_out_of_range_are_refused() -> Result<()> {
     }
     for v in ["nan", "-1", "501", "inf"] {
         refused("sitl", &["--latency-ms", v], "--latency-ms")?;
+        refused("sitl", &["--state-latency-ms", v], "--state-latency-ms")?;
     }
     Ok(())
 }

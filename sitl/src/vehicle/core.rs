@@ -136,6 +136,12 @@ pub struct Config {
     /// Delay between a motor command (the policy's or the own controller's) and the ESCs,
     /// us of simulation time (`--latency-ms`), rounded to whole physics steps.
     pub actuator_latency_us: u64,
+    /// Age of the state the policy link carries (`--state-latency-ms`), us of simulation
+    /// time: HIL_STATE_QUATERNION sent at t holds the estimate of t minus this (the newest
+    /// estimate at least that old; estimates come at the IMU's 250 Hz), as a state that took
+    /// this long through the estimator's output, a companion link and the runtime reaches a
+    /// policy. The own controller flies on the current estimate.
+    pub state_latency_us: u64,
     /// Lockstep: hold the simulation at its start until an autopilot has been heard on the
     /// policy link (`--wait-for-policy`), so an unattended run (`--auto-start`) is flown by
     /// the policy from its first step instead of racing ahead before the autopilot is up.
@@ -163,6 +169,7 @@ impl Config {
             model_scale: ModelScale::NOMINAL,
             wind: WindConfig::calm(),
             actuator_latency_us: 0,
+            state_latency_us: 0,
         }
     }
 }
@@ -214,6 +221,10 @@ pub struct Vehicle {
     cmd_delay: VecDeque<[f64; 4]>,
     /// Length of that delay, physics steps.
     cmd_delay_steps: usize,
+    /// Estimates with their times, oldest first, for the policy link's delayed state
+    /// (`Config::state_latency_us`; empty when it is 0).
+    state_delay: VecDeque<(u64, State)>,
+    state_latency_us: u64,
     battery: Battery,
     land: LandDetector,
     landed: bool,
@@ -323,6 +334,8 @@ impl Vehicle {
             wind: Wind::new(cfg.wind, cfg.seed),
             cmd_delay: VecDeque::with_capacity(cmd_delay_steps + 1),
             cmd_delay_steps,
+            state_delay: VecDeque::new(),
+            state_latency_us: cfg.state_latency_us,
             sysid: cfg.sysid,
             ctrl: Controller::new(&cfg.preset),
             ctrl_out: Output {
@@ -984,7 +997,13 @@ impl Vehicle {
         let imu = self.imu_last;
         let baro = self.baro_last;
         let t = self.sim_us;
-        let hs = telemetry::hil_state_quaternion(&self.view(), t);
+        let mut view = self.view();
+        if self.state_latency_us > 0
+            && let Some((_, old)) = self.state_delay.front()
+        {
+            view.state = old;
+        }
+        let hs = telemetry::hil_state_quaternion(&view, t);
         self.send(Link::Policy, hs);
         let sensor = telemetry::hil_sensor(t, &imu, &baro);
         self.send(Link::Policy, sensor);

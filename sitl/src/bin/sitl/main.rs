@@ -112,6 +112,11 @@ struct RunArgs {
     /// simulation time (0 to 500), in whole physics steps.
     #[arg(long, default_value_t = 0.0, value_parser = flags::latency_ms)]
     latency_ms: f64,
+    /// Age of the state sent to the policy (HIL_STATE_QUATERNION), ms of simulation time (0
+    /// to 500): the estimate of this long ago, in the estimator's 4 ms steps. The own
+    /// controller flies on the current estimate.
+    #[arg(long, default_value_t = 0.0, value_parser = flags::latency_ms)]
+    state_latency_ms: f64,
     /// Stop after this many seconds of simulation time (and print the figures).
     #[arg(long, value_parser = flags::duration_s)]
     duration_s: Option<f64>,
@@ -271,6 +276,7 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         c.wind = args.wind.unwrap_or_default();
         c.model_scale = args.perturb.unwrap_or_default();
         c.actuator_latency_us = (args.latency_ms * 1000.0).round() as u64;
+        c.state_latency_us = (args.state_latency_ms * 1000.0).round() as u64;
         c.mission = mission.clone();
         c.lockstep = args.lockstep;
         c.wait_for_policy = args.wait_for_policy;

@@ -85,3 +85,59 @@ fn a_heavier_body_and_latency_are_flown_by_the_nominal_tuning() {
         );
     }
 }
+
+/// HIL_STATE_QUATERNION (time, altitude mm, climb rate cm/s) on the policy link while the own
+/// controller takes off, with the state latency `latency_us`.
+fn policy_states(latency_us: u64) -> Vec<(u64, i32, i16)> {
+    let mut s = Sim::with(|c| c.state_latency_us = latency_us);
+    s.send(super::Link::Policy, 1, 191, heartbeat_gcs());
+    s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args());
+    s.command(MavCmd::MAV_CMD_NAV_TAKEOFF, NAN7);
+    for _ in 0..30 {
+        s.run(0.1);
+        s.send(super::Link::Policy, 1, 191, heartbeat_gcs());
+    }
+    assert!(!s.v.crashed());
+    s.policy_rx
+        .iter()
+        .filter_map(|m| match m {
+            mavlink::dialects::common::MavMessage::HIL_STATE_QUATERNION(h) => {
+                Some((h.time_usec, h.alt, h.vz))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn the_state_latency_delays_what_the_policy_link_carries_and_nothing_else() {
+    let now = policy_states(0);
+    let late = policy_states(20_000);
+    assert_eq!(now.len(), late.len());
+    assert!(now.len() > 100, "{} states", now.len());
+    // The vehicle climbs: the states change from one to the next.
+    let climb = now.iter().filter(|(_, _, vz)| *vz < -20).count();
+    assert!(climb > 50, "{climb} states climbing faster than 0.2 m/s");
+    // The delayed vehicle flies the same (the own controller reads the current estimate), and
+    // its state at t is the other one's at t - 20 ms.
+    let mut compared = 0;
+    for &(t, alt, vz) in &late {
+        if t < 100_000 {
+            continue;
+        }
+        let (_, alt0, vz0) = *now
+            .iter()
+            .find(|(t0, _, _)| *t0 == t - 20_000)
+            .expect("a state 20 ms earlier");
+        assert_eq!((alt, vz), (alt0, vz0), "state of {t} us");
+        compared += 1;
+    }
+    assert!(compared > 100);
+    // Without a policy-link latency the state is the current one: it differs from that of
+    // 20 ms earlier while climbing.
+    let differs = now
+        .windows(3)
+        .filter(|w| w[0].0 + 20_000 == w[2].0 && w[0].1 != w[2].1)
+        .count();
+    assert!(differs > 50, "{differs}");
+}

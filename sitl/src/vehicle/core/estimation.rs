@@ -129,6 +129,19 @@ impl Vehicle {
         }
         if imu_due {
             self.est_state = estimated_state(&self.est.estimate(), &self.state);
+            if self.state_latency_us > 0 {
+                self.delay_state(t_us);
+            }
+        }
+    }
+
+    /// Keeps the estimate of `t_us` for the policy link's delayed state: its front stays the
+    /// newest estimate at least `state_latency_us` old once there is one (before, the oldest).
+    fn delay_state(&mut self, t_us: u64) {
+        self.state_delay.push_back((t_us, self.est_state));
+        let due = t_us.saturating_sub(self.state_latency_us);
+        while self.state_delay.len() >= 2 && self.state_delay[1].0 <= due {
+            self.state_delay.pop_front();
         }
     }
 
