@@ -386,6 +386,14 @@ pub struct RewardConfig {
     /// be passed). m.
     #[serde(default)]
     pub approach_m: f64,
+    /// Shaped, with `approach_m`: behind the gate's plane, when the straight way to the
+    /// approach point would go through the frame (where the gate cannot be passed), progress
+    /// is measured along the shortest way around it instead: past the nearest of its left,
+    /// right and top edges, this far outside the frame. Without it (0) the shaping pays for
+    /// closing on the frame from behind, and a policy that missed a gate learned to hover 2 m
+    /// behind it (sitl urban seed 4, mass -20 %). m.
+    #[serde(default)]
+    pub around_frame_m: f64,
     /// Shaped: progress is paid up to this speed toward the gate, m/s (0: no cap). Above it
     /// flying faster earns nothing more, so the agent keeps the margin it needs to turn into
     /// the next gate instead of arriving as fast as it can.
@@ -544,6 +552,7 @@ impl TrainConfig {
             ("reward.miss_radius_m", r.miss_radius_m),
             ("reward.progress_cap_m_s", r.progress_cap_m_s),
             ("reward.overspeed_penalty", r.overspeed_penalty),
+            ("reward.around_frame_m", r.around_frame_m),
         ] {
             if !(0.0..=1000.0).contains(&v) {
                 return oor(f, v.to_string(), "[0, 1000]");

@@ -140,6 +140,7 @@ mod tests {
             miss_ends_attempt: true,
             miss_restarts_clock: false,
             approach_m: 0.0,
+            around_frame_m: 0.0,
             progress_cap_m_s: 0.0,
             overspeed_penalty: 0.0,
         }

@@ -64,6 +64,7 @@ impl Task for GatesTask {
             a.gate,
             &a.state.pos_ned_m,
             ctx.cfg.reward.approach_m,
+            ctx.cfg.reward.around_frame_m,
         );
     }
 
@@ -75,7 +76,7 @@ impl Task for GatesTask {
         a.attempt.advance(ctx.dt_ctrl_s, rcfg.alpha_ppsi, dpsi);
         let shaped = rcfg.kind == RewardKind::Shaped;
         let dist = (a.target - m.p1).norm();
-        let go = to_go(course, a.gate, &m.p1, rcfg.approach_m);
+        let go = to_go(course, a.gate, &m.p1, rcfg.approach_m, rcfg.around_frame_m);
         if shaped {
             progress_reward(ctx, a, go, m, &mut v.r);
         }
@@ -242,7 +243,7 @@ fn pass(ctx: &Ctx, a: &mut Agent, dpsi: f64, p1: &Vector3<f64>, v: &mut Verdict)
         v.success = true;
     } else {
         a.target = course.centre(a.gate);
-        a.prev_dist_m = to_go(course, a.gate, p1, rcfg.approach_m);
+        a.prev_dist_m = to_go(course, a.gate, p1, rcfg.approach_m, rcfg.around_frame_m);
     }
 }
 
@@ -285,17 +286,64 @@ fn heading_deviation(state: &State, target: &Vector3<f64>) -> f64 {
 
 /// The shaped reward's distance to go from `p` to gate `gate`: straight to its centre from in
 /// front of its plane; from behind, via the point `approach_m` in front of the centre (the
-/// way around), when `approach_m` > 0.
-pub(crate) fn to_go(course: &Course, gate: usize, p: &Vector3<f64>, approach_m: f64) -> f64 {
+/// way around), when `approach_m` > 0. With `around_m` > 0 as well, a way back to that point
+/// that would cross the frame (grown by `around_m` on each side) goes around it instead: past
+/// the nearest of its edges, `around_m` outside the frame (the bottom edge only where that
+/// point is more than 1 m above the ground). The shortest of those ways is taken, so the
+/// distance is continuous where the straight way just clears the grown frame.
+pub(crate) fn to_go(
+    course: &Course,
+    gate: usize,
+    p: &Vector3<f64>,
+    approach_m: f64,
+    around_m: f64,
+) -> f64 {
     let g = &course.gates()[gate];
     if approach_m > 0.0 {
         let n = g.normal();
-        if (p - g.center_ned_m).dot(&n) > 0.0 {
+        let behind = (p - g.center_ned_m).dot(&n);
+        if behind > 0.0 {
             let a = g.center_ned_m - approach_m * n;
-            return (p - a).norm() + approach_m;
+            let straight = (p - a).norm() + approach_m;
+            if around_m > 0.0 {
+                return around_frame(g, p, &a, behind, approach_m, around_m).unwrap_or(straight);
+            }
+            return straight;
         }
     }
     (g.center_ned_m - p).norm()
+}
+
+/// [`to_go`] from `p`, `behind` m past gate `g`'s plane, to the approach point `a` (`approach_m`
+/// in front of the centre) around the frame grown by `around_m`: None when the straight way
+/// clears the grown frame.
+fn around_frame(
+    g: &mission::Gate,
+    p: &Vector3<f64>,
+    a: &Vector3<f64>,
+    behind: f64,
+    approach_m: f64,
+    around_m: f64,
+) -> Option<f64> {
+    // Where the straight way p -> a meets the plane, in the frame's axes.
+    let t = behind / (behind + approach_m);
+    let x = p + t * (a - p) - g.center_ned_m;
+    let (right, down) = (g.right(), g.down());
+    let (lat, vert) = (x.dot(&right), x.dot(&down));
+    let (hw, hh) = (g.width_m / 2.0 + around_m, g.height_m / 2.0 + around_m);
+    if !(lat.abs() < hw && vert.abs() < hh) {
+        return None;
+    }
+    let via = |s: Vector3<f64>| (p - s).norm() + (s - a).norm() + approach_m;
+    let c = g.center_ned_m;
+    let mut best = via(c - hw * right + vert * down)
+        .min(via(c + hw * right + vert * down))
+        .min(via(c + lat * right - hh * down));
+    let bottom = c + lat * right + hh * down;
+    if -bottom.z > 1.0 {
+        best = best.min(via(bottom));
+    }
+    Some(best)
 }
 
 #[cfg(test)]

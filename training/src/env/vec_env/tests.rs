@@ -189,17 +189,56 @@ fn behind_the_gate_the_distance_to_go_leads_around_it() {
     let g = course.gates()[0];
     let (c, n) = (g.center_ned_m, g.normal());
     // In front: straight to the centre, with or without the option.
-    assert!((to_go(course, 0, &(c - 3.0 * n), 4.0) - 3.0).abs() < 1e-9);
+    assert!((to_go(course, 0, &(c - 3.0 * n), 4.0, 0.0) - 3.0).abs() < 1e-9);
     // 2 m behind: back to the point 4 m in front (6 m), then to the centre (4 m).
     let behind = c + 2.0 * n;
-    assert!((to_go(course, 0, &behind, 4.0) - 10.0).abs() < 1e-9);
-    assert!((to_go(course, 0, &behind, 0.0) - 2.0).abs() < 1e-9);
+    assert!((to_go(course, 0, &behind, 4.0, 0.0) - 10.0).abs() < 1e-9);
+    assert!((to_go(course, 0, &behind, 0.0, 0.0) - 2.0).abs() < 1e-9);
     // Going around (sideways, then forward of the plane) shortens it all the way, while
     // the straight distance first grows.
     let side = behind + 3.0 * g.right();
-    assert!(to_go(course, 0, &side, 4.0) < 10.0 + 3.0 + 1e-9);
+    assert!(to_go(course, 0, &side, 4.0, 0.0) < 10.0 + 3.0 + 1e-9);
     let front_side = c - 1.0 * n + 3.0 * g.right();
-    assert!(to_go(course, 0, &front_side, 4.0) < to_go(course, 0, &side, 4.0));
+    assert!(to_go(course, 0, &front_side, 4.0, 0.0) < to_go(course, 0, &side, 4.0, 0.0));
+}
+
+#[test]
+fn with_around_frame_the_way_back_from_behind_goes_past_an_edge_not_through_the_frame() {
+    let cfg = shaped(10.0);
+    let env = VecEnv::new(&cfg, 1, 3, ResetMode::Eval).unwrap();
+    let course = &env.courses()[0];
+    let g = course.gates()[0];
+    let (c, n, r, d) = (g.center_ned_m, g.normal(), g.right(), g.down());
+    let go = |p: &Vector3<f64>| to_go(course, 0, p, 4.0, 1.0);
+    // In front of the plane the option changes nothing.
+    let front = c - 3.0 * n + 0.5 * r;
+    assert_eq!(go(&front), to_go(course, 0, &front, 4.0, 0.0));
+    // 2 m behind, on the axis: the straight way back (10 m) would cross the frame; the way
+    // around is longer, past the nearest edge 1 m outside the frame.
+    let behind = c + 2.0 * n;
+    let (hw, hh) = (g.width_m / 2.0 + 1.0, g.height_m / 2.0 + 1.0);
+    let past = |s: Vector3<f64>| (behind - s).norm() + (s - (c - 4.0 * n)).norm() + 4.0;
+    let mut expected = past(c + hw * r).min(past(c - hw * r)).min(past(c - hh * d));
+    if -(c + hh * d).z > 1.0 {
+        expected = expected.min(past(c + hh * d));
+    }
+    assert!(go(&behind) > 10.0 + 1.0, "{}", go(&behind));
+    assert!((go(&behind) - expected).abs() < 1e-9);
+    // Moving to the side or up (toward an edge) pays more than closing on the frame's centre.
+    let closer = behind - 1.0 * n;
+    assert!(go(&(behind + 1.0 * r)) < go(&behind));
+    assert!(go(&(behind - 1.0 * d)) < go(&closer));
+    // Where the straight way clears the grown frame, it is the straight way, and the
+    // distance is continuous at the edge of the grown frame.
+    let wide = c + 2.0 * n + (2.0 * hw + 1.0) * r;
+    assert_eq!(go(&wide), to_go(course, 0, &wide, 4.0, 0.0));
+    // The straight way from p = c + 2n + k r meets the plane at c + k (4/6) r: it clears the
+    // grown frame (half-width hw) for k > 1.5 hw.
+    let k = 1.5 * hw;
+    let at = |k: f64| go(&(c + 2.0 * n + k * r));
+    assert!((at(k - 1e-6) - at(k + 1e-6)).abs() < 1e-4);
+    // Finite for a point far behind and off to the side.
+    assert!(go(&(c + 50.0 * n - 30.0 * d)).is_finite());
 }
 
 #[test]
