@@ -12,6 +12,7 @@
 //!   evaluation of exported policies.
 //! - [`rl`]: learning: the actor-critic, PPO/MAPPO, the training loop and its record.
 //! - [`export`]: the ONNX file of a trained actor-critic.
+//! - [`tensorboard`]: TensorBoard event files of the record's rows (SB3's scalar names).
 //!
 //! [`config`] (the TOML configuration, with `rl`'s PPO section) serves all of them; the seeded
 //! random streams are `mission::rng::Pcg64`, the workspace's one generator module.
@@ -21,3 +22,4 @@ pub mod env;
 pub mod export;
 pub mod nn;
 pub mod rl;
+pub mod tensorboard;

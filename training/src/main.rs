@@ -11,6 +11,7 @@ use training::env::eval::{Evaluation, Policy, evaluate_with_events};
 use training::export;
 use training::rl::record;
 use training::rl::trainer::{Budget, Checkpoint, Trainer, recent};
+use training::tensorboard;
 
 #[derive(Parser)]
 #[command(
@@ -51,6 +52,13 @@ enum Cmd {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// TensorBoard log directory (`tensorboard --logdir DIR`): each run's event file goes to
+        /// DIR/<model stem>_<N>/ [default: `tb` beside --out].
+        #[arg(long, value_name = "DIR", conflicts_with = "no_tensorboard")]
+        tensorboard: Option<PathBuf>,
+        /// Write no TensorBoard event files.
+        #[arg(long)]
+        no_tensorboard: bool,
     },
     /// Evaluate an exported ONNX policy through ONNX Runtime.
     Eval {
@@ -143,6 +151,8 @@ fn run() -> Result<()> {
             resume,
             checkpoint_every_s,
             quiet,
+            tensorboard,
+            no_tensorboard,
         } => learn(
             &config,
             &out,
@@ -154,6 +164,15 @@ fn run() -> Result<()> {
             resume.as_deref(),
             checkpoint_every_s,
             quiet,
+            match (no_tensorboard, tensorboard) {
+                (true, _) => None,
+                (false, Some(dir)) => Some(dir),
+                (false, None) => Some(
+                    out.parent()
+                        .unwrap_or(Path::new(""))
+                        .join(DEFAULT_TENSORBOARD_DIR),
+                ),
+            },
         ),
         Cmd::Eval {
             policy,
@@ -217,6 +236,8 @@ fn metadata(
     Ok(m)
 }
 
+// The flags of `train learn`, one by one (a struct would only rename them).
+#[allow(clippy::too_many_arguments)]
 fn learn(
     config: &Path,
     out: &Path,
@@ -225,6 +246,7 @@ fn learn(
     resume: Option<&Path>,
     checkpoint_every_s: f64,
     quiet: bool,
+    tensorboard: Option<PathBuf>,
 ) -> Result<()> {
     if budget.time_s.is_none() && budget.env_steps.is_none() {
         bail!("give a budget: --time-budget-s S and/or --steps N");
@@ -256,6 +278,9 @@ fn learn(
     let bar = progress_bar(quiet, budget);
     let start = Instant::now();
     let start_steps = t.env_steps;
+    let mut tb = tensorboard
+        .as_deref()
+        .and_then(|logdir| open_tensorboard(logdir, out, resume.is_some(), start_steps));
     let ck_path = checkpoint_path(out);
     let mut last_ck = Instant::now();
     let mut ck_err: Option<String> = None;
@@ -289,6 +314,9 @@ fn learn(
                 recent(&tr.rows, 5, |r| r.gates_per_episode),
                 row.loss
             );
+        }
+        if let Some(f) = tb.as_mut() {
+            write_tensorboard(f, tr, row, start_steps);
         }
         if last_ck.elapsed().as_secs_f64() >= checkpoint_every_s {
             if let Err(e) = tr.checkpoint().save(&ck_path) {
@@ -330,7 +358,92 @@ fn learn(
     }
     let steps = t.env_steps - start_steps;
     print_report(&t, steps, interrupted, out, &csv, &ck_path, wall);
+    if let Some(f) = &tb {
+        let run = f.path().parent().unwrap_or(Path::new(""));
+        println!("tensorboard: {}", run.display());
+    }
     Ok(())
+}
+
+/// The log directory of `train learn`'s TensorBoard runs, beside `--out`.
+const DEFAULT_TENSORBOARD_DIR: &str = "tb";
+
+/// The event file of this `train learn` under `logdir` (run `<out stem>_<N>`, SB3's layout:
+/// `tensorboard --logdir LOGDIR` lists each run by its folder), with its SessionLog START at
+/// the first step. A file that cannot be made is a warning: training goes on without it.
+fn open_tensorboard(
+    logdir: &Path,
+    out: &Path,
+    resume: bool,
+    start_steps: u64,
+) -> Option<tensorboard::EventFile> {
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "policy".into());
+    let dir = tensorboard::run_dir(logdir, &stem, resume);
+    let (unix_s, wall) = unix_now();
+    let warn = |e: tensorboard::TensorBoardError| {
+        eprintln!("train: warning: TensorBoard events not written: {e}; training goes on");
+    };
+    match tensorboard::EventFile::create(&dir, unix_s, &hostname(), wall) {
+        Ok(mut f) => {
+            if let Err(e) = f.append(&tensorboard::session_start_event(wall, start_steps)) {
+                warn(e);
+            }
+            Some(f)
+        }
+        Err(e) => {
+            warn(e);
+            None
+        }
+    }
+}
+
+/// One update's scalars into the event file; the first failed write warns, later ones are
+/// dropped by the file itself.
+fn write_tensorboard(
+    f: &mut tensorboard::EventFile,
+    tr: &Trainer,
+    row: &record::Row,
+    start_steps: u64,
+) {
+    let log_std = &tr.ppo.ac.log_std;
+    let extras = tensorboard::UpdateExtras {
+        env_steps_at_start: start_steps,
+        learning_rate: tr.learning_rate,
+        clip_range: tr.cfg.ppo.clip_eps as f64,
+        // SB3's train/std: the mean of exp(log_std) (ppo/ppo.py).
+        std: log_std.iter().map(|l| (*l as f64).exp()).sum::<f64>() / log_std.len().max(1) as f64,
+    };
+    let event = tensorboard::scalars_event(
+        unix_now().1,
+        row.env_steps,
+        &tensorboard::scalars(row, &extras),
+    );
+    if let Err(e) = f.append(&event) {
+        eprintln!("train: warning: TensorBoard events stop here: {e}; training goes on");
+    }
+}
+
+/// Whole seconds and seconds since the Unix epoch (event files' names and wall times).
+fn unix_now() -> (u64, f64) {
+    let d = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    (d.as_secs(), d.as_secs_f64())
+}
+
+/// This machine's name, as event file names carry it ("localhost" if it has none).
+fn hostname() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname(2) writes at most `buf.len()` bytes into `buf`, which outlives the call.
+    let r = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
+    if r != 0 {
+        return "localhost".into();
+    }
+    let n = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    String::from_utf8_lossy(&buf[..n]).into_owned()
 }
 
 /// The progress bar of `train learn` (hidden with --quiet): environment steps, or elapsed ms

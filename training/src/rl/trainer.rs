@@ -88,6 +88,8 @@ pub struct Trainer {
     pub updates: u64,
     /// The record.
     pub rows: Vec<Row>,
+    /// The learning rate of the last update, after the schedule (0 before the first).
+    pub learning_rate: f64,
     actions: Vec<f32>,
     ended: Vec<EpisodeEnd>,
 }
@@ -133,6 +135,7 @@ impl Trainer {
             env_steps,
             updates,
             rows: Vec::new(),
+            learning_rate: 0.0,
             actions: vec![0.0; n * ACT_DIM],
             ended: Vec::with_capacity(4 * n),
         })
@@ -171,6 +174,8 @@ impl Trainer {
         let lr_scale =
             1.0 - (1.0 - self.cfg.ppo.final_lr_fraction as f64) * progress.clamp(0.0, 1.0);
         let st: UpdateStats = self.ppo.update(lr_scale as f32);
+        // The rate Ppo::update used, computed as it computes it (f32).
+        self.learning_rate = (self.cfg.ppo.learning_rate * lr_scale as f32) as f64;
         self.env_steps += steps;
         self.updates += 1;
         let k = self.ended.len() as f64;
