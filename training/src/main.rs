@@ -369,8 +369,8 @@ fn learn(
 const DEFAULT_TENSORBOARD_DIR: &str = "tb";
 
 /// The event file of this `train learn` under `logdir` (run `<out stem>_<N>`, SB3's layout:
-/// `tensorboard --logdir LOGDIR` lists each run by its folder), with its SessionLog START at
-/// the first step. A file that cannot be made is a warning: training goes on without it.
+/// `tensorboard --logdir LOGDIR` lists each run by its folder), with its SessionLog START just
+/// after the step it starts from. A file that cannot be made is a warning: training goes on without it.
 fn open_tensorboard(
     logdir: &Path,
     out: &Path,
@@ -388,7 +388,10 @@ fn open_tensorboard(
     };
     match tensorboard::EventFile::create(&dir, unix_s, &hostname(), wall) {
         Ok(mut f) => {
-            if let Err(e) = f.append(&tensorboard::session_start_event(wall, start_steps)) {
+            // One past the checkpoint's step: a reader drops the run's points at or beyond the
+            // START step, and the point at the checkpoint's own step is a good one.
+            let start = tensorboard::session_start_event(wall, start_steps.saturating_add(1));
+            if let Err(e) = f.append(&start) {
                 warn(e);
             }
             Some(f)

@@ -182,8 +182,9 @@ pub fn file_version_event(wall_time: f64) -> Vec<u8> {
 }
 
 /// The encoded SessionLog START at `step`: a run (fresh or resumed) starts here, so a reader
-/// drops points of the same run at or beyond it (those of a run killed after its last
-/// checkpoint; tensorboard's event_accumulator.py, `_CheckForRestartAndMaybePurge`).
+/// drops the run's earlier points at steps >= `step` (those a run killed after its last
+/// checkpoint wrote; tensorboard's event_accumulator.py, `_CheckForRestartAndMaybePurge` and
+/// `_Purge`, which keeps `x.step < event.step`).
 pub fn session_start_event(wall_time: f64, step: u64) -> Vec<u8> {
     prost::Message::encode_to_vec(&Event {
         wall_time,
