@@ -468,7 +468,12 @@ fn shutdown_signal() -> impl std::future::Future<Output = ()> {
 pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
     let mut tot = VehicleStats::default();
     let mut signing = [policy_wire::signing::RefusalCounts::default(); 2];
+    let mut routed = crate::vehicle::RouteStats::default();
     for v in vehicles {
+        let r = v.route_stats();
+        routed.to_autopilot += r.to_autopilot;
+        routed.to_gcs += r.to_gcs;
+        routed.dropped += r.dropped;
         signing[0].add(&v.signing_refused(Link::Gcs));
         signing[1].add(&v.signing_refused(Link::Policy));
         let s = v.stats();
@@ -510,6 +515,9 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         format!("policy_commands_accepted: {}", tot.policy_accepted),
         format!("policy_commands_rejected: {}", tot.policy_rejected),
         format!("policy_foreign_refused: {}", tot.policy_foreign_refused),
+        format!("routed_to_autopilot: {}", routed.to_autopilot),
+        format!("routed_to_gcs: {}", routed.to_gcs),
+        format!("routed_dropped: {}", routed.dropped),
         signing_line("gcs", &signing[0]),
         signing_line("policy", &signing[1]),
         format!("steps_flown_by_policy: {}", tot.steps_flown_by_policy),

@@ -65,6 +65,7 @@ mod offboard_control;
 mod orbit;
 #[cfg(test)]
 mod policy_failure_tests;
+mod router;
 mod signing;
 #[cfg(test)]
 pub(super) mod test_sim;
@@ -73,6 +74,7 @@ use commander::{Commander, Home};
 use fence::FenceState;
 use mission_manager::MissionManager;
 use navigator::Nav;
+pub use router::RouteStats;
 
 /// Which link a datagram came from or goes to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -280,6 +282,8 @@ pub struct Vehicle {
     seq: [u8; 2],
     /// MAVLink 2 signing of both links (`signing.rs`; off without a key).
     signing: signing::Signing,
+    /// Routing between the two links by target (`router`).
+    router: router::Router,
     /// STATUSTEXT `id` of the next text (PX4 numbers every text, from 0).
     statustext_id: u16,
     stats: VehicleStats,
@@ -381,6 +385,7 @@ impl Vehicle {
             out: VecDeque::new(),
             seq: [0; 2],
             signing: signing::Signing::default(),
+            router: router::Router::default(),
             statustext_id: 0,
             stats: VehicleStats::default(),
             uid: 0x5349_544c_0000_0000 ^ (u64::from(cfg.sysid) << 8) ^ cfg.seed,
@@ -577,19 +582,30 @@ impl Vehicle {
                 self.handle_setup_signing(link, m, signed);
                 continue;
             }
-            raws.push(f.raw);
             if sys == self.sysid && comp == COMP_ID {
+                raws.push(f.raw);
                 continue; // our own echo
             }
             match link {
-                Link::Gcs => self.handle_gcs(wall_us, sys, comp, &f.msg),
+                Link::Gcs => match router::gcs_route(self.sysid, &f.msg) {
+                    router::GcsRoute::Vehicle => self.handle_gcs(wall_us, sys, comp, &f.msg),
+                    router::GcsRoute::Autopilot => self.route(Link::Policy, wall_us, &f.raw),
+                    router::GcsRoute::Both => {
+                        self.route(Link::Policy, wall_us, &f.raw);
+                        self.handle_gcs(wall_us, sys, comp, &f.msg)
+                    }
+                },
                 // Only the autopilot's component of this system speaks on the policy link.
                 Link::Policy if (sys, comp) == (self.sysid, policy_wire::ids::AUTOPILOT_COMPID) => {
                     self.stats.policy_owner_frames += 1;
+                    if router::autopilot_to_gcs(self.sysid, &f.msg) {
+                        self.route(Link::Gcs, wall_us, &f.raw);
+                    }
                     self.handle_policy(wall_us, sys, comp, &f.msg)
                 }
                 Link::Policy => self.refuse_foreign_policy_frame(),
             }
+            raws.push(f.raw);
         }
         raws
     }

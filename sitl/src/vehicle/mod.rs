@@ -19,7 +19,7 @@ pub mod telemetry;
 pub mod ulog;
 pub mod wire;
 
-pub use self::core::{Config, Link, Vehicle, VehicleStats};
+pub use self::core::{Config, Link, RouteStats, Vehicle, VehicleStats};
 
 #[cfg(test)]
 mod core_tests;
