@@ -28,8 +28,11 @@ use crate::vehicle::{Link, Vehicle, VehicleStats};
 pub enum Pacing {
     /// Simulation time runs `speed` times as fast as wall time (1 = real time).
     Speed(f64),
-    /// As fast as the autopilots answer (or as fast as possible without one).
-    Lockstep,
+    /// As fast as the autopilots answer (or as fast as possible without one), and with
+    /// `max_speed` never faster than that many times the wall clock: PX4's lockstep SITL runs
+    /// so, at its speed factor (`PX4_SIM_SPEED_FACTOR`, `Tools/simulation/sitl_run.sh`), which
+    /// gives a ground station time to act in the middle of a lockstep flight.
+    Lockstep { max_speed: Option<f64> },
 }
 
 /// What the driver needs besides the vehicles.
@@ -293,14 +296,16 @@ fn step_vehicles(
     end_sim_us: Option<u64>,
 ) {
     let target = match pacing {
-        Pacing::Speed(s) => Some((wall_us as f64 * s) as u64),
-        Pacing::Lockstep => None,
+        Pacing::Speed(s) | Pacing::Lockstep { max_speed: Some(s) } => {
+            Some((wall_us as f64 * s) as u64)
+        }
+        Pacing::Lockstep { max_speed: None } => None,
     };
     // At most 20 ms of simulation per vehicle per turn (100 ms when running free in
     // lockstep without autopilots), so that the links stay served.
     let chunk_us = match pacing {
-        Pacing::Lockstep => 100_000,
-        Pacing::Speed(_) => 20_000,
+        Pacing::Lockstep { max_speed: None } => 100_000,
+        Pacing::Lockstep { .. } | Pacing::Speed(_) => 20_000,
     };
     let max_steps = (chunk_us / step_us).max(1) as usize;
     let step_all = |v: &mut Vehicle| {
@@ -331,7 +336,13 @@ fn step_vehicles(
 /// Whether a lockstep vehicle can step at once, and the wall time of the next work.
 fn next_wake(vehicles: &mut [Vehicle], pacing: Pacing, wall_us: u64) -> (bool, u64) {
     let busy = match pacing {
-        Pacing::Lockstep => vehicles.iter_mut().any(|v| v.can_step(wall_us)),
+        Pacing::Lockstep { max_speed: None } => vehicles.iter_mut().any(|v| v.can_step(wall_us)),
+        Pacing::Lockstep { max_speed: Some(s) } => {
+            let target = (wall_us as f64 * s) as u64;
+            vehicles
+                .iter_mut()
+                .any(|v| v.sim_us() + v.step_us() <= target && v.can_step(wall_us))
+        }
         Pacing::Speed(_) => false,
     };
     let wall_next = vehicles
@@ -340,7 +351,7 @@ fn next_wake(vehicles: &mut [Vehicle], pacing: Pacing, wall_us: u64) -> (bool, u
         .min()
         .unwrap_or(u64::MAX);
     let phys_next = match pacing {
-        Pacing::Speed(s) => {
+        Pacing::Speed(s) | Pacing::Lockstep { max_speed: Some(s) } => {
             let next_sim = vehicles
                 .iter()
                 .map(|v| v.sim_us() + v.step_us())
@@ -348,7 +359,7 @@ fn next_wake(vehicles: &mut [Vehicle], pacing: Pacing, wall_us: u64) -> (bool, u
                 .unwrap_or(0);
             (next_sim as f64 / s) as u64
         }
-        Pacing::Lockstep => wall_us + 1000,
+        Pacing::Lockstep { max_speed: None } => wall_us + 1000,
     };
     let until = wall_next.min(phys_next).max(wall_us);
     (busy, until)

@@ -79,6 +79,10 @@ struct RunArgs {
     /// policy link (each vehicle its own), so --auto-start runs are flown by the policy.
     #[arg(long, requires = "lockstep")]
     wait_for_policy: bool,
+    /// With --lockstep: never run faster than this many times real time (PX4's lockstep at
+    /// a speed factor), so that a ground station can act during a lockstep flight.
+    #[arg(long, value_name = "S", requires = "lockstep")]
+    max_speed: Option<f64>,
     /// Record the GCS link as a MAVLink telemetry log.
     #[arg(long)]
     tlog: Option<PathBuf>,
@@ -202,6 +206,11 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         Some(h) => parse_home(h)?,
         None => PX4_SITL_HOME,
     };
+    if let Some(s) = args.max_speed
+        && !(s.is_finite() && s > 0.0 && s <= 10_000.0)
+    {
+        bail!("--max-speed {s}: must be in (0, 10000]");
+    }
     if !(args.speed.is_finite() && args.speed > 0.0 && args.speed <= 10_000.0) {
         bail!("--speed {}: must be in (0, 10000]", args.speed);
     }
@@ -319,7 +328,9 @@ fn main() -> anyhow::Result<()> {
         gcs_partner: args.gcs_partner,
         autopilot_port: args.autopilot_port,
         pacing: if args.lockstep {
-            Pacing::Lockstep
+            Pacing::Lockstep {
+                max_speed: args.max_speed,
+            }
         } else {
             Pacing::Speed(args.speed)
         },
