@@ -6,13 +6,15 @@
 //! Time: the link gets milliseconds since the start of the run (a monotonic clock); latency is
 //! measured with `Instant` around the parts named in [`RunReport`].
 
+use crate::component::{Component, ComponentConfig};
 use crate::contract::{ACT_DIM, OBS_DIM};
 use crate::encoder::Encoder;
 use crate::link::{LinkConfig, PolicyLink, Verdict, Waiting};
 use crate::recorder::Recorder;
 use crate::runtime::{Policy, RuntimeError};
 use crate::scheduler::{Scheduler, Step};
-use mavlink::dialects::common::MavMessage;
+use crate::swap::{Loaded, Stage, SwapCheck, SwapEvent, SwapRefusal};
+use mavlink::dialects::common::{MavMessage, MavResult};
 use mavlink::error::MessageReadError;
 use mavlink::{MAVLinkMessageRaw, MavConnection, MavHeader};
 use std::sync::Arc;
@@ -66,6 +68,11 @@ pub struct RunOptions {
     pub record: Option<std::path::PathBuf>,
     /// MAVLink 2 signing of every link with this key (`--signing-key`; `signing.rs`).
     pub signing_key: Option<policy_wire::signing::SecretKey>,
+    /// The policies directory served over FTP and swapped from (`--policies-dir`,
+    /// `crate::component`); `None`: neither.
+    pub policies_dir: Option<std::path::PathBuf>,
+    /// The MAVLink CRC32 of the policy file flown at start (`AP_POL_CRC`).
+    pub policy_crc32: u32,
 }
 
 // Messages are moved through the channel once each; boxing them would allocate per message.
@@ -78,6 +85,8 @@ enum Event {
     Refused(usize, policy_wire::signing::Refusal),
     /// Link `.0` reached the end of its stream (TCP).
     Closed(usize),
+    /// The loader of a hot swap asked for on link `.0` (`crate::swap`).
+    Swap(usize, SwapEvent),
     Interrupt,
 }
 
@@ -159,6 +168,8 @@ fn ms_since(start: Instant, t: Instant) -> u64 {
 struct Slot {
     conn: Conn,
     link: PolicyLink,
+    /// Our MAVLink component: parameters, commands, FTP, swaps (`crate::component`).
+    component: Component,
     enc: Encoder,
     /// Signs what is sent (`--signing-key`).
     signer: Option<crate::signing::Sending>,
@@ -307,9 +318,19 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
             ..opts.link.clone()
         });
         let enc = Encoder::new(link.header());
+        let component = Component::new(ComponentConfig {
+            sysid,
+            policies_dir: opts.policies_dir.clone(),
+            rate_hz: opts.link.rate_hz,
+            lockstep: opts.link.lockstep,
+            policy_name: opts.link.policy_name.clone(),
+            policy_crc32: opts.policy_crc32,
+            links: opts.connect.len(),
+        });
         slots.push(Slot {
             conn,
             link,
+            component,
             enc,
             signer,
             closed: false,
@@ -333,6 +354,11 @@ struct Driver {
     start: Instant,
     end: Option<Instant>,
     verbose: bool,
+    /// Where the swap loaders send their events.
+    swap_tx: mpsc::Sender<Event>,
+    /// A model that passed its checks, put in at the next tick boundary (`turn`).
+    ready_swap: Option<(usize, Box<Loaded>)>,
+    allow_mismatch: bool,
 }
 
 impl Driver {
@@ -340,9 +366,26 @@ impl Driver {
     fn handle(&mut self, ev: Event) -> Option<ExitReason> {
         let slots = &mut self.slots;
         match ev {
-            Event::Msg(i, t, h, m) => slots[i]
-                .link
-                .handle_message(ms_since(self.start, t), &h, &m),
+            Event::Msg(i, t, h, m) => {
+                let now_ms = ms_since(self.start, t);
+                let s = &mut slots[i];
+                // The flight controller's messages are the policy link's; everyone else's
+                // (the ground station's, routed by the vehicle) are our component's.
+                if h.system_id == u32::from(s.link.config().sysid)
+                    && h.component_id == crate::link::VEHICLE_COMPID
+                {
+                    s.link.handle_message(now_ms, &h, &m);
+                } else {
+                    s.component.handle_message(now_ms, &h, &m);
+                }
+            }
+            Event::Swap(i, ev) => match ev {
+                SwapEvent::Progress(p) => slots[i].component.swap_progress(p),
+                SwapEvent::Refused(r) => slots[i]
+                    .component
+                    .swap_refused(MavResult::MAV_RESULT_FAILED, &r),
+                SwapEvent::Ready(l) => self.ready_swap = Some((i, l)),
+            },
             Event::Malformed => self.report.malformed += 1,
             Event::Refused(i, r) => {
                 let n = self.report.signing_refused.count(r);
@@ -377,6 +420,17 @@ impl Driver {
                     } else {
                         eprintln!("{line}");
                     }
+                }
+            }
+            while let Some(m) = s.component.poll_transmit() {
+                s.send(&mut self.report, &m);
+            }
+            while let Some(line) = s.component.poll_log() {
+                // Swaps and their refusals are always told.
+                if n > 1 {
+                    eprintln!("[{}] {line}", s.link.config().sysid);
+                } else {
+                    eprintln!("{line}");
                 }
             }
             while let Some(w) = s.link.poll_warning() {
@@ -415,6 +469,11 @@ impl Driver {
             .min()
             .unwrap_or(0);
         let mut wake = self.start + Duration::from_millis(first_timeout);
+        for s in &self.slots {
+            if let Some(t) = s.component.poll_timeout() {
+                wake = wake.min(self.start + Duration::from_millis(t));
+            }
+        }
         if let Some(t) = self.sched.poll_timeout() {
             wake = wake.min(t);
         }
@@ -481,6 +540,9 @@ impl Driver {
             if now_ms >= s.link.poll_timeout() {
                 s.link.handle_timeout(now_ms);
             }
+            if s.component.poll_timeout().is_none_or(|t| now_ms >= t) {
+                s.component.handle_timeout(now_ms);
+            }
             if self.verbose {
                 // Between states the link always "waits for a state": not worth a line.
                 let w = match s.link.waiting(now_ms) {
@@ -506,9 +568,12 @@ impl Driver {
     /// One turn of the loop. `Some` ends the run.
     fn turn(&mut self, policy: &mut Policy) -> Option<ExitReason> {
         self.flush();
+        self.start_swaps();
         if let Some(x) = self.receive() {
             return Some(x);
         }
+        // Between two batches: the tick boundary a swap happens at.
+        self.install_swap(policy);
         if let Some(x) = self.batch(policy) {
             return Some(x);
         }
@@ -535,6 +600,84 @@ impl Driver {
         None
     }
 
+    /// Starts the loader of each swap the components asked for, or refuses it when the link
+    /// cannot take a new policy now.
+    fn start_swaps(&mut self) {
+        for i in 0..self.slots.len() {
+            while let Some(req) = self.slots[i].component.poll_swap() {
+                let s = &mut self.slots[i];
+                let busy = |reason: &str| SwapRefusal {
+                    stage: Stage::Busy,
+                    reason: reason.to_string(),
+                };
+                match s.link.verdict() {
+                    Verdict::Passed | Verdict::Overridden(_) => {}
+                    Verdict::Pending => {
+                        s.component.swap_refused(
+                            MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                            &busy("the vehicle has not described its airframe yet"),
+                        );
+                        continue;
+                    }
+                    Verdict::Refused(_) => {
+                        s.component.swap_refused(
+                            MavResult::MAV_RESULT_DENIED,
+                            &busy("the vehicle was refused at the handshake"),
+                        );
+                        continue;
+                    }
+                }
+                let mut reference = vec![crate::swap::reference_observation()];
+                if s.link.counters().ticks > 0 {
+                    reference.push(*s.link.last_observation());
+                }
+                let chk = SwapCheck {
+                    rate_hz: s.link.config().rate_hz,
+                    sysid: s.link.config().sysid,
+                    says: s.link.handshake().says().clone(),
+                    allow_mismatch: self.allow_mismatch,
+                    reference,
+                };
+                let tx = self.swap_tx.clone();
+                if let Err(e) = crate::swap::spawn(req, chk, move |ev| {
+                    let _ = tx.send(Event::Swap(i, ev));
+                }) {
+                    s.component.swap_refused(
+                        MavResult::MAV_RESULT_FAILED,
+                        &busy(&format!("cannot start the loader: {e}")),
+                    );
+                }
+            }
+        }
+    }
+
+    /// Puts in the model that passed its checks, if one waits: the next batch runs on it.
+    fn install_swap(&mut self, policy: &mut Policy) {
+        let Some((i, loaded)) = self.ready_swap.take() else {
+            return;
+        };
+        let Loaded {
+            policy: new,
+            name,
+            crc32,
+            warning,
+        } = *loaded;
+        let s = &mut self.slots[i];
+        let tick = s.link.counters().ticks;
+        s.link.policy_swapped(&name, new.metadata().clone());
+        let old = std::mem::replace(policy, new);
+        // Freeing ONNX Runtime's session is not the control thread's work either.
+        let _ = std::thread::Builder::new()
+            .name("policy-drop".into())
+            .spawn(move || drop(old));
+        if let Some(w) = warning {
+            eprintln!("autopilot: warning: {name} flown with --allow-mismatch: {w}");
+        }
+        s.component.swap_done(&name, crc32, tick);
+        self.report.policy_swaps += 1;
+        self.report.policy_swap_ticks.push(tick);
+    }
+
     /// Sends what is left and returns the figures.
     fn finish(mut self, exit: ExitReason) -> RunReport {
         for s in self.slots.iter_mut() {
@@ -542,6 +685,7 @@ impl Driver {
                 s.send(&mut self.report, &m);
             }
             self.report.counters += *s.link.counters();
+            self.report.policy_swaps_refused += s.component.stats().swaps_refused;
             match s.link.verdict() {
                 Verdict::Refused(_) => self.report.refused += 1,
                 Verdict::Overridden(_) => self.report.mismatch_allowed += 1,
@@ -584,7 +728,6 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
     })
     .map_err(|e| DriverError::Signal(e.to_string()))?;
     let slots = open_links(opts, &tx)?;
-    drop(tx);
 
     let start = Instant::now();
     let ticker = Ticker {
@@ -616,6 +759,9 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         start,
         end: opts.duration.map(|d| start + d),
         verbose: opts.verbose,
+        swap_tx: tx,
+        ready_swap: None,
+        allow_mismatch: opts.link.allow_mismatch,
     };
     for s in d.slots.iter_mut() {
         s.link.handle_timeout(0);

@@ -7,6 +7,7 @@
 //! training and export (`training`).
 
 pub mod bench;
+pub mod component;
 pub mod contract;
 pub mod driver;
 pub mod encoder;
@@ -20,3 +21,4 @@ pub mod runtime;
 pub mod scheduler;
 pub mod signals;
 pub mod signing;
+pub mod swap;

@@ -979,6 +979,7 @@ fn trim_float(x: f64) -> String {
 }
 
 mod followed;
+mod swapped;
 use followed::FollowedMission;
 
 #[cfg(test)]

@@ -72,6 +72,13 @@ struct Cli {
     /// rate before the first command.
     #[arg(long, conflicts_with = "bench")]
     allow_mismatch: bool,
+    /// The policies directory: served over MAVLink FTP to the ground station (through the
+    /// vehicle, component 191) and where a hot swap loads from [default: the directory of
+    /// --policy]. Swap: PARAM_EXT_SET AP_POL_NEXT = FILE.onnx, then COMMAND_LONG 31010
+    /// (MAV_CMD_USER_1; param1 = 1 with the file's CRC32 in param2 (upper 16 bits) and param3
+    /// (lower 16 bits), or 0); examples/upload_policy.py does all of it.
+    #[arg(long, value_name = "DIR", conflicts_with = "bench")]
+    policies_dir: Option<PathBuf>,
     /// Ticks measured by --bench.
     #[arg(long, value_name = "N", default_value_t = 10_000, requires = "bench")]
     ticks: u64,
@@ -138,6 +145,20 @@ fn real_main() -> Result<()> {
         None => None,
     };
     let rate_hz = cli.rate.unwrap_or(meta.control_rate_hz);
+    let policies_dir = match &cli.policies_dir {
+        Some(d) if !d.is_dir() => bail!(
+            "--policies-dir {}: not a directory (expected the folder of the policies to serve)",
+            d.display()
+        ),
+        Some(d) => d.clone(),
+        None => match policy_path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        },
+    };
+    let policy_crc32 = std::fs::read(&policy_path)
+        .map(|b| mavftp::crc32::update(0, &b))
+        .map_err(|e| anyhow::anyhow!("--policy {}: {e}", policy_path.display()))?;
     let name = policy_path
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
@@ -173,6 +194,8 @@ fn real_main() -> Result<()> {
         verbose: !cli.quiet,
         record: cli.record.clone(),
         signing_key,
+        policies_dir: Some(policies_dir),
+        policy_crc32,
     };
     let report = driver::run(&mut policy, &opts)?;
     print!("{}", report.figures());
@@ -243,10 +266,18 @@ fn contract_text() -> String {
          output: {OUTPUT_NAME} float32 [N, {ACT_DIM}]\n\
          metadata_keys: {}\n\
          optional_metadata_keys: {}\n\
-         obs_layout: {}\n",
+         obs_layout: {}\n\
+         mavlink_component: 191\n\
+         swap_command: {} (MAV_CMD_USER_1: param1 0, or 1 with the file's CRC32 in param2 (upper 16 bits) and param3 (lower 16 bits))\n\
+         swap_file_param: {} (PARAM_EXT_SET, MAV_PARAM_EXT_TYPE_CUSTOM, a file name of --policies-dir)\n\
+         active_policy_param: {} (PARAM_EXT, read-only)\n\
+         params: AP_RATE_HZ,AP_LOCKSTEP,AP_FAULT_RUN,AP_STALE_MS,AP_POL_CRC,AP_POL_SWAPS (read-only)\n",
         keys::ALL.join(","),
         keys::OPTIONAL.join(","),
-        obs_layout()
+        obs_layout(),
+        autopilot::component::SWAP_COMMAND as u32,
+        autopilot::component::PARAM_POLICY_NEXT,
+        autopilot::component::PARAM_POLICY,
     )
 }
 

@@ -81,6 +81,24 @@ pub fn current_policy_is_fifo() -> bool {
     unsafe { libc::sched_getscheduler(0) == libc::SCHED_FIFO }
 }
 
+/// Puts the calling thread back under the default time-sharing scheduler (`SCHED_OTHER`,
+/// sched(7)): for work that must not compete with the control loop, such as loading a policy
+/// for a hot swap, in a thread that inherited `SCHED_FIFO` from it. Does nothing otherwise.
+#[cfg(target_os = "linux")]
+pub fn leave() {
+    if !current_policy_is_fifo() {
+        return;
+    }
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pid 0 is the calling thread; `param` is valid for the call. Lowering one's own
+    // priority needs no privilege; a failure leaves the thread as it was.
+    let _ = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+}
+
+/// Not Linux: nothing to leave.
+#[cfg(not(target_os = "linux"))]
+pub fn leave() {}
+
 #[cfg(test)]
 mod tests {
     use super::*;

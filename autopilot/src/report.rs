@@ -61,6 +61,13 @@ pub struct RunReport {
     pub refused: usize,
     /// Vehicles flown although the handshake found a mismatch (`--allow-mismatch`).
     pub mismatch_allowed: usize,
+    /// Policies swapped in during the run (`crate::swap`).
+    pub policy_swaps: u64,
+    /// For each swap, the index of the first tick the new policy answered (ticks counted from
+    /// 0 on the swapped link: the ticks before it were the old policy's).
+    pub policy_swap_ticks: Vec<u64>,
+    /// Swaps whose model failed a check (the old policy kept flying).
+    pub policy_swaps_refused: u64,
 }
 
 impl RunReport {
@@ -78,6 +85,9 @@ impl RunReport {
             links: 1,
             refused: 0,
             mismatch_allowed: 0,
+            policy_swaps: 0,
+            policy_swap_ticks: Vec::new(),
+            policy_swaps_refused: 0,
         }
     }
 
@@ -125,6 +135,20 @@ impl RunReport {
                 r.replay,
                 r.stale
             ),
+        );
+        line("policy_swaps", self.policy_swaps.to_string());
+        line(
+            "policy_swap_ticks",
+            if self.policy_swap_ticks.is_empty() {
+                "none".to_string()
+            } else {
+                let t: Vec<String> = self.policy_swap_ticks.iter().map(u64::to_string).collect();
+                t.join(",")
+            },
+        );
+        line(
+            "policy_swaps_refused",
+            self.policy_swaps_refused.to_string(),
         );
         if let Some(e) = self.exit {
             line("exit", e.to_string());
