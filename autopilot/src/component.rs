@@ -48,6 +48,8 @@ use mavlink::dialects::common::*;
 use crate::swap::{Stage, SwapRefusal, SwapRequest};
 use policy_wire::ids::AUTOPILOT_COMPID;
 
+/// AUTOPILOT_VERSION's message id (MAV_CMD_REQUEST_MESSAGE's param1).
+const AUTOPILOT_VERSION_ID: u32 = 148;
 /// The hot-swap command (a MAV_CMD_USER_* id is free for a system's own use, common.xml).
 pub const SWAP_COMMAND: MavCmd = MavCmd::MAV_CMD_USER_1;
 /// Burst frames per wall-clock turn of [`Component::handle_timeout`], and the turn, ms: 8
@@ -292,6 +294,15 @@ impl Component {
                 if c.command == SWAP_COMMAND {
                     self.swap_command(from, c);
                     true
+                } else if c.target_component == AUTOPILOT_COMPID
+                    && c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE
+                    && c.param1 == AUTOPILOT_VERSION_ID as f32
+                {
+                    // The FTP spec's "Protocol Discovery": AUTOPILOT_VERSION with
+                    // MAV_PROTOCOL_CAPABILITY_FTP, sent after its ACK.
+                    self.ack(from, c.command, MavResult::MAV_RESULT_ACCEPTED, 0, 0);
+                    self.tx.push_back(self.version());
+                    true
                 } else if c.target_component == AUTOPILOT_COMPID {
                     self.ack(from, c.command, MavResult::MAV_RESULT_UNSUPPORTED, 0, 0);
                     true
@@ -353,6 +364,21 @@ impl Component {
                 },
             ));
         }
+    }
+
+    /// AUTOPILOT_VERSION of this component: MAVLink 2, int parameters bytewise, and FTP when
+    /// the policies directory is served.
+    fn version(&self) -> MavMessage {
+        let mut caps = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE;
+        if self.ftp.is_some() {
+            caps |= MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_FTP;
+        }
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities: caps,
+            uid: 0x4150_0000_0000_0000 | u64::from(self.cfg.sysid),
+            ..Default::default()
+        })
     }
 
     fn num_params(&self) -> [NumParam; 6] {

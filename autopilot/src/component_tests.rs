@@ -313,6 +313,37 @@ fn a_refusal_is_told_whole_in_chunks_and_a_fleet_refuses_swaps() {
 }
 
 #[test]
+fn autopilot_version_says_ftp_when_the_policies_directory_is_served() {
+    let d = scratch("version");
+    for (dir, ftp) in [(None, false), (Some(d.clone()), true)] {
+        let mut c = component(dir, 1);
+        c.handle_message(
+            0,
+            &GCS,
+            &MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: 148.0,
+                command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                target_system: 1,
+                target_component: AUTOPILOT_COMPID,
+                ..Default::default()
+            }),
+        );
+        let out = drain(&mut c);
+        assert_eq!(acks(&out), [(MavResult::MAV_RESULT_ACCEPTED, 0, 0)]);
+        let caps = out.iter().find_map(|m| match m {
+            MavMessage::AUTOPILOT_VERSION(v) => Some(v.capabilities),
+            _ => None,
+        });
+        assert_eq!(
+            caps.unwrap()
+                .contains(MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_FTP),
+            ftp
+        );
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
 fn ftp_lists_the_policies_directory_and_answers_the_asker() {
     let d = scratch("ftp");
     std::fs::write(d.join("uav.onnx"), b"12345").unwrap();

@@ -686,6 +686,10 @@ impl Driver {
             }
             self.report.counters += *s.link.counters();
             self.report.policy_swaps_refused += s.component.stats().swaps_refused;
+            if let Some(f) = s.component.ftp_stats() {
+                self.report.ftp_requests += f.requests;
+                self.report.ftp_resent += f.resent;
+            }
             match s.link.verdict() {
                 Verdict::Refused(_) => self.report.refused += 1,
                 Verdict::Overridden(_) => self.report.mismatch_allowed += 1,

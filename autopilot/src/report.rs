@@ -68,6 +68,10 @@ pub struct RunReport {
     pub policy_swap_ticks: Vec<u64>,
     /// Swaps whose model failed a check (the old policy kept flying).
     pub policy_swaps_refused: u64,
+    /// MAVLink FTP of the policies directory (`crate::component`): requests served, and those
+    /// answered again because the client sent them again (its answer or the request was lost).
+    pub ftp_requests: u64,
+    pub ftp_resent: u64,
 }
 
 impl RunReport {
@@ -88,6 +92,8 @@ impl RunReport {
             policy_swaps: 0,
             policy_swap_ticks: Vec::new(),
             policy_swaps_refused: 0,
+            ftp_requests: 0,
+            ftp_resent: 0,
         }
     }
 
@@ -150,6 +156,8 @@ impl RunReport {
             "policy_swaps_refused",
             self.policy_swaps_refused.to_string(),
         );
+        line("ftp_requests", self.ftp_requests.to_string());
+        line("ftp_resent", self.ftp_resent.to_string());
         if let Some(e) = self.exit {
             line("exit", e.to_string());
         }
