@@ -610,8 +610,8 @@ impl Component {
             return refuse(self, MavResult::MAV_RESULT_DENIED, Stage::File, why);
         }
         let expect_crc32 = match c.param1 {
-            x if x == 0.0 => None,
-            x if x == 1.0 => match (half(c.param2), half(c.param3)) {
+            0.0 => None,
+            1.0 => match (half(c.param2), half(c.param3)) {
                 (Some(hi), Some(lo)) => Some(hi << 16 | lo),
                 _ => {
                     let why = format!(
@@ -721,7 +721,7 @@ impl Component {
 
 /// A whole number 0..=65535 carried in a float.
 fn half(x: f32) -> Option<u32> {
-    (x.is_finite() && x >= 0.0 && x <= 65535.0 && x.fract() == 0.0).then_some(x as u32)
+    ((0.0..=65535.0).contains(&x) && x.fract() == 0.0).then_some(x as u32)
 }
 
 #[cfg(test)]
