@@ -375,3 +375,56 @@ fn ftp_lists_the_policies_directory_and_answers_the_asker() {
     assert_eq!(p.data(), b"Fuav.onnx\t5\0");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+mod hostile {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Whatever a ground station sends (any command and floats, any bytes as a string
+        /// parameter's name or value): no panic, and a command addressed to us is answered by
+        /// exactly one final or IN_PROGRESS COMMAND_ACK.
+        #[test]
+        fn any_command_or_string_parameter_is_answered_never_a_panic(
+            command in prop_oneof![
+                Just(SWAP_COMMAND),
+                Just(MavCmd::MAV_CMD_REQUEST_MESSAGE),
+                Just(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM),
+                Just(MavCmd::MAV_CMD_USER_2),
+            ],
+            p in proptest::array::uniform7(prop_oneof![
+                Just(f32::NAN), Just(f32::INFINITY), Just(-0.0f32), Just(1.0f32),
+                Just(65535.0f32), -1e9f32..1e9f32,
+            ]),
+            id in proptest::collection::vec(any::<u8>(), 16),
+            value in proptest::collection::vec(any::<u8>(), 128),
+        ) {
+            let d = scratch("hostile");
+            std::fs::write(d.join("a.onnx"), b"x").unwrap();
+            let mut c = component(Some(d.clone()), 1);
+            let mut idb = [0u8; 16];
+            idb.copy_from_slice(&id);
+            let mut vb = [0u8; 128];
+            vb.copy_from_slice(&value);
+            c.handle_message(0, &GCS, &MavMessage::PARAM_EXT_SET(PARAM_EXT_SET_DATA {
+                target_system: 1,
+                target_component: AUTOPILOT_COMPID,
+                param_id: idb.into(),
+                param_value: vb.into(),
+                param_type: MavParamExtType::MAV_PARAM_EXT_TYPE_CUSTOM,
+            }));
+            set_next(&mut c, "a.onnx");
+            c.handle_message(0, &GCS, &MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: p[0], param2: p[1], param3: p[2], param4: p[3],
+                param5: p[4], param6: p[5], param7: p[6],
+                command,
+                target_system: 1,
+                target_component: AUTOPILOT_COMPID,
+                confirmation: 0,
+            }));
+            let out = drain(&mut c);
+            prop_assert_eq!(acks(&out).len(), 1, "{:?}", out);
+            let _ = std::fs::remove_dir_all(&d);
+        }
+    }
+}
