@@ -241,3 +241,27 @@ fn sitl_wind_perturb_and_latency_out_of_range_are_refused() -> Result<()> {
     }
     Ok(())
 }
+
+/// Issue 18's flags: `sitl --lockstep --max-speed` and `autopilot --policies-dir`.
+#[test]
+fn sitl_max_speed_and_autopilot_policies_dir_are_checked() -> Result<()> {
+    for v in ["nan", "inf", "-1", "0", "1e300"] {
+        refused("sitl", &["--lockstep", "--max-speed", v], "--max-speed")?;
+    }
+    let policy = repo_root().join("policies/uav.onnx");
+    let policy = policy.to_str().unwrap_or_default();
+    let dir = scratch_dir("cli_numeric_policies_dir");
+    let file = dir.join("a-file");
+    std::fs::write(&file, b"")?;
+    for d in [
+        dir.join("missing").to_str().unwrap_or_default(),
+        file.to_str().unwrap_or_default(),
+    ] {
+        refused(
+            "autopilot",
+            &["--policy", policy, "--policies-dir", d, "--duration-s", "1"],
+            "--policies-dir",
+        )?;
+    }
+    Ok(())
+}
