@@ -610,6 +610,15 @@ impl Driver {
                     stage: Stage::Busy,
                     reason: reason.to_string(),
                 };
+                if s.link.is_stopped() {
+                    // The flight controller flies since the fault run; a new policy does not
+                    // take the motors back behind its back.
+                    s.component.swap_refused(
+                        MavResult::MAV_RESULT_DENIED,
+                        &busy("the command stream was stopped after a run of faults"),
+                    );
+                    continue;
+                }
                 match s.link.verdict() {
                     Verdict::Passed | Verdict::Overridden(_) => {}
                     Verdict::Pending => {
