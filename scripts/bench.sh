@@ -46,6 +46,9 @@ if [[ ! -f "$policy" ]]; then
   echo "# (no shipped policy: a 64-64 tanh MLP of the same size stands in)"
 fi
 "$bin/autopilot" --policy "$policy" --bench --ticks 20000 | grep -E "_us:"
+echo "# the tick as in flight: paced at the model's rate (asleep in between), without and with the warm-up before each slot (issue 19: in-flight tick p99 <= 50 us)"
+"$bin/autopilot" --policy "$policy" --bench --bench-paced --no-warm-up --ticks 1500 | grep -E "_us:" | sed 's/^/paced_cold_/'
+"$bin/autopilot" --policy "$policy" --bench --bench-paced --ticks 1500 | grep -E "_us:" | sed 's/^/paced_warm_/'
 
 echo "# policy link in real time: 250 Hz over loopback for 30 s, SCHED_FIFO (goal < 0.1 % missed)"
 "$bin/sitl" --control-rate 250 --default-mission --udp 24552 --autopilot-port 24542 >/dev/null 2>&1 &

@@ -40,6 +40,12 @@ impl Actor for Timed<'_> {
     }
 }
 
+fn sleep_until(t: Instant) {
+    if let Some(wait) = t.checked_duration_since(Instant::now()) {
+        std::thread::sleep(wait);
+    }
+}
+
 /// A synthetic vehicle state at tick `k` of a bench: a slow climbing circle around home with a
 /// rocking, turning attitude, so every observation differs.
 fn synthetic_state(home: &Geo, k: u64, rate_hz: f64) -> HIL_STATE_QUATERNION_DATA {
@@ -143,10 +149,19 @@ fn ready_link(policy: &Policy, rate_hz: f64) -> Result<(PolicyLink, MavHeader, G
     Ok((link, vehicle, home))
 }
 
+/// `--bench-paced`: ticks one control period apart, the thread asleep in between.
+#[derive(Debug, Clone, Copy)]
+pub struct Pace {
+    /// Warm up [`crate::scheduler::WARM_UP_LEAD`] before each tick, as the real-time loop does.
+    pub warm_up: bool,
+}
+
 /// `autopilot --bench`: `ticks` control ticks (after 100 warm-up ticks that are not counted)
 /// on synthetic states, through the same [`PolicyLink::tick`] and [`Encoder`] as a run, with
-/// the mission downloaded from an in-process `MissionServer` over the real protocol.
-pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, BenchError> {
+/// the mission downloaded from an in-process `MissionServer` over the real protocol. Back to
+/// back, or with `pace` one per control period with the thread asleep in between
+/// (`--bench-paced`), as the control loop runs in flight, with its warm-ups or without.
+pub fn bench(policy: &mut Policy, ticks: u64, pace: Option<Pace>) -> Result<RunReport, BenchError> {
     const WARMUP: u64 = 100;
     let rate_hz = policy.metadata().control_rate_hz;
     let (mut link, vehicle, home) = ready_link(policy, rate_hz)?;
@@ -154,7 +169,19 @@ pub fn bench(policy: &mut Policy, ticks: u64) -> Result<RunReport, BenchError> {
     let mut report = RunReport::new();
     let mut scratch = LatencyHistogram::new();
     let mut bytes = 0usize;
+    let period = std::time::Duration::from_secs_f64(1.0 / rate_hz);
+    let start = Instant::now();
     for k in 0..(WARMUP + ticks) {
+        if let Some(p) = pace {
+            let due = start + period.mul_f64(k as f64);
+            let lead = crate::scheduler::WARM_UP_LEAD;
+            if p.warm_up && period >= crate::scheduler::WARM_UP_MIN_PERIOD && period > lead {
+                sleep_until(due - lead);
+                let _ = policy.run(link.last_observation());
+                report.warm_ups += 1;
+            }
+            sleep_until(due);
+        }
         let state = MavMessage::HIL_STATE_QUATERNION(synthetic_state(&home, k, rate_hz));
         link.handle_message(0, &vehicle, &state);
         let counted = k >= WARMUP;

@@ -73,6 +73,10 @@ pub struct RunOptions {
     pub policies_dir: Option<std::path::PathBuf>,
     /// The MAVLink CRC32 of the policy file flown at start (`AP_POL_CRC`).
     pub policy_crc32: u32,
+    /// Real time: run the policy once [`crate::scheduler::WARM_UP_LEAD`] before each slot,
+    /// its output dropped, so that the slot's inference runs on warm caches (`--no-warm-up`
+    /// turns it off; `crate::scheduler::WARM_UP_LEAD` says what it is worth).
+    pub warm_up: bool,
 }
 
 // Messages are moved through the channel once each; boxing them would allocate per message.
@@ -204,6 +208,20 @@ struct Ticker {
 }
 
 impl Ticker {
+    /// Runs the policy once on the observations of the last tick, as the next tick will (one
+    /// row, or the batch of all the links), and drops the output: no command goes out, and it
+    /// is not timed as an inference. Before any tick the rows are zeros.
+    fn warm_up(&mut self, n: usize, report: &mut RunReport, policy: &mut Policy) {
+        let _ = if n == 1 {
+            let mut row = [0.0f32; OBS_DIM];
+            row.copy_from_slice(&self.obs[..OBS_DIM]);
+            policy.run(&row).map(|_| ())
+        } else {
+            policy.run_batch(&self.obs, n, &mut self.act)
+        };
+        report.warm_ups += 1;
+    }
+
     /// Ticks the links `due` (those the scheduler put in the batch) at `t0`; returns when the
     /// last command went out, if any did (`answered` says whose).
     fn tick(
@@ -506,6 +524,11 @@ impl Driver {
             }
             match self.sched.poll(now, &self.ready) {
                 Step::Idle => return None,
+                Step::WarmUp => {
+                    self.ticker
+                        .warm_up(self.slots.len(), &mut self.report, policy);
+                    return None;
+                }
                 Step::Gather(until) => {
                     match self
                         .rx
@@ -764,7 +787,13 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         sched: if opts.link.lockstep {
             Scheduler::lockstep(n)
         } else {
-            Scheduler::fixed_rate(n, start, Duration::from_secs_f64(1.0 / opts.link.rate_hz))
+            let s =
+                Scheduler::fixed_rate(n, start, Duration::from_secs_f64(1.0 / opts.link.rate_hz));
+            if opts.warm_up {
+                s.with_warm_up(crate::scheduler::WARM_UP_LEAD)
+            } else {
+                s
+            }
         },
         ticker,
         ready: vec![false; n],

@@ -48,6 +48,16 @@ struct Cli {
     /// Benchmark the control tick on synthetic states instead of connecting.
     #[arg(long)]
     bench: bool,
+    /// With --bench: one tick per control period (the model's control_rate_hz), the thread
+    /// asleep in between as in flight, instead of back to back (the hot loop).
+    #[arg(long, requires = "bench")]
+    bench_paced: bool,
+    /// Real time (and --bench-paced): no warm-up inference half a millisecond before each
+    /// control slot. The warm-up (its output dropped) brings ONNX Runtime's code and the
+    /// model's weights back into the caches after the loop slept, so the slot's inference is
+    /// not a cold one (70-120 us instead of 6-16 us at 50 Hz on a 2-core VM).
+    #[arg(long)]
+    no_warm_up: bool,
     /// Print the policy contract a model must follow (names, shapes, metadata keys) and exit.
     #[arg(long, conflicts_with_all = ["bench", "lockstep", "rate", "duration_s"])]
     contract: bool,
@@ -132,7 +142,10 @@ fn real_main() -> Result<()> {
     };
     let meta = policy.metadata().clone();
     if cli.bench {
-        let report = autopilot::bench::bench(&mut policy, cli.ticks)?;
+        let pace = cli.bench_paced.then_some(autopilot::bench::Pace {
+            warm_up: !cli.no_warm_up,
+        });
+        let report = autopilot::bench::bench(&mut policy, cli.ticks, pace)?;
         print!("{}", report.bench_figures());
         return Ok(());
     }
@@ -196,6 +209,7 @@ fn real_main() -> Result<()> {
         signing_key,
         policies_dir: Some(policies_dir),
         policy_crc32,
+        warm_up: !cli.no_warm_up,
     };
     let report = driver::run(&mut policy, &opts)?;
     print!("{}", report.figures());

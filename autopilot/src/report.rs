@@ -72,6 +72,9 @@ pub struct RunReport {
     /// answered again because the client sent them again (its answer or the request was lost).
     pub ftp_requests: u64,
     pub ftp_resent: u64,
+    /// Real time: warm-up inferences before the slots (`crate::scheduler::WARM_UP_LEAD`), not
+    /// counted in `inference`.
+    pub warm_ups: u64,
 }
 
 impl RunReport {
@@ -94,6 +97,7 @@ impl RunReport {
             policy_swaps_refused: 0,
             ftp_requests: 0,
             ftp_resent: 0,
+            warm_ups: 0,
         }
     }
 
@@ -121,6 +125,7 @@ impl RunReport {
         line("tick_p50_us", self.tick.figure(50.0));
         line("tick_p99_us", self.tick.figure(99.0));
         line("timer_slots", self.timer_slots.to_string());
+        line("warm_ups", self.warm_ups.to_string());
         line("non_finite_outputs", c.non_finite.to_string());
         line("out_of_range_outputs", c.out_of_range.to_string());
         line("inference_errors", c.inference_errors.to_string());
@@ -170,9 +175,10 @@ impl RunReport {
     pub fn bench_figures(&self) -> String {
         let c = &self.counters;
         format!(
-            "ticks: {}\nfaults: {}\ninference_p50_us: {}\ninference_p99_us: {}\ntick_p50_us: {}\ntick_p99_us: {}\ntick_max_us: {:.1}\n",
+            "ticks: {}\nfaults: {}\nwarm_ups: {}\ninference_p50_us: {}\ninference_p99_us: {}\ntick_p50_us: {}\ntick_p99_us: {}\ntick_max_us: {:.1}\n",
             self.tick.count(),
             c.faults,
+            self.warm_ups,
             self.inference.figure(50.0),
             self.inference.figure(99.0),
             self.tick.figure(50.0),

@@ -16,11 +16,30 @@ use std::time::{Duration, Instant};
 /// a vehicle that stops asking (mission done, crashed) costs this once.
 pub const BATCH_GATHER: Duration = Duration::from_millis(1);
 
+/// Real time: how long before each timer slot the policy runs once on the last observation,
+/// its output dropped ([`Step::WarmUp`]), so that the slot's inference finds ONNX Runtime's code
+/// and the model's weights in the caches. Measured (`autopilot --bench --bench-paced`, 50 Hz,
+/// 2026-12-24, a loaded 2-core VM): after 20 ms asleep an inference takes 70-120 us (p50), as
+/// long as one after streaming 64 MB through the caches between hot ticks (62 us, against 5.6
+/// us hot): the other processes' work evicts ONNX Runtime's code and data while the loop
+/// sleeps. Right after a warm-up it takes 8-16 us. The shorter the lead, the less time the
+/// caches have to go cold again (p50 15 us at 100 us of lead, 27 us at 250, 38 us at 500 in
+/// one run); 200 us leaves a cold warm-up (~0.1 ms) time to finish before the slot (design
+/// choice).
+pub const WARM_UP_LEAD: Duration = Duration::from_micros(200);
+
+/// Periods below this get no warm-up: ticks come often enough to keep the caches warm, and a
+/// warm-up would be a large share of the CPU (design choice; at 500 Hz and up).
+pub const WARM_UP_MIN_PERIOD: Duration = Duration::from_millis(2);
+
 /// What the driver does next.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Step<'a> {
     /// Nothing to run now.
     Idle,
+    /// Real time: the next slot is [`WARM_UP_LEAD`] away; run the policy once on the last
+    /// observations and drop its output (no command, not counted as a tick).
+    WarmUp,
     /// Lockstep fleet: a batch is due but vehicles answered last time have not sent their
     /// state yet; hand messages in until this instant at the latest, then poll again.
     Gather(Instant),
@@ -43,6 +62,10 @@ enum Mode {
         next_slot: Instant,
         /// End of the slot of the batch in progress: a command sent after it missed.
         slot_end: Option<Instant>,
+        /// How long before a slot to warm up (None: never).
+        warm_lead: Option<Duration>,
+        /// The warm-up of `next_slot` was asked for.
+        warmed: bool,
     },
 }
 
@@ -73,8 +96,24 @@ impl Scheduler {
                 period,
                 next_slot: start + period,
                 slot_end: None,
+                warm_lead: None,
+                warmed: false,
             },
         )
+    }
+
+    /// Real time: a [`Step::WarmUp`] `lead` before every slot, when the period is at least
+    /// [`WARM_UP_MIN_PERIOD`] and longer than `lead` (else none). No effect in lockstep.
+    pub fn with_warm_up(mut self, lead: Duration) -> Self {
+        if let Mode::FixedRate {
+            period, warm_lead, ..
+        } = &mut self.mode
+            && *period >= WARM_UP_MIN_PERIOD
+            && *period > lead
+        {
+            *warm_lead = Some(lead);
+        }
+        self
     }
 
     fn with_mode(n: usize, mode: Mode) -> Self {
@@ -92,6 +131,12 @@ impl Scheduler {
     pub fn poll_timeout(&self) -> Option<Instant> {
         match self.mode {
             Mode::Lockstep { gather_end } => gather_end,
+            Mode::FixedRate {
+                next_slot,
+                warm_lead: Some(lead),
+                warmed: false,
+                ..
+            } => Some(next_slot - lead),
             Mode::FixedRate { next_slot, .. } => Some(next_slot),
         }
     }
@@ -124,10 +169,20 @@ impl Scheduler {
                 period,
                 next_slot,
                 slot_end,
+                warm_lead,
+                warmed,
             } => {
                 if now < *next_slot {
+                    if let Some(lead) = *warm_lead
+                        && !*warmed
+                        && now + lead >= *next_slot
+                    {
+                        *warmed = true;
+                        return Step::WarmUp;
+                    }
                     return Step::Idle;
                 }
+                *warmed = false;
                 // Slots that ended while we were not ticking count as missed.
                 let behind = now.saturating_duration_since(*next_slot);
                 let skipped = (behind.as_nanos() / period.as_nanos().max(1)) as u64;
@@ -302,6 +357,39 @@ mod tests {
         assert_eq!(s.poll(t0 + ms(20), &[false]), Step::Run(&[]));
         s.batch_done(None, &[]);
         assert_eq!((s.missed_deadlines(), s.timer_slots()), (0, 2));
+    }
+
+    #[test]
+    fn fixed_rate_warms_up_once_a_lead_before_each_slot() {
+        let t0 = Instant::now();
+        let p = ms(20);
+        let lead = us(500);
+        let mut s = Scheduler::fixed_rate(1, t0, p).with_warm_up(lead);
+        // The driver wakes for the warm-up first, then for the slot.
+        assert_eq!(s.poll_timeout(), Some(t0 + p - lead));
+        assert_eq!(s.poll(t0 + ms(10), &[true]), Step::Idle);
+        assert_eq!(s.poll(t0 + p - lead, &[true]), Step::WarmUp);
+        assert_eq!(s.poll_timeout(), Some(t0 + p));
+        // Once per slot, however often the driver polls before it.
+        assert_eq!(s.poll(t0 + p - us(100), &[true]), Step::Idle);
+        assert_eq!(s.poll(t0 + p, &[true]), Step::Run(&[0]));
+        s.batch_done(Some(t0 + p + us(20)), &[0]);
+        assert_eq!(s.poll_timeout(), Some(t0 + 2 * p - lead));
+        // A driver that wakes late for the warm-up, still before the slot, warms up then.
+        assert_eq!(s.poll(t0 + 2 * p - us(50), &[true]), Step::WarmUp);
+        assert_eq!(s.poll(t0 + 2 * p, &[true]), Step::Run(&[0]));
+        s.batch_done(Some(t0 + 2 * p + us(20)), &[0]);
+        // One that wakes after the slot began runs the slot, without a warm-up.
+        assert_eq!(s.poll(t0 + 3 * p + us(10), &[true]), Step::Run(&[0]));
+        s.batch_done(Some(t0 + 3 * p + us(30)), &[0]);
+        // The warm-up counts as nothing: no slot, no deadline.
+        assert_eq!(s.timer_slots(), 3);
+        assert_eq!(s.missed_deadlines(), 0);
+        // Short periods and lockstep get none.
+        let fast = Scheduler::fixed_rate(1, t0, us(1000)).with_warm_up(lead);
+        assert_eq!(fast.poll_timeout(), Some(t0 + us(1000)));
+        let mut ls = Scheduler::lockstep(1).with_warm_up(lead);
+        assert_eq!(ls.poll(t0, &[true]), Step::Run(&[0]));
     }
 
     #[test]

@@ -392,6 +392,25 @@ fn bench_prints_latency_figures() -> Result<()> {
     let p99 = figure(&text, "tick_p99_us").context("tick_p99_us")?;
     let i50 = figure(&text, "inference_p50_us").context("inference_p50_us")?;
     assert!(0.0 < i50 && i50 <= p50 && p50 <= p99, "{text}");
+    assert_eq!(figure(&text, "warm_ups"), Some(0.0), "back to back: {text}");
+    // Paced as in flight (the model's 50 Hz, asleep in between): a warm-up before every tick
+    // (the 100 uncounted ones too), none with --no-warm-up; the figures are there either way.
+    for (flag, warm) in [(None, 120.0), (Some("--no-warm-up"), 0.0)] {
+        let mut c = Command::new(bin("autopilot"));
+        c.arg("--policy")
+            .arg(&model)
+            .args(["--bench", "--bench-paced", "--ticks", "20"]);
+        c.args(flag);
+        let out = run_with_timeout(c, Duration::from_secs(60))?;
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{flag:?}: {text}");
+        assert_eq!(figure(&text, "ticks"), Some(20.0), "{flag:?}: {text}");
+        assert_eq!(figure(&text, "warm_ups"), Some(warm), "{flag:?}: {text}");
+        assert!(
+            figure(&text, "inference_p50_us").is_some_and(|v| v > 0.0),
+            "{text}"
+        );
+    }
     // A faulty model cannot be benchmarked: it says why.
     let nan = make_model(&dir, "nan")?;
     let mut c = Command::new(bin("autopilot"));
