@@ -15,7 +15,7 @@ policy=${POLICY:-policies/uav.onnx}
 gcs_port=${GCS_PORT:-14550}
 base=${POLICY_PORT:-24600}
 [[ -f "$policy" ]] || { echo "fleet: no $policy" >&2; exit 1; }
-(( n >= 1 && n <= 64 )) || { echo "fleet: N must be 1..64" >&2; exit 1; }
+(( n >= 1 && n <= 255 )) || { echo "fleet: N must be 1..255" >&2; exit 1; }
 # Ports as sitl assigns them (base + i, skipping the GCS port).
 port_of() {
   local p=$((base + $1))

@@ -67,6 +67,12 @@ pub fn policy_port(base: u16, gcs_port: u16, i: usize) -> Option<u16> {
     }
 }
 
+/// The GCS port vehicle `i` binds if it is free: PX4 SITL's `udp_gcs_port_local`, 18570 + i
+/// (`ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink`); 255 vehicles end at 18824.
+pub fn gcs_port_of(i: usize) -> u16 {
+    u16::try_from(18_570 + i).unwrap_or(0)
+}
+
 struct Inbound {
     vehicle: usize,
     link: Link,
@@ -232,14 +238,11 @@ async fn bind_links(
     cfg: &DriverConfig,
     tx: mpsc::UnboundedSender<Inbound>,
 ) -> anyhow::Result<Vec<Sockets>> {
-    let mut socks = Vec::with_capacity(vehicles.len());
+    // The policy sockets first: their ports are the layout the autopilot numbers by
+    // (`autopilot --vehicles N`), while a GCS socket whose 18570 + i is taken (by another
+    // vehicle's policy port of a base near 18570, or another program) takes an ephemeral one.
+    let mut policies = Vec::with_capacity(vehicles.len());
     for (i, v) in vehicles.iter().enumerate() {
-        let gcs = match UdpSocket::bind((cfg.gcs_bind, 18570 + i as u16)).await {
-            Ok(s) => s,
-            Err(_) => UdpSocket::bind((cfg.gcs_bind, 0))
-                .await
-                .with_context(|| format!("cannot bind the GCS link on {}", cfg.gcs_bind))?,
-        };
         let pport =
             policy_port(cfg.autopilot_port, cfg.gcs_port, i).context("policy port overflow")?;
         let policy = UdpSocket::bind(("127.0.0.1", pport))
@@ -250,6 +253,16 @@ async fn bind_links(
                     v.sysid()
                 )
             })?;
+        policies.push(policy);
+    }
+    let mut socks = Vec::with_capacity(vehicles.len());
+    for (i, policy) in policies.into_iter().enumerate() {
+        let gcs = match UdpSocket::bind((cfg.gcs_bind, gcs_port_of(i))).await {
+            Ok(s) => s,
+            Err(_) => UdpSocket::bind((cfg.gcs_bind, 0))
+                .await
+                .with_context(|| format!("cannot bind the GCS link on {}", cfg.gcs_bind))?,
+        };
         let gcs = Arc::new(gcs);
         let policy = Arc::new(policy);
         for (sock, link) in [(gcs.clone(), Link::Gcs), (policy.clone(), Link::Policy)] {
@@ -506,6 +519,16 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         tot.missions_completed += s.missions_completed;
         tot.last_mission_time_s += s.last_mission_time_s;
     }
+    // Per-vehicle counts, so that a fleet run shows that every vehicle took part (the totals
+    // above hide one vehicle left on its pad).
+    let flown_by_policy = vehicles
+        .iter()
+        .filter(|v| v.stats().steps_flown_by_policy > 0)
+        .count();
+    let airborne = vehicles
+        .iter()
+        .filter(|v| v.armed() && !v.state().on_ground)
+        .count();
     let done = tot.missions_completed.max(1) as f64;
     let sim_s = vehicles.iter().map(|v| v.sim_us()).min().unwrap_or(0) as f64 * 1e-6;
     vec![
@@ -532,6 +555,8 @@ pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
         signing_line("gcs", &signing[0]),
         signing_line("policy", &signing[1]),
         format!("steps_flown_by_policy: {}", tot.steps_flown_by_policy),
+        format!("vehicles_flown_by_policy: {flown_by_policy}"),
+        format!("vehicles_airborne: {airborne}"),
         format!("gates_passed: {}", tot.gates_passed),
         format!("gates_passed_by_policy: {}", tot.gates_passed_by_policy),
         format!("crashes: {}", tot.crashes),

@@ -76,6 +76,13 @@ mod tests {
         assert_eq!(p[0], Vector3::zeros());
         assert_eq!(p[1], Vector3::new(0.0, 3.0, 0.0));
         assert_eq!(p[2], Vector3::new(3.0, 0.0, 0.0));
+        // 255 in the open world fill rings 0-7 (the 15 x 15 square, 225 pads) and 30 of ring 8.
+        let all = start_positions(&w, 255).unwrap();
+        assert_eq!(all[..25], p[..]);
+        assert!(
+            all.iter()
+                .all(|a| a.x.abs().max(a.y.abs()) <= 8.0 * FLEET_SPACING_M)
+        );
         // 25 pads fill the 5 x 5 square of rings 0-2 exactly.
         for (i, a) in p.iter().enumerate() {
             assert!(a.x.abs() <= 6.0 && a.y.abs() <= 6.0, "{a}");
@@ -95,8 +102,17 @@ mod tests {
                 assert!(w.clearance_m(&above) >= PAD_CLEARANCE_M, "seed {seed}: {a}");
                 assert!(a.norm() <= 45f64.sqrt() + 1e-9, "seed {seed}: {a}");
             }
-            // 64 still fit, further out along the streets.
-            assert_eq!(start_positions(&w, 64).unwrap().len(), 64);
+            // A whole MAVLink fleet (255, `sitl --vehicles 255`) still fits, further out along
+            // the streets, every pad distinct and clear.
+            let all = start_positions(&w, 255).unwrap();
+            assert_eq!(all.len(), 255);
+            for (i, a) in all.iter().enumerate() {
+                let above = a - Vector3::new(0.0, 0.0, 0.5);
+                assert!(w.clearance_m(&above) >= PAD_CLEARANCE_M, "seed {seed}: {a}");
+                for b in &all[..i] {
+                    assert!((a - b).norm() >= FLEET_SPACING_M - 1e-9, "seed {seed}: {a}");
+                }
+            }
         }
     }
 

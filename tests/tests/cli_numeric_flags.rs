@@ -73,9 +73,11 @@ fn sitl_physics_rate_zero_control_rate_zero_duration_nan_udp_zero_are_refused() 
     for v in ["0", "255"] {
         refused("sitl", &["--sysid", v], "--sysid")?;
     }
-    for v in ["0", "65"] {
+    for v in ["0", "256"] {
         refused("sitl", &["--vehicles", v], "--vehicles")?;
     }
+    // Vehicle i has system id --sysid + i, and MAVLink's ends at 255.
+    refused("sitl", &["--sysid", "2", "--vehicles", "255"], "--sysid")?;
     refused("sitl", &["--home", "nan,8,400"], "--home")?;
     Ok(())
 }

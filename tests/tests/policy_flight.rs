@@ -184,6 +184,63 @@ fn one_autopilot_process_flies_a_fleet_with_batched_inference() -> Result<()> {
     Ok(())
 }
 
+/// Issue 19: a whole MAVLink fleet, 255 vehicles (system ids 1-255) in one `sitl` and one
+/// `autopilot --vehicles 255` serving all of them with batched inference, in lockstep, on ports
+/// numbered from a free block. Six seconds of the default mission: every vehicle arms, climbs
+/// and is flown by the policy; none is left on its pad. Counts only, no speed: the figures of
+/// this run are `make bench`'s (`fleet255_*`).
+///
+/// Two vehicles of the outermost ring (sysids 236 and 244, 24 m from home) are put down by
+/// the shipped policy, which was trained from starts near home; the own controller flies all
+/// 255 (README, "Several vehicles"). The bound is that known count, so that any further crash
+/// fails.
+#[test]
+fn one_autopilot_flies_255_vehicles_of_one_sitl() -> Result<()> {
+    let n: u16 = 255;
+    let dir = scratch_dir("policy_flight_fleet_255");
+    // The block's last port is the GCS port: above every policy port, so none is skipped.
+    let first = free_udp_port_block(n + 1);
+    let (base, gcs) = (first.to_string(), (first + n).to_string());
+    let mut s = Command::new(bin("sitl"));
+    s.args(["--udp", &gcs])
+        .args(["--autopilot-port", &base, "--vehicles", &n.to_string()])
+        .args(["--default-mission", "--lockstep", "--wait-for-policy"])
+        .args(["--auto-start", "--duration-s", "6"]);
+    let mut sitl = Proc::spawn("sitl", s, &dir)?;
+    let mut a = Command::new(bin("autopilot"));
+    a.arg("--policy")
+        .arg(repo_root().join("policies/uav.onnx"))
+        .args(["--lockstep", "--quiet", "--sysid", "1"])
+        .args(["--vehicles", &n.to_string()])
+        .args(["--connect", &format!("udpout:127.0.0.1:{base}")]);
+    let mut ap = Proc::spawn("autopilot", a, &dir)?;
+    // A deadline for a hung run, not a speed goal.
+    sitl.wait(
+        "255 vehicles: six seconds of flight",
+        Duration::from_secs(900),
+    )?;
+    let _ = ap.interrupt(Duration::from_secs(30));
+    let out = std::fs::read_to_string(dir.join("sitl.stdout")).context("sitl.stdout")?;
+    let ap_out =
+        std::fs::read_to_string(dir.join("autopilot.stdout")).context("autopilot.stdout")?;
+    let what = format!("sitl:\n{out}\nautopilot:\n{ap_out}");
+    let n = f64::from(n);
+    assert_eq!(figure(&out, "vehicles"), Some(n), "{what}");
+    assert_eq!(figure(&ap_out, "links"), Some(n), "{what}");
+    assert_eq!(figure(&ap_out, "refused"), Some(0.0), "{what}");
+    assert_eq!(figure(&out, "vehicles_flown_by_policy"), Some(n), "{what}");
+    let airborne = figure(&out, "vehicles_airborne").unwrap_or(0.0);
+    let crashes = figure(&out, "crashes").unwrap_or(f64::INFINITY);
+    assert_eq!(airborne + crashes, n, "a vehicle stayed on its pad: {what}");
+    assert!(crashes <= 2.0, "{what}");
+    // One inference served many vehicles.
+    let ticks = figure(&ap_out, "ticks").unwrap_or(0.0);
+    let inferences = figure(&ap_out, "inferences").unwrap_or(f64::INFINITY);
+    assert!(ticks >= 100.0 * n, "{what}");
+    assert!(inferences * 10.0 < ticks, "{what}");
+    Ok(())
+}
+
 /// Issue 16, item 1: anyone on the host could take the motors (a rogue process sending all
 /// motors at 0 to the policy port crashed the vehicle in 1.25 s; the port also took ARM,
 /// PARAM_SET and mode changes). Now the policy link is bound to the autopilot first heard: the

@@ -47,9 +47,10 @@ struct RunArgs {
     /// MAVLink system id of the first vehicle (the others follow).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=254))]
     sysid: u8,
-    /// Number of vehicles (sysids sysid..sysid+N-1): the first at home, the others on a 3 m
-    /// grid around it, nearest first, on pads at least 2 m from any building.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=64))]
+    /// Number of vehicles, 1 to 255 (sysids sysid..sysid+N-1, at most 255: MAVLink's system id
+    /// is a byte): the first at home, the others on a 3 m grid around it, nearest first, on
+    /// pads at least 2 m from any building.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=255))]
     vehicles: u8,
     /// Vehicle preset: a built-in name (px4_quad, crazyflie) or a TOML file.
     #[arg(long, default_value = DEFAULT_PRESET)]
@@ -207,6 +208,16 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_micros() as u64)
         .unwrap_or(0);
+    // Vehicle i has system id --sysid + i; MAVLink's system id is one byte (0 is broadcast).
+    let last_sysid = u16::from(args.sysid) + u16::from(args.vehicles) - 1;
+    if last_sysid > 255 {
+        bail!(
+            "--sysid {} --vehicles {}: the last vehicle's system id would be {last_sysid}, beyond MAVLink's 255 (at most {} vehicles from this --sysid)",
+            args.sysid,
+            args.vehicles,
+            256 - u16::from(args.sysid)
+        );
+    }
     let mut home = match &args.home {
         Some(h) => parse_home(h)?,
         None => PX4_SITL_HOME,
