@@ -77,6 +77,43 @@ pub fn free_udp_port_block(n: u16) -> u16 {
     panic!("no block of {n} free UDP ports");
 }
 
+/// `n` consecutive free UDP ports below the kernel's ephemeral range
+/// (`/proc/sys/net/ipv4/ip_local_port_range`, 32768 by default), for blocks too long for
+/// [`free_udp_port_block`]: an ephemeral block of 256 ports is soon hit by another test's
+/// `bind(0)` between the check and the bind (issue 19, `sitl --vehicles 255`). The block keeps
+/// clear of PX4's SITL ports (14540-14800, 18570-18830) and starts at a base drawn from the
+/// process id and the clock, so that tests running at once pick different ones.
+pub fn free_udp_port_block_below_ephemeral(n: u16) -> u16 {
+    let low: u32 = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(32768);
+    let (first, last) = (20_000u32, low.saturating_sub(u32::from(n) + 1));
+    assert!(last > first, "no room for {n} ports below {low}");
+    let mut x = u64::from(std::process::id())
+        ^ std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+    for _ in 0..200 {
+        // SplitMix64's step: a fresh base each try.
+        x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = x;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        let base = first + (z % u64::from(last - first)) as u32;
+        let Ok(base) = u16::try_from(base) else {
+            continue;
+        };
+        let ok = (0..n).all(|i| UdpSocket::bind(("127.0.0.1", base + i)).is_ok());
+        if ok {
+            return base;
+        }
+    }
+    panic!("no block of {n} free UDP ports below {low}");
+}
+
 /// A scratch folder for one test, under `target/` (removed and made anew).
 pub fn scratch_dir(test: &str) -> PathBuf {
     let d = profile_dir().join("it-scratch").join(test);

@@ -12,7 +12,8 @@
 
 use anyhow::{Context, Result};
 use integration_tests::{
-    Proc, bin, figure, free_udp_port, free_udp_port_block, repo_root, scratch_dir,
+    Proc, bin, figure, free_udp_port, free_udp_port_block, free_udp_port_block_below_ephemeral,
+    repo_root, scratch_dir,
 };
 use std::process::Command;
 use std::time::Duration;
@@ -199,7 +200,7 @@ fn one_autopilot_flies_255_vehicles_of_one_sitl() -> Result<()> {
     let n: u16 = 255;
     let dir = scratch_dir("policy_flight_fleet_255");
     // The block's last port is the GCS port: above every policy port, so none is skipped.
-    let first = free_udp_port_block(n + 1);
+    let first = free_udp_port_block_below_ephemeral(n + 1);
     let (base, gcs) = (first.to_string(), (first + n).to_string());
     let mut s = Command::new(bin("sitl"));
     s.args(["--udp", &gcs])
