@@ -155,6 +155,8 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         None => None,
     };
 
+    // The policy datagram being packed (`flush`), kept from turn to turn.
+    let mut packed = Vec::with_capacity(MAX_POLICY_DATAGRAM);
     let start = Instant::now();
     let epoch_us = SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -193,7 +195,14 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         for v in vehicles.iter_mut() {
             v.handle_wall_time(wall_us);
         }
-        flush(&mut vehicles, &mut socks, &mut tlog, epoch_us, wall_us);
+        flush(
+            &mut vehicles,
+            &mut socks,
+            &mut tlog,
+            epoch_us,
+            wall_us,
+            &mut packed,
+        );
 
         if let Some(e) = end_sim_us
             && vehicles.iter().all(|v| v.sim_us() >= e)
@@ -418,14 +427,29 @@ fn deliver(
     }
 }
 
+/// Most bytes of policy-link frames packed into one datagram (design choice: an Ethernet
+/// MTU's UDP payload, 1472 bytes, less margin; the link is loopback, where a datagram could be
+/// far larger, but a state and its sensors, about 150 bytes, are what is sent).
+pub const MAX_POLICY_DATAGRAM: usize = 1400;
+
+/// Sends what the vehicles queued. Ground-station frames go one per datagram, as PX4's
+/// `Mavlink::send_finish` sends each message (`src/modules/mavlink/mavlink_main.cpp`). The
+/// policy link's frames of one vehicle and one turn (a state: HIL_STATE_QUATERNION and
+/// HIL_SENSOR) share a datagram up to [`MAX_POLICY_DATAGRAM`]: MAVLink over UDP is a byte
+/// stream cut into datagrams, and the autopilot's reader (the mavlink crate's, which buffers
+/// a datagram and parses frame after frame from it) and pymavlink's `parse_buffer` read
+/// several frames from one. Issue 19: with 255 vehicles sendto was 43 % of sitl's time, most
+/// of it the receiver's side of loopback delivery (a wakeup per datagram).
 fn flush(
     vehicles: &mut [Vehicle],
     socks: &mut [Sockets],
     tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
     epoch_us: u64,
     wall_us: u64,
+    packed: &mut Vec<u8>,
 ) {
     for (v, s) in vehicles.iter_mut().zip(socks.iter()) {
+        packed.clear();
         while let Some((link, bytes)) = v.poll_transmit() {
             match link {
                 Link::Gcs => {
@@ -438,10 +462,17 @@ fn flush(
                 }
                 Link::Policy => {
                     if let Some(p) = s.policy_peer {
-                        let _ = s.policy.try_send_to(&bytes, p);
+                        if !packed.is_empty() && packed.len() + bytes.len() > MAX_POLICY_DATAGRAM {
+                            let _ = s.policy.try_send_to(packed, p);
+                            packed.clear();
+                        }
+                        packed.extend_from_slice(&bytes);
                     }
                 }
             }
+        }
+        if let (false, Some(p)) = (packed.is_empty(), s.policy_peer) {
+            let _ = s.policy.try_send_to(packed, p);
         }
     }
 }
