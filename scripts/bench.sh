@@ -37,6 +37,21 @@ if [[ -f policies/uav.onnx ]]; then
     | sed 's/^/fleet16_/'
 fi
 
+echo "# fleets (issue 19): the own controller, lockstep, the default open mission flown to its end by 16, 64 and 255 vehicles in one sitl (goal: 255 at >= 100x real time)"
+for n in 16 64 255; do
+  "$bin/sitl" --vehicles "$n" --lockstep --default-mission --auto-start --exit-when-done \
+    --udp 24556 --autopilot-port 24700 2>/dev/null \
+    | sed -n -e "s/^realtime_factor: \(.*\)/fleet_own${n}_realtime_factor: \1 x/p" \
+      -e "s/^missions_completed: \(.*\)/fleet_own${n}_missions_completed: \1 missions/p"
+done
+
+echo "# fleet (issue 19): 255 vehicles flown by one batched autopilot (one inference per tick for all the states waiting), lockstep, the default open mission (goal >= 20x real time)"
+if [[ -f policies/uav.onnx ]]; then
+  GCS_PORT=24558 POLICY_PORT=25000 scripts/fleet.sh 255 open 1 2>/dev/null \
+    | sed -n -e 's/^realtime_factor: \(.*\)/fleet255_realtime_factor: \1 x/p' \
+      -e 's/^\(missions_completed\|crashes\|links\|inferences\|ticks\): \(.*\)/fleet255_\1: \2/p'
+fi
+
 echo "# policy runtime: the control tick (goal tick_p99_us <= 50)"
 policy=policies/uav.onnx
 if [[ ! -f "$policy" ]]; then
