@@ -133,3 +133,21 @@ fn lockstep_states_and_commands_and_the_mission_reach_the_autopilot() -> Result<
     );
     Ok(())
 }
+
+/// Issue 19: a state and its sensors leave the vehicle in one datagram (one sendto per state
+/// instead of one per frame, which with 255 vehicles was most of sitl's time), and the frames
+/// in it are whole: pymavlink, reading the policy port as the autopilot does, finds each
+/// HIL_STATE_QUATERNION with its HIL_SENSOR.
+#[test]
+fn a_state_and_its_sensors_share_one_datagram() -> Result<()> {
+    let (mut sitl, _, ap_port, _) = integration_tests::spawn_sitl("sitl_policy_datagram", &[])?;
+    let out = run_py(
+        "policy_datagram_check.py",
+        &[&ap_port.to_string()],
+        Duration::from_secs(120),
+    )?;
+    assert_eq!(figure(&out, "packed_states"), Some(20.0), "{out}");
+    let status = sitl.interrupt(Duration::from_secs(10))?;
+    assert!(status.success(), "{status}");
+    Ok(())
+}
