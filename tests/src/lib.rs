@@ -360,3 +360,62 @@ pub fn sitl_checks(script: &str, test: &str, names: &[&str], extra: &[&str]) -> 
     anyhow::ensure!(status.success(), "sitl exited with {status}");
     Ok(out)
 }
+
+/// What [`lockstep_flight`] left: sitl's and the autopilot's stdout, the autopilot's stderr and
+/// exit code.
+pub struct Flight {
+    pub sitl: String,
+    pub ap_out: String,
+    pub ap_err: String,
+    pub ap_code: Option<i32>,
+}
+
+/// Flies `sitl` (lockstep, waiting for the policy, the default mission started at once,
+/// exiting when done or after `duration_s` of simulation) with `sitl_args` against one
+/// `autopilot --policy POLICY --lockstep` (`policy`: a path in the repository) with
+/// `ap_args`; the caller gives the ports (`--autopilot-port` to sitl, `--connect` to the
+/// autopilot). Once sitl has ended the autopilot is interrupted (one that already ended, e.g.
+/// after refusing the vehicle, keeps its own exit code).
+pub fn lockstep_flight(
+    test: &str,
+    policy: &str,
+    sitl_args: &[&str],
+    ap_args: &[&str],
+    duration_s: u32,
+) -> Result<Flight> {
+    let dir = scratch_dir(test);
+    let mut s = Command::new(bin("sitl"));
+    s.args(["--udp", &free_udp_port().to_string()])
+        .args(sitl_args)
+        .args([
+            "--default-mission",
+            "--lockstep",
+            "--wait-for-policy",
+            "--auto-start",
+            "--exit-when-done",
+        ])
+        .args(["--duration-s", &duration_s.to_string()]);
+    let mut sitl = Proc::spawn("sitl", s, &dir)?;
+    let mut a = Command::new(bin("autopilot"));
+    a.arg("--policy")
+        .arg(repo_root().join(policy))
+        .args(["--lockstep", "--quiet"])
+        .args(ap_args);
+    let mut ap = Proc::spawn("autopilot", a, &dir)?;
+    // A deadline for a hung flight, not a speed goal: lockstep flights take as many steps on
+    // any machine, only their wall time grows with the load.
+    sitl.wait(
+        &format!("{test}: the end of the flight"),
+        Duration::from_secs(600),
+    )?;
+    let ap_code = ap.interrupt(Duration::from_secs(10))?.code();
+    let read = |name: &str| {
+        std::fs::read_to_string(dir.join(name)).with_context(|| format!("{test}: {name}"))
+    };
+    Ok(Flight {
+        sitl: read("sitl.stdout")?,
+        ap_out: read("autopilot.stdout")?,
+        ap_err: read("autopilot.stderr")?,
+        ap_code,
+    })
+}

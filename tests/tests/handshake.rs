@@ -5,64 +5,23 @@
 //! no command ever reaches the vehicle; `--allow-mismatch` flies it; against the default preset
 //! it flies as before.
 
-use anyhow::{Context, Result};
-use integration_tests::{Proc, bin, figure, free_udp_port, repo_root, scratch_dir};
-use std::process::Command;
-use std::time::Duration;
+use anyhow::Result;
+use integration_tests::{Flight, figure, free_udp_port, lockstep_flight};
 
-/// What one run left: sitl's and the autopilot's stdout, the autopilot's stderr and exit code.
-struct Run {
-    sitl: String,
-    ap_out: String,
-    ap_err: String,
-    ap_code: Option<i32>,
-}
-
-/// `sitl` (lockstep, waiting for the policy, the default mission started at once, 20 s of
-/// simulation) with `sitl_args`, and `autopilot --policy policies/uav.onnx --lockstep` with
-/// `ap_args`, each to its end.
-fn run(test: &str, sitl_args: &[&str], ap_args: &[&str]) -> Result<Run> {
-    let dir = scratch_dir(test);
+/// `sitl` (20 s of simulation) with `sitl_args` and `autopilot --policy policies/uav.onnx
+/// --lockstep` with `ap_args`, each to its end ([`lockstep_flight`]).
+fn run(test: &str, sitl_args: &[&str], ap_args: &[&str]) -> Result<Flight> {
     let port = free_udp_port().to_string();
-    let mut s = Command::new(bin("sitl"));
-    s.args(["--udp", &free_udp_port().to_string()])
-        .args(["--autopilot-port", &port])
-        .args(sitl_args)
-        .args([
-            "--default-mission",
-            "--lockstep",
-            "--wait-for-policy",
-            "--auto-start",
-            "--exit-when-done",
-        ])
-        .args(["--duration-s", "20"]);
-    let mut sitl = Proc::spawn("sitl", s, &dir)?;
-    let mut a = Command::new(bin("autopilot"));
-    a.arg("--policy")
-        .arg(repo_root().join("policies/uav.onnx"))
-        .args(["--lockstep", "--quiet"])
-        .args(["--connect", &format!("udpout:127.0.0.1:{port}")])
-        .args(ap_args);
-    let mut ap = Proc::spawn("autopilot", a, &dir)?;
-    // Deadlines for a hang, not speed goals.
-    sitl.wait(&format!("{test}: sitl's end"), Duration::from_secs(300))?;
-    let ap_code = match ap.wait(
-        &format!("{test}: the autopilot's end"),
-        Duration::from_secs(15),
-    ) {
-        Ok(status) => status.code(),
-        // Still flying a finished vehicle: it would stop 3 s after the vehicle fell silent.
-        Err(_) => ap.interrupt(Duration::from_secs(10))?.code(),
-    };
-    let read = |name: &str| {
-        std::fs::read_to_string(dir.join(name)).with_context(|| format!("{test}: {name}"))
-    };
-    Ok(Run {
-        sitl: read("sitl.stdout")?,
-        ap_out: read("autopilot.stdout")?,
-        ap_err: read("autopilot.stderr")?,
-        ap_code,
-    })
+    let connect = format!("udpout:127.0.0.1:{port}");
+    let sitl: Vec<&str> = ["--autopilot-port", port.as_str()]
+        .into_iter()
+        .chain(sitl_args.iter().copied())
+        .collect();
+    let ap: Vec<&str> = ["--connect", connect.as_str()]
+        .into_iter()
+        .chain(ap_args.iter().copied())
+        .collect();
+    lockstep_flight(test, "policies/uav.onnx", &sitl, &ap, 20)
 }
 
 #[test]

@@ -13,7 +13,7 @@
 use anyhow::{Context, Result};
 use integration_tests::{
     Proc, bin, figure, free_udp_port, free_udp_port_block, free_udp_port_block_below_ephemeral,
-    repo_root, scratch_dir,
+    lockstep_flight, repo_root, scratch_dir,
 };
 use std::process::Command;
 use std::time::Duration;
@@ -32,36 +32,8 @@ fn flight_of(
     sitl_args: &[&str],
     ap_args: &[&str],
 ) -> Result<(String, String)> {
-    let dir = scratch_dir(test);
-    let mut s = Command::new(bin("sitl"));
-    s.args(["--udp", &free_udp_port().to_string()])
-        .args(sitl_args)
-        .args([
-            "--default-mission",
-            "--lockstep",
-            "--wait-for-policy",
-            "--auto-start",
-            "--exit-when-done",
-        ])
-        .args(["--duration-s", "300"]);
-    let mut sitl = Proc::spawn("sitl", s, &dir)?;
-    let mut a = Command::new(bin("autopilot"));
-    a.arg("--policy")
-        .arg(repo_root().join(policy))
-        .args(["--lockstep", "--quiet"])
-        .args(ap_args);
-    let mut ap = Proc::spawn("autopilot", a, &dir)?;
-    // A deadline for a hung flight, not a speed goal: lockstep flights take as many steps on
-    // any machine, only their wall time grows with the load.
-    sitl.wait(
-        &format!("{test}: the end of the flight"),
-        Duration::from_secs(600),
-    )?;
-    let _ = ap.interrupt(Duration::from_secs(10));
-    let read = |name: &str| {
-        std::fs::read_to_string(dir.join(name)).with_context(|| format!("{test}: {name}"))
-    };
-    Ok((read("sitl.stdout")?, read("autopilot.stdout")?))
+    let f = lockstep_flight(test, policy, sitl_args, ap_args, 300)?;
+    Ok((f.sitl, f.ap_out))
 }
 
 fn fly(world: &str, seed: &str) -> Result<String> {

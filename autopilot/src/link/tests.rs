@@ -256,18 +256,7 @@ fn heartbeat_at_1_hz_and_interval_retried_until_acked() {
             }
         }
         if t == 2500 {
-            link.handle_message(
-                t,
-                &vehicle_header(),
-                &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-                    command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                    result: MavResult::MAV_RESULT_ACCEPTED,
-                    progress: 0,
-                    result_param2: 0,
-                    target_system: S,
-                    target_component: AUTOPILOT_COMPID,
-                }),
-            );
+            link.handle_message(t, &vehicle_header(), &interval_ack());
             // States flow from now on.
             link.handle_message(t, &vehicle_header(), &state_msg(1, [0.0; 3]));
         }
