@@ -32,7 +32,7 @@ struct Timed<'a> {
 }
 
 impl Actor for Timed<'_> {
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
+    fn act(&mut self, obs: &[f32]) -> Result<[f32; ACT_DIM], RuntimeError> {
         let t0 = Instant::now();
         let r = self.policy.run(obs);
         self.hist.record(t0.elapsed());
@@ -97,6 +97,7 @@ fn ready_link(policy: &Policy, rate_hz: f64) -> Result<(PolicyLink, MavHeader, G
         // The bench's synthetic vehicle does not describe itself: no handshake.
         expect: None,
         allow_mismatch: false,
+        obs_stack: policy.input_dim() / OBS_DIM,
     });
     let home = mission::PX4_SITL_HOME;
     let vehicle = MavHeader {
@@ -177,7 +178,7 @@ pub fn bench(policy: &mut Policy, ticks: u64, pace: Option<Pace>) -> Result<RunR
             let lead = crate::scheduler::WARM_UP_LEAD;
             if p.warm_up && period >= crate::scheduler::WARM_UP_MIN_PERIOD && period > lead {
                 sleep_until(due - lead);
-                let _ = policy.run(link.last_observation());
+                let _ = policy.run(link.policy_input());
                 report.warm_ups += 1;
             }
             sleep_until(due);

@@ -212,10 +212,13 @@ impl Ticker {
     /// row, or the batch of all the links), and drops the output: no command goes out, and it
     /// is not timed as an inference. Before any tick the rows are zeros.
     fn warm_up(&mut self, n: usize, report: &mut RunReport, policy: &mut Policy) {
+        let d = policy.input_dim();
+        if self.obs.len() != n * d {
+            // A swapped-in model of another stack (one link: fleets do not swap).
+            self.obs = vec![0.0; n * d];
+        }
         let _ = if n == 1 {
-            let mut row = [0.0f32; OBS_DIM];
-            row.copy_from_slice(&self.obs[..OBS_DIM]);
-            policy.run(&row).map(|_| ())
+            policy.run(&self.obs[..d]).map(|_| ())
         } else {
             policy.run_batch(&self.obs, n, &mut self.act)
         };
@@ -239,23 +242,30 @@ impl Ticker {
         // last observation, and its output is dropped): ONNX Runtime may round a row
         // differently with another batch size or position, and a fleet's flight should not
         // depend on which states happened to arrive together.
+        // The policy's input rows: the observation, or the stack of the last ones.
+        let n = slots.len();
+        let d = policy.input_dim();
+        if self.obs.len() != n * d {
+            // A swapped-in model of another stack (one link: fleets do not swap).
+            self.obs = vec![0.0; n * d];
+        }
         for &i in due {
             let s = &mut slots[i];
             if s.link.prepare(now_ms) {
-                self.obs[i * OBS_DIM..(i + 1) * OBS_DIM].copy_from_slice(s.link.last_observation());
-                self.members.push(i);
+                let input = s.link.policy_input();
+                if input.len() == d {
+                    self.obs[i * d..(i + 1) * d].copy_from_slice(input);
+                    self.members.push(i);
+                }
             }
         }
         if self.members.is_empty() {
             return None;
         }
-        let n = slots.len();
         let t_inf = Instant::now();
         let res = if n == 1 {
-            let mut row = [0.0f32; OBS_DIM];
-            row.copy_from_slice(&self.obs[..OBS_DIM]);
             policy
-                .run(&row)
+                .run(&self.obs[..d])
                 .map(|a| self.act[..ACT_DIM].copy_from_slice(&a))
         } else {
             policy.run_batch(&self.obs, n, &mut self.act)
@@ -768,7 +778,7 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
     let start = Instant::now();
     let ticker = Ticker {
         start,
-        obs: vec![0.0; n * OBS_DIM],
+        obs: vec![0.0; n * OBS_DIM * opts.link.obs_stack.max(1)],
         act: vec![0.0; n * ACT_DIM],
         members: Vec::with_capacity(n),
         answered: Vec::with_capacity(n),

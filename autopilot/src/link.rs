@@ -42,7 +42,7 @@
 //!   [`LinkConfig::allow_mismatch`] flies anyway, with a warning.
 
 use crate::contract::{
-    ACT_DIM, ActionCheck, ModelMetadata, OBS_DIM, ObservationInput, VehicleView,
+    ACT_DIM, ActionCheck, ModelMetadata, OBS_DIM, ObsStack, ObservationInput, VehicleView,
     action_to_motor_command, write_observation,
 };
 use crate::handshake::{Handshake, Refusal, StreamCheck};
@@ -95,6 +95,9 @@ pub struct LinkConfig {
     pub expect: Option<ModelMetadata>,
     /// Fly a vehicle the handshake refused, with a warning (`--allow-mismatch`).
     pub allow_mismatch: bool,
+    /// Observations in the policy's input (the model's `obs_stack`, contract version 2; 1 for
+    /// a version-1 model).
+    pub obs_stack: usize,
 }
 
 /// The handshake's outcome on a link.
@@ -110,17 +113,24 @@ pub enum Verdict {
     Refused(Refusal),
 }
 
-/// What maps an observation to a raw action: the ONNX policy in the binary, anything in tests.
+/// What maps a policy input (the observation, or the stack of the last ones: see
+/// [`PolicyLink::policy_input`]) to a raw action: the ONNX policy in the binary, anything in
+/// tests.
 pub trait Actor {
-    /// The raw (unchecked) action for one observation.
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError>;
+    /// The raw (unchecked) action for one input row.
+    fn act(&mut self, input: &[f32]) -> Result<[f32; ACT_DIM], RuntimeError>;
 }
 
 impl Actor for crate::runtime::Policy {
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
-        self.run(obs)
+    fn act(&mut self, input: &[f32]) -> Result<[f32; ACT_DIM], RuntimeError> {
+        self.run(input)
     }
 }
+
+/// A state more than this many control periods after the last one the stack took restarts the
+/// stack (a gap: the link waited, the stream stalled): the frames before it are not the recent
+/// past the policy was trained on.
+pub const STACK_GAP_PERIODS: f64 = 3.0;
 
 /// Why no command is sent now.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -248,6 +258,10 @@ pub struct PolicyLink {
     last_answered_time_usec: Option<u64>,
     last_action: [f32; ACT_DIM],
     obs: [f32; OBS_DIM],
+    /// The policy's input: the last `cfg.obs_stack` observations (`crate::contract::stack`).
+    stack: ObsStack,
+    /// `time_usec` of the newest state in `stack`.
+    stack_time_usec: Option<u64>,
     /// `time_usec` of the state [`PolicyLink::prepare`] built the observation of, until
     /// [`PolicyLink::complete`] answers it.
     prepared: Option<u64>,
@@ -282,9 +296,15 @@ pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
 }
 
 impl PolicyLink {
-    /// The observation of the last tick (what the policy saw).
+    /// The observation of the last tick (the newest frame of what the policy saw).
     pub fn last_observation(&self) -> &[f32; OBS_DIM] {
         &self.obs
+    }
+
+    /// The policy's input of the last tick: the last `obs_stack` observations, oldest first
+    /// (the observation itself for a stack of one).
+    pub fn policy_input(&self) -> &[f32] {
+        self.stack.row()
     }
 
     /// `time_usec` of the last state answered.
@@ -322,6 +342,8 @@ impl PolicyLink {
             last_answered_time_usec: None,
             last_action: [0.0; ACT_DIM],
             obs: [0.0; OBS_DIM],
+            stack: ObsStack::new(cfg.obs_stack),
+            stack_time_usec: None,
             prepared: None,
             prepared_bad: false,
             fault_run: 0,
@@ -843,7 +865,7 @@ impl PolicyLink {
         if !self.prepare(now_ms) {
             return None;
         }
-        let raw = actor.act(&self.obs);
+        let raw = actor.act(self.stack.row());
         self.complete(now_ms, raw)
     }
 
@@ -876,6 +898,15 @@ impl PolicyLink {
         };
         let bad = write_observation(&input, &mut self.obs);
         self.counters.bad_inputs += bad as u64;
+        let gap_us = (STACK_GAP_PERIODS * 1e6 / self.cfg.rate_hz) as u64;
+        if self
+            .stack_time_usec
+            .is_none_or(|t| time_usec < t || time_usec - t > gap_us)
+        {
+            self.stack.restart();
+        }
+        self.stack.push(&self.obs);
+        self.stack_time_usec = Some(time_usec);
         self.prepared = Some(time_usec);
         self.prepared_bad = bad > 0;
         true

@@ -202,6 +202,7 @@ fn real_main() -> Result<()> {
             policy_name: name,
             expect: Some(meta.clone()),
             allow_mismatch: cli.allow_mismatch,
+            obs_stack: meta.obs_stack,
         },
         duration,
         verbose: !cli.quiet,
@@ -270,13 +271,15 @@ fn links(connect: &[String], vehicles: Option<u16>) -> Result<Vec<String>> {
 /// `name: value` lines of the policy contract, for exporters outside this workspace.
 fn contract_text() -> String {
     use autopilot::contract::{
-        ACT_DIM, CONTRACT_VERSION, INPUT_NAME, OBS_DIM, OUTPUT_NAME, metadata::keys, obs_layout,
+        ACT_DIM, CONTRACT_VERSION, INPUT_NAME, MAX_OBS_STACK, OBS_DIM, OUTPUT_NAME, metadata::keys,
+        obs_layout,
     };
     format!(
         "contract_version: {CONTRACT_VERSION}\n\
          obs_dim: {OBS_DIM}\n\
          act_dim: {ACT_DIM}\n\
-         input: {INPUT_NAME} float32 [N, {OBS_DIM}]\n\
+         input: {INPUT_NAME} float32 [N, obs_stack * {OBS_DIM}] (obs_stack 1 in version 1)\n\
+         obs_stack: 1 to {MAX_OBS_STACK} observations, oldest first (key `{}`, version 2 only)\n\
          output: {OUTPUT_NAME} float32 [N, {ACT_DIM}]\n\
          metadata_keys: {}\n\
          optional_metadata_keys: {}\n\
@@ -286,6 +289,7 @@ fn contract_text() -> String {
          swap_file_param: {} (PARAM_EXT_SET, MAV_PARAM_EXT_TYPE_CUSTOM, a file name of --policies-dir)\n\
          active_policy_param: {} (PARAM_EXT, read-only)\n\
          params: AP_RATE_HZ,AP_LOCKSTEP,AP_FAULT_RUN,AP_STALE_MS,AP_POL_CRC,AP_POL_SWAPS (read-only)\n",
+        keys::OBS_STACK,
         keys::ALL.join(","),
         keys::OPTIONAL.join(","),
         obs_layout(),

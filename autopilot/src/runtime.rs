@@ -9,7 +9,8 @@
 //! names another library and takes precedence.
 //!
 //! A [`Policy`] is checked when it is loaded, before its first tick: the graph has exactly one
-//! input, `obs`, float32 `[N, OBS_DIM]` (N dynamic or 1), and an output `action`, float32
+//! input, `obs`, float32 `[N, D]` (N dynamic or 1; D = `obs_stack * OBS_DIM`, the metadata's
+//! stack of observations, [`crate::contract::stack`]), and an output `action`, float32
 //! `[N, ACT_DIM]`; its metadata passes [`ModelMetadata::from_props`]. Every refusal says what
 //! was expected and what was found.
 //!
@@ -248,12 +249,19 @@ fn check_outlet(outlet: &Outlet, width: usize) -> Result<Option<i64>, ()> {
 
 /// Checks the graph's inputs and outputs against the contract; returns whether the batch is
 /// dynamic.
-fn check_graph(session: &Session, path: &str) -> Result<bool, RuntimeError> {
+fn check_graph(session: &Session, path: &str, width: usize) -> Result<bool, RuntimeError> {
     let graph = |message: String| RuntimeError::Graph {
         path: path.to_string(),
         message,
     };
-    let want_in = format!("float32 [N, {OBS_DIM}]");
+    let want_in = if width == OBS_DIM {
+        format!("float32 [N, {OBS_DIM}]")
+    } else {
+        format!(
+            "float32 [N, {width}] ({} observations of {OBS_DIM})",
+            width / OBS_DIM
+        )
+    };
     let want_out = format!("float32 [N, {ACT_DIM}]");
     let inputs = session.inputs();
     let names = |o: &[Outlet]| {
@@ -272,7 +280,7 @@ fn check_graph(session: &Session, path: &str) -> Result<bool, RuntimeError> {
             }
         )));
     }
-    let batch_in = check_outlet(&inputs[0], OBS_DIM).map_err(|()| {
+    let batch_in = check_outlet(&inputs[0], width).map_err(|()| {
         graph(format!(
             "input `{INPUT_NAME}`: expected {want_in}, found {}",
             describe(inputs[0].dtype())
@@ -307,8 +315,24 @@ pub struct Policy {
     input: Tensor<f32>,
     output: Tensor<f32>,
     dynamic_batch: bool,
+    /// Width of an input row (the metadata's `obs_stack * OBS_DIM`).
+    input_dim: usize,
     meta: ModelMetadata,
     path: PathBuf,
+}
+
+/// The input width a model's raw metadata asks for, before the metadata is checked (the graph
+/// is checked first, so that a wrong graph is named as such): `obs_stack` observations when a
+/// version-2 model gives a stack in range, else one.
+fn declared_width(props: &[(String, String)]) -> usize {
+    use crate::contract::{MAX_OBS_STACK, metadata::keys};
+    let get = |k: &str| props.iter().find(|(p, _)| p == k).map(|(_, v)| v.trim());
+    let v2 = get(keys::CONTRACT_VERSION).and_then(|v| v.parse::<u32>().ok()) == Some(2);
+    let k = get(keys::OBS_STACK)
+        .and_then(|v| v.parse::<usize>().ok())
+        .filter(|k| v2 && (1..=MAX_OBS_STACK).contains(k))
+        .unwrap_or(1);
+    crate::contract::input_dim(k)
 }
 
 impl std::fmt::Debug for Policy {
@@ -350,7 +374,6 @@ impl Policy {
             })?
             .commit_from_file(path)
             .map_err(|e| file_err(format!("not a valid ONNX model: {e}")))?;
-        let dynamic_batch = check_graph(&session, &p)?;
         let md = session.metadata().map_err(ort_err(&p))?;
         let keys = md.custom_keys().map_err(ort_err(&p))?;
         let props: Vec<(String, String)> = keys
@@ -358,6 +381,8 @@ impl Policy {
             .filter_map(|k| md.custom(&k).map(|v| (k, v)))
             .collect();
         drop(md);
+        let input_dim = declared_width(&props);
+        let dynamic_batch = check_graph(&session, &p, input_dim)?;
         let meta = ModelMetadata::from_props(props).map_err(|error| RuntimeError::Contract {
             path: p.clone(),
             error,
@@ -366,7 +391,7 @@ impl Policy {
         // The per-tick tensors: allocated and bound once.
         let alloc = Allocator::default();
         let input =
-            Tensor::<f32>::new(&alloc, [1usize, OBS_DIM]).map_err(ort_err("input tensor"))?;
+            Tensor::<f32>::new(&alloc, [1usize, input_dim]).map_err(ort_err("input tensor"))?;
         let mut output =
             Tensor::<f32>::new(&alloc, [1usize, ACT_DIM]).map_err(ort_err("output tensor"))?;
         let mut binding = session.create_binding().map_err(ort_err("I/O binding"))?;
@@ -382,9 +407,15 @@ impl Policy {
             input,
             output,
             dynamic_batch,
+            input_dim,
             meta,
             path: path.to_path_buf(),
         })
+    }
+
+    /// Width of one input row: `obs_stack` observations of `OBS_DIM` slots.
+    pub fn input_dim(&self) -> usize {
+        self.input_dim
     }
 
     /// The model's contract metadata.
@@ -403,8 +434,17 @@ impl Policy {
     }
 
     /// The raw action (unchecked; see [`crate::contract::action_to_motor_command`]) for one
-    /// observation. The per-tick path: no tensor is created, the bound ones are reused.
-    pub fn run(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
+    /// input row ([`Self::input_dim`] values: the observation, or the stack of them). The
+    /// per-tick path: no tensor is created, the bound ones are reused.
+    pub fn run(&mut self, obs: &[f32]) -> Result<[f32; ACT_DIM], RuntimeError> {
+        if obs.len() != self.input_dim {
+            return Err(RuntimeError::Buffer {
+                n: 1,
+                buffer: "obs",
+                expected: self.input_dim,
+                found: obs.len(),
+            });
+        }
         {
             let (_, data) = self
                 .input
@@ -430,7 +470,7 @@ impl Policy {
         Ok(a)
     }
 
-    /// Actions for `n` observations (`obs`: `[n, OBS_DIM]` row-major) into `out`
+    /// Actions for `n` input rows (`obs`: `[n, input_dim]` row-major) into `out`
     /// (`[n, ACT_DIM]`), raw (unchecked). For evaluation and training; a model with a fixed
     /// batch of 1 is run row by row.
     pub fn run_batch(
@@ -439,11 +479,12 @@ impl Policy {
         n: usize,
         out: &mut [f32],
     ) -> Result<(), RuntimeError> {
-        if obs.len() < n * OBS_DIM {
+        let d = self.input_dim;
+        if obs.len() < n * d {
             return Err(RuntimeError::Buffer {
                 n,
                 buffer: "obs",
-                expected: n * OBS_DIM,
+                expected: n * d,
                 found: obs.len(),
             });
         }
@@ -459,16 +500,14 @@ impl Policy {
             return Ok(());
         }
         if !self.dynamic_batch || n == 1 {
-            let mut row = [0.0f32; OBS_DIM];
             for i in 0..n {
-                row.copy_from_slice(&obs[i * OBS_DIM..(i + 1) * OBS_DIM]);
-                let a = self.run(&row)?;
+                let a = self.run(&obs[i * d..(i + 1) * d])?;
                 out[i * ACT_DIM..(i + 1) * ACT_DIM].copy_from_slice(&a);
             }
             return Ok(());
         }
-        let t = TensorRef::from_array_view(([n, OBS_DIM], &obs[..n * OBS_DIM]))
-            .map_err(ort_err("input tensor"))?;
+        let t =
+            TensorRef::from_array_view(([n, d], &obs[..n * d])).map_err(ort_err("input tensor"))?;
         let outputs = self
             .session
             .run(ort::inputs![INPUT_NAME => t])

@@ -189,7 +189,10 @@ pub fn check(
         } else {
             "the newest flight observation".to_string()
         };
-        let raw = policy.run(obs).map_err(|e| {
+        // A stacked model sees the observation in every frame, as at a start.
+        let mut stack = crate::contract::ObsStack::new(policy.metadata().obs_stack);
+        stack.push(obs);
+        let raw = policy.run(stack.row()).map_err(|e| {
             refuse(
                 Stage::Inference,
                 format!("{name}: test inference on {what} failed: {e}"),

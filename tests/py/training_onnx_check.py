@@ -2,6 +2,7 @@
 inference) and runs it in onnxruntime's Python API.
 
 usage: training_onnx_check.py MODEL.onnx OBS_DIM
+The input is OBS_DIM wide, or obs_stack * OBS_DIM for a stacked model (contract version 2).
 Prints `name: value` lines; exits non-zero on any failure.
 """
 import sys
@@ -26,17 +27,25 @@ def main() -> int:
         assert key in props, f"metadata key {key} missing: {sorted(props)}"
     assert int(props["obs_dim"]) == obs_dim, props["obs_dim"]
     assert len(props["obs_layout"].split(",")) == obs_dim
+    version = int(props["contract_version"])
+    assert version in (1, 2), version
+    stack = int(props["obs_stack"]) if version == 2 else 1
+    assert version == 2 or "obs_stack" not in props, props
+    width = stack * obs_dim
     (inp,) = model.graph.input
     (out,) = model.graph.output
     assert inp.name == "obs" and out.name == "action", (inp.name, out.name)
     dims = [d.dim_value or d.dim_param for d in inp.type.tensor_type.shape.dim]
-    assert dims[1] == obs_dim and isinstance(dims[0], str), dims
+    assert dims[1] == width and isinstance(dims[0], str), dims
     sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
-    x = np.random.default_rng(0).normal(0.0, 3.0, size=(7, obs_dim)).astype(np.float32)
+    x = np.random.default_rng(0).normal(0.0, 3.0, size=(7, width)).astype(np.float32)
     (y,) = sess.run(["action"], {"obs": x})
     assert y.shape == (7, 4), y.shape
     assert np.all(np.isfinite(y)) and np.all(np.abs(y) <= 1.0), y
     print(f"opset: {opset}")
+    print(f"contract_version: {version}")
+    print(f"obs_stack: {stack}")
+    print(f"input_dim: {width}")
     print(f"ir_version: {model.ir_version}")
     print(f"preset: {props['preset']}")
     print(f"airframe_id: {props['airframe_id']}")

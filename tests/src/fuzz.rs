@@ -163,7 +163,7 @@ pub fn link_after(data: &[u8]) -> autopilot::link::PolicyLink {
     impl autopilot::link::Actor for Echo {
         fn act(
             &mut self,
-            obs: &[f32; autopilot::contract::OBS_DIM],
+            obs: &[f32],
         ) -> Result<[f32; autopilot::contract::ACT_DIM], autopilot::runtime::RuntimeError> {
             // The observation's first components as the action: whatever reached it.
             let mut a = [0.0; autopilot::contract::ACT_DIM];
@@ -182,6 +182,7 @@ pub fn link_after(data: &[u8]) -> autopilot::link::PolicyLink {
             .is_some_and(|b| b & 2 == 2)
             .then(|| autopilot::contract::ModelMetadata::new("px4_quad", 100.0, 150.0, 1000.0)),
         allow_mismatch: false,
+        obs_stack: 1,
     });
     let mut b = Bytes(data);
     let mut now_ms = 0u64;

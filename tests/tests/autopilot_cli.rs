@@ -285,12 +285,12 @@ fn bad_models_and_flags_are_refused_with_clear_messages() -> Result<()> {
         (
             make_model(&dir, "no_metadata")?,
             vec![],
-            "model metadata: key `contract_version` is missing (expected 1)",
+            "model metadata: key `contract_version` is missing (expected 1 to 2)",
         ),
         (
             make_model(&dir, "old_contract")?,
             vec![],
-            "`contract_version`: expected 1, found 0",
+            "`contract_version`: expected 1 to 2, found 0",
         ),
         (
             make_model(&dir, "wrong_output")?,

@@ -3,7 +3,9 @@
 //! errors that name the field and the bound.
 
 use anyhow::Result;
-use integration_tests::{bin, figure, repo_root, run_py, run_with_timeout, scratch_dir};
+use integration_tests::{
+    bin, figure, free_udp_port, lockstep_flight, repo_root, run_py, run_with_timeout, scratch_dir,
+};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -402,5 +404,105 @@ fn export_of_the_final_checkpoint_is_the_model_learn_wrote() -> Result<()> {
     ])?;
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("bad.ckpt.json"));
+    Ok(())
+}
+
+/// Contract version 2: a hover policy of one observation resumed with `obs_stack = 3` is widened
+/// (the warm start), trains on, is exported as version 2 with a 99-wide input, and is flown by
+/// `train eval`, by `autopilot --bench` and by `autopilot` against sitl in lockstep.
+#[test]
+fn a_stacked_policy_warm_starts_from_one_observation_and_flies_everywhere() -> Result<()> {
+    let dir = scratch_dir("training_cli_stack");
+    let one = small_config(&dir, "hover.toml", 32);
+    let text = std::fs::read_to_string(&one)?;
+    assert!(text.contains("[task]\n"));
+    let three = dir.join("hover_stack3.toml");
+    std::fs::write(
+        &three,
+        text.replacen("[task]\n", "[task]\nobs_stack = 3\n", 1),
+    )?;
+    let out1 = dir.join("one.onnx");
+    succeeded(&train(&[
+        "learn",
+        "--config",
+        one.to_str().unwrap(),
+        "--out",
+        out1.to_str().unwrap(),
+        "--steps",
+        "4096",
+        "--seed",
+        "3",
+        "--quiet",
+        "--no-tensorboard",
+    ])?);
+    let out3 = dir.join("stack.onnx");
+    let r = train(&[
+        "learn",
+        "--config",
+        three.to_str().unwrap(),
+        "--out",
+        out3.to_str().unwrap(),
+        "--steps",
+        "2048",
+        "--resume",
+        dir.join("one.ckpt.json").to_str().unwrap(),
+        "--quiet",
+        "--no-tensorboard",
+    ])?;
+    succeeded(&r);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains("widened to a stack of 3"), "{err}");
+
+    let checked = run_py(
+        "training_onnx_check.py",
+        &[out3.to_str().unwrap(), OBS_DIM],
+        Duration::from_secs(60),
+    )?;
+    assert!(checked.contains("onnx_checker: ok"), "{checked}");
+    assert_eq!(figure(&checked, "contract_version"), Some(2.0), "{checked}");
+    assert_eq!(figure(&checked, "obs_stack"), Some(3.0), "{checked}");
+    assert_eq!(figure(&checked, "input_dim"), Some(99.0), "{checked}");
+
+    // `train eval` takes the stack from the model, whatever the config says.
+    let e = succeeded(&train(&[
+        "eval",
+        "--policy",
+        out3.to_str().unwrap(),
+        "--config",
+        one.to_str().unwrap(),
+        "--episodes",
+        "5",
+        "--seed",
+        "1",
+    ])?);
+    assert_eq!(figure(&e, "episodes"), Some(5.0), "{e}");
+
+    let mut b = Command::new(bin("autopilot"));
+    b.arg("--policy")
+        .arg(&out3)
+        .args(["--bench", "--ticks", "200"]);
+    let bench = succeeded(&run_with_timeout(b, Duration::from_secs(60))?);
+    assert_eq!(figure(&bench, "ticks"), Some(200.0), "{bench}");
+    assert_eq!(figure(&bench, "faults"), Some(0.0), "{bench}");
+
+    // A lockstep flight of the crazyflie the policy was trained on: every state answered by
+    // the stacked policy, none refused, no fault.
+    let port = free_udp_port().to_string();
+    let connect = format!("udpout:127.0.0.1:{port}");
+    let rel = out3.strip_prefix(repo_root()).unwrap_or(&out3);
+    let f = lockstep_flight(
+        "training_cli_stack_flight",
+        rel.to_str().unwrap(),
+        &["--autopilot-port", &port, "--preset", "crazyflie"],
+        &["--connect", &connect],
+        5,
+    )?;
+    assert!(
+        figure(&f.ap_out, "ticks").unwrap_or(0.0) > 100.0,
+        "{}\n{}",
+        f.ap_out,
+        f.ap_err
+    );
+    assert_eq!(figure(&f.ap_out, "faults"), Some(0.0), "{}", f.ap_out);
     Ok(())
 }

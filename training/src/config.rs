@@ -137,6 +137,13 @@ pub struct TaskConfig {
     /// exact state.
     #[serde(default)]
     pub obs_wire_quantised: bool,
+    /// Observations in the actor's input (contract version 2, `autopilot::contract::stack`):
+    /// the last `obs_stack` observations, oldest first, so that the policy sees how its last
+    /// actions moved the vehicle (what a memoryless policy needs to tell a heavy vehicle from a
+    /// light one). 1 (the default): the observation alone, contract version 1. The critic sees
+    /// the newest observation and its privileged extras either way.
+    #[serde(default = "default_obs_stack")]
+    pub obs_stack: usize,
     /// Relative half-width of uniform randomisation of mass, thrust coefficient and motor time
     /// constant per episode (0 disables), for transfer to hardware.
     #[serde(default)]
@@ -449,6 +456,10 @@ fn yes() -> bool {
 fn default_gate_start_noise() -> [f64; 4] {
     [0.3, 0.3, 0.0, 0.0]
 }
+fn default_obs_stack() -> usize {
+    1
+}
+
 fn default_hover_init() -> [f64; 4] {
     [0.5, 0.5, 0.5, 1.0]
 }
@@ -565,6 +576,13 @@ impl TrainConfig {
     fn validate_task(&self, origin: &str) -> Result<(), ConfigError> {
         let oor = |field, value, bound| out_of_range(origin, field, value, bound);
         let (r, t) = (&self.reward, &self.task);
+        if !(1..=autopilot::contract::MAX_OBS_STACK).contains(&t.obs_stack) {
+            return oor(
+                "task.obs_stack",
+                t.obs_stack.to_string(),
+                "[1, 16] observations",
+            );
+        }
         if !(t.control_rate_hz >= 10.0 && t.control_rate_hz <= 2000.0) {
             return oor(
                 "task.control_rate_hz",

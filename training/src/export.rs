@@ -1,6 +1,6 @@
 //! ONNX export of the deployed policy, with the `autopilot` contract's metadata.
 //!
-//! The graph is the deterministic policy: `obs` float32 `[N, OBS_DIM]` ->
+//! The graph is the deterministic policy: `obs` float32 `[N, obs_stack * OBS_DIM]` ->
 //! `Clip((obs - mean) / std, -10, 10)` (the observation normalisation, folded into the graph)
 //! -> `Gemm`/`Tanh` layers -> `Clip(-1, 1)` -> `action` float32 `[N, ACT_DIM]`. Opset 17,
 //! IR version 8 (the IR of ONNX 1.13, the release that introduced opset 18; opset 17 is valid
@@ -99,9 +99,16 @@ pub fn policy_model(
     act_dim: usize,
 ) -> Result<pb::ModelProto, ExportError> {
     let sizes = ac.actor.sizes();
-    if ac.actor.input_dim() != obs_dim || ac.actor.output_dim() != act_dim {
+    if ac.actor.input_dim() != obs_dim
+        || ac.actor.output_dim() != act_dim
+        || obs_dim != meta.input_dim()
+    {
         return Err(ExportError::Shape {
-            expected: format!("[{obs_dim}] -> [{act_dim}]"),
+            expected: format!(
+                "[{obs_dim}] -> [{act_dim}], the input {} ({} observations of the contract)",
+                meta.input_dim(),
+                meta.obs_stack
+            ),
             found: format!("{sizes:?}"),
         });
     }

@@ -135,7 +135,7 @@ fn run() -> Result<()> {
                 &out,
                 &t.ppo.ac,
                 &meta,
-                autopilot::contract::OBS_DIM,
+                t.ppo.ac.shape.obs_dim,
                 autopilot::contract::ACT_DIM,
             )?;
             println!("policy: {}", out.display());
@@ -228,7 +228,8 @@ fn metadata(
     t: &Trainer,
 ) -> Result<autopilot::contract::ModelMetadata> {
     let preset = sitl::physics::Preset::load(&cfg.task.preset)?;
-    let mut m = export::metadata_for(&preset, cfg.task.control_rate_hz);
+    let mut m =
+        export::metadata_for(&preset, cfg.task.control_rate_hz).with_obs_stack(cfg.task.obs_stack);
     m.extra.insert("training_config".into(), cfg.name.clone());
     m.extra.insert("training_seed".into(), seed.to_string());
     m.extra
@@ -274,7 +275,16 @@ fn learn(
     {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
+    let ck_obs_dim = ck.as_ref().map(|c| c.ppo.ac.shape.obs_dim);
     let mut t = Trainer::new(&cfg, seed, ck)?;
+    if let Some(d) = ck_obs_dim
+        && d != t.ppo.ac.shape.obs_dim
+    {
+        eprintln!(
+            "train: the checkpoint's policy takes one observation; widened to a stack of {} (zero weights for the older ones: its actions are unchanged at the start)",
+            cfg.task.obs_stack
+        );
+    }
     let bar = progress_bar(quiet, budget);
     let start = Instant::now();
     let start_steps = t.env_steps;
@@ -348,7 +358,7 @@ fn learn(
         out,
         &t.ppo.ac,
         &meta,
-        autopilot::contract::OBS_DIM,
+        t.ppo.ac.shape.obs_dim,
         autopilot::contract::ACT_DIM,
     )?;
     let (csv, figs) = record::paths(out);
@@ -513,8 +523,10 @@ fn eval(
     if !(1..=MAX_EPISODES).contains(&episodes) {
         bail!("--episodes {episodes}: expected 1 to {MAX_EPISODES}");
     }
-    let cfg = TrainConfig::from_file(config)?;
+    let mut cfg = TrainConfig::from_file(config)?;
     let mut p = Policy::load(policy)?;
+    // The stack of observations is the model's (its contract), not the task's.
+    cfg.task.obs_stack = p.metadata().obs_stack;
     let preset = sitl::physics::Preset::load(&cfg.task.preset)?;
     if p.metadata().preset != preset.name {
         bail!(

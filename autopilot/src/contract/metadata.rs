@@ -4,13 +4,24 @@
 //!
 //! | key                      | value                                             |
 //! |--------------------------|---------------------------------------------------|
-//! | `contract_version`       | [`CONTRACT_VERSION`], decimal                     |
+//! | `contract_version`       | 1, or 2 for a stacked observation (below)         |
 //! | `obs_layout`             | [`obs_layout()`]: slot names joined by commas     |
 //! | `obs_dim`, `act_dim`     | [`OBS_DIM`], [`ACT_DIM`], decimal                 |
 //! | `preset`                 | vehicle preset name (e.g. `crazyflie2`)           |
 //! | `control_rate_hz`        | control rate the policy was trained at, Hz        |
 //! | `rotor_speed_min_rad_s`  | rotor speed at motor command 0, rad/s             |
 //! | `rotor_speed_max_rad_s`  | rotor speed at motor command 1, rad/s             |
+//!
+//! Version 2 adds one key, required there and absent in version 1 (a model of `obs_stack` 1 is
+//! written as version 1, so a build that reads only version 1 still flies it):
+//!
+//! | key                      | value                                             |
+//! |--------------------------|---------------------------------------------------|
+//! | `obs_stack`              | frames in the input, 1 to [`MAX_OBS_STACK`]       |
+//!
+//! The graph's input is then `obs_stack` observations of `obs_dim` slots each, the oldest
+//! first and the newest last (the order of Stable-Baselines3's `VecFrameStack`): see
+//! [`super::stack`].
 //!
 //! Optional keys, the airframe the policy was trained on (issue 17's handshake; the
 //! vehicle's side of each is in `policy_wire::airframe`). Models exported before them (the
@@ -28,7 +39,7 @@
 //! training record's name), never rejected.
 
 use super::action::ActionMap;
-use super::{ACT_DIM, CONTRACT_VERSION, OBS_DIM, OBS_SLOTS, obs_layout};
+use super::{ACT_DIM, CONTRACT_VERSION, MAX_OBS_STACK, OBS_DIM, OBS_SLOTS, obs_layout};
 use std::collections::BTreeMap;
 
 /// Metadata key names.
@@ -41,6 +52,8 @@ pub mod keys {
     pub const OBS_DIM: &str = "obs_dim";
     /// Action length key.
     pub const ACT_DIM: &str = "act_dim";
+    /// Frames in the input (contract version 2).
+    pub const OBS_STACK: &str = "obs_stack";
     /// Vehicle preset key.
     pub const PRESET: &str = "preset";
     /// Control rate key.
@@ -108,10 +121,10 @@ pub enum ContractError {
     },
     /// The model was made for another contract version.
     #[error(
-        "model metadata: `contract_version`: expected {expected}, found {found} (the model was exported for another version of the policy contract)"
+        "model metadata: `contract_version`: expected 1 to {expected}, found {found} (the model was exported for another version of the policy contract)"
     )]
     VersionMismatch {
-        /// This build's version.
+        /// The newest version this build reads (it reads every one from 1).
         expected: u32,
         /// The model's.
         found: u32,
@@ -141,6 +154,8 @@ pub struct ModelMetadata {
     pub contract_version: u32,
     /// The observation layout string the model was trained with.
     pub obs_layout: String,
+    /// Observations in the input, oldest first (1: the current one only, contract version 1).
+    pub obs_stack: usize,
     /// The vehicle preset the model was trained on.
     pub preset: String,
     /// The control rate the model was trained at, Hz.
@@ -259,8 +274,9 @@ impl ModelMetadata {
         rotor_speed_max_rad_s: f64,
     ) -> Self {
         ModelMetadata {
-            contract_version: CONTRACT_VERSION,
+            contract_version: 1,
             obs_layout: obs_layout(),
+            obs_stack: 1,
             preset: preset.to_string(),
             control_rate_hz,
             rotor_speed_min_rad_s,
@@ -268,6 +284,19 @@ impl ModelMetadata {
             airframe: ModelAirframe::default(),
             extra: BTreeMap::new(),
         }
+    }
+
+    /// The same metadata for an input of `k` stacked observations: version 2 when `k > 1`,
+    /// version 1 (the single observation) when `k == 1`.
+    pub fn with_obs_stack(mut self, k: usize) -> Self {
+        self.obs_stack = k;
+        self.contract_version = if k == 1 { 1 } else { 2 };
+        self
+    }
+
+    /// Width of the graph's input row: `obs_stack` observations of [`OBS_DIM`] slots.
+    pub fn input_dim(&self) -> usize {
+        super::stack::input_dim(self.obs_stack)
     }
 
     /// The action mapping these limits define.
@@ -306,9 +335,15 @@ impl ModelMetadata {
                 self.rotor_speed_max_rad_s.to_string(),
             ),
         ];
+        if self.contract_version >= 2 {
+            v.push((keys::OBS_STACK.to_string(), self.obs_stack.to_string()));
+        }
         v.extend(self.airframe.props());
         for (k, val) in &self.extra {
-            if !keys::ALL.contains(&k.as_str()) && !keys::OPTIONAL.contains(&k.as_str()) {
+            if !keys::ALL.contains(&k.as_str())
+                && !keys::OPTIONAL.contains(&k.as_str())
+                && k != keys::OBS_STACK
+            {
                 v.push((k.clone(), val.clone()));
             }
         }
@@ -332,7 +367,7 @@ impl ModelMetadata {
             map.remove(key)
                 .ok_or(ContractError::MissingKey { key, expected })
         };
-        let version_s = take(keys::CONTRACT_VERSION, format!("{CONTRACT_VERSION}"))?;
+        let version_s = take(keys::CONTRACT_VERSION, format!("1 to {CONTRACT_VERSION}"))?;
         let contract_version: u32 =
             version_s
                 .trim()
@@ -342,12 +377,28 @@ impl ModelMetadata {
                     expected: "an unsigned integer".into(),
                     found: version_s.clone(),
                 })?;
-        if contract_version != CONTRACT_VERSION {
+        if !(1..=CONTRACT_VERSION).contains(&contract_version) {
             return Err(ContractError::VersionMismatch {
                 expected: CONTRACT_VERSION,
                 found: contract_version,
             });
         }
+        let obs_stack = if contract_version >= 2 {
+            let expected = format!("a number of observations, 1 to {MAX_OBS_STACK}");
+            let s = take(keys::OBS_STACK, expected.clone())?;
+            match s.trim().parse::<usize>() {
+                Ok(k) if (1..=MAX_OBS_STACK).contains(&k) => k,
+                _ => {
+                    return Err(ContractError::BadValue {
+                        key: keys::OBS_STACK,
+                        expected,
+                        found: s,
+                    });
+                }
+            }
+        } else {
+            1
+        };
         let layout = take(keys::OBS_LAYOUT, "the observation slot names".into())?;
         check_layout(&layout)?;
         let obs_dim_s = take(keys::OBS_DIM, format!("{OBS_DIM}"))?;
@@ -384,6 +435,7 @@ impl ModelMetadata {
         let md = ModelMetadata {
             contract_version,
             obs_layout: layout,
+            obs_stack,
             preset,
             control_rate_hz,
             rotor_speed_min_rad_s,
@@ -395,13 +447,30 @@ impl ModelMetadata {
         Ok(md)
     }
 
-    /// Checks the values' domains (rate in (0, 10 kHz], 0 <= w_min < w_max, finite) and that
-    /// version and layout are this build's.
+    /// Checks the values' domains (rate in (0, 10 kHz], 0 <= w_min < w_max, finite, the stack
+    /// in 1..=[`MAX_OBS_STACK`] and 1 in version 1) and that version and layout are this
+    /// build's.
     pub fn validate(&self) -> Result<(), ContractError> {
-        if self.contract_version != CONTRACT_VERSION {
+        if !(1..=CONTRACT_VERSION).contains(&self.contract_version) {
             return Err(ContractError::VersionMismatch {
                 expected: CONTRACT_VERSION,
                 found: self.contract_version,
+            });
+        }
+        let stack_ok = if self.contract_version == 1 {
+            self.obs_stack == 1
+        } else {
+            (1..=MAX_OBS_STACK).contains(&self.obs_stack)
+        };
+        if !stack_ok {
+            return Err(ContractError::BadValue {
+                key: keys::OBS_STACK,
+                expected: if self.contract_version == 1 {
+                    "1 in contract version 1".into()
+                } else {
+                    format!("a number of observations, 1 to {MAX_OBS_STACK}")
+                },
+                found: self.obs_stack.to_string(),
             });
         }
         check_layout(&self.obs_layout)?;
@@ -534,7 +603,7 @@ mod tests {
         );
         let msg = err.to_string();
         assert!(
-            msg.contains("expected 1") && msg.contains("found 7"),
+            msg.contains("expected 1 to 2") && msg.contains("found 7"),
             "{msg}"
         );
     }
@@ -626,5 +695,58 @@ mod tests {
             assert!(msg.contains(key), "{key}={val}: {msg}");
             assert!(msg.contains("expected"), "{msg}");
         }
+    }
+
+    #[test]
+    fn a_stacked_model_is_version_2_and_a_single_observation_stays_version_1() {
+        let one = good().with_obs_stack(1);
+        assert_eq!(one.contract_version, 1);
+        assert!(!one.to_props().iter().any(|(k, _)| k == keys::OBS_STACK));
+        assert_eq!(one.input_dim(), OBS_DIM);
+        let md = good().with_obs_stack(4);
+        assert_eq!(md.contract_version, 2);
+        assert_eq!(md.input_dim(), 4 * OBS_DIM);
+        let back = ModelMetadata::from_props(md.to_props()).unwrap();
+        assert_eq!(back, md);
+        assert!(back.extra.is_empty(), "{:?}", back.extra);
+    }
+
+    #[test]
+    fn a_bad_stack_is_refused_by_key() {
+        let v2 = |stack: Option<&str>| {
+            let mut p: Vec<(String, String)> = good()
+                .with_obs_stack(2)
+                .to_props()
+                .into_iter()
+                .filter(|(k, _)| k != keys::OBS_STACK)
+                .collect();
+            if let Some(s) = stack {
+                p.push((keys::OBS_STACK.into(), s.into()));
+            }
+            ModelMetadata::from_props(p)
+        };
+        assert!(matches!(
+            v2(None),
+            Err(ContractError::MissingKey {
+                key: keys::OBS_STACK,
+                ..
+            })
+        ));
+        for bad in ["0", "17", "-1", "two", "1e9"] {
+            let msg = v2(Some(bad)).unwrap_err().to_string();
+            assert!(
+                msg.contains("obs_stack") && msg.contains("1 to 16"),
+                "{bad}: {msg}"
+            );
+        }
+        assert_eq!(v2(Some("16")).unwrap().obs_stack, 16);
+        // Version 1 says nothing of a stack: the key there is an unknown key, kept, unused.
+        let mut p = good().to_props();
+        p.push((keys::OBS_STACK.into(), "4".into()));
+        assert_eq!(ModelMetadata::from_props(p).unwrap().obs_stack, 1);
+        // A version-1 value with a stack does not validate.
+        let mut md = good();
+        md.obs_stack = 3;
+        assert!(md.validate().unwrap_err().to_string().contains("obs_stack"));
     }
 }

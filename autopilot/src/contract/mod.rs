@@ -10,18 +10,30 @@
 pub mod action;
 pub mod metadata;
 pub mod observation;
+pub mod stack;
 
 pub use action::{ActionCheck, ActionMap, CheckedAction, action_to_motor_command};
 pub use metadata::{ContractError, ModelAirframe, ModelMetadata};
 pub use observation::{GateView, ObservationInput, VehicleView, write_observation};
+pub use stack::{ObsStack, input_dim};
 
-/// Version of the contract (observation layout + action mapping). Bumped on any change.
-pub const CONTRACT_VERSION: u32 = 1;
+/// Version of the contract (observation layout + action mapping). Bumped on any change. This
+/// build reads every version from 1 up to this one:
+/// - 1: the input is one observation ([`OBS_SLOTS`]);
+/// - 2: the input is the last `obs_stack` observations, oldest first ([`stack`]), so that a
+///   policy sees how its actions moved the vehicle (a short history, as RAPTOR and Learning to
+///   Fly give theirs). A model of `obs_stack` 1 is still written as version 1.
+pub const CONTRACT_VERSION: u32 = 2;
+
+/// The most observations a model may stack (contract version 2): 16 frames are 0.32 s at
+/// 50 Hz, 0.16 s at 100 Hz.
+pub const MAX_OBS_STACK: usize = 16;
 
 /// Number of actions: one per rotor, PX4 quadrotor-X motor order (control index i = motor i+1).
 pub const ACT_DIM: usize = 4;
 
-/// Name of the ONNX graph input: float32 `[N, OBS_DIM]`.
+/// Name of the ONNX graph input: float32 `[N, obs_stack * OBS_DIM]` (`[N, OBS_DIM]` in
+/// version 1).
 pub const INPUT_NAME: &str = "obs";
 /// Name of the ONNX graph output: float32 `[N, ACT_DIM]`, nominally in `[-1, 1]`.
 pub const OUTPUT_NAME: &str = "action";

@@ -26,6 +26,7 @@ fn cfg(lockstep: bool) -> LinkConfig {
         policy_name: "test.onnx".into(),
         expect: None,
         allow_mismatch: false,
+        obs_stack: 1,
     }
 }
 
@@ -37,15 +38,19 @@ fn vehicle_header() -> MavHeader {
     }
 }
 
-/// Returns a given action whatever it sees; keeps the observations.
+/// Returns a given action whatever it sees; keeps the newest observation of each input, and
+/// the whole inputs.
 struct Fixed {
     action: [f32; ACT_DIM],
     seen: Vec<[f32; OBS_DIM]>,
+    inputs: Vec<Vec<f32>>,
 }
 
 impl Actor for Fixed {
-    fn act(&mut self, obs: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
-        self.seen.push(*obs);
+    fn act(&mut self, obs: &[f32]) -> Result<[f32; ACT_DIM], RuntimeError> {
+        let newest: [f32; OBS_DIM] = obs[obs.len() - OBS_DIM..].try_into().unwrap();
+        self.seen.push(newest);
+        self.inputs.push(obs.to_vec());
         Ok(self.action)
     }
 }
@@ -54,6 +59,7 @@ fn fixed(action: [f32; ACT_DIM]) -> Fixed {
     Fixed {
         action,
         seen: Vec::new(),
+        inputs: Vec::new(),
     }
 }
 
@@ -61,7 +67,7 @@ fn fixed(action: [f32; ACT_DIM]) -> Fixed {
 struct Broken;
 
 impl Actor for Broken {
-    fn act(&mut self, _: &[f32; OBS_DIM]) -> Result<[f32; ACT_DIM], RuntimeError> {
+    fn act(&mut self, _: &[f32]) -> Result<[f32; ACT_DIM], RuntimeError> {
         Err(RuntimeError::Ort {
             context: "run".into(),
             message: "test failure".into(),
@@ -331,6 +337,49 @@ fn lockstep_answers_each_state_once_echoing_its_time() {
     // The last action goes into the next observation.
     let last = &actor.seen[1][slot("last_action_0")..slot("last_action_0") + 4];
     assert_eq!(last, &[-1.0, 0.0, 0.5, 1.0]);
+}
+
+#[test]
+fn a_stacked_policy_sees_its_last_observations_oldest_first_and_a_gap_restarts_them() {
+    let mut link = PolicyLink::new(LinkConfig {
+        obs_stack: 3,
+        ..cfg(true)
+    });
+    let mut v = Vehicle::new(two_gates());
+    link.handle_timeout(0);
+    v.pump(0, &mut link);
+    v.send(1, &mut link, home_msg(HOME));
+    let current = v.server.current_message();
+    v.send(2, &mut link, current);
+    let mut actor = fixed([0.0; 4]);
+    // 100 Hz states, the vehicle 1 m lower each tick.
+    for k in 0..4u64 {
+        v.send(
+            10 + k,
+            &mut link,
+            state_msg(10_000 * (k + 1), [0.0, 0.0, -(k as f64) - 1.0]),
+        );
+        link.tick(10 + k, &mut actor).expect("a command");
+    }
+    let dz = slot("gate_rel_g_z");
+    let frames = |input: &[f32]| -> Vec<f32> { input.chunks(OBS_DIM).map(|f| f[dz]).collect() };
+    for input in &actor.inputs {
+        assert_eq!(input.len(), 3 * OBS_DIM);
+    }
+    // The gate is at 5 m: the vehicle 1, 2, 3, 4 m up is 4, 3, 2, 1 m below it.
+    assert_eq!(
+        frames(&actor.inputs[0]),
+        [-4.0, -4.0, -4.0],
+        "a start fills every frame"
+    );
+    assert_eq!(frames(&actor.inputs[1]), [-4.0, -4.0, -3.0]);
+    assert_eq!(frames(&actor.inputs[3]), [-3.0, -2.0, -1.0], "oldest first");
+    assert_eq!(&actor.inputs[3][2 * OBS_DIM..], &actor.seen[3][..]);
+    assert_eq!(link.policy_input(), &actor.inputs[3][..]);
+    // A state 50 ms after the last (more than STACK_GAP_PERIODS periods): a new start.
+    v.send(20, &mut link, state_msg(90_000, [0.0, 0.0, -5.0]));
+    link.tick(20, &mut actor).expect("a command");
+    assert_eq!(frames(&actor.inputs[4]), [0.0, 0.0, 0.0]);
 }
 
 #[test]
@@ -739,6 +788,7 @@ fn checked_cfg(allow_mismatch: bool) -> LinkConfig {
     LinkConfig {
         expect: Some(ModelMetadata::new("px4_quad", 100.0, 150.0, 1000.0)),
         allow_mismatch,
+        obs_stack: 1,
         ..cfg(true)
     }
 }

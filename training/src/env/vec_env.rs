@@ -14,7 +14,9 @@ use crate::config::{TaskKind, TrainConfig};
 use crate::env::course::Course;
 use crate::env::reward::Attempt;
 use autopilot::contract::{
-    ACT_DIM, OBS_DIM, ObservationInput, VehicleView, action_to_motor_command, write_observation,
+    ACT_DIM, OBS_DIM, ObservationInput, VehicleView, action_to_motor_command,
+    stack::{input_dim, push_frame},
+    write_observation,
 };
 use mission::rng::Pcg64;
 use nalgebra::{UnitQuaternion, Vector3};
@@ -174,7 +176,10 @@ pub struct VecEnv {
     agents: Vec<Agent>,
     mode: ResetMode,
     hover_action: f32,
-    /// Current actor observations `[n, OBS_DIM]`.
+    /// Width of an actor input row: `task.obs_stack` observations (`autopilot::contract::stack`).
+    obs_width: usize,
+    /// Current actor inputs `[n, obs_width]`: each row the agent's last `task.obs_stack`
+    /// observations, oldest first (the observation itself for a stack of one).
     pub obs: Vec<f32>,
     /// Current critic observations `[n, CRITIC_DIM]`.
     pub cobs: Vec<f32>,
@@ -300,7 +305,8 @@ impl VecEnv {
             course_seeds,
             agents,
             mode,
-            obs: vec![0.0; n * OBS_DIM],
+            obs_width: input_dim(cfg.task.obs_stack.max(1)),
+            obs: vec![0.0; n * input_dim(cfg.task.obs_stack.max(1))],
             cobs: vec![0.0; n * CRITIC_DIM],
             final_cobs: vec![0.0; n * CRITIC_DIM],
             reward: vec![0.0; n],
@@ -326,6 +332,11 @@ impl VecEnv {
         &self.courses
     }
 
+    /// Width of an actor input row ([`Self::obs`]): `task.obs_stack * OBS_DIM`.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_width
+    }
+
     /// The action that holds hover for the nominal vehicle.
     pub fn hover_action(&self) -> f32 {
         self.hover_action
@@ -348,15 +359,17 @@ impl VecEnv {
             mode: self.mode,
             hover_action: self.hover_action,
         };
+        let w = self.obs_width;
         for (i, a) in self.agents.iter_mut().enumerate() {
             a.first_episode = true;
             reset(&ctx, a, false);
             let rows = Rows {
-                obs: &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM],
+                obs: &mut self.obs[i * w..(i + 1) * w],
                 cobs: &mut self.cobs[i * CRITIC_DIM..(i + 1) * CRITIC_DIM],
                 final_cobs: &mut [],
             };
-            observe(&ctx, a, rows.obs, rows.cobs);
+            let o = observe(&ctx, a, rows.cobs);
+            push_frame(rows.obs, &o, true);
         }
     }
 
@@ -377,11 +390,12 @@ impl VecEnv {
             hover_action: self.hover_action,
         };
         let n = self.agents.len();
+        let w = self.obs_width;
         assert!(actions.len() >= n * ACT_DIM);
         self.agents
             .par_chunks_mut(CHUNK)
             .zip(actions[..n * ACT_DIM].par_chunks(CHUNK * ACT_DIM))
-            .zip(self.obs.par_chunks_mut(CHUNK * OBS_DIM))
+            .zip(self.obs.par_chunks_mut(CHUNK * w))
             .zip(self.cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
             .zip(self.final_cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
             .zip(self.reward.par_chunks_mut(CHUNK))
@@ -397,7 +411,7 @@ impl VecEnv {
                             act[k * ACT_DIM + 3],
                         ];
                         let mut rows = Rows {
-                            obs: &mut obs[k * OBS_DIM..(k + 1) * OBS_DIM],
+                            obs: &mut obs[k * w..(k + 1) * w],
                             cobs: &mut cobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
                             final_cobs: &mut fcobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
                         };
@@ -591,8 +605,8 @@ fn through_the_link(v: &VehicleView) -> VehicleView {
     autopilot::link::vehicle_view(&home, &sent)
 }
 
-/// Writes the actor's (contract) and the critic's observation of agent `a`.
-fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
+/// The actor's (contract) observation of agent `a`; writes the critic's into `cobs`.
+fn observe(ctx: &Ctx, a: &mut Agent, cobs: &mut [f32]) -> [f32; OBS_DIM] {
     let s = &a.state;
     let [sp, sv, sw] = ctx.cfg.task.obs_noise;
     let q = s.att.quaternion();
@@ -615,8 +629,8 @@ fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
     };
     let mut o = [0.0f32; OBS_DIM];
     write_observation(&input, &mut o);
-    obs.copy_from_slice(&o);
     write_critic(ctx, a, &o, cobs);
+    o
 }
 
 fn write_critic(ctx: &Ctx, a: &Agent, o: &[f32; OBS_DIM], cobs: &mut [f32]) {
@@ -704,8 +718,7 @@ fn step_agent(
     a.ret += v.r;
     // The critic's view of the state the step reached (before any reset), for bootstrapping.
     if v.done {
-        let mut o = [0.0f32; OBS_DIM];
-        observe(ctx, a, &mut o, rows.final_cobs);
+        observe(ctx, a, rows.final_cobs);
         a.ended = Some(EpisodeEnd {
             ret: a.ret,
             steps: a.steps,
@@ -721,7 +734,9 @@ fn step_agent(
         });
         reset(ctx, a, v.crash || v.timeout);
     }
-    observe(ctx, a, rows.obs, rows.cobs);
+    // A new episode starts its stack afresh: every frame is its first observation.
+    let o = observe(ctx, a, rows.cobs);
+    push_frame(rows.obs, &o, v.done);
     (v.r as f32, v.done, v.truncated)
 }
 

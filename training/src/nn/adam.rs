@@ -29,6 +29,28 @@ impl Adam {
         }
     }
 
+    /// The moments of `n` new parameters put before the present ones: a first moment of zero,
+    /// and as second moment the mean of the first `like` present ones' (the weights the new
+    /// ones stand beside), the step count kept. With a zero second moment and a step count far
+    /// from 0 the bias correction is 1, and the new weights' first steps would be
+    /// `lr * (1 - beta1) / sqrt(1 - beta2)`, about 3 lr, whatever their gradient: enough to
+    /// throw a trained policy off its course in one update.
+    pub fn pad_front(&mut self, n: usize, like: usize) {
+        let like = like.min(self.v.len());
+        let v0 = if like > 0 {
+            self.v[..like].iter().map(|&x| f64::from(x)).sum::<f64>() / like as f64
+        } else {
+            0.0
+        };
+        let pad = |v: &mut Vec<f32>, x: f32| {
+            let mut w = vec![x; n];
+            w.extend_from_slice(v);
+            *v = w;
+        };
+        pad(&mut self.m, 0.0);
+        pad(&mut self.v, v0 as f32);
+    }
+
     /// Number of parameters this optimiser was made for.
     pub fn len(&self) -> usize {
         self.m.len()

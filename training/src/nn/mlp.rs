@@ -196,6 +196,31 @@ impl Mlp {
         }
     }
 
+    /// The same network with `extra` inputs put before the present ones, their weights zero:
+    /// its outputs do not change (the new inputs are ignored until training moves their
+    /// weights). `W_0` is `[in, out]` row-major and first in `params`, so the new rows are
+    /// zeros prepended to the parameter vector.
+    pub fn widen_input_front(&mut self, extra: usize) {
+        let fan_out = self.sizes[1];
+        let mut sizes = self.sizes.clone();
+        sizes[0] += extra;
+        let mut at = 0;
+        for (l, w) in self.layers.iter_mut().zip(sizes.windows(2)) {
+            *l = LayerAt {
+                fan_in: w[0],
+                fan_out: w[1],
+                w: at,
+                b: at + w[0] * w[1],
+            };
+            at += w[0] * w[1] + w[1];
+        }
+        let mut params = vec![0.0; extra * fan_out];
+        params.extend_from_slice(&self.params);
+        debug_assert_eq!(params.len(), at);
+        self.params = params;
+        self.sizes = sizes;
+    }
+
     /// Layer sizes `[in, hidden.., out]`.
     pub fn sizes(&self) -> &[usize] {
         &self.sizes

@@ -35,6 +35,19 @@ impl RunningNorm {
         }
     }
 
+    /// The statistics of `k` stacked copies of the input (a stack of observations whose frames
+    /// share one distribution): every component's mean and variance repeated `k` times.
+    pub fn tiled(&self, k: usize) -> Self {
+        let rep = |v: &[f64]| -> Vec<f64> { (0..k).flat_map(|_| v.iter().copied()).collect() };
+        RunningNorm {
+            mean: rep(&self.mean),
+            var: rep(&self.var),
+            count: self.count,
+            frozen: self.frozen,
+            scratch: vec![0.0; 2 * k * self.mean.len()],
+        }
+    }
+
     /// Width.
     pub fn dim(&self) -> usize {
         self.mean.len()

@@ -255,6 +255,30 @@ pub struct PpoState {
     pub opt: [Adam; 3],
 }
 
+impl PpoState {
+    /// The state of a policy of one observation turned into one of `k` stacked observations
+    /// (contract version 2), for a warm start: the actor's first layer gets zero weights for
+    /// the `k - 1` older frames (so its actions are unchanged until training uses them), the
+    /// normaliser the present statistics for every frame, Adam a zero first moment and the
+    /// first layer's mean second moment for the new weights ([`Adam::pad_front`]).
+    /// The critic is untouched (it sees the newest observation either way). `None` unless the
+    /// actor takes exactly one observation of `frame` slots.
+    pub fn widened_to_stack(&self, frame: usize, k: usize) -> Option<PpoState> {
+        if self.ac.shape.obs_dim != frame || k < 2 {
+            return None;
+        }
+        let mut st = self.clone();
+        let extra = (k - 1) * frame;
+        let fan_out = st.ac.actor.sizes()[1];
+        st.ac.actor.widen_input_front(extra);
+        st.ac.obs_norm = st.ac.obs_norm.tiled(k);
+        st.ac.shape.obs_dim = k * frame;
+        // The second moments of the present first layer's weights stand for the new ones'.
+        st.opt[0].pad_front(extra * fan_out, frame * fan_out);
+        Some(st)
+    }
+}
+
 impl Ppo {
     /// A trainer for `n_envs` agents with the given network shape.
     pub fn new(
@@ -750,5 +774,71 @@ mod tests {
             ppo.ac
         };
         assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn a_policy_widened_to_a_stack_acts_as_before_whatever_the_older_frames() {
+        let (frame, k) = (5, 3);
+        let cfg = PpoConfig {
+            hidden: vec![16, 16],
+            ..Default::default()
+        };
+        let shape = PolicyShape {
+            obs_dim: frame,
+            critic_dim: frame + 2,
+            act_dim: 2,
+            hidden: cfg.hidden.clone(),
+        };
+        let mut ppo = Ppo::new(cfg, shape, 4, &[0.1, -0.2], 3);
+        // Statistics other than the identity, and moments in Adam's state.
+        let mut rng = Pcg64::new(1, 2);
+        let xs: Vec<f32> = (0..64 * frame)
+            .map(|_| 3.0 * rng.normal() as f32 + 1.0)
+            .collect();
+        ppo.ac.obs_norm.update(&xs, 64);
+        ppo.opt[0] = {
+            let mut a = Adam::new(ppo.ac.actor.params.len());
+            let mut p = ppo.ac.actor.params.clone();
+            let g: Vec<f32> = (0..p.len()).map(|i| (i as f32).sin()).collect();
+            a.step(&mut p, &g, 0.0);
+            a
+        };
+        let st = ppo.state();
+        let w = st
+            .widened_to_stack(frame, k)
+            .expect("one observation widens");
+        assert_eq!(w.ac.shape.obs_dim, k * frame);
+        assert_eq!(w.ac.actor.input_dim(), k * frame);
+        assert_eq!(w.ac.obs_norm.dim(), k * frame);
+        assert_eq!(w.opt[0].len(), w.ac.actor.params.len());
+        assert_eq!(w.opt[1], st.opt[1]);
+        assert_eq!(w.opt[2], st.opt[2]);
+        assert_eq!(w.ac.critic, st.ac.critic, "the critic is untouched");
+        assert!(
+            w.widened_to_stack(frame, k).is_none(),
+            "only one observation widens"
+        );
+        let batch = 16;
+        let newest: Vec<f32> = (0..batch * frame)
+            .map(|_| 2.0 * rng.normal() as f32)
+            .collect();
+        let mut stacked = Vec::new();
+        for r in 0..batch {
+            for _ in 0..k - 1 {
+                stacked.extend((0..frame).map(|_| 5.0 * rng.normal() as f32));
+            }
+            stacked.extend_from_slice(&newest[r * frame..(r + 1) * frame]);
+        }
+        let act = |ac: &ActorCritic, x: &[f32]| {
+            let mut nb = vec![0.0; x.len()];
+            let mut cache = ac.actor.cache(batch);
+            let mut out = vec![0.0; batch * 2];
+            ac.deterministic_action(x, batch, &mut nb, &mut cache, &mut out);
+            out
+        };
+        let (a0, a1) = (act(&st.ac, &newest), act(&w.ac, &stacked));
+        for (x, y) in a0.iter().zip(&a1) {
+            assert!((x - y).abs() <= 1e-6, "{a0:?} {a1:?}");
+        }
     }
 }

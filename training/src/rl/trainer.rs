@@ -104,7 +104,7 @@ impl Trainer {
         let n = cfg.task.n_agents;
         let env = VecEnv::new(cfg, n, seed, ResetMode::Train)?;
         let shape = PolicyShape {
-            obs_dim: OBS_DIM,
+            obs_dim: env.obs_dim(),
             critic_dim: CRITIC_DIM,
             act_dim: ACT_DIM,
             hidden: cfg.ppo.hidden.clone(),
@@ -114,7 +114,16 @@ impl Trainer {
         let bias = [env.hover_action(); ACT_DIM];
         let mut ppo = Ppo::new(cfg.ppo.clone(), shape, n, &bias, seed);
         let (mut env_steps, mut updates) = (0, 0);
-        if let Some(ck) = resume {
+        if let Some(mut ck) = resume {
+            // A policy of one observation resumed with a stack of them: the warm start of
+            // `PpoState::widened_to_stack` (its actions unchanged at the start).
+            let k = cfg.task.obs_stack;
+            if ck.ppo.ac.shape.obs_dim == OBS_DIM
+                && k > 1
+                && let Some(w) = ck.ppo.widened_to_stack(OBS_DIM, k)
+            {
+                ck.ppo = w;
+            }
             if ck.ppo.ac.shape != ppo.ac.shape {
                 return Err(TrainError::Checkpoint {
                     path: "--resume".into(),

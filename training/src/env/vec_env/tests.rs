@@ -411,3 +411,59 @@ fn quantised_observations_differ_from_exact_ones_and_the_default_is_exact() {
         .fold(0.0f32, f32::max);
     assert!(worst < 0.05, "largest difference {worst}");
 }
+
+#[test]
+fn a_stacked_input_is_the_last_observations_oldest_first_and_a_reset_fills_it() {
+    // The robust config: observation noise and domain draws, so that the two environments agree
+    // only if the stack consumes no random numbers of its own.
+    let p =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/gates_urban_robust.toml");
+    let one = TrainConfig::from_file(&p).expect("shipped config");
+    let mut three = one.clone();
+    three.task.obs_stack = 3;
+    let n = 4;
+    let mut e1 = VecEnv::new(&one, n, 5, ResetMode::Train).unwrap();
+    let mut e3 = VecEnv::new(&three, n, 5, ResetMode::Train).unwrap();
+    assert_eq!((e1.obs_dim(), e3.obs_dim()), (OBS_DIM, 3 * OBS_DIM));
+    let row = |e: &VecEnv, i: usize| e.obs[i * e.obs_dim()..(i + 1) * e.obs_dim()].to_vec();
+    // Frames of agent i's stacked row, oldest first.
+    let frames = |e: &VecEnv, i: usize| -> Vec<Vec<f32>> {
+        row(e, i).chunks(OBS_DIM).map(<[f32]>::to_vec).collect()
+    };
+    for i in 0..n {
+        assert!(
+            frames(&e3, i).iter().all(|f| *f == row(&e1, i)),
+            "a start fills"
+        );
+    }
+    // history[i]: agent i's observations since its episode began, newest last.
+    let mut history: Vec<Vec<Vec<f32>>> = (0..n).map(|i| vec![row(&e1, i)]).collect();
+    let mut rng = Pcg64::new(11, 0);
+    let mut resets = 0;
+    for _ in 0..400 {
+        // Strong random actions: crashes, and so resets, within the run.
+        let act: Vec<f32> = (0..n * ACT_DIM)
+            .map(|_| rng.range(-1.0, 1.0) as f32)
+            .collect();
+        e1.step(&act);
+        e3.step(&act);
+        assert_eq!(e1.reward, e3.reward);
+        assert_eq!(e1.done, e3.done);
+        assert_eq!(
+            e1.cobs, e3.cobs,
+            "the critic sees the newest observation only"
+        );
+        for (i, h) in history.iter_mut().enumerate() {
+            if e1.done[i] {
+                h.clear();
+                resets += 1;
+            }
+            h.push(row(&e1, i));
+            // The last 3; fewer since the start: the first observation fills the older frames.
+            let mut want = vec![h[0].clone(); 3usize.saturating_sub(h.len())];
+            want.extend(h[h.len().saturating_sub(3)..].iter().cloned());
+            assert_eq!(frames(&e3, i), want, "agent {i}");
+        }
+    }
+    assert!(resets > 0, "the run must cross a reset");
+}
