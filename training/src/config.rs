@@ -212,6 +212,11 @@ pub struct DomainConfig {
     /// Actuator latency, ms, uniform in `[lo, hi]`, rounded to physics sub-steps; at most two
     /// control periods.
     pub latency_ms: [f64; 2],
+    /// State latency, ms, uniform in `[lo, hi]`, rounded to control periods (at most
+    /// [`DomainConfig::MAX_STATE_DELAY`]): the observation is built from the estimate of that
+    /// long ago, as `sitl --state-latency-ms` delays what the policy link carries (the gates and
+    /// the last action are the present ones: the autopilot knows its mission and its commands).
+    pub state_latency_ms: [f64; 2],
     /// Mean wind speed, m/s, uniform in `[lo, hi]`, from a uniformly random direction.
     pub wind_m_s: [f64; 2],
     /// Probabilities of light and of moderate Dryden turbulence (`sitl::physics::wind`); the
@@ -235,6 +240,7 @@ impl Default for DomainConfig {
             max_hover_command: 1.0,
             voltage: [1.0, 1.0],
             latency_ms: [0.0, 0.0],
+            state_latency_ms: [0.0, 0.0],
             wind_m_s: [0.0, 0.0],
             turbulence: [0.0, 0.0],
             obs_noise: [0.0; 4],
@@ -246,6 +252,8 @@ impl Default for DomainConfig {
 impl DomainConfig {
     /// Vehicle bodies drawn at the start when the body is randomised.
     pub const VARIANTS: usize = 256;
+    /// The longest state latency, control periods (80 ms at 50 Hz).
+    pub const MAX_STATE_DELAY: usize = 4;
 
     /// Whether the body (mass, inertia, coefficients, motors) is randomised.
     pub fn body_randomised(&self) -> bool {
@@ -300,6 +308,13 @@ impl DomainConfig {
             return oor(
                 "latency_ms",
                 format!("{:?}", self.latency_ms),
+                "[lo, hi] within [0, 200] ms",
+            );
+        }
+        if !range_ok(&self.state_latency_ms, 0.0, 200.0) {
+            return oor(
+                "state_latency_ms",
+                format!("{:?}", self.state_latency_ms),
                 "[lo, hi] within [0, 200] ms",
             );
         }

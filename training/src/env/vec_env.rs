@@ -10,7 +10,7 @@
 //! splits the work.
 
 use super::task::{self, Moved, Task};
-use crate::config::{TaskKind, TrainConfig};
+use crate::config::{DomainConfig, TaskKind, TrainConfig};
 use crate::env::course::Course;
 use crate::env::reward::Attempt;
 use autopilot::contract::{
@@ -132,6 +132,13 @@ pub(super) struct EpisodeDomain {
     pub(super) voltage: f64,
     /// Observation biases: position, velocity, attitude (rotation vector), body rate.
     pub(super) bias: [[f64; 3]; 4],
+    /// State latency, control periods.
+    pub(super) state_delay: usize,
+    /// The estimates of the last `state_delay + 1` periods, a ring (`views_at` the newest);
+    /// `views_len` of them written since the episode began.
+    pub(super) views: [VehicleView; DomainConfig::MAX_STATE_DELAY + 1],
+    pub(super) views_at: usize,
+    pub(super) views_len: usize,
 }
 
 impl EpisodeDomain {
@@ -142,7 +149,25 @@ impl EpisodeDomain {
             cmd_hist: [[0.0; 4]; 3],
             voltage: 1.0,
             bias: [[0.0; 3]; 4],
+            state_delay: 0,
+            views: [VehicleView::at_rest([0.0; 3]); DomainConfig::MAX_STATE_DELAY + 1],
+            views_at: 0,
+            views_len: 0,
         }
+    }
+
+    /// Puts this period's estimate in, and returns the one of `state_delay` periods ago (the
+    /// oldest there is, early in an episode: the vehicle was at its start before).
+    fn delayed(&mut self, v: VehicleView) -> VehicleView {
+        if self.state_delay == 0 {
+            return v;
+        }
+        let n = self.views.len();
+        self.views_at = (self.views_at + 1) % n;
+        self.views[self.views_at] = v;
+        self.views_len = (self.views_len + 1).min(n);
+        let back = self.state_delay.min(self.views_len - 1);
+        self.views[(self.views_at + n - back) % n]
     }
 }
 
@@ -515,6 +540,13 @@ fn draw_domain(ctx: &Ctx, a: &mut Agent) {
     let max_substeps = 2 * ctx.cfg.task.physics_substeps;
     e.latency_substeps =
         ((draw(d.latency_ms, rng) / substep_ms).round() as usize).min(max_substeps);
+    // Drawn only when set, so that a config without it trains exactly as before.
+    e.views_len = 0;
+    if d.state_latency_ms != [0.0, 0.0] {
+        let period_ms = 1000.0 * ctx.dt_ctrl_s;
+        e.state_delay = ((draw(d.state_latency_ms, rng) / period_ms).round() as usize)
+            .min(DomainConfig::MAX_STATE_DELAY);
+    }
     // The pipeline starts full of the hover command (the start is a hovering vehicle).
     let hover_cmd = f64::from((ctx.hover_action + 1.0) / 2.0);
     e.cmd_hist = [[hover_cmd; 4]; 3];
@@ -620,6 +652,7 @@ fn observe(ctx: &Ctx, a: &mut Agent, cobs: &mut [f32]) -> [f32; OBS_DIM] {
     if ctx.cfg.task.obs_wire_quantised {
         vehicle = through_the_link(&vehicle);
     }
+    let vehicle = a.domain.delayed(vehicle);
     let (current, next) = ctx.task.targets(ctx, a);
     let input = ObservationInput {
         vehicle,

@@ -144,3 +144,43 @@ fn estimator_errors_reach_every_slot_including_attitude() {
         assert!(differs(p), "slots {p}*: {clean:?} vs {noisy:?}");
     }
 }
+
+#[test]
+fn state_latency_shows_the_estimate_of_whole_periods_ago_and_the_present_action() {
+    // The robust gates config (its estimator errors on): 20 ms are whole control periods.
+    // Same seed, same actions: the physics and the noise are the same, only the observation is
+    // late.
+    let mut cfg = robust_cfg();
+    cfg.task.obs_noise = [0.0; 3];
+    let mut late = cfg.clone();
+    late.task.domain.state_latency_ms = [20.0, 20.0];
+    let delay = (20.0 * cfg.task.control_rate_hz / 1000.0).round() as usize;
+    assert!(delay >= 1);
+    let mut e0 = VecEnv::new(&cfg, 1, 5, ResetMode::Eval).unwrap();
+    let mut e1 = VecEnv::new(&late, 1, 5, ResetMode::Eval).unwrap();
+    let la = autopilot::contract::OBS_SLOTS
+        .iter()
+        .position(|s| *s == "last_action_0")
+        .unwrap();
+    let mut past = vec![e0.obs.clone()];
+    let mut rng = Pcg64::new(3, 3);
+    for k in 1..=40usize {
+        let a: Vec<f32> = (0..ACT_DIM).map(|_| rng.range(-0.3, 0.6) as f32).collect();
+        e0.step(&a);
+        e1.step(&a);
+        assert!(!e0.done[0], "the test flies one episode");
+        past.push(e0.obs.clone());
+        let then = &past[k.saturating_sub(delay)];
+        assert_eq!(
+            &e1.obs[..la],
+            &then[..la],
+            "step {k}: the estimate of {delay} periods ago"
+        );
+        assert_eq!(
+            &e1.obs[la..],
+            &e0.obs[la..],
+            "step {k}: the present last action"
+        );
+    }
+    assert_ne!(e0.obs, e1.obs);
+}
