@@ -32,7 +32,12 @@ test: venv build
 		cargo test --release --workspace --no-fail-fast; \
 	fi
 
-bench: build
+# The benchmark's references (requirements-bench.txt: L2F) go into the same .venv, for the bench only.
+$(VENV)/.bench-stamp: requirements-bench.txt $(VENV)/.stamp
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements-bench.txt
+	touch $@
+
+bench: build $(VENV)/.bench-stamp
 	bash scripts/bench.sh
 
 clean:

@@ -8,8 +8,14 @@ bin=target/release
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 
-echo "# physics: L2F reference 4.8e6 vehicle-steps/s (Crazyflie, RK4 100 Hz, 256 vehicles, 2 cores)"
+echo "# physics (issue 19): sitl bench against L2F's own batched physics (the l2f package: Crazyflie, RK4 100 Hz, 256 vehicles, all cores), 3 rounds alternating in this run (goal >= 2x)"
 "$bin/sitl" bench --preset crazyflie --vehicles 256 --dt 0.01 --seconds 3
+scripts/physics_vs_l2f.sh 3 256 3
+echo "# physics (issue 19): the cost per vehicle-step from 16 to 4096 vehicles (goal: flat)"
+for n in 16 64 256 1024 4096; do
+  "$bin/sitl" bench --preset crazyflie --vehicles "$n" --dt 0.01 --seconds 2 \
+    | sed -n "s/^ns_per_vehicle_step: /physics${n}_ns_per_vehicle_step: /p"
+done
 
 echo "# flight controller: 16 vehicles flying the default mission, then holding, in lockstep, no policy (goal >= 200)"
 "$bin/sitl" --vehicles 16 --lockstep --default-mission --auto-start --duration-s 600 \

@@ -124,11 +124,12 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<Vec<String>> {
         format!("vehicles: {n}"),
         format!("dt_s: {}", args.dt),
         format!("threads: {}", rayon::current_num_threads()),
-        format!("steps_per_s: {all:.0}"),
-        format!("steps_per_s_one_thread: {one:.0}"),
-        format!("ns_per_step_one_thread: {:.1}", 1e9 / one),
+        format!("steps_per_s: {all:.0} vehicle-steps/s"),
+        format!("ns_per_vehicle_step: {:.1} ns", 1e9 / all),
+        format!("steps_per_s_one_thread: {one:.0} vehicle-steps/s"),
+        format!("ns_per_step_one_thread: {:.1} ns", 1e9 / one),
         format!(
-            "realtime_factor_per_vehicle: {:.0}",
+            "realtime_factor_per_vehicle: {:.0} x",
             all * args.dt / n as f64
         ),
     ])
@@ -151,6 +152,7 @@ mod tests {
         let v: f64 = lines
             .iter()
             .find_map(|l| l.strip_prefix("steps_per_s: "))
+            .and_then(|v| v.strip_suffix(" vehicle-steps/s"))
             .unwrap()
             .parse()
             .unwrap();
