@@ -4,7 +4,6 @@
 
 use rayon::prelude::*;
 
-use super::motor::command_to_rotor_speed;
 use super::quadcopter::Quadcopter;
 use super::state::State;
 
@@ -24,21 +23,16 @@ pub fn step_batch(quad: &Quadcopter, states: &mut [State], cmds: &[[f64; 4]], dt
     let threads = rayon::current_num_threads().max(1);
     // A few tasks per thread balances the load when some vehicles are on the ground (cheaper).
     let chunk = n.div_ceil(threads * 4).max(MIN_VEHICLES_PER_TASK);
-    let preset = quad.preset();
     states
         .par_chunks_mut(chunk)
         .zip(cmds.par_chunks(chunk))
-        .for_each(|(s, c)| {
-            for (state, cmd) in s.iter_mut().zip(c) {
-                let w_ref = cmd.map(|u| command_to_rotor_speed(u, preset));
-                quad.step_with_decay(state, &w_ref, dt_s, decay);
-            }
-        });
+        .for_each(|(s, c)| quad.step_many(s, c, dt_s, decay));
 }
 
 /// The same as [`step_batch`] on the calling thread only.
 pub fn step_batch_serial(quad: &Quadcopter, states: &mut [State], cmds: &[[f64; 4]], dt_s: f64) {
-    for (state, cmd) in states.iter_mut().zip(cmds) {
-        quad.step(state, cmd, dt_s);
+    if !(dt_s.is_finite() && dt_s > 0.0) {
+        return;
     }
+    quad.step_many(states, cmds, dt_s, quad.motor_lag().half_step_decay(dt_s));
 }

@@ -1,6 +1,8 @@
 //! Classical fixed-step fourth-order Runge-Kutta (Kutta 1901; e.g. Hairer, Norsett, Wanner,
 //! "Solving Ordinary Differential Equations I", table II.1.1, the "3/8"-free classical scheme).
 
+use super::lanes::Real;
+
 /// Where in the step an RK4 stage samples the inputs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
@@ -15,29 +17,59 @@ pub enum Stage {
 /// One RK4 step of dx/dt = f(stage, x) over `dt_s`. `f` gets the stage time as a [`Stage`]
 /// so that time-varying inputs (rotor speeds) can be sampled there. No allocation.
 #[inline(always)]
-pub fn rk4<const N: usize>(
-    x: &[f64; N],
+pub fn rk4<T: Real, const N: usize>(
+    x: &[T; N],
     dt_s: f64,
-    mut f: impl FnMut(Stage, &[f64; N]) -> [f64; N],
-) -> [f64; N] {
+    f: impl FnMut(Stage, &[T; N]) -> [T; N],
+) -> [T; N] {
+    rk4_of(x, dt_s, &mut ByClosure(f))
+}
+
+/// The right-hand side of an ODE for [`rk4_of`]: dx/dt at a stage's time.
+pub trait Derivative<T, const N: usize> {
+    fn at(&mut self, stage: Stage, x: &[T; N]) -> [T; N];
+}
+
+struct ByClosure<F>(F);
+
+impl<T, const N: usize, F: FnMut(Stage, &[T; N]) -> [T; N]> Derivative<T, N> for ByClosure<F> {
+    #[inline(always)]
+    fn at(&mut self, stage: Stage, x: &[T; N]) -> [T; N] {
+        (self.0)(stage, x)
+    }
+}
+
+/// [`rk4`] with the derivative as a [`Derivative`] (whose `at` the caller can force inline, as a
+/// closure's body cannot be). Over `f64` for one vehicle, over [`Lanes`](super::lanes::Lanes)
+/// for several side by side: the same operations in the same order, the same bits per vehicle.
+#[inline(always)]
+pub fn rk4_of<T: Real, const N: usize>(
+    x: &[T; N],
+    dt_s: f64,
+    f: &mut impl Derivative<T, N>,
+) -> [T; N] {
     let h = dt_s;
-    let k1 = f(Stage::Start, x);
-    let mut tmp = [0.0; N];
+    // The step's factors, each rounded once in f64 as the scalar expressions `0.5 * h * k`,
+    // `h * k` and `h / 6.0 * (..)` round them (left to right).
+    let (half_h, full_h, sixth_h) = (T::splat(0.5 * h), T::splat(h), T::splat(h / 6.0));
+    let two = T::splat(2.0);
+    let k1 = f.at(Stage::Start, x);
+    let mut tmp = *x;
     for i in 0..N {
-        tmp[i] = x[i] + 0.5 * h * k1[i];
+        tmp[i] = x[i] + half_h * k1[i];
     }
-    let k2 = f(Stage::Mid, &tmp);
+    let k2 = f.at(Stage::Mid, &tmp);
     for i in 0..N {
-        tmp[i] = x[i] + 0.5 * h * k2[i];
+        tmp[i] = x[i] + half_h * k2[i];
     }
-    let k3 = f(Stage::Mid, &tmp);
+    let k3 = f.at(Stage::Mid, &tmp);
     for i in 0..N {
-        tmp[i] = x[i] + h * k3[i];
+        tmp[i] = x[i] + full_h * k3[i];
     }
-    let k4 = f(Stage::End, &tmp);
-    let mut out = [0.0; N];
+    let k4 = f.at(Stage::End, &tmp);
+    let mut out = *x;
     for i in 0..N {
-        out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        out[i] = x[i] + sixth_h * (k1[i] + two * k2[i] + two * k3[i] + k4[i]);
     }
     out
 }

@@ -12,6 +12,7 @@
 
 use nalgebra::{Matrix4, Vector3, Vector4};
 
+use super::lanes::Real;
 use super::preset::Preset;
 
 /// Total thrust (N, along -z body) and moment about the centre of mass (N m, body FRD).
@@ -72,21 +73,29 @@ impl Mixer {
     /// Wrench produced by the given rotor speeds (rad/s).
     #[inline]
     pub fn wrench(&self, rotor_speed_rad_s: &[f64; 4]) -> Wrench {
-        let mut t = 0.0;
-        let mut x = 0.0;
-        let mut y = 0.0;
-        let mut z = 0.0;
-        for (i, w) in rotor_speed_rad_s.iter().enumerate() {
-            let w2 = w * w;
-            t += self.thrust[i] * w2;
-            x += self.tau_x[i] * w2;
-            y += self.tau_y[i] * w2;
-            z += self.tau_z[i] * w2;
-        }
+        let [t, x, y, z] = self.wrench_of(rotor_speed_rad_s);
         Wrench {
             thrust_n: t,
             torque_frd_n_m: Vector3::new(x, y, z),
         }
+    }
+
+    /// [`Self::wrench`] as [thrust, tau_x, tau_y, tau_z], over `f64` or several vehicles'
+    /// [`Lanes`](super::lanes::Lanes) (the same sums in the same order).
+    #[inline(always)]
+    pub(crate) fn wrench_of<T: Real>(&self, rotor_speed_rad_s: &[T; 4]) -> [T; 4] {
+        let mut t = T::splat(0.0);
+        let mut x = T::splat(0.0);
+        let mut y = T::splat(0.0);
+        let mut z = T::splat(0.0);
+        for (i, &w) in rotor_speed_rad_s.iter().enumerate() {
+            let w2 = w * w;
+            t = t + T::splat(self.thrust[i]) * w2;
+            x = x + T::splat(self.tau_x[i]) * w2;
+            y = y + T::splat(self.tau_y[i]) * w2;
+            z = z + T::splat(self.tau_z[i]) * w2;
+        }
+        [t, x, y, z]
     }
 
     /// The 4x4 allocation matrix A: [T, tau_x, tau_y, tau_z] = A w^2.

@@ -12,6 +12,7 @@ pub mod contact;
 pub mod frames;
 pub mod ground;
 pub mod integrator;
+pub mod lanes;
 pub mod mixer;
 pub mod motor;
 pub mod paper_model;

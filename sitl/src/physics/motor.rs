@@ -9,6 +9,7 @@ use super::preset::Preset;
 /// This is what PX4's Gazebo bridge does with an actuator output in [0, 1] and
 /// `SIM_GZ_EC_MIN`/`SIM_GZ_EC_MAX` (PX4 `src/modules/simulation/gz_bridge/GZMixingInterfaceESC.cpp`).
 /// The autopilot uses the same linear map with the preset's limits carried in the model metadata.
+#[inline]
 pub fn command_to_rotor_speed(u: f64, preset: &Preset) -> f64 {
     let u = if u.is_finite() {
         u.clamp(0.0, 1.0)
@@ -99,7 +100,7 @@ pub struct MotorSchedule {
 impl MotorSchedule {
     /// Rotor speeds over one step from `w0` towards `w_ref`, given the half-step decay factors
     /// of [`MotorLag::half_step_decay`].
-    #[inline]
+    #[inline(always)]
     pub fn new(w0: &[f64; 4], w_ref: &[f64; 4], half_decay: (f64, f64)) -> MotorSchedule {
         let mut mid = [0.0; 4];
         let mut end = [0.0; 4];

@@ -5,8 +5,11 @@
 //! per-rotor thrust k_f w^2 and drag torque k_m w^2 through the [`Mixer`], linear drag
 //! F_drag = -D v_body, and gravity. World NED, body FRD, R = R(q) body -> world.
 
-use super::integrator::{Stage, rk4};
-use super::mixer::{Mixer, Wrench};
+use super::integrator::{Derivative, Stage, rk4_of};
+use super::lanes::{LANES, Lanes, Real};
+use super::mixer::Mixer;
+#[cfg(test)]
+use super::mixer::Wrench;
 use super::motor::MotorSchedule;
 use super::preset::{GRAVITY_M_S2, Preset};
 use super::state::State;
@@ -35,9 +38,25 @@ impl RigidBody {
         }
     }
 
-    /// Time derivative of the state vector under the given wrench.
-    #[inline(always)]
+    /// Time derivative of the state vector under the given wrench (the tests' entry point).
+    #[cfg(test)]
     pub(crate) fn derivative(&self, x: &RbVec, wr: &Wrench, wind_ned_m_s: &[f64; 3]) -> RbVec {
+        let t = &wr.torque_frd_n_m;
+        self.derivative_of(x, &[wr.thrust_n, t.x, t.y, t.z], wind_ned_m_s)
+    }
+
+    /// [`Self::derivative`] over `f64` or several vehicles' [`Lanes`] (one source for both:
+    /// the same operations in the same order), with the wrench as [thrust, tau_x, tau_y, tau_z]
+    /// ([`Mixer::wrench_of`]).
+    #[inline(always)]
+    pub(crate) fn derivative_of<T: Real>(
+        &self,
+        x: &[T; 13],
+        wrench: &[T; 4],
+        wind_ned_m_s: &[T; 3],
+    ) -> [T; 13] {
+        let c = T::splat;
+        let (one, two, half) = (c(1.0), c(2.0), c(0.5));
         let (vx, vy, vz) = (x[3], x[4], x[5]);
         // Drag acts on the velocity relative to the air (the wind is held over the step).
         let (ux, uy, uz) = (
@@ -48,37 +67,37 @@ impl RigidBody {
         let (qw, qx, qy, qz) = (x[6], x[7], x[8], x[9]);
         let (wx, wy, wz) = (x[10], x[11], x[12]);
         // Rotation matrix body -> world of the (near-unit) quaternion.
-        let r00 = 1.0 - 2.0 * (qy * qy + qz * qz);
-        let r01 = 2.0 * (qx * qy - qw * qz);
-        let r02 = 2.0 * (qx * qz + qw * qy);
-        let r10 = 2.0 * (qx * qy + qw * qz);
-        let r11 = 1.0 - 2.0 * (qx * qx + qz * qz);
-        let r12 = 2.0 * (qy * qz - qw * qx);
-        let r20 = 2.0 * (qx * qz - qw * qy);
-        let r21 = 2.0 * (qy * qz + qw * qx);
-        let r22 = 1.0 - 2.0 * (qx * qx + qy * qy);
+        let r00 = one - two * (qy * qy + qz * qz);
+        let r01 = two * (qx * qy - qw * qz);
+        let r02 = two * (qx * qz + qw * qy);
+        let r10 = two * (qx * qy + qw * qz);
+        let r11 = one - two * (qx * qx + qz * qz);
+        let r12 = two * (qy * qz - qw * qx);
+        let r20 = two * (qx * qz - qw * qy);
+        let r21 = two * (qy * qz + qw * qx);
+        let r22 = one - two * (qx * qx + qy * qy);
         // Body air-relative velocity v_b = R^T (v - v_wind) and body force.
         let vbx = r00 * ux + r10 * uy + r20 * uz;
         let vby = r01 * ux + r11 * uy + r21 * uz;
         let vbz = r02 * ux + r12 * uy + r22 * uz;
-        let fbx = -self.drag[0] * vbx;
-        let fby = -self.drag[1] * vby;
-        let fbz = -wr.thrust_n - self.drag[2] * vbz;
-        let m = self.inv_mass;
+        let fbx = c(-self.drag[0]) * vbx;
+        let fby = c(-self.drag[1]) * vby;
+        let fbz = -wrench[0] - c(self.drag[2]) * vbz;
+        let m = c(self.inv_mass);
         let ax = m * (r00 * fbx + r01 * fby + r02 * fbz);
         let ay = m * (r10 * fbx + r11 * fby + r12 * fbz);
-        let az = m * (r20 * fbx + r21 * fby + r22 * fbz) + GRAVITY_M_S2;
+        let az = m * (r20 * fbx + r21 * fby + r22 * fbz) + c(GRAVITY_M_S2);
         // q' = 1/2 q (x) (0, w)
-        let dqw = -0.5 * (qx * wx + qy * wy + qz * wz);
-        let dqx = 0.5 * (qw * wx + qy * wz - qz * wy);
-        let dqy = 0.5 * (qw * wy - qx * wz + qz * wx);
-        let dqz = 0.5 * (qw * wz + qx * wy - qy * wx);
+        let dqw = c(-0.5) * (qx * wx + qy * wy + qz * wz);
+        let dqx = half * (qw * wx + qy * wz - qz * wy);
+        let dqy = half * (qw * wy - qx * wz + qz * wx);
+        let dqz = half * (qw * wz + qx * wy - qy * wx);
         // Euler's equations with a diagonal inertia: J w' = tau - w x J w.
-        let [jx, jy, jz] = self.inertia;
-        let t = &wr.torque_frd_n_m;
-        let dwx = self.inv_inertia[0] * (t.x - (wy * jz * wz - wz * jy * wy));
-        let dwy = self.inv_inertia[1] * (t.y - (wz * jx * wx - wx * jz * wz));
-        let dwz = self.inv_inertia[2] * (t.z - (wx * jy * wy - wy * jx * wx));
+        let [jx, jy, jz] = self.inertia.map(c);
+        let [tx, ty, tz] = [wrench[1], wrench[2], wrench[3]];
+        let dwx = c(self.inv_inertia[0]) * (tx - (wy * jz * wz - wz * jy * wy));
+        let dwy = c(self.inv_inertia[1]) * (ty - (wz * jx * wx - wx * jz * wz));
+        let dwz = c(self.inv_inertia[2]) * (tz - (wx * jy * wy - wy * jx * wx));
         [vx, vy, vz, ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz]
     }
 
@@ -86,9 +105,6 @@ impl RigidBody {
     /// speeds of `motors` (rotor speeds themselves are advanced by the caller).
     #[inline]
     pub fn advance(&self, mixer: &Mixer, state: &mut State, motors: &MotorSchedule, dt_s: f64) {
-        let w0 = mixer.wrench(&motors.start);
-        let wm = mixer.wrench(&motors.mid);
-        let w1 = mixer.wrench(&motors.end);
         let q = state.att.quaternion();
         let wind = [
             state.wind_ned_m_s.x,
@@ -110,19 +126,142 @@ impl RigidBody {
             state.omega_frd_rad_s.y,
             state.omega_frd_rad_s.z,
         ];
-        let y = rk4(&x, dt_s, |stage, x| {
-            let wr = match stage {
-                Stage::Start => &w0,
-                Stage::Mid => &wm,
-                Stage::End => &w1,
-            };
-            self.derivative(x, wr, &wind)
-        });
+        let y = self.integrate(mixer, &x, &wind, [&motors.start, &motors.mid, &motors.end], dt_s);
         state.pos_ned_m = Vector3::new(y[0], y[1], y[2]);
         state.vel_ned_m_s = Vector3::new(y[3], y[4], y[5]);
         state.att = normalize(y[6], y[7], y[8], y[9], state.att);
         state.omega_frd_rad_s = Vector3::new(y[10], y[11], y[12]);
     }
+
+    /// The RK4 step of [`Self::advance`] on the state vector, over `f64` or [`Lanes`]: the
+    /// wrench at the rotor speeds of the step's start, middle and end, the wind held.
+    #[inline(always)]
+    pub(crate) fn integrate<T: Real>(
+        &self,
+        mixer: &Mixer,
+        x: &[T; 13],
+        wind_ned_m_s: &[T; 3],
+        rotor_speeds_rad_s: [&[T; 4]; 3],
+        dt_s: f64,
+    ) -> [T; 13] {
+        let [start, mid, end] = rotor_speeds_rad_s;
+        let mut f = Rhs {
+            body: self,
+            wrench: [
+                mixer.wrench_of(start),
+                mixer.wrench_of(mid),
+                mixer.wrench_of(end),
+            ],
+            wind_ned_m_s,
+        };
+        rk4_of(x, dt_s, &mut f)
+    }
+}
+
+/// The rigid body's right-hand side over one step: the wrench at the start, middle and end.
+struct Rhs<'a, T> {
+    body: &'a RigidBody,
+    wrench: [[T; 4]; 3],
+    wind_ned_m_s: &'a [T; 3],
+}
+
+impl<T: Real> Derivative<T, 13> for Rhs<'_, T> {
+    #[inline(always)]
+    fn at(&mut self, stage: Stage, x: &[T; 13]) -> [T; 13] {
+        let wr = match stage {
+            Stage::Start => &self.wrench[0],
+            Stage::Mid => &self.wrench[1],
+            Stage::End => &self.wrench[2],
+        };
+        self.body.derivative_of(x, wr, self.wind_ned_m_s)
+    }
+}
+
+/// Several vehicles' RK4 step side by side ([`RigidBody::advance_lanes`]).
+impl RigidBody {
+    /// [`Self::advance`] for up to [`LANES`] vehicles at once: `states[group[l]]` with the rotor
+    /// speeds `motors[l]` for l < `len` (1 to [`LANES`]; unused lanes repeat the last vehicle and
+    /// are dropped). Each vehicle gets the bits [`Self::advance`] gives it (the same source over
+    /// [`Lanes`]; a test holds it). Indices out of range and an empty group do nothing.
+    #[inline(always)]
+    pub(crate) fn advance_lanes(
+        &self,
+        mixer: &Mixer,
+        states: &mut [State],
+        group: &[usize; LANES],
+        motors: &[MotorSchedule; LANES],
+        len: usize,
+        dt_s: f64,
+    ) {
+        let len = len.min(LANES);
+        if len == 0 || group[..len].iter().any(|&i| i >= states.len()) {
+            return;
+        }
+        let zero = Lanes::splat(0.0);
+        let mut x = [zero; 13];
+        let mut wind = [zero; 3];
+        let mut rotors = [[zero; 4]; 3];
+        for l in 0..LANES {
+            let k = l.min(len - 1);
+            let s = &states[group[k]];
+            let q = s.att.quaternion();
+            let v = [
+                s.pos_ned_m.x,
+                s.pos_ned_m.y,
+                s.pos_ned_m.z,
+                s.vel_ned_m_s.x,
+                s.vel_ned_m_s.y,
+                s.vel_ned_m_s.z,
+                q.w,
+                q.i,
+                q.j,
+                q.k,
+                s.omega_frd_rad_s.x,
+                s.omega_frd_rad_s.y,
+                s.omega_frd_rad_s.z,
+            ];
+            for (xi, vi) in x.iter_mut().zip(v) {
+                xi.0[l] = vi;
+            }
+            for (d, w) in wind.iter_mut().zip(s.wind_ned_m_s.iter()) {
+                d.0[l] = *w;
+            }
+            let m = &motors[k];
+            for (r, src) in rotors.iter_mut().zip([&m.start, &m.mid, &m.end]) {
+                for (d, w) in r.iter_mut().zip(src) {
+                    d.0[l] = *w;
+                }
+            }
+        }
+        let y = self.integrate(
+            mixer,
+            &x,
+            &wind,
+            [&rotors[0], &rotors[1], &rotors[2]],
+            dt_s,
+        );
+        // normalize(), lane by lane: the same products, the fallback chosen per vehicle.
+        let n2 = y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9];
+        let inv = Lanes::splat(1.0) / n2.map(f64::sqrt);
+        let (qw, qx, qy, qz) = (y[6] * inv, y[7] * inv, y[8] * inv, y[9] * inv);
+        for l in 0..len {
+            let s = &mut states[group[l]];
+            s.pos_ned_m = Vector3::new(y[0].0[l], y[1].0[l], y[2].0[l]);
+            s.vel_ned_m_s = Vector3::new(y[3].0[l], y[4].0[l], y[5].0[l]);
+            if unit_norm_ok(n2.0[l]) {
+                s.att = UnitQuaternion::new_unchecked(Quaternion::new(
+                    qw.0[l], qx.0[l], qy.0[l], qz.0[l],
+                ));
+            }
+            s.omega_frd_rad_s = Vector3::new(y[10].0[l], y[11].0[l], y[12].0[l]);
+        }
+    }
+}
+
+/// Whether a quaternion of squared norm `n2` can be renormalised (else the attitude is kept).
+#[inline(always)]
+fn unit_norm_ok(n2: f64) -> bool {
+    n2.is_finite() && n2 > 1e-12
 }
 
 /// Renormalises the integrated quaternion (RK4 does not preserve the unit norm); keeps the
@@ -130,7 +269,7 @@ impl RigidBody {
 #[inline]
 fn normalize(w: f64, x: f64, y: f64, z: f64, fallback: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
     let n2 = w * w + x * x + y * y + z * z;
-    if n2.is_finite() && n2 > 1e-12 {
+    if unit_norm_ok(n2) {
         let inv = 1.0 / n2.sqrt();
         UnitQuaternion::new_unchecked(Quaternion::new(w * inv, x * inv, y * inv, z * inv))
     } else {
