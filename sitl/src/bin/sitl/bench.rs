@@ -76,6 +76,19 @@ fn measure(
     seconds: f64,
     step: fn(&Quadcopter, &mut [State], &[[f64; 4]], f64),
 ) -> f64 {
+    // On a worker of rayon's pool, as a training loop runs: the batch's caller then takes its
+    // own share of the vehicles instead of handing all of them over and sleeping.
+    rayon::scope(|_| measure_here(quad, n, dt_s, seconds, step))
+}
+
+/// [`measure`] on the calling thread.
+fn measure_here(
+    quad: &Quadcopter,
+    n: usize,
+    dt_s: f64,
+    seconds: f64,
+    step: fn(&Quadcopter, &mut [State], &[[f64; 4]], f64),
+) -> f64 {
     let (start, cmds) = fleet(quad, n);
     let mut states = start.clone();
     // Warm-up: thread pool, caches, branch predictors.
