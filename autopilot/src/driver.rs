@@ -96,10 +96,50 @@ enum Event {
 
 type Conn = Arc<dyn MavConnection<MavMessage> + Send + Sync>;
 
-/// Reads link `link`'s messages into `tx`. `datagrams`: the link is UDP, where the end of
-/// the data is the end of one datagram (an empty or cut one), not of the connection: it is
-/// counted as malformed and reading goes on. Only a stream (TCP, serial, file) closes.
-/// With `checker`, every frame is checked first (a signed link).
+/// What one read of a link gave.
+enum Read {
+    /// An event for the driver.
+    Event(Event),
+    /// Nothing more now: the socket is drained (a non-blocking one) or was interrupted.
+    Drained,
+    /// An I/O error, e.g. ICMP "port unreachable" reported on a UDP socket while the vehicle
+    /// is not up yet: not fatal, read again later.
+    Failed,
+    /// The stream ended (TCP, serial, file): the link is closed.
+    Closed,
+}
+
+/// Reads link `link`'s next message. `datagrams`: the link is UDP, where the end of the data
+/// is the end of one datagram (an empty or cut one), not of the connection: it is counted as
+/// malformed and reading goes on. Only a stream (TCP, serial, file) closes. With `checker`,
+/// every frame is checked first (a signed link).
+fn read_one(
+    link: usize,
+    conn: &Conn,
+    datagrams: bool,
+    checker: &mut Option<crate::signing::Reading>,
+) -> Read {
+    let read = match checker.as_mut() {
+        Some(c) => c.recv(&**conn),
+        None => conn.recv().map(|(h, m)| crate::signing::Checked::Msg(h, m)),
+    };
+    Read::Event(match read {
+        Ok(crate::signing::Checked::Msg(h, m)) => Event::Msg(link, Instant::now(), h, m),
+        Ok(crate::signing::Checked::Refused(r)) => Event::Refused(link, r),
+        Err(MessageReadError::Parse(_)) => Event::Malformed,
+        Err(MessageReadError::Io(e)) => match e.kind() {
+            std::io::ErrorKind::UnexpectedEof if datagrams => Event::Malformed,
+            std::io::ErrorKind::UnexpectedEof => return Read::Closed,
+            std::io::ErrorKind::WouldBlock
+            | std::io::ErrorKind::TimedOut
+            | std::io::ErrorKind::Interrupted => return Read::Drained,
+            _ => return Read::Failed,
+        },
+    })
+}
+
+/// Reads link `link`'s messages into `tx`, on a thread of its own (a stream, or a UDP link
+/// whose socket the driver did not open; see [`spawn_poller`] for the others).
 fn spawn_reader(
     link: usize,
     conn: Conn,
@@ -109,30 +149,17 @@ fn spawn_reader(
 ) {
     std::thread::spawn(move || {
         loop {
-            let read = match checker.as_mut() {
-                Some(c) => c.recv(&*conn),
-                None => conn.recv().map(|(h, m)| crate::signing::Checked::Msg(h, m)),
-            };
-            let ev = match read {
-                Ok(crate::signing::Checked::Msg(h, m)) => Event::Msg(link, Instant::now(), h, m),
-                Ok(crate::signing::Checked::Refused(r)) => Event::Refused(link, r),
-                Err(MessageReadError::Parse(_)) => Event::Malformed,
-                Err(MessageReadError::Io(e)) => match e.kind() {
-                    std::io::ErrorKind::UnexpectedEof if datagrams => Event::Malformed,
-                    std::io::ErrorKind::UnexpectedEof => {
-                        let _ = tx.send(Event::Closed(link));
-                        return;
-                    }
-                    std::io::ErrorKind::WouldBlock
-                    | std::io::ErrorKind::TimedOut
-                    | std::io::ErrorKind::Interrupted => continue,
-                    _ => {
-                        // E.g. ICMP "port unreachable" reported on a UDP socket while the
-                        // vehicle is not up yet: not fatal, try again shortly.
-                        std::thread::sleep(Duration::from_millis(10));
-                        continue;
-                    }
-                },
+            let ev = match read_one(link, &conn, datagrams, &mut checker) {
+                Read::Event(ev) => ev,
+                Read::Drained => continue,
+                Read::Failed => {
+                    std::thread::sleep(Duration::from_millis(10));
+                    continue;
+                }
+                Read::Closed => {
+                    let _ = tx.send(Event::Closed(link));
+                    return;
+                }
             };
             if tx.send(ev).is_err() {
                 return;
@@ -141,14 +168,81 @@ fn spawn_reader(
     });
 }
 
+/// A UDP link read by the poller: its connection and its socket (the same one: the
+/// connection's reads return WouldBlock once the socket is drained).
+struct Polled {
+    link: usize,
+    conn: Conn,
+    socket: std::net::UdpSocket,
+    checker: Option<crate::signing::Reading>,
+}
+
+/// Reads every link of `links` on ONE thread: it sleeps in poll(2) until a socket has a
+/// datagram, then drains each readable socket into `tx`. A fleet of 255 vehicles had 255 reader
+/// threads, each woken for every state (255 wake-ups per control step on 2 cores); this is
+/// one wake-up for all the states that arrived together. The sockets are made non-blocking
+/// (for the connection's sends too: on UDP a send does not wait for the receiver anyway).
+fn spawn_poller(links: Vec<Polled>, tx: mpsc::Sender<Event>) -> std::io::Result<()> {
+    use std::os::fd::AsRawFd;
+    for l in &links {
+        l.socket.set_nonblocking(true)?;
+    }
+    let mut fds: Vec<libc::pollfd> = links
+        .iter()
+        .map(|l| libc::pollfd {
+            fd: l.socket.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        })
+        .collect();
+    let nfds = libc::nfds_t::try_from(fds.len())
+        .map_err(|_| std::io::Error::other("too many links to poll"))?;
+    let mut links = links;
+    std::thread::Builder::new()
+        .name("udp-poller".into())
+        .spawn(move || {
+            loop {
+                // SAFETY: `fds` is an array of `nfds` initialised pollfd that outlives the
+                // call; every fd in it belongs to a socket of `links`, owned by this thread.
+                let ready = unsafe { libc::poll(fds.as_mut_ptr(), nfds, -1) };
+                if ready < 0 {
+                    // EINTR, or a kernel short of memory (ENOMEM): try again shortly.
+                    std::thread::sleep(Duration::from_millis(1));
+                    continue;
+                }
+                for (fd, l) in fds.iter_mut().zip(links.iter_mut()) {
+                    if std::mem::take(&mut fd.revents) == 0 {
+                        continue;
+                    }
+                    loop {
+                        match read_one(l.link, &l.conn, true, &mut l.checker) {
+                            Read::Event(ev) => {
+                                if tx.send(ev).is_err() {
+                                    return;
+                                }
+                            }
+                            // Failed: an error reported on the socket (read clears it).
+                            Read::Drained | Read::Failed | Read::Closed => break,
+                        }
+                    }
+                }
+            }
+        })?;
+    Ok(())
+}
+
 /// Opens a MAVLink connection. `udpout:HOST:PORT` gets a socket bound to the loopback
 /// interface when HOST is a loopback address (the crate binds 0.0.0.0, where any host that
 /// reaches the port could talk to the policy link) and connected to HOST:PORT, so that the
 /// kernel delivers only the vehicle's datagrams to it.
-fn open(address: &str) -> std::io::Result<mavlink::Connection<MavMessage>> {
+/// Returns the socket too for `udpout:` (a handle on the connection's own socket, for
+/// [`spawn_poller`]).
+fn open(
+    address: &str,
+) -> std::io::Result<(mavlink::Connection<MavMessage>, Option<std::net::UdpSocket>)> {
     use mavlink::Connectable;
     let Some(target) = address.strip_prefix("udpout:") else {
-        return mavlink::connect::<MavMessage>(address);
+        return Ok((mavlink::connect::<MavMessage>(address)?, None));
     };
     let to: std::net::SocketAddr = std::net::ToSocketAddrs::to_socket_addrs(target)?
         .next()
@@ -161,7 +255,10 @@ fn open(address: &str) -> std::io::Result<mavlink::Connection<MavMessage>> {
     };
     let socket = std::net::UdpSocket::bind(local)?;
     socket.connect(to)?;
-    mavlink::UdpConfig::from_socket(socket, mavlink::UdpMode::Udpout)?.connect::<MavMessage>()
+    let handle = socket.try_clone()?;
+    let conn = mavlink::UdpConfig::from_socket(socket, mavlink::UdpMode::Udpout)?
+        .connect::<MavMessage>()?;
+    Ok((conn, Some(handle)))
 }
 
 fn ms_since(start: Instant, t: Instant) -> u64 {
@@ -299,10 +396,11 @@ impl Ticker {
     }
 }
 
-/// Opens the links of `opts.connect` (link `k` has system id `opts.link.sysid + k`), each with
-/// its reader thread sending to `tx`.
+/// Opens the links of `opts.connect` (link `k` has system id `opts.link.sysid + k`), read into
+/// `tx`: the `udpout:` links all by one poller thread, any other by a reader thread of its own.
 fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, DriverError> {
     let mut slots = Vec::with_capacity(opts.connect.len());
+    let mut polled = Vec::new();
     for (k, address) in opts.connect.iter().enumerate() {
         let sysid = u8::try_from(usize::from(opts.link.sysid) + k)
             .ok()
@@ -314,7 +412,7 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
                     usize::from(opts.link.sysid) + k
                 ),
             })?;
-        let mut conn = open(address).map_err(|e| DriverError::Connect {
+        let (mut conn, socket) = open(address).map_err(|e| DriverError::Connect {
             address: address.clone(),
             message: e.to_string(),
         })?;
@@ -330,7 +428,15 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
             }
             None => (None, None),
         };
-        spawn_reader(k, conn.clone(), datagrams, checker, tx.clone());
+        match socket {
+            Some(socket) => polled.push(Polled {
+                link: k,
+                conn: conn.clone(),
+                socket,
+                checker,
+            }),
+            None => spawn_reader(k, conn.clone(), datagrams, checker, tx.clone()),
+        }
         let link = PolicyLink::new(LinkConfig {
             sysid,
             ..opts.link.clone()
@@ -353,6 +459,12 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
             signer,
             closed: false,
         });
+    }
+    if !polled.is_empty() {
+        spawn_poller(polled, tx.clone()).map_err(|e| DriverError::Connect {
+            address: opts.connect.join(" "),
+            message: format!("starting the UDP poller: {e}"),
+        })?;
     }
     Ok(slots)
 }
@@ -814,4 +926,79 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         }
     };
     Ok(d.finish(exit))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::Message;
+    use mavlink::dialects::common::{HEARTBEAT_DATA, SYSTEM_TIME_DATA};
+
+    fn frame(seq: u8, msg: &MavMessage) -> Vec<u8> {
+        let h = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: seq,
+        };
+        let mut b = Vec::new();
+        mavlink::write_v2_msg(&mut b, h, msg).unwrap();
+        b
+    }
+
+    /// The next event within a deadline (no fixed sleep: the poller is a thread).
+    fn next(rx: &mpsc::Receiver<Event>) -> Event {
+        rx.recv_timeout(Duration::from_secs(10))
+            .expect("an event within 10 s")
+    }
+
+    #[test]
+    fn one_poller_drains_every_link_two_messages_a_datagram_and_counts_an_empty_one() {
+        // Three vehicles' sockets, and the autopilot's udpout links to them.
+        let vehicles: Vec<std::net::UdpSocket> = (0..3)
+            .map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap())
+            .collect();
+        let (tx, rx) = mpsc::channel();
+        let mut polled = Vec::new();
+        for (k, v) in vehicles.iter().enumerate() {
+            let addr = format!("udpout:{}", v.local_addr().unwrap());
+            let (conn, socket) = open(&addr).unwrap();
+            let conn: Conn = Arc::new(conn);
+            polled.push(Polled {
+                link: k,
+                conn,
+                socket: socket.expect("udpout gives its socket"),
+                checker: None,
+            });
+        }
+        let ours: Vec<_> = polled
+            .iter()
+            .map(|p| p.socket.local_addr().unwrap())
+            .collect();
+        spawn_poller(polled, tx).unwrap();
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        let time = MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA::default());
+        // Link 2 first, then 0: each gets one datagram holding two frames.
+        for &k in &[2usize, 0] {
+            let mut d = frame(0, &hb);
+            d.extend(frame(1, &time));
+            vehicles[k].send_to(&d, ours[k]).unwrap();
+        }
+        let mut got = Vec::new();
+        for _ in 0..4 {
+            match next(&rx) {
+                Event::Msg(k, _, h, m) => got.push((k, h.sequence, m.message_id())),
+                _ => panic!("expected messages"),
+            }
+        }
+        got.sort();
+        assert_eq!(got, vec![(0, 0, 0), (0, 1, 2), (2, 0, 0), (2, 1, 2)]);
+        // An empty datagram on link 1 is malformed; the link still reads the next one.
+        vehicles[1].send_to(&[], ours[1]).unwrap();
+        assert!(matches!(next(&rx), Event::Malformed));
+        vehicles[1].send_to(&frame(5, &hb), ours[1]).unwrap();
+        match next(&rx) {
+            Event::Msg(1, _, h, _) => assert_eq!(h.sequence, 5),
+            _ => panic!("expected link 1's heartbeat"),
+        }
+    }
 }
