@@ -410,9 +410,9 @@ mod tests {
                     // Broken: the integration diverges, the attitude must fall back.
                     9 if i % 2 == 0 => s.omega_frd_rad_s.x = f64::NAN,
                     9 => {
-                        s.att = nalgebra::UnitQuaternion::new_unchecked(
-                            nalgebra::Quaternion::new(0.0, 0.0, 0.0, 0.0),
-                        )
+                        s.att = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(
+                            0.0, 0.0, 0.0, 0.0,
+                        ))
                     }
                     _ => {}
                 }
@@ -470,11 +470,14 @@ mod tests {
                         q.step_many(&mut many, &cmds, dt, decay);
                         q.step_many_portable(&mut portable, &cmds, dt, decay);
                         for i in 0..n {
-                            let what = format!("{preset} {kind}, {n} vehicles, step {k}, vehicle {i}");
+                            let what =
+                                format!("{preset} {kind}, {n} vehicles, step {k}, vehicle {i}");
                             assert_eq!(bits(&one[i]), bits(&many[i]), "{what}: step_many");
                             assert_eq!(bits(&one[i]), bits(&portable[i]), "{what}: portable");
                         }
-                        held |= one.iter().any(|s| s.on_ground && s.touchdown_speed_m_s == 0.0);
+                        held |= one
+                            .iter()
+                            .any(|s| s.on_ground && s.touchdown_speed_m_s == 0.0);
                         touched |= one.iter().any(|s| s.touchdown_speed_m_s > 0.0);
                         broken |= one.iter().any(|s| !s.is_finite());
                     }

@@ -126,7 +126,13 @@ impl RigidBody {
             state.omega_frd_rad_s.y,
             state.omega_frd_rad_s.z,
         ];
-        let y = self.integrate(mixer, &x, &wind, [&motors.start, &motors.mid, &motors.end], dt_s);
+        let y = self.integrate(
+            mixer,
+            &x,
+            &wind,
+            [&motors.start, &motors.mid, &motors.end],
+            dt_s,
+        );
         state.pos_ned_m = Vector3::new(y[0], y[1], y[2]);
         state.vel_ned_m_s = Vector3::new(y[3], y[4], y[5]);
         state.att = normalize(y[6], y[7], y[8], y[9], state.att);
@@ -233,13 +239,7 @@ impl RigidBody {
                 }
             }
         }
-        let y = self.integrate(
-            mixer,
-            &x,
-            &wind,
-            [&rotors[0], &rotors[1], &rotors[2]],
-            dt_s,
-        );
+        let y = self.integrate(mixer, &x, &wind, [&rotors[0], &rotors[1], &rotors[2]], dt_s);
         // normalize(), lane by lane: the same products, the fallback chosen per vehicle.
         let n2 = y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9];
         let inv = Lanes::splat(1.0) / n2.map(f64::sqrt);
