@@ -97,6 +97,8 @@ enum Event {
 type Conn = Arc<dyn MavConnection<MavMessage> + Send + Sync>;
 
 /// What one read of a link gave.
+// As `Event`: moved once per read; boxing the message would allocate per message.
+#[allow(clippy::large_enum_variant)]
 enum Read {
     /// An event for the driver.
     Event(Event),
@@ -214,15 +216,11 @@ fn spawn_poller(links: Vec<Polled>, tx: mpsc::Sender<Event>) -> std::io::Result<
                     if std::mem::take(&mut fd.revents) == 0 {
                         continue;
                     }
-                    loop {
-                        match read_one(l.link, &l.conn, true, &mut l.checker) {
-                            Read::Event(ev) => {
-                                if tx.send(ev).is_err() {
-                                    return;
-                                }
-                            }
-                            // Failed: an error reported on the socket (read clears it).
-                            Read::Drained | Read::Failed | Read::Closed => break,
+                    // Until it is drained, or reports an error (the read clears it); a UDP
+                    // link never closes (`read_one` with `datagrams`).
+                    while let Read::Event(ev) = read_one(l.link, &l.conn, true, &mut l.checker) {
+                        if tx.send(ev).is_err() {
+                            return;
                         }
                     }
                 }

@@ -42,8 +42,8 @@ impl Lanes {
     #[inline(always)]
     pub fn map(self, f: impl Fn(f64) -> f64) -> Lanes {
         let mut out = [0.0; LANES];
-        for l in 0..LANES {
-            out[l] = f(self.0[l]);
+        for (o, x) in out.iter_mut().zip(self.0) {
+            *o = f(x);
         }
         Lanes(out)
     }
@@ -56,8 +56,8 @@ macro_rules! lane_op {
             #[inline(always)]
             fn $fn(self, rhs: Lanes) -> Lanes {
                 let mut out = [0.0; LANES];
-                for l in 0..LANES {
-                    out[l] = self.0[l] $op rhs.0[l];
+                for (o, (a, b)) in out.iter_mut().zip(self.0.iter().zip(&rhs.0)) {
+                    *o = a $op b;
                 }
                 Lanes(out)
             }
