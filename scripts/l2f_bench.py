@@ -11,9 +11,12 @@ SIMULATION_FREQUENCY = 100), then the quaternion renormalised (`70_post_integrat
 is compiled with -Ofast -march=native -fopenmp in float32 (the package's setup.py), and its
 vector env's `step` spreads the vehicles over all cores with OpenMP (`vector.h`).
 
-Measured: `vectorN.step` alone, ping-ponging between two state buffers (no copy between steps,
-so nothing but the physics step and its Python call is timed), with every vehicle at the hover
-command (`hovering_throttle_relative` 0.726 of the action range, i.e. 0.452 in [-1, 1]).
+Measured: `vectorN.step` alone, ping-ponging between two state buffers (no copy between steps),
+with every vehicle at the hover command (`hovering_throttle_relative` 0.726 of the action range,
+i.e. 0.452 in [-1, 1]). L2F's step is its physics plus what its state carries along: the
+quaternion renormalised, the state clamped, the last action and a 16-step action history
+shifted (`70_post_integration.h`), and one Python call per step for all the vehicles. `sitl
+bench`'s step has what L2F's has not: linear drag against the wind and the ground contact.
 
 Usage: l2f_bench.py [--vehicles N] [--seconds S]  (N one of the package's sizes, 1 to 8192).
 """
