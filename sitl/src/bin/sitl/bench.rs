@@ -76,6 +76,19 @@ fn measure(
     seconds: f64,
     step: fn(&Quadcopter, &mut [State], &[[f64; 4]], f64),
 ) -> f64 {
+    // On a worker of rayon's pool, as a training loop runs: the batch's caller then takes its
+    // own share of the vehicles instead of handing all of them over and sleeping.
+    rayon::scope(|_| measure_here(quad, n, dt_s, seconds, step))
+}
+
+/// [`measure`] on the calling thread.
+fn measure_here(
+    quad: &Quadcopter,
+    n: usize,
+    dt_s: f64,
+    seconds: f64,
+    step: fn(&Quadcopter, &mut [State], &[[f64; 4]], f64),
+) -> f64 {
     let (start, cmds) = fleet(quad, n);
     let mut states = start.clone();
     // Warm-up: thread pool, caches, branch predictors.
@@ -124,11 +137,12 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<Vec<String>> {
         format!("vehicles: {n}"),
         format!("dt_s: {}", args.dt),
         format!("threads: {}", rayon::current_num_threads()),
-        format!("steps_per_s: {all:.0}"),
-        format!("steps_per_s_one_thread: {one:.0}"),
-        format!("ns_per_step_one_thread: {:.1}", 1e9 / one),
+        format!("steps_per_s: {all:.0} vehicle-steps/s"),
+        format!("ns_per_vehicle_step: {:.1} ns", 1e9 / all),
+        format!("steps_per_s_one_thread: {one:.0} vehicle-steps/s"),
+        format!("ns_per_step_one_thread: {:.1} ns", 1e9 / one),
         format!(
-            "realtime_factor_per_vehicle: {:.0}",
+            "realtime_factor_per_vehicle: {:.0} x",
             all * args.dt / n as f64
         ),
     ])
@@ -151,6 +165,7 @@ mod tests {
         let v: f64 = lines
             .iter()
             .find_map(|l| l.strip_prefix("steps_per_s: "))
+            .and_then(|v| v.strip_suffix(" vehicle-steps/s"))
             .unwrap()
             .parse()
             .unwrap();
