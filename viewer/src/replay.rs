@@ -31,8 +31,12 @@ pub const MAX_TLOG_BYTES: u64 = 512 * 1024 * 1024;
 /// Most samples kept over all vehicles and runs (each 8 numbers on the page): beyond, the
 /// rest of the log is left out and the run says so (`truncated`).
 pub const MAX_SAMPLES: usize = 400_000;
-/// Samples closer than this to the previous one of a vehicle are skipped, s (50 Hz).
-pub const MIN_SAMPLE_INTERVAL_S: f64 = 0.02;
+/// Samples closer than this to the previous one of a vehicle are skipped, us: a 50 Hz stream
+/// (the view's rate) is kept whole with its jitter, a faster one thinned to about 66 Hz.
+pub const MIN_SAMPLE_INTERVAL_US: u64 = 15_000;
+/// Longest step between two records taken as time passing, us; a longer one (or a step
+/// backwards) is taken as none.
+pub const MAX_STEP_US: u64 = 60_000_000;
 /// Most episodes of an episodes file.
 pub const MAX_EPISODES: usize = 10_000;
 
@@ -137,29 +141,34 @@ pub fn parse_tlog(
     let mut st = Station::passive();
     let from: SocketAddr = ([127, 0, 0, 1], 0).into();
     let mut tracks: BTreeMap<u8, Track> = BTreeMap::new();
-    let mut last_t: BTreeMap<u8, f64> = BTreeMap::new();
+    let mut last_us: BTreeMap<u8, u64> = BTreeMap::new();
     // The mission as the vehicle sent it to a ground station that downloaded it (the log has
     // both directions): count, then items by sequence number.
     let mut downloads: BTreeMap<u8, (u16, BTreeMap<u16, mavlink::dialects::common::MISSION_ITEM_INT_DATA>)> =
         BTreeMap::new();
-    let (mut i, mut t0_us, mut prev_us) = (0usize, None::<u64>, 0u64);
+    // Time since the log's start: the sum of the steps between records, each step taken only
+    // when it is forward and under MAX_STEP_US; a record with a wild timestamp (a clock step,
+    // a flipped bit) costs the steps to and from it, not the rest of the log.
+    let (mut i, mut prev_raw, mut t_us) = (0usize, None::<u64>, 0u64);
     let (mut bad_records, mut samples, mut truncated) = (0u64, 0usize, false);
     let mut resyncing = false;
     while i + 8 < bytes.len() {
         let mut ts = [0u8; 8];
         ts.copy_from_slice(&bytes[i..i + 8]);
-        let t_us = u64::from_be_bytes(ts);
+        let raw_us = u64::from_be_bytes(ts);
         match read_frame(&bytes[i + 8..]) {
             Ok((f, n)) => {
                 resyncing = false;
                 i += 8 + n;
                 st.counts.wire.frames += 1;
-                // Time: the log's, never backwards (a clock step in the recorder).
-                let t0 = *t0_us.get_or_insert(t_us);
-                let t_us = t_us.max(prev_us).max(t0);
-                prev_us = t_us;
-                let t_s = (t_us - t0) as f64 * 1e-6;
-                let now_ms = (t_us - t0) / 1000;
+                let step = prev_raw
+                    .and_then(|p| raw_us.checked_sub(p))
+                    .filter(|&d| d <= MAX_STEP_US)
+                    .unwrap_or(0);
+                prev_raw = Some(raw_us);
+                t_us += step;
+                let t_s = t_us as f64 * 1e-6;
+                let now_ms = t_us / 1000;
                 match &f.msg {
                     MavMessage::MISSION_COUNT(m)
                         if m.mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION =>
@@ -186,16 +195,16 @@ pub fn parse_tlog(
                     MavMessage::LOCAL_POSITION_NED(_) | MavMessage::ATTITUDE_QUATERNION(_)
                 );
                 if pose_msg && let Some(v) = st.vehicles.get(&f.sysid) {
-                    let due = last_t
+                    let due = last_us
                         .get(&f.sysid)
-                        .is_none_or(|&l| t_s - l >= MIN_SAMPLE_INTERVAL_S);
+                        .is_none_or(|&l| t_us - l >= MIN_SAMPLE_INTERVAL_US);
                     if let (Some(p), Some(q), true) = (v.pos_ned_m, v.q, due) {
                         if samples >= MAX_SAMPLES {
                             truncated = true;
                             break;
                         }
                         samples += 1;
-                        last_t.insert(f.sysid, t_s);
+                        last_us.insert(f.sysid, t_us);
                         let tr = tracks.entry(f.sysid).or_insert_with(|| Track {
                             id: f.sysid as u32,
                             ..Track::default()

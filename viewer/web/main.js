@@ -44,11 +44,11 @@ const statusEl = document.getElementById('status');
 // The drawn state, for tests and for anyone curious (issue 21).
 const V = window.__viewer = {
   mode: null, ready: false, gates: 0, buildings: 0, vehicles: 0, trackPoints: 0,
-  replayTime: 0, replayDuration: 0, runs: 0, run: 0, currentGates: [], fliers: { policy: 0, own: 0 },
+  policyPoints: 0, replayTime: 0, replayDuration: 0, runs: 0, run: 0, currentGates: [], fliers: { policy: 0, own: 0 },
   frames: 0, feedEvents: 0, sceneVersion: -1, errors: [],
 };
 
-const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+const renderer = new THREE.WebGLRenderer({ antialias: params.get('aa') !== '0', preserveDrawingBuffer: true });
 renderer.setPixelRatio(window.devicePixelRatio || 1);
 renderer.setSize(window.innerWidth, window.innerHeight);
 view.appendChild(renderer.domElement);
@@ -292,11 +292,15 @@ function highlightGates(current) {
 }
 
 function countState() {
-  let pts = 0, pol = 0, own = 0;
+  let pts = 0, pol = 0, own = 0, polPts = 0;
   for (const v of vehicles.values()) {
     pts += v.trail.count;
     if (v.flier === 'policy') pol++; else own++;
+    // Drawn points flown by the policy (the trail's colour).
+    const col = v.trail.geo.attributes.color.array;
+    for (let k = 0; k < v.trail.count; k++) if (col[3 * k] > 0.9) polPts++;
   }
+  V.policyPoints = polPts;
   V.vehicles = vehicles.size;
   V.trackPoints = pts;
   V.fliers = { policy: pol, own };
