@@ -38,3 +38,30 @@ bench: build
 clean:
 	cargo clean
 	rm -rf $(VENV)
+
+# The viewer (issue 21): three.js from the npm registry into viewer/node_modules, pinned by
+# viewer/package-lock.json (the viewer binary serves it; nothing is fetched at run time), and
+# Debian's chromium for the viewer's headless-browser tests (installed when missing, as root).
+.PHONY: web chromium clean-web
+
+web: viewer/node_modules/.stamp
+
+viewer/node_modules/.stamp: viewer/package.json viewer/package-lock.json
+	cd viewer && npm ci --ignore-scripts --no-audit --no-fund
+	touch $@
+
+chromium:
+	@command -v chromium >/dev/null 2>&1 || { \
+		if [ "$$(id -u)" = 0 ]; then \
+			apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+		else \
+			echo "make: the viewer's tests need Debian's chromium: run 'sudo apt-get install -y chromium'" >&2; \
+			exit 1; \
+		fi; }
+
+test: web chromium
+
+clean: clean-web
+
+clean-web:
+	rm -rf viewer/node_modules

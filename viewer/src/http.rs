@@ -160,12 +160,17 @@ impl Server {
                 Content::Live { feed, .. } => self.clone().sse(feed.clone()),
                 Content::Replay { .. } => text(StatusCode::NOT_FOUND, "a replay has no live feed"),
             },
-            (&Method::GET, "/api/report") => match self.report.lock().ok().and_then(|r| r.clone()) {
-                Some(b) => full(StatusCode::OK, "application/json", b),
-                None => text(StatusCode::NOT_FOUND, "no report yet"),
-            },
+            (&Method::GET, "/api/report") => {
+                match self.report.lock().ok().and_then(|r| r.clone()) {
+                    Some(b) => full(StatusCode::OK, "application/json", b),
+                    None => text(StatusCode::NOT_FOUND, "no report yet"),
+                }
+            }
             (&Method::POST, "/api/report") => {
-                match Limited::new(req.into_body(), MAX_REPORT_BYTES).collect().await {
+                match Limited::new(req.into_body(), MAX_REPORT_BYTES)
+                    .collect()
+                    .await
+                {
                     Ok(b) => {
                         let b = b.to_bytes();
                         if serde_json::from_slice::<serde_json::Value>(&b).is_err() {
@@ -202,7 +207,11 @@ impl Server {
         tokio::spawn(async move {
             let mut last_seq: Option<u64> = None;
             // The page reconnects by itself (EventSource); tell it to wait 1 s.
-            if tx.send(Bytes::from_static(b"retry: 1000\n\n")).await.is_err() {
+            if tx
+                .send(Bytes::from_static(b"retry: 1000\n\n"))
+                .await
+                .is_err()
+            {
                 return;
             }
             loop {

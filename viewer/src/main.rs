@@ -128,10 +128,9 @@ fn three_dir(args: &Args) -> Result<PathBuf> {
     if let Ok(cwd) = std::env::current_dir() {
         starts.push(cwd);
     }
-    starts
-        .iter()
-        .find_map(|s| find_three(s))
-        .context("three.js not found (viewer/node_modules/three): run `make web`, or give --three-dir")
+    starts.iter().find_map(|s| find_three(s)).context(
+        "three.js not found (viewer/node_modules/three): run `make web`, or give --three-dir",
+    )
 }
 
 fn load_given(args: &Args) -> Result<Given> {
@@ -140,10 +139,12 @@ fn load_given(args: &Args) -> Result<Given> {
         let (_, m): (Plan, Mission) = mission::plan::read_mission(p)?;
         g.plan = Some(m);
     }
-    let world_file = args
-        .world
-        .clone()
-        .or_else(|| args.plan.as_ref().map(|p| world_path(p)).filter(|w| w.is_file()));
+    let world_file = args.world.clone().or_else(|| {
+        args.plan
+            .as_ref()
+            .map(|p| world_path(p))
+            .filter(|w| w.is_file())
+    });
     if let Some(w) = world_file {
         let world: World = WorldFile::read(&w)?;
         g.world = Some(world);
@@ -158,10 +159,12 @@ fn main() -> Result<()> {
     {
         bail!("--duration-s {d}: expected a number of seconds in (0, 1e7]");
     }
-    let http: SocketAddr = args
-        .http
-        .parse()
-        .with_context(|| format!("--http {}: expected IP:PORT, e.g. 127.0.0.1:8080", args.http))?;
+    let http: SocketAddr = args.http.parse().with_context(|| {
+        format!(
+            "--http {}: expected IP:PORT, e.g. 127.0.0.1:8080",
+            args.http
+        )
+    })?;
     check_loopback(&http, "--http")?;
     let three = three_dir(&args)?;
     let given = load_given(&args)?;
@@ -193,7 +196,12 @@ async fn run(args: Args, http: SocketAddr, three: PathBuf, given: Given) -> Resu
     let mut live: Option<Arc<Mutex<Station>>> = None;
     let content = if let Some(path) = &args.replay {
         let r = load_replay(path, &given)?;
-        let samples: usize = r.runs.iter().flat_map(|r| &r.vehicles).map(|v| v.len()).sum();
+        let samples: usize = r
+            .runs
+            .iter()
+            .flat_map(|r| &r.vehicles)
+            .map(|v| v.len())
+            .sum();
         println!(
             "replay: {} run(s), {} vehicle track(s), {samples} samples, {} bad records",
             r.runs.len(),
@@ -264,7 +272,9 @@ async fn run(args: Args, http: SocketAddr, three: PathBuf, given: Given) -> Resu
                     tick.tick().await;
                     seq += 1;
                     let snap = match st.lock() {
-                        Ok(s) => scene::snapshot(&s, now_ms(), seq, dropped.load(Ordering::Relaxed)),
+                        Ok(s) => {
+                            scene::snapshot(&s, now_ms(), seq, dropped.load(Ordering::Relaxed))
+                        }
                         Err(_) => return,
                     };
                     if let Ok(b) = serde_json::to_vec(&snap) {

@@ -144,8 +144,13 @@ pub fn parse_tlog(
     let mut last_us: BTreeMap<u8, u64> = BTreeMap::new();
     // The mission as the vehicle sent it to a ground station that downloaded it (the log has
     // both directions): count, then items by sequence number.
-    let mut downloads: BTreeMap<u8, (u16, BTreeMap<u16, mavlink::dialects::common::MISSION_ITEM_INT_DATA>)> =
-        BTreeMap::new();
+    let mut downloads: BTreeMap<
+        u8,
+        (
+            u16,
+            BTreeMap<u16, mavlink::dialects::common::MISSION_ITEM_INT_DATA>,
+        ),
+    > = BTreeMap::new();
     // Time since the log's start: the sum of the steps between records, each step taken only
     // when it is forward and under MAX_STEP_US; a record with a wild timestamp (a clock step,
     // a flipped bit) costs the steps to and from it, not the rest of the log.
@@ -212,8 +217,10 @@ pub fn parse_tlog(
                         tr.t.push(t_s as f32);
                         tr.p.extend([p.x as f32, p.y as f32, p.z as f32]);
                         tr.q.extend(q.map(|c| c as f32));
-                        tr.gate
-                            .push(v.current_gate().map_or(-1, |g| g.min(i16::MAX as usize) as i16));
+                        tr.gate.push(
+                            v.current_gate()
+                                .map_or(-1, |g| g.min(i16::MAX as usize) as i16),
+                        );
                         tr.policy.push((v.flier == Flier::Policy) as u8);
                     }
                 }
@@ -335,11 +342,14 @@ pub fn parse_episodes(bytes: &[u8], file: &str) -> Result<Replay, ReplayError> {
         let world = match ep.get("world") {
             None | Some(Value::Null) => None,
             Some(w) => Some(
-                WorldFile::parse(w.to_string().as_bytes(), &format!("{file}: episodes[{k}].world"))
-                    .map_err(|e| ReplayError::File {
-                        file: file.to_string(),
-                        problem: e.to_string(),
-                    })?,
+                WorldFile::parse(
+                    w.to_string().as_bytes(),
+                    &format!("{file}: episodes[{k}].world"),
+                )
+                .map_err(|e| ReplayError::File {
+                    file: file.to_string(),
+                    problem: e.to_string(),
+                })?,
             ),
         };
         let gates: Vec<Gate> = match ep.get("gates") {
@@ -397,7 +407,10 @@ pub fn parse_episodes(bytes: &[u8], file: &str) -> Result<Replay, ReplayError> {
                 format!("more than {MAX_SAMPLES} samples in the file"),
             ));
         }
-        let outcome = ep.get("outcome").and_then(Value::as_str).map(str::to_string);
+        let outcome = ep
+            .get("outcome")
+            .and_then(Value::as_str)
+            .map(str::to_string);
         let seed = ep.get("mission_seed").and_then(Value::as_u64);
         runs.push(Run {
             name: match seed {

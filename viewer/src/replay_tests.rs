@@ -80,8 +80,14 @@ fn a_log_cut_anywhere_or_with_any_byte_flipped_never_panics() {
 
 #[test]
 fn garbage_and_an_empty_log_are_errors_that_say_what_was_expected() {
-    for bytes in [&b""[..], b"hello, this is no telemetry log at all", &[0xfd; 300]] {
-        let e = parse_tlog(bytes, "x.tlog", None, None).unwrap_err().to_string();
+    for bytes in [
+        &b""[..],
+        b"hello, this is no telemetry log at all",
+        &[0xfd; 300],
+    ] {
+        let e = parse_tlog(bytes, "x.tlog", None, None)
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("x.tlog: no vehicle position"), "{e}");
     }
 }
@@ -140,11 +146,19 @@ fn a_bad_episodes_file_names_the_episode_and_the_field() {
                 .replace("\"mission-world\"", "\"other\""),
             "format",
         ),
-        (r#"{"format":"uav-episodes","version":2}"#.to_string(), "version"),
+        (
+            r#"{"format":"uav-episodes","version":2}"#.to_string(),
+            "version",
+        ),
         ("[1,2".to_string(), "invalid JSON"),
     ];
     for (text, needle) in cases {
-        let e = parse_episodes(text.as_bytes(), "e.json").unwrap_err().to_string();
-        assert!(e.starts_with("e.json") && e.contains(needle), "{needle}: {e}");
+        let e = parse_episodes(text.as_bytes(), "e.json")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("e.json") && e.contains(needle),
+            "{needle}: {e}"
+        );
     }
 }

@@ -79,6 +79,7 @@ pub struct LiveScene {
     pub gates_from: &'static str,
     pub home: Option<[f64; 3]>,
     pub trails: Vec<TrailJson>,
+    pub counts: StationCounts,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -145,6 +146,7 @@ pub fn live_scene(st: &Station, given: &Given) -> LiveScene {
                 p: v.trail.iter().flatten().copied().collect(),
             })
             .collect(),
+        counts: st.counts,
     }
 }
 

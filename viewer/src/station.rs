@@ -420,7 +420,10 @@ impl Station {
                 }
                 // A plan of another size than the one downloaded: download it again.
                 if v.mission_total.is_some_and(|t| t != m.total)
-                    || (v.items.as_ref().is_some_and(|i| i.len() != m.total as usize))
+                    || (v
+                        .items
+                        .as_ref()
+                        .is_some_and(|i| i.len() != m.total as usize))
                 {
                     v.download_tries = 0;
                     v.next_download_ms = now_ms;

@@ -2,7 +2,8 @@ use super::*;
 use crate::wire::{WireCounts, decode_datagram};
 use mission::{MissionServer, World, WorldKind};
 
-const VEHICLE: SocketAddr = SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), 18570);
+const VEHICLE: SocketAddr =
+    SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST), 18570);
 
 fn px4_heartbeat(custom_mode: u32, armed: bool) -> MavMessage {
     MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -27,10 +28,14 @@ fn frame(sysid: u8, msg: &MavMessage) -> Vec<u8> {
 fn sent(st: &mut Station) -> Vec<MavMessage> {
     let mut out = Vec::new();
     while let Some((_, _, b)) = st.poll_transmit() {
-        out.extend(decode_datagram(&b, &mut WireCounts::default()).into_iter().map(|f| {
-            assert_eq!((f.sysid, f.compid), (OWN_SYSID, OWN_COMPID));
-            f.msg
-        }));
+        out.extend(
+            decode_datagram(&b, &mut WireCounts::default())
+                .into_iter()
+                .map(|f| {
+                    assert_eq!((f.sysid, f.compid), (OWN_SYSID, OWN_COMPID));
+                    f.msg
+                }),
+        );
     }
     out
 }
@@ -65,7 +70,11 @@ fn a_new_vehicle_is_asked_for_each_stream_in_turn_and_at_30_hz_or_more() {
         st.handle_timeout(step * 10 + 5);
     }
     let ids: Vec<u32> = asked.iter().map(|a| a.0).collect();
-    assert_eq!(ids, STREAMS.iter().map(|s| s.0).collect::<Vec<_>>(), "one at a time, each once");
+    assert_eq!(
+        ids,
+        STREAMS.iter().map(|s| s.0).collect::<Vec<_>>(),
+        "one at a time, each once"
+    );
     for (id, hz) in asked {
         if id == LOCAL_POSITION_NED_DATA::ID || id == ATTITUDE_QUATERNION_DATA::ID {
             assert!(hz >= 30.0, "message {id} at {hz} Hz");
@@ -93,7 +102,9 @@ fn an_unanswered_stream_request_is_sent_three_times_then_counted() {
 #[test]
 fn the_mission_is_downloaded_from_a_vehicle_and_its_gates_and_current_gate_follow() {
     // The vehicle side: the mission crate's own server, holding the open world's mission.
-    let mission = World::generate(WorldKind::Open, 1).default_mission().unwrap();
+    let mission = World::generate(WorldKind::Open, 1)
+        .default_mission()
+        .unwrap();
     let items = mission::mission_to_items(&mission);
     let mut server = MissionServer::new(1, 1);
     server.set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items.clone());
@@ -121,7 +132,10 @@ fn the_mission_is_downloaded_from_a_vehicle_and_its_gates_and_current_gate_follo
     let got = st.mission().expect("gates from the download");
     assert_eq!(got.gates.len(), mission.gates.len());
     for (a, b) in got.gates.iter().zip(&mission.gates) {
-        assert!((a.center_ned_m - b.center_ned_m).norm() < 0.05, "{a:?} {b:?}");
+        assert!(
+            (a.center_ned_m - b.center_ned_m).norm() < 0.05,
+            "{a:?} {b:?}"
+        );
     }
     let cur = |seq| {
         MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
@@ -140,7 +154,10 @@ fn the_mission_is_downloaded_from_a_vehicle_and_its_gates_and_current_gate_follo
     }
     st.handle_datagram(now, 0, VEHICLE, &frame(1, &shorter));
     assert!(st.vehicles[&1].items.is_none());
-    server.set_items(MavMissionType::MAV_MISSION_TYPE_MISSION, items[..3].to_vec());
+    server.set_items(
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+        items[..3].to_vec(),
+    );
     for _ in 0..500 {
         now += 5;
         for m in sent(&mut st) {
@@ -171,17 +188,35 @@ fn who_flies_follows_the_mode_and_the_vehicles_status_texts() {
     let neural = (4u32 << 16) | (11u32 << 24);
     st.handle_datagram(0, 0, VEHICLE, &frame(1, &px4_heartbeat(mission_mode, true)));
     assert_eq!(st.vehicles[&1].flier, Flier::Own);
-    st.handle_datagram(1, 0, VEHICLE, &frame(1, &text("Policy in control (autopilot link)")));
+    st.handle_datagram(
+        1,
+        0,
+        VEHICLE,
+        &frame(1, &text("Policy in control (autopilot link)")),
+    );
     assert_eq!(st.vehicles[&1].flier, Flier::Policy);
     st.handle_datagram(2, 0, VEHICLE, &frame(1, &px4_heartbeat(mission_mode, true)));
-    assert_eq!(st.vehicles[&1].flier, Flier::Policy, "a heartbeat in a mission keeps it");
+    assert_eq!(
+        st.vehicles[&1].flier,
+        Flier::Policy,
+        "a heartbeat in a mission keeps it"
+    );
     st.handle_datagram(3, 0, VEHICLE, &frame(1, &text("Own controller in control")));
     assert_eq!(st.vehicles[&1].flier, Flier::Own);
     st.handle_datagram(4, 0, VEHICLE, &frame(1, &px4_heartbeat(neural, true)));
     assert_eq!(st.vehicles[&1].flier, Flier::Policy);
     assert_eq!(st.vehicles[&1].mode_name(), "Neural Control");
-    st.handle_datagram(5, 0, VEHICLE, &frame(1, &px4_heartbeat(mission_mode, false)));
-    assert_eq!(st.vehicles[&1].flier, Flier::Own, "disarmed: nobody's policy");
+    st.handle_datagram(
+        5,
+        0,
+        VEHICLE,
+        &frame(1, &px4_heartbeat(mission_mode, false)),
+    );
+    assert_eq!(
+        st.vehicles[&1].flier,
+        Flier::Own,
+        "disarmed: nobody's policy"
+    );
 }
 
 #[test]
@@ -199,7 +234,10 @@ fn vehicles_are_capped_ground_stations_ignored_and_garbage_counted() {
     }
     let mut st = Station::new();
     st.handle_datagram(0, 0, VEHICLE, &frame(200, &gcs));
-    assert!(st.vehicles.is_empty(), "another ground station is no vehicle");
+    assert!(
+        st.vehicles.is_empty(),
+        "another ground station is no vehicle"
+    );
     st.handle_datagram(0, 0, VEHICLE, &frame(1, &px4_heartbeat(0, false)));
     let nan = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
         x: f32::NAN,

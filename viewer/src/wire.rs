@@ -245,7 +245,10 @@ mod tests {
             x[bit / 8] ^= 1 << (bit % 8);
             let mut c = WireCounts::default();
             let f = decode_datagram(&x, &mut c);
-            assert!(f.len() == 2 || c.dropped() > 0, "bit {bit} dropped silently");
+            assert!(
+                f.len() == 2 || c.dropped() > 0,
+                "bit {bit} dropped silently"
+            );
         }
     }
 }
