@@ -13,6 +13,9 @@ use training::rl::record;
 use training::rl::trainer::{Budget, Checkpoint, Trainer, recent};
 use training::tensorboard;
 
+// `train eval --episodes-out`: the episodes for the viewer (issue 21).
+mod eval_record;
+
 #[derive(Parser)]
 #[command(
     name = "train",
@@ -78,6 +81,13 @@ enum Cmd {
         /// was crossed, crashes, timeouts) to this CSV file.
         #[arg(long)]
         events: Option<PathBuf>,
+        /// Also write each episode (gates, world, trajectory, outcome) as JSON for
+        /// `viewer --replay FILE` (at most 1000 episodes).
+        #[arg(long)]
+        episodes_out: Option<PathBuf>,
+        /// Samples per second of the trajectories in `--episodes-out`.
+        #[arg(long, default_value_t = eval_record::DEFAULT_RATE_HZ)]
+        episodes_rate_hz: f64,
     },
     /// Export the policy of a checkpoint to ONNX, with the metadata `learn` writes (for a
     /// checkpoint written by an older `train`, so that the model carries what this one adds).
@@ -180,7 +190,20 @@ fn run() -> Result<()> {
             episodes,
             seed,
             events,
-        } => eval(&policy, &config, episodes, seed, events.as_deref()),
+            episodes_out,
+            episodes_rate_hz,
+        } => match episodes_out {
+            Some(out) => eval_episodes(
+                &policy,
+                &config,
+                episodes,
+                seed,
+                events.as_deref(),
+                &out,
+                episodes_rate_hz,
+            ),
+            None => eval(&policy, &config, episodes, seed, events.as_deref()),
+        },
         Cmd::Bench { config, seconds } => bench(&config, seconds),
     }
 }
@@ -513,18 +536,13 @@ const MAX_EPISODES: usize = 1_000_000;
 /// Longest wall-clock budget (s): 10^7 s is 116 days; more is a typo.
 const MAX_SECONDS: f64 = 1e7;
 
-fn eval(
-    policy: &Path,
-    config: &Path,
-    episodes: usize,
-    seed: u64,
-    events: Option<&Path>,
-) -> Result<()> {
+/// The configuration and the policy of `train eval`, checked against each other.
+fn eval_setup(policy: &Path, config: &Path, episodes: usize) -> Result<(TrainConfig, Policy)> {
     if !(1..=MAX_EPISODES).contains(&episodes) {
         bail!("--episodes {episodes}: expected 1 to {MAX_EPISODES}");
     }
     let mut cfg = TrainConfig::from_file(config)?;
-    let mut p = Policy::load(policy)?;
+    let p = Policy::load(policy)?;
     // The stack of observations is the model's (its contract), not the task's.
     cfg.task.obs_stack = p.metadata().obs_stack;
     let preset = sitl::physics::Preset::load(&cfg.task.preset)?;
@@ -546,6 +564,49 @@ fn eval(
             cfg.task.control_rate_hz
         );
     }
+    Ok((cfg, p))
+}
+
+/// `train eval --episodes-out FILE`: the evaluation, each episode written for the viewer.
+fn eval_episodes(
+    policy: &Path,
+    config: &Path,
+    episodes: usize,
+    seed: u64,
+    events: Option<&Path>,
+    out: &Path,
+    rate_hz: f64,
+) -> Result<()> {
+    if events.is_some() {
+        bail!("--events and --episodes-out: give one at a time");
+    }
+    if episodes > eval_record::MAX_EPISODES {
+        bail!(
+            "--episodes {episodes} with --episodes-out: at most {} episodes are written",
+            eval_record::MAX_EPISODES
+        );
+    }
+    if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 1000.0) {
+        bail!("--episodes-rate-hz {rate_hz}: expected a rate in (0, 1000] Hz");
+    }
+    let (cfg, mut p) = eval_setup(policy, config, episodes)?;
+    let r = eval_record::evaluate_recorded(&cfg, episodes, seed, rate_hz, |obs, n, o| {
+        Ok(p.run_batch(obs, n, o)?)
+    })?;
+    print!("{}", r.summary.lines());
+    eval_record::write(out, &eval_record::to_json(&cfg, rate_hz, &r)?)?;
+    println!("episodes_out: {}", out.display());
+    Ok(())
+}
+
+fn eval(
+    policy: &Path,
+    config: &Path,
+    episodes: usize,
+    seed: u64,
+    events: Option<&Path>,
+) -> Result<()> {
+    let (cfg, mut p) = eval_setup(policy, config, episodes)?;
     let e = evaluate_with_events(&cfg, episodes, seed, |obs, n, out| {
         Ok(p.run_batch(obs, n, out)?)
     })?;

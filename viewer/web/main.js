@@ -127,7 +127,7 @@ function makeGate(g, i) {
 }
 
 function makeBuildings(world, group) {
-  const mat = new THREE.MeshLambertMaterial({ color: 0xb9b4aa });
+  const mat = new THREE.MeshLambertMaterial({ color: 0xb9b4aa, transparent: true, opacity: 0.82 });
   const edges = new THREE.LineBasicMaterial({ color: 0x57534c });
   for (const b of world.buildings) {
     const [n0, e0, d0] = b.min, [n1, e1, d1] = b.max;
@@ -185,7 +185,7 @@ function frameCamera(extra) {
   const fov = THREE.MathUtils.degToRad(camera.fov);
   const dist = r / Math.sin(Math.min(fov, fov * camera.aspect) / 2) * 0.75;
   controls.target.copy(sphere.center);
-  camera.position.copy(sphere.center).addScaledVector(new THREE.Vector3(0.45, 0.75, 0.8).normalize(), dist);
+  camera.position.copy(sphere.center).addScaledVector(new THREE.Vector3(0.4, 1.0, 0.7).normalize(), dist);
   controls.update();
 }
 
@@ -461,6 +461,7 @@ async function replay() {
   }
 
   loadRun(Number(params.get('run') || 0));
+  runSel.value = String(V.run);
   const t0 = params.get('t');
   show(t0 === 'end' ? Infinity : Number(t0 || 0));
   if (t0 === 'end') playing = false;
