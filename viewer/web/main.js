@@ -462,9 +462,12 @@ async function replay() {
 
   loadRun(Number(params.get('run') || 0));
   runSel.value = String(V.run);
+  // ?t=SECONDS, ?t=end, or ?tf=FRACTION of the run: where to open it (paused when given).
   const t0 = params.get('t');
-  show(t0 === 'end' ? Infinity : Number(t0 || 0));
-  if (t0 === 'end') playing = false;
+  const tf = params.get('tf');
+  if (tf !== null) show(Number(tf) * run.duration_s);
+  else show(t0 === 'end' ? Infinity : Number(t0 || 0));
+  if (t0 !== null || tf !== null) playing = false;
   playBtn.textContent = playing ? '❚❚' : '▶';
   slider.addEventListener('input', () => show(Number(slider.value)));
   playBtn.addEventListener('click', () => {
