@@ -402,3 +402,41 @@ fn a_bad_log_a_bad_world_file_and_bad_flags_are_refused_with_what_was_expected()
     );
     Ok(())
 }
+
+#[test]
+fn a_training_evaluation_written_by_train_eval_replays_episode_by_episode() -> Result<()> {
+    let dir = scratch_dir("viewer_episodes");
+    let eps = dir.join("episodes.json");
+    let mut c = Command::new(bin("train"));
+    c.args(["eval", "--policy"])
+        .arg(repo_root().join("policies/uav.onnx"))
+        .arg("--config")
+        .arg(repo_root().join("training/configs/gates_urban.toml"))
+        .args(["--episodes", "3", "--seed", "7", "--episodes-out"])
+        .arg(&eps);
+    let out = run_with_timeout(c, Duration::from_secs(300))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    ensure!(out.status.success(), "train eval: {text} {}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(figure(&text, "episodes"), Some(3.0), "{text}");
+    let (_v, url) = spawn_viewer(&dir, "viewer", &["--replay", eps.to_str().unwrap()])?;
+    let (code, body) = get(&url, "/api/replay")?;
+    assert_eq!(code, 200);
+    let replay: Value = serde_json::from_slice(&body)?;
+    let runs = replay["runs"].as_array().context("runs")?;
+    assert_eq!(runs.len(), 3);
+    // The second episode, opened at its end, in the urban world it was flown in.
+    let page = format!("{url}/?run=1&t=end");
+    let out = run_with_timeout(
+        chromium_cmd(&dir, &page, &["--virtual-time-budget=8000", "--dump-dom"]),
+        Duration::from_secs(180),
+    )?;
+    let v = state_from_dom(&String::from_utf8_lossy(&out.stdout))?;
+    assert_eq!(v["runs"], 3, "{v}");
+    assert_eq!(v["run"], 1, "{v}");
+    assert_eq!(v["gates"], 11, "{v}");
+    assert!(v["buildings"].as_u64().unwrap_or(0) > 10, "the urban world: {v}");
+    let samples = runs[1]["vehicles"][0]["t"].as_array().map(Vec::len).unwrap_or(0);
+    assert!(samples > 100, "{samples} samples");
+    assert_eq!(v["trackPoints"].as_u64(), Some(samples as u64), "{v}");
+    Ok(())
+}
