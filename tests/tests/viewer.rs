@@ -416,7 +416,11 @@ fn a_training_evaluation_written_by_train_eval_replays_episode_by_episode() -> R
         .arg(&eps);
     let out = run_with_timeout(c, Duration::from_secs(300))?;
     let text = String::from_utf8_lossy(&out.stdout);
-    ensure!(out.status.success(), "train eval: {text} {}", String::from_utf8_lossy(&out.stderr));
+    ensure!(
+        out.status.success(),
+        "train eval: {text} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert_eq!(figure(&text, "episodes"), Some(3.0), "{text}");
     let (_v, url) = spawn_viewer(&dir, "viewer", &["--replay", eps.to_str().unwrap()])?;
     let (code, body) = get(&url, "/api/replay")?;
@@ -434,8 +438,14 @@ fn a_training_evaluation_written_by_train_eval_replays_episode_by_episode() -> R
     assert_eq!(v["runs"], 3, "{v}");
     assert_eq!(v["run"], 1, "{v}");
     assert_eq!(v["gates"], 11, "{v}");
-    assert!(v["buildings"].as_u64().unwrap_or(0) > 10, "the urban world: {v}");
-    let samples = runs[1]["vehicles"][0]["t"].as_array().map(Vec::len).unwrap_or(0);
+    assert!(
+        v["buildings"].as_u64().unwrap_or(0) > 10,
+        "the urban world: {v}"
+    );
+    let samples = runs[1]["vehicles"][0]["t"]
+        .as_array()
+        .map(Vec::len)
+        .unwrap_or(0);
     assert!(samples > 100, "{samples} samples");
     assert_eq!(v["trackPoints"].as_u64(), Some(samples as u64), "{v}");
     Ok(())

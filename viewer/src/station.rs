@@ -7,7 +7,7 @@
 //!   every vehicle it has heard;
 //! - on a vehicle's first heartbeat asks for the streams the view needs with
 //!   `MAV_CMD_SET_MESSAGE_INTERVAL` ([`STREAMS`]), one command at a time per vehicle, each
-//!   resent after [`COMMAND_TIMEOUT_MS`] up to [`COMMAND_RETRIES`] tries (QGC's `Vehicle`
+//!   sent again after [`COMMAND_TIMEOUT_MS`], [`COMMAND_TRIES`] times in all (QGC's `Vehicle`
 //!   queues a vehicle's commands one at a time too, `_mavCommandMaxRetryCount` 3 tries,
 //!   `_mavCommandAckTimeoutMSecs` 3000 ms, `src/Vehicle/Vehicle.h`, `Vehicle.cc`; we wait one
 //!   second, the link being loopback), and again when the vehicle comes back after a silence;
@@ -52,8 +52,8 @@ pub const HEARTBEAT_PERIOD_MS: u64 = 1000;
 pub const LOST_AFTER_MS: u64 = 3500;
 /// Time to wait for a COMMAND_ACK before resending, ms.
 pub const COMMAND_TIMEOUT_MS: u64 = 1000;
-/// Resends of one command before giving it up.
-pub const COMMAND_RETRIES: u32 = 3;
+/// Times one command is sent before it is given up (QGC's `_mavCommandMaxRetryCount`).
+pub const COMMAND_TRIES: u32 = 3;
 /// Wait after a failed mission download before the next try, ms; at most this many tries.
 pub const DOWNLOAD_RETRY_MS: u64 = 3000;
 pub const DOWNLOAD_TRIES: u32 = 5;
@@ -431,14 +431,15 @@ impl Station {
                 }
                 v.mission_total = Some(m.total);
             }
-            MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
-                if v.pending_stream.is_some() {
-                    if a.result != MavResult::MAV_RESULT_ACCEPTED {
-                        self.counts.streams_refused += 1;
-                    }
-                    v.pending_stream = None;
-                    v.next_stream += 1;
+            MavMessage::COMMAND_ACK(a)
+                if a.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
+                    && v.pending_stream.is_some() =>
+            {
+                if a.result != MavResult::MAV_RESULT_ACCEPTED {
+                    self.counts.streams_refused += 1;
                 }
+                v.pending_stream = None;
+                v.next_stream += 1;
             }
             _ => {}
         }
@@ -495,16 +496,16 @@ impl Station {
             return;
         };
         let mut msgs = Vec::new();
-        if let Some((i, tries, deadline)) = v.pending_stream {
-            if now_ms >= deadline {
-                if tries >= COMMAND_RETRIES {
-                    self.counts.streams_refused += 1;
-                    v.pending_stream = None;
-                    v.next_stream += 1;
-                } else {
-                    v.pending_stream = Some((i, tries + 1, now_ms + COMMAND_TIMEOUT_MS));
-                    msgs.push(interval_command(v, i, tries + 1));
-                }
+        if let Some((i, tries, deadline)) = v.pending_stream
+            && now_ms >= deadline
+        {
+            if tries + 1 >= COMMAND_TRIES {
+                self.counts.streams_refused += 1;
+                v.pending_stream = None;
+                v.next_stream += 1;
+            } else {
+                v.pending_stream = Some((i, tries + 1, now_ms + COMMAND_TIMEOUT_MS));
+                msgs.push(interval_command(v, i, tries + 1));
             }
         }
         if v.pending_stream.is_none() && v.next_stream < STREAMS.len() {

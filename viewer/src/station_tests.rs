@@ -84,7 +84,7 @@ fn a_new_vehicle_is_asked_for_each_stream_in_turn_and_at_30_hz_or_more() {
 }
 
 #[test]
-fn an_unanswered_stream_request_is_sent_three_times_then_counted() {
+fn an_unanswered_stream_request_is_sent_three_times_then_counted_as_refused() {
     let mut st = Station::new();
     st.handle_datagram(0, 0, VEHICLE, &frame(1, &px4_heartbeat(0, false)));
     let mut n = 0;
@@ -95,7 +95,7 @@ fn an_unanswered_stream_request_is_sent_three_times_then_counted() {
             .filter(|m| matches!(m, MavMessage::COMMAND_LONG(c) if c.param1 as u32 == STREAMS[0].0))
             .count();
     }
-    assert_eq!(n, 1 + COMMAND_RETRIES as usize);
+    assert_eq!(n, COMMAND_TRIES as usize);
     assert_eq!(st.counts.streams_refused, STREAMS.len() as u64);
 }
 
