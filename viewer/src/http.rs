@@ -293,6 +293,38 @@ pub fn check_loopback(addr: &SocketAddr, flag: &str) -> anyhow::Result<()> {
 mod tests {
     use super::*;
 
+    #[tokio::test]
+    async fn a_page_that_reads_nothing_loses_events_counted_and_never_holds_up_the_feed() {
+        let (tx, rx) = watch::channel((0u64, Bytes::from_static(b"{}")));
+        let server = Arc::new(Server {
+            content: Content::Live {
+                scene: Arc::new(Bytes::new),
+                feed: rx.clone(),
+            },
+            three_dir: PathBuf::new(),
+            feed_dropped: Arc::new(AtomicU64::new(0)),
+            report: Mutex::new(None),
+            connections: AtomicU64::new(0),
+        });
+        let body = server.clone().sse(rx);
+        for seq in 1..=200u64 {
+            // The feed's side never waits: a send is a store into the watch channel.
+            tx.send((seq, Bytes::from_static(b"{\"vehicles\":[]}")))
+                .unwrap();
+            tokio::task::yield_now().await;
+        }
+        for _ in 0..10 {
+            tokio::task::yield_now().await;
+        }
+        let dropped = server.feed_dropped.load(Ordering::Relaxed);
+        // The queue holds SSE_QUEUE events (the first is the retry line); the rest is counted.
+        assert!(
+            ((200 - SSE_QUEUE as u64)..=200).contains(&dropped),
+            "{dropped} dropped"
+        );
+        drop(body);
+    }
+
     #[test]
     fn only_three_modules_are_served() {
         assert!(three_path("build/three.module.js").is_some());

@@ -162,3 +162,35 @@ fn a_bad_episodes_file_names_the_episode_and_the_field() {
         );
     }
 }
+
+mod prop {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+        /// Any bytes, and any log with bytes overwritten, read without a panic; what reads
+        /// holds equal-length arrays.
+        #[test]
+        fn any_bytes_read_without_a_panic(
+            junk in proptest::collection::vec(any::<u8>(), 0..3000),
+            at in 0usize..5000,
+            patch in proptest::collection::vec(any::<u8>(), 0..64),
+        ) {
+            let _ = parse_tlog(&junk, "j.tlog", None, None);
+            let _ = parse_episodes(&junk, "j.json");
+            let mut b = log();
+            let at = at.min(b.len());
+            let end = (at + patch.len()).min(b.len());
+            b[at..end].copy_from_slice(&patch[..end - at]);
+            if let Ok(r) = parse_tlog(&b, "p.tlog", None, None) {
+                for tr in &r.runs[0].vehicles {
+                    prop_assert_eq!(tr.p.len(), 3 * tr.len());
+                    prop_assert_eq!(tr.q.len(), 4 * tr.len());
+                    prop_assert_eq!(tr.gate.len(), tr.len());
+                    prop_assert!(tr.t.windows(2).all(|w| w[1] >= w[0]));
+                }
+            }
+        }
+    }
+}
