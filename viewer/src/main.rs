@@ -233,6 +233,8 @@ async fn run(args: Args, http: SocketAddr, three: PathBuf, given: Given) -> Resu
                 let mut buf = vec![0u8; 65536];
                 loop {
                     let Ok((n, from)) = socks[link].recv_from(&mut buf).await else {
+                        // A socket error (ICMP errors of earlier sends): go on, without spinning.
+                        tokio::time::sleep(Duration::from_millis(1)).await;
                         continue;
                     };
                     if !from.ip().is_loopback() {

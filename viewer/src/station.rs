@@ -211,6 +211,12 @@ impl Tracked {
     }
 }
 
+/// PX4's `AUTO.EXTERNAL1`, where the policy flies.
+fn is_external1(custom_mode: u32) -> bool {
+    ((custom_mode >> 16) & 0xff) as u8 == PX4_MAIN_AUTO
+        && ((custom_mode >> 24) & 0xff) as u8 == PX4_SUB_EXTERNAL1
+}
+
 /// Name of PX4's mode `custom_mode` (`px4_custom_mode.h`).
 pub fn mode_name(custom_mode: u32) -> &'static str {
     let main = ((custom_mode >> 16) & 0xff) as u8;
@@ -327,7 +333,7 @@ impl Station {
             if v.compid != compid {
                 return;
             }
-            if v.lost(now_ms) {
+            if v.lost(now_ms) && !self.passive {
                 // Back after a silence (a restarted vehicle): its streams and plan again.
                 v.next_stream = 0;
                 v.pending_stream = None;
@@ -340,15 +346,16 @@ impl Station {
             v.last_heard_ms = now_ms;
             v.link = link;
             v.addr = from;
+            let was_external = is_external1(v.custom_mode);
             v.custom_mode = hb.custom_mode;
             v.armed = hb
                 .base_mode
                 .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-            let main = ((hb.custom_mode >> 16) & 0xff) as u8;
-            let sub = ((hb.custom_mode >> 24) & 0xff) as u8;
-            if main == PX4_MAIN_AUTO && sub == PX4_SUB_EXTERNAL1 {
+            // The policy flies in EXTERNAL1; leaving it (a PX4 vehicle says nothing else) or
+            // disarming hands back to the own controller; in a mission the STATUSTEXTs tell.
+            if is_external1(hb.custom_mode) {
                 v.flier = Flier::Policy;
-            } else if !v.armed {
+            } else if was_external || !v.armed {
                 v.flier = Flier::Own;
             }
             self.service(now_ms, sysid);
@@ -418,13 +425,10 @@ impl Station {
                 if v.current_item != Some(m.seq) {
                     v.current_item = Some(m.seq);
                 }
-                // A plan of another size than the one downloaded: download it again.
-                if v.mission_total.is_some_and(|t| t != m.total)
-                    || (v
-                        .items
-                        .as_ref()
-                        .is_some_and(|i| i.len() != m.total as usize))
-                {
+                // The plan's size changed (an upload by another ground station): download it
+                // again. Only on a change, so that a vehicle whose count differs from its
+                // items' is not asked for ever.
+                if v.mission_total.is_some_and(|t| t != m.total) {
                     v.download_tries = 0;
                     v.next_download_ms = now_ms;
                     v.items = None;

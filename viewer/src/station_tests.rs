@@ -217,6 +217,11 @@ fn who_flies_follows_the_mode_and_the_vehicles_status_texts() {
         Flier::Own,
         "disarmed: nobody's policy"
     );
+    let hold = (4u32 << 16) | (3u32 << 24);
+    st.handle_datagram(8, 0, VEHICLE, &frame(1, &px4_heartbeat(neural, true)));
+    assert_eq!(st.vehicles[&1].flier, Flier::Policy);
+    st.handle_datagram(9, 0, VEHICLE, &frame(1, &px4_heartbeat(hold, true)));
+    assert_eq!(st.vehicles[&1].flier, Flier::Own, "out of Neural Control");
 }
 
 #[test]
