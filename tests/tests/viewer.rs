@@ -450,3 +450,56 @@ fn a_training_evaluation_written_by_train_eval_replays_episode_by_episode() -> R
     assert_eq!(v["trackPoints"].as_u64(), Some(samples as u64), "{v}");
     Ok(())
 }
+
+#[test]
+fn two_sitl_processes_on_two_ground_station_ports_are_two_vehicles_of_one_view() -> Result<()> {
+    let dir = scratch_dir("viewer_two_ports");
+    let (g1, g2) = (free_udp_port(), free_udp_port());
+    let (_v, url) = spawn_viewer(
+        &dir,
+        "viewer",
+        &[
+            "--gcs",
+            &format!("udp:127.0.0.1:{g1}"),
+            "--gcs",
+            &format!("127.0.0.1:{g2}"),
+        ],
+    )?;
+    let mut sitls = Vec::new();
+    for (k, (g, sysid)) in [(g1, "1"), (g2, "2")].into_iter().enumerate() {
+        let mut s = Command::new(bin("sitl"));
+        s.args(["--udp", &g.to_string(), "--sysid", sysid])
+            .args(["--autopilot-port", &free_udp_port().to_string()])
+            .args(["--default-mission", "--duration-s", "120"]);
+        sitls.push(Proc::spawn(&format!("sitl{k}"), s, &dir)?);
+    }
+    let mut last = Value::Null;
+    let seen = wait_for(
+        "both vehicles with their missions",
+        Duration::from_secs(60),
+        || {
+            let Some(s) = get(&url, "/api/scene")
+                .ok()
+                .and_then(|(_, b)| serde_json::from_slice::<Value>(&b).ok())
+            else {
+                return false;
+            };
+            let ids: Vec<u64> = s["trails"]
+                .as_array()
+                .map(|t| t.iter().filter_map(|x| x["id"].as_u64()).collect())
+                .unwrap_or_default();
+            let ok = ids == [1, 2]
+                && s["counts"]["missions_downloaded"] == 2
+                && s["gates"].as_array().map(Vec::len) == Some(11);
+            last = s;
+            ok
+        },
+    );
+    seen.with_context(|| {
+        format!(
+            "the last scene: {}",
+            last.to_string().chars().take(600).collect::<String>()
+        )
+    })?;
+    Ok(())
+}

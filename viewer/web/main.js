@@ -350,6 +350,8 @@ async function live() {
       if (p.p) {
         placeVehicle(v, p.p[0], p.p[1], p.p[2], p.q, p.flier);
         appendTrail(v.trail, p.p[0], p.p[1], p.p[2], p.flier === 'policy');
+        // A vehicle silent for 3.5 s (QGC's comm-loss time) stays where it was last seen, grey.
+        if (p.lost) v.body.color.setHex(0x888888);
       }
       v.group.visible = !!p.p;
       v.label.visible = !!p.p;
