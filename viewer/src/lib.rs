@@ -15,5 +15,6 @@ pub mod station;
 pub mod wire;
 
 /// Live feed events per second at most: the page draws at its own frame rate and
-/// interpolates nothing; 25 Hz keeps 64 vehicles' poses under 100 kB/s.
+/// interpolates nothing. A vehicle's pose is about 170 bytes of JSON, so 64 vehicles make
+/// about 11 kB an event, 270 kB/s on loopback.
 pub const FEED_RATE_HZ: f64 = 25.0;
