@@ -237,6 +237,26 @@ fn an_eleven_gate_policy_flight_recorded_in_a_tlog_replays_with_its_gates_track_
     let dur = v["replayDuration"].as_f64().unwrap_or(0.0);
     assert!(dur > 1.0 && v["replayTime"].as_f64() == Some(dur), "{v}");
 
+    // On the vehicle's clock the slider spans the simulated flight, not the 5x faster log.
+    let (_sim, sim_url) = spawn_viewer(
+        &dir,
+        "viewer-sim",
+        &[
+            "--replay",
+            tlog.to_str().unwrap(),
+            "--replay-clock",
+            "vehicle",
+        ],
+    )?;
+    let (_, body) = get(&sim_url, "/api/replay")?;
+    let sim: Value = serde_json::from_slice(&body)?;
+    let sim_s = sim["runs"][0]["duration_s"].as_f64().unwrap_or(0.0);
+    let mission_s = figure(&report, "mission_time_s").unwrap_or(0.0);
+    assert!(
+        sim_s > 3.0 * dur && (sim_s - mission_s).abs() < 5.0,
+        "vehicle clock {sim_s} s, log {dur} s, mission {mission_s} s"
+    );
+
     // A screenshot that is not blank.
     let shot = dir.join("replay.png");
     let out = run_with_timeout(

@@ -46,6 +46,10 @@ struct Args {
     /// Replay a `.tlog` or a `train eval --episodes-out` file instead of connecting.
     #[arg(long)]
     replay: Option<PathBuf>,
+    /// The replay's time: `log` (when each frame was received, as QGC replays) or `vehicle`
+    /// (the vehicle's time_boot_ms: simulated time of a lockstep or --speed flight).
+    #[arg(long, default_value = "log", value_parser = ["log", "vehicle"])]
+    replay_clock: String,
     /// three.js's directory (`node_modules/three`); default: found upwards from the binary
     /// and the working directory (`viewer/node_modules/three`, made by `make web`).
     #[arg(long)]
@@ -175,7 +179,7 @@ fn main() -> Result<()> {
     rt.block_on(run(args, http, three, given))
 }
 
-fn load_replay(path: &Path, given: &Given) -> Result<Replay> {
+fn load_replay(path: &Path, given: &Given, clock: replay::Clock) -> Result<Replay> {
     let head = std::fs::read(path)
         .map(|b| b.iter().copied().find(|c| !c.is_ascii_whitespace()))
         .with_context(|| format!("{}: cannot read", path.display()))?;
@@ -186,6 +190,7 @@ fn load_replay(path: &Path, given: &Given) -> Result<Replay> {
             path,
             given.plan.as_ref().map(|m| m.gates.as_slice()),
             given.world.as_ref(),
+            clock,
         )?
     };
     Ok(r)
@@ -195,7 +200,11 @@ async fn run(args: Args, http: SocketAddr, three: PathBuf, given: Given) -> Resu
     let feed_dropped = Arc::new(AtomicU64::new(0));
     let mut live: Option<Arc<Mutex<Station>>> = None;
     let content = if let Some(path) = &args.replay {
-        let r = load_replay(path, &given)?;
+        let clock = match args.replay_clock.as_str() {
+            "vehicle" => replay::Clock::Vehicle,
+            _ => replay::Clock::Log,
+        };
+        let r = load_replay(path, &given, clock)?;
         let samples: usize = r
             .runs
             .iter()

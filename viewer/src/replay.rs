@@ -125,19 +125,54 @@ pub fn read_tlog(
     path: &Path,
     plan_gates: Option<&[Gate]>,
     world: Option<&World>,
+    clock: Clock,
 ) -> Result<Replay, ReplayError> {
     let bytes = read_bounded(path)?;
     let file = path.display().to_string();
-    parse_tlog(&bytes, &file, plan_gates, world)
+    parse_tlog_with(&bytes, &file, plan_gates, world, clock)
 }
 
-/// [`read_tlog`] on bytes; `file` names them in errors.
+/// Which time the slider shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Clock {
+    /// The log's own timestamps (when the ground station received each frame), as
+    /// QGroundControl's and MAVExplorer's replays do.
+    #[default]
+    Log,
+    /// The vehicle's `time_boot_ms` of its position and attitude messages: the simulated time
+    /// of a sitl flight run faster than real time (`--lockstep`, `--speed`). The vehicles of
+    /// one log are taken to share one clock (one sitl process's fleet does).
+    Vehicle,
+}
+
+/// The vehicle's clock of a pose message, us.
+fn boot_us(m: &MavMessage) -> Option<u64> {
+    match m {
+        MavMessage::LOCAL_POSITION_NED(p) => Some(p.time_boot_ms as u64 * 1000),
+        MavMessage::ATTITUDE_QUATERNION(a) => Some(a.time_boot_ms as u64 * 1000),
+        _ => None,
+    }
+}
+
+/// [`parse_tlog_with`] on the log's clock.
 pub fn parse_tlog(
     bytes: &[u8],
     file: &str,
     plan_gates: Option<&[Gate]>,
     world: Option<&World>,
 ) -> Result<Replay, ReplayError> {
+    parse_tlog_with(bytes, file, plan_gates, world, Clock::Log)
+}
+
+/// [`read_tlog`] on bytes; `file` names them in errors.
+pub fn parse_tlog_with(
+    bytes: &[u8],
+    file: &str,
+    plan_gates: Option<&[Gate]>,
+    world: Option<&World>,
+    clock: Clock,
+) -> Result<Replay, ReplayError> {
+    let mut boot0_us: Option<u64> = None;
     let mut st = Station::passive();
     let from: SocketAddr = ([127, 0, 0, 1], 0).into();
     let mut tracks: BTreeMap<u8, Track> = BTreeMap::new();
@@ -172,7 +207,6 @@ pub fn parse_tlog(
                     .unwrap_or(0);
                 prev_raw = Some(raw_us);
                 t_us += step;
-                let t_s = t_us as f64 * 1e-6;
                 let now_ms = t_us / 1000;
                 match &f.msg {
                     MavMessage::MISSION_COUNT(m)
@@ -199,17 +233,29 @@ pub fn parse_tlog(
                     f.msg,
                     MavMessage::LOCAL_POSITION_NED(_) | MavMessage::ATTITUDE_QUATERNION(_)
                 );
-                if pose_msg && let Some(v) = st.vehicles.get(&f.sysid) {
+                let sample_us = match clock {
+                    Clock::Log => Some(t_us),
+                    Clock::Vehicle => boot_us(&f.msg).map(|b| {
+                        let b0 = *boot0_us.get_or_insert(b);
+                        b.saturating_sub(b0)
+                    }),
+                };
+                if pose_msg
+                    && let Some(v) = st.vehicles.get(&f.sysid)
+                    && let Some(su) = sample_us
+                {
+                    // Due when far enough on; a clock going backwards (a reboot) is skipped.
                     let due = last_us
                         .get(&f.sysid)
-                        .is_none_or(|&l| t_us - l >= MIN_SAMPLE_INTERVAL_US);
+                        .is_none_or(|&l| su >= l + MIN_SAMPLE_INTERVAL_US);
                     if let (Some(p), Some(q), true) = (v.pos_ned_m, v.q, due) {
                         if samples >= MAX_SAMPLES {
                             truncated = true;
                             break;
                         }
                         samples += 1;
-                        last_us.insert(f.sysid, t_us);
+                        last_us.insert(f.sysid, su);
+                        let t_s = su as f64 * 1e-6;
                         let tr = tracks.entry(f.sysid).or_insert_with(|| Track {
                             id: f.sysid as u32,
                             ..Track::default()

@@ -60,6 +60,56 @@ fn a_log_becomes_one_track_at_most_50_hz() {
 }
 
 #[test]
+fn the_vehicle_clock_gives_the_simulated_time_of_a_faster_than_real_time_flight() {
+    // 100 poses 20 ms apart in the log, 100 ms apart on the vehicle's clock (5x real time).
+    let mut b = Vec::new();
+    let t0 = 1_700_000_000_000_000u64;
+    record(
+        t0,
+        1,
+        &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            ..Default::default()
+        }),
+        &mut b,
+    );
+    for i in 0..100u32 {
+        let t = t0 + i as u64 * 20_000;
+        let boot = 5000 + i * 100;
+        record(
+            t,
+            1,
+            &MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms: boot,
+                q1: 1.0,
+                ..Default::default()
+            }),
+            &mut b,
+        );
+        record(
+            t,
+            1,
+            &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: boot,
+                x: i as f32,
+                ..Default::default()
+            }),
+            &mut b,
+        );
+    }
+    let log = parse_tlog_with(&b, "t.tlog", None, None, Clock::Log).unwrap();
+    let veh = parse_tlog_with(&b, "t.tlog", None, None, Clock::Vehicle).unwrap();
+    assert!((log.runs[0].duration_s - 1.98).abs() < 0.01);
+    assert!(
+        (veh.runs[0].duration_s - 9.9).abs() < 0.01,
+        "{}",
+        veh.runs[0].duration_s
+    );
+    assert_eq!(veh.runs[0].vehicles[0].len(), 100);
+}
+
+#[test]
 fn a_log_cut_anywhere_or_with_any_byte_flipped_never_panics() {
     let b = log();
     for cut in 0..b.len() {
