@@ -321,6 +321,29 @@ impl VecEnv {
         self.agents.is_empty()
     }
 
+    /// Width of one actor observation row of [`VecEnv::obs`] (for callers that must not bake
+    /// the contract's width in, e.g. the Python package).
+    pub fn obs_dim(&self) -> usize {
+        OBS_DIM
+    }
+
+    /// Width of one critic observation row of [`VecEnv::cobs`].
+    pub fn critic_dim(&self) -> usize {
+        CRITIC_DIM
+    }
+
+    /// The configuration the environment was made from.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// Agent `i`'s actor observation of the state its last step reached, before the reset:
+    /// meaningful only where [`VecEnv::done`] is set (Gymnasium's `final_obs`). It is the
+    /// actor's part of [`VecEnv::final_cobs`], which starts with the actor's observation.
+    pub fn final_obs(&self, i: usize) -> &[f32] {
+        &self.final_cobs[i * CRITIC_DIM..i * CRITIC_DIM + OBS_DIM]
+    }
+
     /// The courses flown (one empty course for hover).
     pub fn courses(&self) -> &[Course] {
         &self.courses

@@ -75,6 +75,61 @@ impl RunningNorm {
         self.count = tot;
     }
 
+    /// Statistics with no sample at all (count 0): what a rollout worker accumulates its own
+    /// observations into, to be [`RunningNorm::merge`]d by the learner.
+    pub fn empty(dim: usize) -> Self {
+        RunningNorm {
+            count: 0.0,
+            ..RunningNorm::new(dim)
+        }
+    }
+
+    /// Given moments (a policy trained elsewhere: mean and variance per component, `count`
+    /// samples). `None` when the widths differ or a value is not finite or a variance is
+    /// negative.
+    pub fn from_moments(mean: Vec<f64>, var: Vec<f64>, count: f64) -> Option<Self> {
+        let ok = mean.len() == var.len()
+            && mean.iter().all(|m| m.is_finite())
+            && var.iter().all(|v| v.is_finite() && *v >= 0.0)
+            && count.is_finite()
+            && count >= 0.0;
+        ok.then(|| RunningNorm {
+            scratch: vec![0.0; 2 * mean.len()],
+            mean,
+            var,
+            count,
+            frozen: false,
+        })
+    }
+
+    /// Samples merged so far.
+    pub fn count(&self) -> f64 {
+        self.count
+    }
+
+    /// Merges another set of statistics of the same width (Chan et al.'s pairwise formula, as
+    /// [`RunningNorm::update`] merges a batch): the learner of a distributed run adds each
+    /// worker's [`RunningNorm::empty`]-started statistics. Returns false (and changes nothing)
+    /// when the widths differ.
+    pub fn merge(&mut self, other: &RunningNorm) -> bool {
+        if other.dim() != self.dim() {
+            return false;
+        }
+        if self.frozen || other.count <= 0.0 {
+            return true;
+        }
+        let (n, tot) = (other.count, self.count + other.count);
+        for i in 0..self.dim() {
+            let delta = other.mean[i] - self.mean[i];
+            let m2 =
+                self.var[i] * self.count + other.var[i] * n + delta * delta * self.count * n / tot;
+            self.mean[i] += delta * n / tot;
+            self.var[i] = m2 / tot;
+        }
+        self.count = tot;
+        true
+    }
+
     /// Per-component mean, as f32 (what the exported graph subtracts).
     pub fn mean_f32(&self) -> Vec<f32> {
         self.mean.iter().map(|&m| m as f32).collect()
@@ -145,6 +200,23 @@ mod tests {
         let mut o = [0.0];
         rn.normalize(&[1e6], 1, &mut o);
         assert_eq!(o[0], CLIP);
+    }
+
+    #[test]
+    fn merging_workers_equals_one_stream() {
+        let xs: Vec<f32> = (0..60).map(|i| ((i * 37) % 11) as f32 - 3.0).collect();
+        let mut whole = RunningNorm::new(2);
+        whole.update(&xs, 30);
+        let mut merged = RunningNorm::new(2);
+        let (mut a, mut b) = (RunningNorm::empty(2), RunningNorm::empty(2));
+        a.update(&xs[..24], 12);
+        b.update(&xs[24..], 18);
+        assert!(merged.merge(&a) && merged.merge(&b));
+        for i in 0..2 {
+            assert!((merged.mean[i] - whole.mean[i]).abs() < 1e-9);
+            assert!((merged.var[i] - whole.var[i]).abs() < 1e-9);
+        }
+        assert!(!merged.merge(&RunningNorm::empty(3)));
     }
 
     #[test]

@@ -106,6 +106,32 @@ struct Rollout {
     last_val: Vec<f32>,
 }
 
+/// A finished rollout of some agents (`[n_steps, n_envs, ...]`, observations already
+/// normalised with the statistics they were sampled under, advantages and returns computed by
+/// [`Ppo::finish_rollout`]): what a distributed rollout worker hands the learner
+/// ([`Ppo::rollout_part`], [`Ppo::load_rollouts`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RolloutPart {
+    /// Steps per agent.
+    pub n_steps: usize,
+    /// Agents.
+    pub n_envs: usize,
+    /// Normalised actor observations `[n_steps, n_envs, obs_dim]`.
+    pub obs: Vec<f32>,
+    /// Normalised critic observations `[n_steps, n_envs, critic_dim]`.
+    pub cobs: Vec<f32>,
+    /// Sampled (unclipped) actions `[n_steps, n_envs, act_dim]`.
+    pub act: Vec<f32>,
+    /// Their log-probabilities `[n_steps, n_envs]`.
+    pub logp: Vec<f32>,
+    /// Values `[n_steps, n_envs]`.
+    pub val: Vec<f32>,
+    /// GAE advantages `[n_steps, n_envs]`.
+    pub adv: Vec<f32>,
+    /// Returns `[n_steps, n_envs]`.
+    pub ret: Vec<f32>,
+}
+
 /// Gradient shards per minibatch. Fixed (not the thread count) so that the summation order,
 /// and hence the policy, does not depend on the machine's number of cores.
 pub const SHARDS: usize = 4;
@@ -469,6 +495,96 @@ impl Ppo {
         }
     }
 
+    /// The finished rollout (after [`Ppo::finish_rollout`]), for a learner elsewhere. The
+    /// buffer is left as it is; [`Ppo::discard_rollout`] empties it.
+    pub fn rollout_part(&self) -> RolloutPart {
+        let (n, t) = (self.n_envs, self.t);
+        let s = &self.ac.shape;
+        let b = &self.buf;
+        RolloutPart {
+            n_steps: t,
+            n_envs: n,
+            obs: b.obs[..t * n * s.obs_dim].to_vec(),
+            cobs: b.cobs[..t * n * s.critic_dim].to_vec(),
+            act: b.act[..t * n * s.act_dim].to_vec(),
+            logp: b.logp[..t * n].to_vec(),
+            val: b.val[..t * n].to_vec(),
+            adv: b.adv[..t * n].to_vec(),
+            ret: b.ret[..t * n].to_vec(),
+        }
+    }
+
+    /// Empties the rollout buffer without an update (a worker whose rollout went to the
+    /// learner).
+    pub fn discard_rollout(&mut self) {
+        self.t = 0;
+    }
+
+    /// Fills the rollout buffer with the workers' finished rollouts, agents of `parts[0]`
+    /// first, ready for [`Ppo::update`]. Every part must have this trainer's `n_steps` and
+    /// the network's widths, and their agents must add up to this trainer's `n_envs`.
+    pub fn load_rollouts(&mut self, parts: &[RolloutPart]) -> Result<(), String> {
+        let s = self.ac.shape.clone();
+        let t_len = self.cfg.n_steps;
+        let total: usize = parts.iter().map(|p| p.n_envs).sum();
+        if total != self.n_envs {
+            return Err(format!(
+                "rollout parts: {total} agents in all, expected {}",
+                self.n_envs
+            ));
+        }
+        for (k, p) in parts.iter().enumerate() {
+            let rows = p.n_steps * p.n_envs;
+            let widths = [
+                ("obs", p.obs.len(), rows * s.obs_dim),
+                ("cobs", p.cobs.len(), rows * s.critic_dim),
+                ("act", p.act.len(), rows * s.act_dim),
+                ("logp", p.logp.len(), rows),
+                ("val", p.val.len(), rows),
+                ("adv", p.adv.len(), rows),
+                ("ret", p.ret.len(), rows),
+            ];
+            if p.n_steps != t_len {
+                return Err(format!(
+                    "rollout part {k}: n_steps {}, expected {t_len}",
+                    p.n_steps
+                ));
+            }
+            for (name, got, want) in widths {
+                if got != want {
+                    return Err(format!(
+                        "rollout part {k}: {name} has {got} values, expected {want}"
+                    ));
+                }
+            }
+        }
+        let n = self.n_envs;
+        let b = &mut self.buf;
+        for t in 0..t_len {
+            let mut at = 0;
+            for p in parts {
+                let (m, lo, hi) = (p.n_envs, t * p.n_envs, (t + 1) * p.n_envs);
+                let dst = t * n + at;
+                let rows = |w: usize| (dst * w, lo * w, hi * w, m * w);
+                for (d, src, w) in [
+                    (&mut b.obs, &p.obs, s.obs_dim),
+                    (&mut b.cobs, &p.cobs, s.critic_dim),
+                    (&mut b.act, &p.act, s.act_dim),
+                    (&mut b.logp, &p.logp, 1),
+                    (&mut b.val, &p.val, 1),
+                    (&mut b.adv, &p.adv, 1),
+                    (&mut b.ret, &p.ret, 1),
+                ] {
+                    let (d0, s0, s1, len) = rows(w);
+                    d[d0..d0 + len].copy_from_slice(&src[s0..s1]);
+                }
+                at += m;
+            }
+        }
+        self.t = t_len;
+        Ok(())
+    }
+
     /// PPO's update over the finished rollout; `lr_scale` multiplies the learning rate (the
     /// annealing schedule). Each minibatch's gradient is computed in [`SHARDS`] shards in
     /// parallel and summed in a fixed order. Resets the rollout buffer.
@@ -721,6 +837,63 @@ mod tests {
         for (x, y) in ppo.buf.adv.iter().zip([a0, a1, a2]) {
             assert!((x - y).abs() < 1e-5, "{x} vs {y}");
         }
+    }
+
+    /// A rollout split over two workers and loaded back gives the update of the whole
+    /// rollout done in one trainer.
+    #[test]
+    fn loaded_parts_update_as_the_whole_rollout() {
+        let cfg = PpoConfig {
+            n_steps: 3,
+            minibatch_size: 6,
+            hidden: vec![8],
+            ..Default::default()
+        };
+        let shape = PolicyShape {
+            obs_dim: 2,
+            critic_dim: 2,
+            act_dim: 1,
+            hidden: vec![8],
+        };
+        let mut whole = Ppo::new(cfg.clone(), shape, 4, &[0.0], 3);
+        let mut a = [0.0; 4];
+        for t in 0..3 {
+            let o = [t as f32, 1.0, -1.0, 0.5, 0.2, 0.1, 0.0, 2.0];
+            whole.act(&o, &o, &mut a);
+            whole.record(&[a[0], a[1], a[2], a[3]], &[false; 4], &[false; 4], &o);
+        }
+        whole.finish_rollout(&[0.0; 8]);
+        let all = whole.rollout_part();
+        // The same rows cut into agents {0, 1} and {2, 3}.
+        let cut = |lo: usize| {
+            let pick = |v: &[f32], w: usize| -> Vec<f32> {
+                (0..3)
+                    .flat_map(|t| v[(t * 4 + lo) * w..(t * 4 + lo + 2) * w].to_vec())
+                    .collect()
+            };
+            RolloutPart {
+                n_steps: 3,
+                n_envs: 2,
+                obs: pick(&all.obs, 2),
+                cobs: pick(&all.cobs, 2),
+                act: pick(&all.act, 1),
+                logp: pick(&all.logp, 1),
+                val: pick(&all.val, 1),
+                adv: pick(&all.adv, 1),
+                ret: pick(&all.ret, 1),
+            }
+        };
+        let mut learner = whole.clone();
+        learner.discard_rollout();
+        learner.load_rollouts(&[cut(0), cut(2)]).unwrap();
+        assert_eq!(learner.rollout_part(), all);
+        whole.update(1.0);
+        learner.update(1.0);
+        assert_eq!(whole.ac, learner.ac);
+        let mut short = cut(0);
+        short.ret.pop();
+        assert!(learner.load_rollouts(&[short, cut(2)]).is_err());
+        assert!(learner.load_rollouts(&[cut(0)]).is_err());
     }
 
     #[test]
