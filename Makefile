@@ -16,6 +16,21 @@ $(VENV)/.stamp: requirements.txt
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt
 	touch $@
 
+# The Python package uav_policy (pyenv/: PyO3, built by maturin from requirements.txt, offline:
+# no build isolation), installed into .venv and rebuilt when the Rust or Python sources it is
+# built from change (issue 20).
+PYENV_SOURCES := $(shell find pyenv/src pyenv/python training/src autopilot/src sitl/src \
+	mission/src policy-wire/src -name '*.rs' -o -name '*.py' -o -name '*.pyi' 2>/dev/null) \
+	pyenv/Cargo.toml pyenv/pyproject.toml Cargo.lock training/configs/hover.toml \
+	training/configs/paper.toml
+
+venv: $(VENV)/.uav_policy.stamp
+
+$(VENV)/.uav_policy.stamp: $(VENV)/.stamp $(PYENV_SOURCES)
+	PATH="$(abspath $(VENV))/bin:$$PATH" $(VENV)/bin/pip install --quiet --disable-pip-version-check \
+		--no-build-isolation --no-deps --force-reinstall ./pyenv
+	touch $@
+
 build:
 	cargo build --release --workspace --bins
 

@@ -107,12 +107,17 @@ impl RunningNorm {
         self.count
     }
 
+    /// Mean and variance per component (f64, as kept).
+    pub fn moments(&self) -> (&[f64], &[f64]) {
+        (&self.mean, &self.var)
+    }
+
     /// Merges another set of statistics of the same width (Chan et al.'s pairwise formula, as
     /// [`RunningNorm::update`] merges a batch): the learner of a distributed run adds each
     /// worker's [`RunningNorm::empty`]-started statistics. Returns false (and changes nothing)
     /// when the widths differ.
     pub fn merge(&mut self, other: &RunningNorm) -> bool {
-        if other.dim() != self.dim() {
+        if other.dim() != self.dim() || other.var.len() != other.dim() {
             return false;
         }
         if self.frozen || other.count <= 0.0 {
