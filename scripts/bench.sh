@@ -85,3 +85,6 @@ grep -E "^tick_p99_us" <<<"$out" | sed 's/^/realtime_250hz_/'
 
 echo "# training loop: SB3 PPO reference 8606 env steps/s (goal 20x = 172120)"
 "$bin/train" bench --config training/configs/paper.toml --seconds 20 | grep -E "env_steps_per_s"
+
+echo "# the environment from Python (issue 20): uav_policy's Gymnasium VectorEnv against L2F's Python vector env, random actions, 1 to 1024 agents (goal >= 1x at every size, >= 1 M steps/s at 256); training on Ray with 1 and 2 rollout actors against train learn, same config and steps"
+.venv/bin/python scripts/pyenv_bench.py

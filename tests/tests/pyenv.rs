@@ -30,7 +30,10 @@ fn gymnasium_checker_and_vector_api() -> Result<()> {
         "vector_checks_Gates-v0",
         "config_errors",
     ] {
-        ensure!(out.contains(&format!("{check}: ok")), "{check} missing:\n{out}");
+        ensure!(
+            out.contains(&format!("{check}: ok")),
+            "{check} missing:\n{out}"
+        );
     }
     Ok(())
 }
@@ -90,7 +93,7 @@ fn same_seed_same_trajectory_as_trains_environment() -> Result<()> {
             ],
             Duration::from_secs(300),
         )
-        .with_context(|| format!("{name}"))?;
+        .with_context(|| name.to_string())?;
         ensure!(
             figure(&out, "steps_compared") == Some(steps as f64),
             "{name}:\n{out}"
@@ -216,7 +219,14 @@ fn ray_cluster_trains_hover_as_train_learn() -> Result<()> {
         .arg(&cfg)
         .arg("--out")
         .arg(&ray_onnx)
-        .args(["--actors", "2", "--steps", &steps.to_string(), "--seed", "1"])
+        .args([
+            "--actors",
+            "2",
+            "--steps",
+            &steps.to_string(),
+            "--seed",
+            "1",
+        ])
         .arg("--ray-temp-dir")
         .arg(&ray_tmp)
         .arg("--quiet")
@@ -225,9 +235,10 @@ fn ray_cluster_trains_hover_as_train_learn() -> Result<()> {
     let result = run_ok(c, "ray_train", Duration::from_secs(1800));
     // Shut down cleanly: nothing of the cluster is left running (whatever the outcome).
     let needle = ray_tmp.to_string_lossy().to_string();
-    let gone = integration_tests::wait_for("Ray's processes to exit", Duration::from_secs(120), || {
-        processes_with(&needle).is_empty()
-    });
+    let gone =
+        integration_tests::wait_for("Ray's processes to exit", Duration::from_secs(120), || {
+            processes_with(&needle).is_empty()
+        });
     let left = processes_with(&needle);
     let _ = std::fs::remove_dir_all(&ray_tmp);
     let ray_out = result?;
@@ -255,12 +266,18 @@ fn ray_cluster_trains_hover_as_train_learn() -> Result<()> {
             .unwrap_or_default()
             .to_string())
     };
-    ensure!(header("ray.csv")? == header("learn.csv")?, "CSV columns differ");
+    ensure!(
+        header("ray.csv")? == header("learn.csv")?,
+        "CSV columns differ"
+    );
     ensure!(header("ray.csv")? == training::rl::record::HEADER);
     // The same success as `train learn`, by the same evaluation.
     let a = figure(&train_eval(&learn, &cfg, 200)?, "success_rate").context("success_rate")?;
     let b = figure(&train_eval(&ray_onnx, &cfg, 200)?, "success_rate").context("success_rate")?;
-    ensure!(a >= 0.8, "train learn itself did not train hover: success {a}");
+    ensure!(
+        a >= 0.8,
+        "train learn itself did not train hover: success {a}"
+    );
     ensure!(
         b >= a - 0.1,
         "Ray: success {b}, train learn {a} in the same {steps} steps"
