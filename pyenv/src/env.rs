@@ -56,6 +56,9 @@ pub struct Env {
     env: VecEnv,
     mode: ResetMode,
     ended: Vec<(usize, EpisodeEnd)>,
+    /// The input rows a step started from, when they are stacks of observations (to push an
+    /// ended episode's last frame onto, for its `final_obs`).
+    prev: Vec<f32>,
 }
 
 impl Env {
@@ -84,6 +87,7 @@ impl Env {
             env,
             mode,
             ended: Vec::new(),
+            prev: Vec::new(),
         })
     }
 
@@ -171,9 +175,7 @@ impl Env {
     /// The observation layout (slot names joined by commas), as the model metadata writes it.
     #[getter]
     fn obs_layout(&self) -> PyResult<String> {
-        let preset = sitl::physics::Preset::load(&self.cfg.task.preset)
-            .map_err(|e| PyValueError::new_err(format!("config: task.preset: {e}")))?;
-        Ok(training::export::metadata_for(&preset, self.cfg.task.control_rate_hz).obs_layout)
+        Ok(crate::export::metadata(&self.cfg)?.obs_layout)
     }
 
     /// Makes the agents anew from `seed` (`train`'s environment with that seed), optionally
@@ -257,6 +259,9 @@ impl Env {
         let rfo = fo.as_ref().map(|f| f.raw());
         let env = &mut self.env;
         let ended = &mut self.ended;
+        let prev = &mut self.prev;
+        let frame_dim = autopilot::contract::OBS_DIM;
+        let stacked = od != frame_dim;
         let count = py.detach(move || {
             // SAFETY: every buffer is held by this call (a, o, r, te, tr, fo) until after
             // `detach` returns, and no two of them overlap (`disjoint` above). Python code
@@ -272,6 +277,10 @@ impl Env {
                     rtr.slice_mut(),
                 )
             };
+            if stacked && rfo.is_some() {
+                prev.clear();
+                prev.extend_from_slice(&env.obs);
+            }
             env.step(a);
             o.copy_from_slice(&env.obs);
             r.copy_from_slice(&env.reward);
@@ -284,8 +293,20 @@ impl Env {
                     count += 1;
                     if let Some(f) = &rfo {
                         // SAFETY: as above.
-                        let f = unsafe { f.slice_mut() };
-                        f[i * od..(i + 1) * od].copy_from_slice(env.final_obs(i));
+                        let row = &mut unsafe { f.slice_mut() }[i * od..(i + 1) * od];
+                        let frame = env.final_frame(i);
+                        if stacked {
+                            // The stack the step started from, with the last frame pushed on
+                            // (what the actor would have seen next had the episode gone on).
+                            row.copy_from_slice(&prev[i * od..(i + 1) * od]);
+                            if let Ok(frame) =
+                                <&[f32; autopilot::contract::OBS_DIM]>::try_from(frame)
+                            {
+                                autopilot::contract::stack::push_frame(row, frame, false);
+                            }
+                        } else {
+                            row.copy_from_slice(frame);
+                        }
                     }
                 }
             }

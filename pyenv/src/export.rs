@@ -15,12 +15,13 @@ use training::env::{ResetMode, VecEnv};
 use training::nn::normalizer::{EPS, RunningNorm};
 use training::rl::policy::{ActorCritic, PolicyShape};
 
-/// The contract metadata of a policy for `cfg`'s task, as `train learn` writes it
-/// (`training_config` among the extra keys).
+/// The contract metadata of a policy for `cfg`'s task, as `train learn` writes it (its
+/// observation stack, `training_config` among the extra keys).
 pub fn metadata(cfg: &TrainConfig) -> PyResult<ModelMetadata> {
     let preset = sitl::physics::Preset::load(&cfg.task.preset)
         .map_err(|e| PyValueError::new_err(format!("config: task.preset: {e}")))?;
-    let mut m = training::export::metadata_for(&preset, cfg.task.control_rate_hz);
+    let mut m = training::export::metadata_for(&preset, cfg.task.control_rate_hz)
+        .with_obs_stack(cfg.task.obs_stack);
     m.extra.insert("training_config".into(), cfg.name.clone());
     Ok(m)
 }

@@ -11,7 +11,9 @@
 Prints `name: value` lines; exits non-zero with the failed check.
 """
 
+import os
 import sys
+import tempfile
 import warnings
 
 import gymnasium as gym
@@ -141,6 +143,40 @@ def check_vector(env_id: str, n: int) -> None:
     print(f"vector_checks_{env_id.split('/')[1]}: ok")
 
 
+def check_stack() -> None:
+    """A config with a stack of 3 observations (contract version 2): the width follows the
+    config, and an ended episode's final_obs is the stack its last step started from with the
+    last frame pushed on."""
+    text = uav_policy._core.default_config("hover").replace("[task]\n", "[task]\nobs_stack = 3\n", 1)
+    with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as f:
+        f.write(text)
+    n = 16
+    env = gym.make_vec("uav_policy/Hover-v0", num_envs=n, config=f.name)
+    os.unlink(f.name)
+    k = env.unwrapped.core.obs_dim
+    plain = gym.make_vec("uav_policy/Hover-v0", num_envs=1).unwrapped.core.obs_dim
+    assert k == 3 * plain, (k, plain)
+    assert env.single_observation_space.shape == (k,)
+    o, _ = env.reset(seed=3)
+    checked = 0
+    for _ in range(400):
+        prev = o
+        o, _, te, tr, info = env.step(env.action_space.sample())
+        for i in np.flatnonzero(te | tr):
+            fo = info["final_obs"][i]
+            assert np.array_equal(fo[: k - plain], prev[i][plain:]), "final_obs is not the shifted stack"
+            # The new episode's stack starts afresh: all frames its first observation.
+            assert np.array_equal(o[i][:plain], o[i][k - plain :])
+            checked += 1
+        for i in np.flatnonzero(~(te | tr)):
+            assert np.array_equal(o[i][: k - plain], prev[i][plain:]), "the stack did not shift"
+        if checked >= n:
+            break
+    assert checked > 0, "no episode ended"
+    env.close()
+    print(f"obs_stack_3: ok ({checked} episode ends)")
+
+
 def check_config_errors() -> None:
     for kwargs, needle in (
         ({"config": "/nonexistent/x.toml"}, "/nonexistent/x.toml"),
@@ -161,6 +197,7 @@ def main() -> int:
     check_single("uav_policy/Gates-v0")
     check_vector("uav_policy/Hover-v0", 8)
     check_vector("uav_policy/Gates-v0", 4)
+    check_stack()
     check_config_errors()
     return 0
 

@@ -28,6 +28,7 @@ fn gymnasium_checker_and_vector_api() -> Result<()> {
         "check_env_Gates-v0",
         "vector_checks_Hover-v0",
         "vector_checks_Gates-v0",
+        "obs_stack_3",
         "config_errors",
     ] {
         ensure!(

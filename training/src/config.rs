@@ -137,6 +137,13 @@ pub struct TaskConfig {
     /// exact state.
     #[serde(default)]
     pub obs_wire_quantised: bool,
+    /// Observations in the actor's input (contract version 2, `autopilot::contract::stack`):
+    /// the last `obs_stack` observations, oldest first, so that the policy sees how its last
+    /// actions moved the vehicle (what a memoryless policy needs to tell a heavy vehicle from a
+    /// light one). 1 (the default): the observation alone, contract version 1. The critic sees
+    /// the newest observation and its privileged extras either way.
+    #[serde(default = "default_obs_stack")]
+    pub obs_stack: usize,
     /// Relative half-width of uniform randomisation of mass, thrust coefficient and motor time
     /// constant per episode (0 disables), for transfer to hardware.
     #[serde(default)]
@@ -205,6 +212,11 @@ pub struct DomainConfig {
     /// Actuator latency, ms, uniform in `[lo, hi]`, rounded to physics sub-steps; at most two
     /// control periods.
     pub latency_ms: [f64; 2],
+    /// State latency, ms, uniform in `[lo, hi]`, rounded to control periods (at most
+    /// [`DomainConfig::MAX_STATE_DELAY`]): the observation is built from the estimate of that
+    /// long ago, as `sitl --state-latency-ms` delays what the policy link carries (the gates and
+    /// the last action are the present ones: the autopilot knows its mission and its commands).
+    pub state_latency_ms: [f64; 2],
     /// Mean wind speed, m/s, uniform in `[lo, hi]`, from a uniformly random direction.
     pub wind_m_s: [f64; 2],
     /// Probabilities of light and of moderate Dryden turbulence (`sitl::physics::wind`); the
@@ -228,6 +240,7 @@ impl Default for DomainConfig {
             max_hover_command: 1.0,
             voltage: [1.0, 1.0],
             latency_ms: [0.0, 0.0],
+            state_latency_ms: [0.0, 0.0],
             wind_m_s: [0.0, 0.0],
             turbulence: [0.0, 0.0],
             obs_noise: [0.0; 4],
@@ -239,6 +252,8 @@ impl Default for DomainConfig {
 impl DomainConfig {
     /// Vehicle bodies drawn at the start when the body is randomised.
     pub const VARIANTS: usize = 256;
+    /// The longest state latency, control periods (80 ms at 50 Hz).
+    pub const MAX_STATE_DELAY: usize = 4;
 
     /// Whether the body (mass, inertia, coefficients, motors) is randomised.
     pub fn body_randomised(&self) -> bool {
@@ -293,6 +308,13 @@ impl DomainConfig {
             return oor(
                 "latency_ms",
                 format!("{:?}", self.latency_ms),
+                "[lo, hi] within [0, 200] ms",
+            );
+        }
+        if !range_ok(&self.state_latency_ms, 0.0, 200.0) {
+            return oor(
+                "state_latency_ms",
+                format!("{:?}", self.state_latency_ms),
                 "[lo, hi] within [0, 200] ms",
             );
         }
@@ -449,6 +471,10 @@ fn yes() -> bool {
 fn default_gate_start_noise() -> [f64; 4] {
     [0.3, 0.3, 0.0, 0.0]
 }
+fn default_obs_stack() -> usize {
+    1
+}
+
 fn default_hover_init() -> [f64; 4] {
     [0.5, 0.5, 0.5, 1.0]
 }
@@ -565,6 +591,13 @@ impl TrainConfig {
     fn validate_task(&self, origin: &str) -> Result<(), ConfigError> {
         let oor = |field, value, bound| out_of_range(origin, field, value, bound);
         let (r, t) = (&self.reward, &self.task);
+        if !(1..=autopilot::contract::MAX_OBS_STACK).contains(&t.obs_stack) {
+            return oor(
+                "task.obs_stack",
+                t.obs_stack.to_string(),
+                "[1, 16] observations",
+            );
+        }
         if !(t.control_rate_hz >= 10.0 && t.control_rate_hz <= 2000.0) {
             return oor(
                 "task.control_rate_hz",

@@ -10,11 +10,13 @@
 //! splits the work.
 
 use super::task::{self, Moved, Task};
-use crate::config::{TaskKind, TrainConfig};
+use crate::config::{DomainConfig, TaskKind, TrainConfig};
 use crate::env::course::Course;
 use crate::env::reward::Attempt;
 use autopilot::contract::{
-    ACT_DIM, OBS_DIM, ObservationInput, VehicleView, action_to_motor_command, write_observation,
+    ACT_DIM, OBS_DIM, ObservationInput, VehicleView, action_to_motor_command,
+    stack::{input_dim, push_frame},
+    write_observation,
 };
 use mission::rng::Pcg64;
 use nalgebra::{UnitQuaternion, Vector3};
@@ -130,6 +132,13 @@ pub(super) struct EpisodeDomain {
     pub(super) voltage: f64,
     /// Observation biases: position, velocity, attitude (rotation vector), body rate.
     pub(super) bias: [[f64; 3]; 4],
+    /// State latency, control periods.
+    pub(super) state_delay: usize,
+    /// The estimates of the last `state_delay + 1` periods, a ring (`views_at` the newest);
+    /// `views_len` of them written since the episode began.
+    pub(super) views: [VehicleView; DomainConfig::MAX_STATE_DELAY + 1],
+    pub(super) views_at: usize,
+    pub(super) views_len: usize,
 }
 
 impl EpisodeDomain {
@@ -140,7 +149,25 @@ impl EpisodeDomain {
             cmd_hist: [[0.0; 4]; 3],
             voltage: 1.0,
             bias: [[0.0; 3]; 4],
+            state_delay: 0,
+            views: [VehicleView::at_rest([0.0; 3]); DomainConfig::MAX_STATE_DELAY + 1],
+            views_at: 0,
+            views_len: 0,
         }
+    }
+
+    /// Puts this period's estimate in, and returns the one of `state_delay` periods ago (the
+    /// oldest there is, early in an episode: the vehicle was at its start before).
+    fn delayed(&mut self, v: VehicleView) -> VehicleView {
+        if self.state_delay == 0 {
+            return v;
+        }
+        let n = self.views.len();
+        self.views_at = (self.views_at + 1) % n;
+        self.views[self.views_at] = v;
+        self.views_len = (self.views_len + 1).min(n);
+        let back = self.state_delay.min(self.views_len - 1);
+        self.views[(self.views_at + n - back) % n]
     }
 }
 
@@ -174,7 +201,10 @@ pub struct VecEnv {
     agents: Vec<Agent>,
     mode: ResetMode,
     hover_action: f32,
-    /// Current actor observations `[n, OBS_DIM]`.
+    /// Width of an actor input row: `task.obs_stack` observations (`autopilot::contract::stack`).
+    obs_width: usize,
+    /// Current actor inputs `[n, obs_width]`: each row the agent's last `task.obs_stack`
+    /// observations, oldest first (the observation itself for a stack of one).
     pub obs: Vec<f32>,
     /// Current critic observations `[n, CRITIC_DIM]`.
     pub cobs: Vec<f32>,
@@ -300,7 +330,8 @@ impl VecEnv {
             course_seeds,
             agents,
             mode,
-            obs: vec![0.0; n * OBS_DIM],
+            obs_width: input_dim(cfg.task.obs_stack.max(1)),
+            obs: vec![0.0; n * input_dim(cfg.task.obs_stack.max(1))],
             cobs: vec![0.0; n * CRITIC_DIM],
             final_cobs: vec![0.0; n * CRITIC_DIM],
             reward: vec![0.0; n],
@@ -321,12 +352,6 @@ impl VecEnv {
         self.agents.is_empty()
     }
 
-    /// Width of one actor observation row of [`VecEnv::obs`] (for callers that must not bake
-    /// the contract's width in, e.g. the Python package).
-    pub fn obs_dim(&self) -> usize {
-        OBS_DIM
-    }
-
     /// Width of one critic observation row of [`VecEnv::cobs`].
     pub fn critic_dim(&self) -> usize {
         CRITIC_DIM
@@ -337,16 +362,22 @@ impl VecEnv {
         &self.cfg
     }
 
-    /// Agent `i`'s actor observation of the state its last step reached, before the reset:
-    /// meaningful only where [`VecEnv::done`] is set (Gymnasium's `final_obs`). It is the
-    /// actor's part of [`VecEnv::final_cobs`], which starts with the actor's observation.
-    pub fn final_obs(&self, i: usize) -> &[f32] {
+    /// Agent `i`'s observation (one frame, the contract's `OBS_DIM`) of the state its last step
+    /// reached, before the reset: meaningful only where [`VecEnv::done`] is set (Gymnasium's
+    /// `final_obs`; with a stack, the caller pushes it onto the row the step started from). It
+    /// is the start of [`VecEnv::final_cobs`], which begins with the actor's observation.
+    pub fn final_frame(&self, i: usize) -> &[f32] {
         &self.final_cobs[i * CRITIC_DIM..i * CRITIC_DIM + OBS_DIM]
     }
 
     /// The courses flown (one empty course for hover).
     pub fn courses(&self) -> &[Course] {
         &self.courses
+    }
+
+    /// Width of an actor input row ([`Self::obs`]): `task.obs_stack * OBS_DIM`.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_width
     }
 
     /// The action that holds hover for the nominal vehicle.
@@ -371,15 +402,17 @@ impl VecEnv {
             mode: self.mode,
             hover_action: self.hover_action,
         };
+        let w = self.obs_width;
         for (i, a) in self.agents.iter_mut().enumerate() {
             a.first_episode = true;
             reset(&ctx, a, false);
             let rows = Rows {
-                obs: &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM],
+                obs: &mut self.obs[i * w..(i + 1) * w],
                 cobs: &mut self.cobs[i * CRITIC_DIM..(i + 1) * CRITIC_DIM],
                 final_cobs: &mut [],
             };
-            observe(&ctx, a, rows.obs, rows.cobs);
+            let o = observe(&ctx, a, rows.cobs);
+            push_frame(rows.obs, &o, true);
         }
     }
 
@@ -400,11 +433,12 @@ impl VecEnv {
             hover_action: self.hover_action,
         };
         let n = self.agents.len();
+        let w = self.obs_width;
         assert!(actions.len() >= n * ACT_DIM);
         self.agents
             .par_chunks_mut(CHUNK)
             .zip(actions[..n * ACT_DIM].par_chunks(CHUNK * ACT_DIM))
-            .zip(self.obs.par_chunks_mut(CHUNK * OBS_DIM))
+            .zip(self.obs.par_chunks_mut(CHUNK * w))
             .zip(self.cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
             .zip(self.final_cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
             .zip(self.reward.par_chunks_mut(CHUNK))
@@ -420,7 +454,7 @@ impl VecEnv {
                             act[k * ACT_DIM + 3],
                         ];
                         let mut rows = Rows {
-                            obs: &mut obs[k * OBS_DIM..(k + 1) * OBS_DIM],
+                            obs: &mut obs[k * w..(k + 1) * w],
                             cobs: &mut cobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
                             final_cobs: &mut fcobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
                         };
@@ -524,6 +558,13 @@ fn draw_domain(ctx: &Ctx, a: &mut Agent) {
     let max_substeps = 2 * ctx.cfg.task.physics_substeps;
     e.latency_substeps =
         ((draw(d.latency_ms, rng) / substep_ms).round() as usize).min(max_substeps);
+    // Drawn only when set, so that a config without it trains exactly as before.
+    e.views_len = 0;
+    if d.state_latency_ms != [0.0, 0.0] {
+        let period_ms = 1000.0 * ctx.dt_ctrl_s;
+        e.state_delay = ((draw(d.state_latency_ms, rng) / period_ms).round() as usize)
+            .min(DomainConfig::MAX_STATE_DELAY);
+    }
     // The pipeline starts full of the hover command (the start is a hovering vehicle).
     let hover_cmd = f64::from((ctx.hover_action + 1.0) / 2.0);
     e.cmd_hist = [[hover_cmd; 4]; 3];
@@ -614,8 +655,8 @@ fn through_the_link(v: &VehicleView) -> VehicleView {
     autopilot::link::vehicle_view(&home, &sent)
 }
 
-/// Writes the actor's (contract) and the critic's observation of agent `a`.
-fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
+/// The actor's (contract) observation of agent `a`; writes the critic's into `cobs`.
+fn observe(ctx: &Ctx, a: &mut Agent, cobs: &mut [f32]) -> [f32; OBS_DIM] {
     let s = &a.state;
     let [sp, sv, sw] = ctx.cfg.task.obs_noise;
     let q = s.att.quaternion();
@@ -629,6 +670,7 @@ fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
     if ctx.cfg.task.obs_wire_quantised {
         vehicle = through_the_link(&vehicle);
     }
+    let vehicle = a.domain.delayed(vehicle);
     let (current, next) = ctx.task.targets(ctx, a);
     let input = ObservationInput {
         vehicle,
@@ -638,8 +680,8 @@ fn observe(ctx: &Ctx, a: &mut Agent, obs: &mut [f32], cobs: &mut [f32]) {
     };
     let mut o = [0.0f32; OBS_DIM];
     write_observation(&input, &mut o);
-    obs.copy_from_slice(&o);
     write_critic(ctx, a, &o, cobs);
+    o
 }
 
 fn write_critic(ctx: &Ctx, a: &Agent, o: &[f32; OBS_DIM], cobs: &mut [f32]) {
@@ -727,8 +769,7 @@ fn step_agent(
     a.ret += v.r;
     // The critic's view of the state the step reached (before any reset), for bootstrapping.
     if v.done {
-        let mut o = [0.0f32; OBS_DIM];
-        observe(ctx, a, &mut o, rows.final_cobs);
+        observe(ctx, a, rows.final_cobs);
         a.ended = Some(EpisodeEnd {
             ret: a.ret,
             steps: a.steps,
@@ -744,7 +785,9 @@ fn step_agent(
         });
         reset(ctx, a, v.crash || v.timeout);
     }
-    observe(ctx, a, rows.obs, rows.cobs);
+    // A new episode starts its stack afresh: every frame is its first observation.
+    let o = observe(ctx, a, rows.cobs);
+    push_frame(rows.obs, &o, v.done);
     (v.r as f32, v.done, v.truncated)
 }
 
