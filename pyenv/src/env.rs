@@ -14,6 +14,18 @@ use pyo3::types::PyDict;
 use training::config::{TaskKind, TrainConfig};
 use training::env::{EpisodeEnd, ResetMode, VecEnv};
 
+/// The columns of `Env.step`'s `episodes` rows (flags as 0 or 1).
+pub const EPISODE_COLUMNS: [&str; 8] = [
+    "return",
+    "length",
+    "time_s",
+    "gates",
+    "success",
+    "crash",
+    "timeout",
+    "final_error_m",
+];
+
 /// Most agents one environment may hold (a bound on what a caller can make us allocate).
 pub const MAX_ENVS: usize = 1 << 20;
 
@@ -219,8 +231,11 @@ impl Env {
     /// arrays. An agent whose episode ended has already restarted: `obs` holds
     /// its new episode's first observation; `final_obs` (if given, `num_envs * obs_dim`)
     /// receives the last observation of the ended episode in that agent's row (other rows are
-    /// left as they are). Returns how many episodes ended. The GIL is released meanwhile.
-    #[pyo3(signature = (actions, obs, reward, terminated, truncated, final_obs = None))]
+    /// left as they are); `episodes` (if given, float64 `num_envs * 8`) receives each ended
+    /// episode's record in its agent's row, in [`EPISODE_COLUMNS`]' order, and zeros in the
+    /// other rows (those records are then not kept for `take_episodes`). Returns how many
+    /// episodes ended. The GIL is released meanwhile.
+    #[pyo3(signature = (actions, obs, reward, terminated, truncated, final_obs = None, episodes = None))]
     #[allow(clippy::too_many_arguments)]
     fn step(
         &mut self,
@@ -231,6 +246,7 @@ impl Env {
         terminated: &Bound<'_, PyAny>,
         truncated: &Bound<'_, PyAny>,
         final_obs: Option<&Bound<'_, PyAny>>,
+        episodes: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<usize> {
         let n = self.env.len();
         let od = self.env.obs_dim();
@@ -244,6 +260,15 @@ impl Env {
             Some(f) => Some(Buf::<f32>::get(f, "final_obs", n * od, true)?),
             None => None,
         };
+        let ep = match episodes {
+            Some(e) => Some(Buf::<f64>::get(
+                e,
+                "episodes",
+                n * EPISODE_COLUMNS.len(),
+                true,
+            )?),
+            None => None,
+        };
         let mut spans = vec![
             ("actions", a.span()),
             ("obs", o.span()),
@@ -254,9 +279,13 @@ impl Env {
         if let Some(f) = &fo {
             spans.push(("final_obs", f.span()));
         }
+        if let Some(e) = &ep {
+            spans.push(("episodes", e.span()));
+        }
         disjoint(&spans)?;
         let (ra, ro, rr, rte, rtr) = (a.raw(), o.raw(), r.raw(), te.raw(), tr.raw());
         let rfo = fo.as_ref().map(|f| f.raw());
+        let rep = ep.as_ref().map(|e| e.raw());
         let env = &mut self.env;
         let ended = &mut self.ended;
         let prev = &mut self.prev;
@@ -310,12 +339,37 @@ impl Env {
                     }
                 }
             }
-            if count > 0 {
+            if let Some(e) = &rep {
+                // SAFETY: as above.
+                let e = unsafe { e.slice_mut() };
+                let w = EPISODE_COLUMNS.len();
+                for (i, d) in env.done.iter().enumerate() {
+                    if !d {
+                        e[i * w..(i + 1) * w].fill(0.0);
+                    }
+                }
+                let from = ended.len();
+                if count > 0 {
+                    env.drain_ended_indexed(ended);
+                }
+                for (i, x) in ended.drain(from..) {
+                    e[i * w..(i + 1) * w].copy_from_slice(&[
+                        x.ret,
+                        f64::from(x.steps),
+                        x.time_s,
+                        f64::from(x.gates),
+                        f64::from(u8::from(x.success)),
+                        f64::from(u8::from(x.crash)),
+                        f64::from(u8::from(x.timeout)),
+                        x.final_error_m,
+                    ]);
+                }
+            } else if count > 0 {
                 env.drain_ended_indexed(ended);
             }
             count
         });
-        drop((a, o, r, te, tr, fo));
+        drop((a, o, r, te, tr, fo, ep));
         Ok(count)
     }
 

@@ -28,5 +28,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(export::export_onnx, m)?)?;
     m.add_function(wrap_pyfunction!(env::default_config, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("EPISODE_COLUMNS", env::EPISODE_COLUMNS.to_vec())?;
     Ok(())
 }

@@ -6,6 +6,9 @@ from typing import Any
 import numpy as np
 
 __version__: str
+EPISODE_COLUMNS: list[str]
+"""The columns of ``Env.step``'s ``episodes`` rows: return, length, time_s, gates, success,
+crash, timeout, final_error_m (flags as 0 or 1)."""
 
 def default_config(name: str) -> str:
     """The TOML text of a built-in configuration: ``"hover"`` or ``"paper"``."""
@@ -75,6 +78,7 @@ class Env:
         terminated: np.ndarray[Any, np.dtype[np.uint8]],
         truncated: np.ndarray[Any, np.dtype[np.uint8]],
         final_obs: np.ndarray[Any, np.dtype[np.float32]] | None = None,
+        episodes: np.ndarray[Any, np.dtype[np.float64]] | None = None,
     ) -> int:
         """Step every agent (GIL released), writing into the arrays (the flags as 0/1 bytes: a
         bool array's ``.view(np.uint8)``); returns how many episodes ended."""

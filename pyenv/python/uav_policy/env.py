@@ -117,6 +117,9 @@ class UavVectorEnv(VectorEnv):  # type: ignore[misc]
         # The same memory as bytes, what the Rust side writes (0 or 1).
         self._term_u8 = self._term.view(np.uint8)
         self._trunc_u8 = self._trunc.view(np.uint8)
+        # Ended episodes' records, one row per agent (_core.EPISODE_COLUMNS), written by Rust.
+        self._episodes = np.zeros((n, len(_core.EPISODE_COLUMNS)), dtype=np.float64)
+        self._act_shape = (n, self._core.act_dim)
 
     @property
     def core(self) -> _core.Env:
@@ -154,9 +157,11 @@ class UavVectorEnv(VectorEnv):  # type: ignore[misc]
         if not self._seeded:
             raise gymnasium.error.ResetNeeded("call reset() before step()")
         a = np.ascontiguousarray(actions, dtype=np.float32)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"actions: shape {a.shape}, expected {self.action_space.shape}")
-        ended = self._core.step(a, self._obs, self._rew, self._term_u8, self._trunc_u8, self._final)
+        if a.shape != self._act_shape:
+            raise ValueError(f"actions: shape {a.shape}, expected {self._act_shape}")
+        ended = self._core.step(
+            a, self._obs, self._rew, self._term_u8, self._trunc_u8, self._final, self._episodes
+        )
         infos: dict[str, Any] = {}
         if ended:
             infos = self._final_infos()
@@ -165,30 +170,27 @@ class UavVectorEnv(VectorEnv):  # type: ignore[misc]
         return self._obs, self._rew, self._term, self._trunc, infos
 
     def _final_infos(self) -> dict[str, Any]:
+        done = self._term | self._trunc
         n = self.num_envs
-        ep = self._core.take_episodes()
-        idx = np.asarray(ep["index"], dtype=np.int64)
-        mask = np.zeros(n, dtype=np.bool_)
-        mask[idx] = True
         final_obs = np.full(n, None, dtype=object)
-        for i in idx:
-            final_obs[i] = self._final[i].copy()
-        info: dict[str, Any] = {}
-        for key, dtype in (
-            ("return", np.float64),
-            ("length", np.int64),
-            ("time_s", np.float64),
-            ("gates", np.int64),
-            ("success", np.bool_),
-            ("crash", np.bool_),
-            ("timeout", np.bool_),
-            ("final_error_m", np.float64),
-        ):
-            col = np.zeros(n, dtype=dtype)
-            col[idx] = np.asarray(ep[key], dtype=dtype)
-            info[key] = col
-            info["_" + key] = mask.copy()
-        return {"final_obs": final_obs, "_final_obs": mask, "final_info": info, "_final_info": mask.copy()}
+        rows = self._final[done]  # one copy of the ended rows
+        for k, i in enumerate(np.flatnonzero(done)):
+            final_obs[i] = rows[k]
+        e = self._episodes
+        # One mask object for every key (Gymnasium's masks are read, not written).
+        info: dict[str, Any] = {
+            "return": e[:, 0].copy(),
+            "length": e[:, 1].astype(np.int64),
+            "time_s": e[:, 2].copy(),
+            "gates": e[:, 3].astype(np.int64),
+            "success": e[:, 4] > 0.0,
+            "crash": e[:, 5] > 0.0,
+            "timeout": e[:, 6] > 0.0,
+            "final_error_m": e[:, 7].copy(),
+        }
+        for key in _core.EPISODE_COLUMNS:
+            info["_" + key] = done
+        return {"final_obs": final_obs, "_final_obs": done, "final_info": info, "_final_info": done}
 
     def close_extras(self, **kwargs: Any) -> None:
         """Nothing to release beyond the Rust object."""
