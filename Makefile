@@ -26,6 +26,9 @@ PYENV_SOURCES := $(shell find pyenv/src pyenv/python training/src autopilot/src 
 
 venv: $(VENV)/.uav_policy.stamp
 
+# scripts/pyenv_bench.py (in make bench) imports it.
+bench: $(VENV)/.uav_policy.stamp
+
 $(VENV)/.uav_policy.stamp: $(VENV)/.stamp $(PYENV_SOURCES)
 	PATH="$(abspath $(VENV))/bin:$$PATH" $(VENV)/bin/pip install --quiet --disable-pip-version-check \
 		--no-build-isolation --no-deps --force-reinstall ./pyenv
