@@ -352,6 +352,24 @@ impl VecEnv {
         self.agents.is_empty()
     }
 
+    /// Width of one critic observation row of [`VecEnv::cobs`].
+    pub fn critic_dim(&self) -> usize {
+        CRITIC_DIM
+    }
+
+    /// The configuration the environment was made from.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// Agent `i`'s observation (one frame, the contract's `OBS_DIM`) of the state its last step
+    /// reached, before the reset: meaningful only where [`VecEnv::done`] is set (Gymnasium's
+    /// `final_obs`; with a stack, the caller pushes it onto the row the step started from). It
+    /// is the start of [`VecEnv::final_cobs`], which begins with the actor's observation.
+    pub fn final_frame(&self, i: usize) -> &[f32] {
+        &self.final_cobs[i * CRITIC_DIM..i * CRITIC_DIM + OBS_DIM]
+    }
+
     /// The courses flown (one empty course for hover).
     pub fn courses(&self) -> &[Course] {
         &self.courses
