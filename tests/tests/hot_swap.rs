@@ -382,3 +382,38 @@ fn upload_time_of_the_shipped_policy_at_0_and_5_percent_frame_loss() -> Result<(
     }
     Ok(())
 }
+
+/// A swap across contract versions: uav.onnx (one observation) to uav_stack.onnx (the last 6,
+/// contract version 2) mid-mission in lockstep. The autopilot's input row grows at the tick
+/// boundary and the new policy flies the rest of the mission: every gate by a policy, no fault,
+/// every state answered.
+#[test]
+fn mid_mission_a_policy_of_one_observation_is_swapped_for_a_stacked_one() -> Result<()> {
+    let f = start("hot_swap_stack", true, true)?;
+    f.wait_mid_mission()?;
+    let (out, ok) = f.upload(&repo_root().join("policies/uav_stack.onnx"), &[])?;
+    assert!(ok, "{out}");
+    assert!(out.contains("swap_result: MAV_RESULT_ACCEPTED"), "{out}");
+    assert!(
+        out.contains("policy uav_stack.onnx flying from tick"),
+        "{out}"
+    );
+    let (sitl, ap, ap_log) = f.finish()?;
+    let what = format!("sitl:\n{sitl}\nautopilot:\n{ap}\n{ap_log}");
+    assert_eq!(
+        figure(&sitl, "gates_passed_by_policy"),
+        Some(11.0),
+        "{what}"
+    );
+    assert_eq!(figure(&sitl, "crashes"), Some(0.0), "{what}");
+    assert_eq!(figure(&sitl, "lockstep_timeouts"), Some(0.0), "{what}");
+    assert_eq!(figure(&ap, "faults"), Some(0.0), "{what}");
+    assert_eq!(figure(&ap, "inference_errors"), Some(0.0), "{what}");
+    assert_eq!(
+        figure(&ap, "ticks"),
+        figure(&ap, "states_received"),
+        "{what}"
+    );
+    assert_eq!(figure(&ap, "policy_swaps"), Some(1.0), "{what}");
+    Ok(())
+}

@@ -305,3 +305,35 @@ fn the_robust_policy_flies_a_heavier_and_a_weaker_vehicle_through_the_estimator(
     }
     Ok(())
 }
+
+/// The stacked policy (`policies/uav_stack.onnx`, contract version 2: the last 6 observations)
+/// flies the default open mission on a vehicle 20 % heavier than it says, through the
+/// estimator: every gate by the policy, no crash, the handshake passed.
+#[test]
+fn the_stacked_policy_flies_a_heavier_vehicle_through_the_estimator() -> Result<()> {
+    let port = free_udp_port().to_string();
+    let connect = format!("udpout:127.0.0.1:{port}");
+    let sitl_args = [
+        "--autopilot-port",
+        &port,
+        "--world",
+        "open",
+        "--seed",
+        "1",
+        "--perturb",
+        "mass=1.2",
+    ];
+    let (out, ap) = flight_of(
+        "policies/uav_stack.onnx",
+        "policy_flight_stack_mass",
+        &sitl_args,
+        &["--connect", &connect],
+    )?;
+    let what = format!("{out}\nautopilot:\n{ap}");
+    assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");
+    assert_eq!(figure(&out, "gates_passed_by_policy"), Some(11.0), "{what}");
+    assert_eq!(figure(&out, "missions_completed"), Some(1.0), "{what}");
+    assert_eq!(figure(&ap, "refused"), Some(0.0), "{what}");
+    assert_eq!(figure(&ap, "faults"), Some(0.0), "{what}");
+    Ok(())
+}
