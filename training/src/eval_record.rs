@@ -22,11 +22,10 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use autopilot::contract::ACT_DIM;
 use serde_json::{Value, json};
 use training::config::{TaskKind, TrainConfig, WorldKind};
-use training::env::eval::{EvalError, EvalSummary};
-use training::env::{EpisodeEnd, GateEvent, GateEventKind, ResetMode, VecEnv};
+use training::env::eval::{EvalError, EvalSummary, evaluate_observed};
+use training::env::{EpisodeEnd, GateEvent, GateEventKind};
 
 /// Default sampling rate of the trajectories, Hz (the viewer draws at its own frame rate;
 /// 25 Hz is under a metre between samples at the policy's 6 m/s).
@@ -54,68 +53,34 @@ pub fn evaluate_recorded(
     episodes: usize,
     seed: u64,
     rate_hz: f64,
-    mut act: impl FnMut(&[f32], usize, &mut [f32]) -> Result<(), EvalError>,
+    act: impl FnMut(&[f32], usize, &mut [f32]) -> Result<(), EvalError>,
 ) -> Result<Recorded, EvalError> {
-    let n = episodes.max(1);
-    let mut env = VecEnv::new(cfg, n, seed, ResetMode::Eval)?;
     let every = (cfg.task.control_rate_hz / rate_hz).round().max(1.0) as usize;
-    let dt = env.dt_s();
-    let mut actions = vec![0.0f32; n * ACT_DIM];
-    let mut first: Vec<Option<EpisodeEnd>> = vec![None; n];
-    let mut events: Vec<Vec<GateEvent>> = vec![Vec::new(); n];
-    let mut tracks: Vec<Track> = vec![Track::default(); n];
-    let mut ended = Vec::with_capacity(n);
-    // The same step limit as evaluate_with_events.
-    let max_steps = match cfg.task.kind {
-        TaskKind::Hover => (cfg.task.episode_s * cfg.task.control_rate_hz) as usize + 2,
-        TaskKind::Gates => {
-            ((cfg.reward.tau_max_s * cfg.reward.n_check as f64 + 1.0) * cfg.task.control_rate_hz)
-                as usize
+    let dt = 1.0 / cfg.task.control_rate_hz;
+    let mut tracks: Vec<Track> = vec![Track::default(); episodes.max(1)];
+    let e = evaluate_observed(cfg, episodes, seed, act, |step, env, first| {
+        if step % every != 0 {
+            return;
         }
-    };
-    let mut left = n;
-    for step in 0..max_steps {
-        if left == 0 {
-            break;
-        }
-        if step % every == 0 {
-            for (i, s) in env.states().enumerate() {
-                if first[i].is_none() {
-                    let a = s.att.quaternion();
-                    tracks[i].t.push(step as f64 * dt);
-                    tracks[i]
-                        .p
-                        .push([s.pos_ned_m.x, s.pos_ned_m.y, s.pos_ned_m.z]);
-                    tracks[i].q.push([a.w, a.i, a.j, a.k]);
-                }
-            }
-        }
-        act(&env.obs, n, &mut actions)?;
-        env.step(&actions);
-        ended.clear();
-        env.drain_ended_indexed(&mut ended);
-        for &(i, e) in &ended {
-            let ev = env.take_events(i);
+        for (i, s) in env.states().enumerate() {
             if first[i].is_none() {
-                first[i] = Some(e);
-                events[i] = ev;
-                left -= 1;
+                let a = s.att.quaternion();
+                tracks[i].t.push(step as f64 * dt);
+                tracks[i]
+                    .p
+                    .push([s.pos_ned_m.x, s.pos_ned_m.y, s.pos_ned_m.z]);
+                tracks[i].q.push([a.w, a.i, a.j, a.k]);
             }
         }
-    }
-    let mut out = Vec::with_capacity(episodes);
-    for i in 0..n.min(episodes) {
-        let (end, ev) = match first[i] {
-            Some(e) => (e, std::mem::take(&mut events[i])),
-            None => (env.unfinished(i), env.take_events(i)),
-        };
-        out.push((env.mission_seed(i), end, ev, std::mem::take(&mut tracks[i])));
-    }
-    let ends: Vec<EpisodeEnd> = (0..n)
-        .map(|i| first[i].unwrap_or_else(|| env.unfinished(i)))
+    })?;
+    let out = e
+        .episodes
+        .into_iter()
+        .zip(tracks)
+        .map(|(ev, track)| (ev.mission_seed, ev.end, ev.events, track))
         .collect();
     Ok(Recorded {
-        summary: EvalSummary::from_episodes(&ends[..ends.len().min(episodes)]),
+        summary: e.summary,
         episodes: out,
     })
 }
@@ -201,6 +166,7 @@ pub fn write(path: &Path, v: &Value) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use autopilot::contract::ACT_DIM;
     use training::env::eval::evaluate_with_events;
 
     fn cfg() -> TrainConfig {

@@ -111,6 +111,8 @@ pub struct Evaluation {
 pub struct EpisodeEvents {
     /// The mission's seed (gates task; the config's `mission_seed` for hover).
     pub mission_seed: u64,
+    /// How it ended (a timeout at the evaluation's step limit if it was still flying).
+    pub end: EpisodeEnd,
     /// Each gate crossing, crash and timeout, in order.
     pub events: Vec<GateEvent>,
 }
@@ -121,7 +123,20 @@ pub fn evaluate_with_events(
     cfg: &TrainConfig,
     episodes: usize,
     seed: u64,
+    act: impl FnMut(&[f32], usize, &mut [f32]) -> Result<(), EvalError>,
+) -> Result<Evaluation, EvalError> {
+    evaluate_observed(cfg, episodes, seed, act, |_, _, _| {})
+}
+
+/// [`evaluate_with_events`], calling `observe(step, env, first)` before each step: `first[i]`
+/// is `None` while agent `i` still flies its evaluated (first) episode. For callers that
+/// record more than the events, e.g. `train eval --episodes-out`'s trajectories.
+pub fn evaluate_observed(
+    cfg: &TrainConfig,
+    episodes: usize,
+    seed: u64,
     mut act: impl FnMut(&[f32], usize, &mut [f32]) -> Result<(), EvalError>,
+    mut observe: impl FnMut(usize, &VecEnv, &[Option<EpisodeEnd>]),
 ) -> Result<Evaluation, EvalError> {
     let n = episodes.max(1);
     let mut env = VecEnv::new(cfg, n, seed, ResetMode::Eval)?;
@@ -137,10 +152,11 @@ pub fn evaluate_with_events(
         }
     };
     let mut left = n;
-    for _ in 0..max_steps {
+    for step in 0..max_steps {
         if left == 0 {
             break;
         }
+        observe(step, &env, &first);
         act(&env.obs, n, &mut actions)?;
         env.step(&actions);
         ended.clear();
@@ -169,6 +185,7 @@ pub fn evaluate_with_events(
         .map(|(i, ev)| EpisodeEvents {
             // Evaluation keeps each agent on its mission.
             mission_seed: env.mission_seed(i),
+            end: eps[i],
             // An episode cut short keeps what it met so far.
             events: if first[i].is_some() {
                 ev
