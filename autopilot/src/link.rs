@@ -127,10 +127,7 @@ impl Actor for crate::runtime::Policy {
     }
 }
 
-/// A state more than this many control periods after the last one the stack took restarts the
-/// stack (a gap: the link waited, the stream stalled): the frames before it are not the recent
-/// past the policy was trained on.
-pub const STACK_GAP_PERIODS: f64 = 3.0;
+pub use stacked::STACK_GAP_PERIODS;
 
 /// Why no command is sent now.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -299,12 +296,6 @@ impl PolicyLink {
     /// The observation of the last tick (the newest frame of what the policy saw).
     pub fn last_observation(&self) -> &[f32; OBS_DIM] {
         &self.obs
-    }
-
-    /// The policy's input of the last tick: the last `obs_stack` observations, oldest first
-    /// (the observation itself for a stack of one).
-    pub fn policy_input(&self) -> &[f32] {
-        self.stack.row()
     }
 
     /// `time_usec` of the last state answered.
@@ -865,7 +856,7 @@ impl PolicyLink {
         if !self.prepare(now_ms) {
             return None;
         }
-        let raw = actor.act(self.stack.row());
+        let raw = actor.act(self.policy_input());
         self.complete(now_ms, raw)
     }
 
@@ -898,15 +889,7 @@ impl PolicyLink {
         };
         let bad = write_observation(&input, &mut self.obs);
         self.counters.bad_inputs += bad as u64;
-        let gap_us = (STACK_GAP_PERIODS * 1e6 / self.cfg.rate_hz) as u64;
-        if self
-            .stack_time_usec
-            .is_none_or(|t| time_usec < t || time_usec - t > gap_us)
-        {
-            self.stack.restart();
-        }
-        self.stack.push(&self.obs);
-        self.stack_time_usec = Some(time_usec);
+        self.push_stack(time_usec);
         self.prepared = Some(time_usec);
         self.prepared_bad = bad > 0;
         true
@@ -1010,6 +993,7 @@ fn trim_float(x: f64) -> String {
 }
 
 mod followed;
+mod stacked;
 mod swapped;
 use followed::FollowedMission;
 
