@@ -36,5 +36,5 @@ pub use preset::{BUILTIN_PRESETS, DEFAULT_PRESET, GRAVITY_M_S2, Preset, PresetEr
 pub use quadcopter::{Dynamics, FixedStep, ModelKind, Quadcopter};
 pub use rigid_body::RigidBody;
 pub use sensors::{BaroSample, GpsSample, ImuSample, SensorNoise, Sensors};
-pub use state::State;
+pub use state::{State, StateSlots};
 pub use wind::{Turbulence, Wind, WindConfig};

@@ -9,7 +9,7 @@ use super::motor::{MotorLag, MotorSchedule, command_to_rotor_speed};
 use super::paper_model::PaperModel;
 use super::preset::{GRAVITY_M_S2, Preset};
 use super::rigid_body::RigidBody;
-use super::state::State;
+use super::state::{State, StateSlots};
 
 /// Which dynamics model steps the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -157,6 +157,22 @@ impl Quadcopter {
         self.step_with_decay(state, &w_ref, fixed.dt_s, fixed.half_decay);
     }
 
+    /// [`Self::step_fixed`] of `states.slot(i)` with `cmds[i]` for i < min(slots, cmds.len()), on
+    /// the calling thread, the vehicles in the air [`LANES`] at a time (the batch's path; each
+    /// vehicle gets the bits `step_fixed` gives it). For a caller whose states are not one
+    /// slice (the training environment's agents), through [`StateSlots`].
+    pub fn step_slots<S: StateSlots + ?Sized>(
+        &self,
+        states: &mut S,
+        cmds: &[[f64; 4]],
+        fixed: &FixedStep,
+    ) {
+        if !(fixed.dt_s.is_finite() && fixed.dt_s > 0.0) {
+            return;
+        }
+        self.step_many(states, cmds, fixed.dt_s, fixed.half_decay);
+    }
+
     /// The step with the motor decay factors of `dt_s` precomputed (shared by the batch).
     #[inline]
     pub(crate) fn step_with_decay(
@@ -211,9 +227,9 @@ impl Quadcopter {
     /// its [`MotorLag::half_step_decay`] factors), on the calling thread. The rigid body's
     /// vehicles in the air are integrated [`LANES`] at a time ([`RigidBody::advance_lanes`]);
     /// every vehicle gets the bits [`Self::step`] gives it (tests hold it).
-    pub(crate) fn step_many(
+    pub(crate) fn step_many<S: StateSlots + ?Sized>(
         &self,
-        states: &mut [State],
+        states: &mut S,
         cmds: &[[f64; 4]],
         dt_s: f64,
         half_decay: (f64, f64),
@@ -232,9 +248,9 @@ impl Quadcopter {
     /// (that is FMA, not enabled here), and every lane operation rounds as the f64 one.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn step_many_avx2(
+    fn step_many_avx2<S: StateSlots + ?Sized>(
         &self,
-        states: &mut [State],
+        states: &mut S,
         cmds: &[[f64; 4]],
         dt_s: f64,
         half_decay: (f64, f64),
@@ -244,27 +260,27 @@ impl Quadcopter {
 
     /// [`Self::step_many`] for any CPU.
     #[inline(always)]
-    fn step_many_portable(
+    fn step_many_portable<S: StateSlots + ?Sized>(
         &self,
-        states: &mut [State],
+        states: &mut S,
         cmds: &[[f64; 4]],
         dt_s: f64,
         half_decay: (f64, f64),
     ) {
-        let n = states.len().min(cmds.len());
+        let n = states.slots().min(cmds.len());
         if self.kind != ModelKind::RigidBody {
-            for (state, cmd) in states[..n].iter_mut().zip(&cmds[..n]) {
+            for (i, cmd) in cmds[..n].iter().enumerate() {
                 let w_ref = cmd.map(|u| command_to_rotor_speed(u, &self.preset));
-                self.step_with_decay(state, &w_ref, dt_s, half_decay);
+                self.step_with_decay(states.slot(i), &w_ref, dt_s, half_decay);
             }
             return;
         }
         let mut group = [0usize; LANES];
         let mut motors = [MotorSchedule::constant(&[0.0; 4]); LANES];
         let mut len = 0;
-        for i in 0..n {
-            let w_ref = cmds[i].map(|u| command_to_rotor_speed(u, &self.preset));
-            let Some(m) = self.begin_step(&mut states[i], &w_ref, half_decay) else {
+        for (i, cmd) in cmds[..n].iter().enumerate() {
+            let w_ref = cmd.map(|u| command_to_rotor_speed(u, &self.preset));
+            let Some(m) = self.begin_step(states.slot(i), &w_ref, half_decay) else {
                 continue;
             };
             group[len] = i;
@@ -283,9 +299,9 @@ impl Quadcopter {
     /// The rest of [`Self::step_with_decay`] for a group of [`Self::step_many`]: the dynamics,
     /// then the ground contact.
     #[inline(always)]
-    fn finish_lanes(
+    fn finish_lanes<S: StateSlots + ?Sized>(
         &self,
-        states: &mut [State],
+        states: &mut S,
         group: &[usize; LANES],
         motors: &[MotorSchedule; LANES],
         len: usize,
@@ -294,7 +310,7 @@ impl Quadcopter {
         self.rigid
             .advance_lanes(&self.mixer, states, group, motors, len, dt_s);
         for &i in &group[..len] {
-            ground::resolve_contact(&mut states[i]);
+            ground::resolve_contact(states.slot(i));
         }
     }
 
@@ -467,8 +483,8 @@ mod tests {
                         for (s, c) in one.iter_mut().zip(&cmds) {
                             q.step(s, c, dt);
                         }
-                        q.step_many(&mut many, &cmds, dt, decay);
-                        q.step_many_portable(&mut portable, &cmds, dt, decay);
+                        q.step_many(many.as_mut_slice(), &cmds, dt, decay);
+                        q.step_many_portable(portable.as_mut_slice(), &cmds, dt, decay);
                         for i in 0..n {
                             let what =
                                 format!("{preset} {kind}, {n} vehicles, step {k}, vehicle {i}");
@@ -496,10 +512,10 @@ mod tests {
         let start = State::hovering(q.preset(), Vector3::new(0.0, 0.0, -5.0), 0.0);
         let mut s = vec![start; 6];
         let decay = q.motor_lag().half_step_decay(0.01);
-        q.step_many(&mut s, &[[1.0; 4]; 3], 0.01, decay);
+        q.step_many(s.as_mut_slice(), &[[1.0; 4]; 3], 0.01, decay);
         assert!(s[..3].iter().all(|v| *v != start));
         assert!(s[3..].iter().all(|v| *v == start));
-        q.step_many(&mut [], &[[1.0; 4]; 3], 0.01, decay);
+        q.step_many(&mut [] as &mut [State], &[[1.0; 4]; 3], 0.01, decay);
     }
 
     #[test]

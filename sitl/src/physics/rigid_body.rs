@@ -12,7 +12,7 @@ use super::mixer::Mixer;
 use super::mixer::Wrench;
 use super::motor::MotorSchedule;
 use super::preset::{GRAVITY_M_S2, Preset};
-use super::state::State;
+use super::state::{State, StateSlots};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 /// Constants of the rigid-body model, derived once from a preset.
@@ -190,17 +190,17 @@ impl RigidBody {
     /// are dropped). Each vehicle gets the bits [`Self::advance`] gives it (the same source over
     /// [`Lanes`]; a test holds it). Indices out of range and an empty group do nothing.
     #[inline(always)]
-    pub(crate) fn advance_lanes(
+    pub(crate) fn advance_lanes<S: StateSlots + ?Sized>(
         &self,
         mixer: &Mixer,
-        states: &mut [State],
+        states: &mut S,
         group: &[usize; LANES],
         motors: &[MotorSchedule; LANES],
         len: usize,
         dt_s: f64,
     ) {
         let len = len.min(LANES);
-        if len == 0 || group[..len].iter().any(|&i| i >= states.len()) {
+        if len == 0 || group[..len].iter().any(|&i| i >= states.slots()) {
             return;
         }
         let zero = Lanes::splat(0.0);
@@ -209,7 +209,7 @@ impl RigidBody {
         let mut rotors = [[zero; 4]; 3];
         for l in 0..LANES {
             let k = l.min(len - 1);
-            let s = &states[group[k]];
+            let s = &*states.slot(group[k]);
             let q = s.att.quaternion();
             let v = [
                 s.pos_ned_m.x,
@@ -244,8 +244,8 @@ impl RigidBody {
         let n2 = y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9];
         let inv = Lanes::splat(1.0) / n2.map(f64::sqrt);
         let (qw, qx, qy, qz) = (y[6] * inv, y[7] * inv, y[8] * inv, y[9] * inv);
-        for l in 0..len {
-            let s = &mut states[group[l]];
+        for (l, &slot) in group[..len].iter().enumerate() {
+            let s = states.slot(slot);
             s.pos_ned_m = Vector3::new(y[0].0[l], y[1].0[l], y[2].0[l]);
             s.vel_ned_m_s = Vector3::new(y[3].0[l], y[4].0[l], y[5].0[l]);
             if unit_norm_ok(n2.0[l]) {

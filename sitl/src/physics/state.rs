@@ -98,6 +98,28 @@ impl State {
     }
 }
 
+/// Vehicle states addressed by index: what the batched step ([`super::Quadcopter::step_slots`])
+/// steps. A slice of [`State`]s is one; a caller that keeps each state inside a larger record
+/// (the training environment's agents) implements it over its records, and the batch steps them
+/// in place, without copying them out and back.
+pub trait StateSlots {
+    /// How many states there are.
+    fn slots(&self) -> usize;
+    /// State `i` (`i < slots()`; may panic otherwise).
+    fn slot(&mut self, i: usize) -> &mut State;
+}
+
+impl StateSlots for [State] {
+    #[inline(always)]
+    fn slots(&self) -> usize {
+        self.len()
+    }
+    #[inline(always)]
+    fn slot(&mut self, i: usize) -> &mut State {
+        &mut self[i]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
