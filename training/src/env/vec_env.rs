@@ -4,10 +4,12 @@
 //! from a random checkpoint: seed paper sec. 3.2 and 4.2) or the hover task. Observation and
 //! action are `autopilot::contract`'s, the one definition the deployed runtime uses.
 //!
-//! One step of all agents is one parallel pass (rayon over chunks of agents): action mapping,
-//! physics sub-steps, gate crossing, collision, reward, reset and the next observation, with no
-//! allocation. Every agent has its own random stream, so results do not depend on how rayon
-//! splits the work.
+//! One step of all agents is one parallel pass over chunks of [`CHUNK`] agents: action mapping,
+//! physics sub-steps (the chunk's vehicles [`sitl::physics::lanes::LANES`] at a time, in place,
+//! when they share one body), gate crossing, collision, reward, reset and the next observation,
+//! with no allocation. The calling thread steps chunks itself beside rayon's workers
+//! ([`shards`]). Every agent has its own random stream, so results do not depend on which thread
+//! steps which chunk.
 
 use super::task::{self, Moved, Task};
 use crate::config::{DomainConfig, TaskKind, TrainConfig};
@@ -20,10 +22,9 @@ use autopilot::contract::{
 };
 use mission::rng::Pcg64;
 use nalgebra::{UnitQuaternion, Vector3};
-use rayon::prelude::*;
 use sitl::physics::{
-    ModelKind, ModelScale, Preset, Quadcopter, State, Turbulence, Wind, WindConfig,
-    command_at_voltage,
+    FixedStep, ModelKind, ModelScale, Preset, Quadcopter, State, StateSlots, Turbulence, Wind,
+    WindConfig, command_at_voltage,
 };
 
 /// Extra (privileged) inputs of the centralised critic, after the actor's observation:
@@ -38,8 +39,8 @@ pub const CRITIC_DIM: usize = OBS_DIM + CRITIC_EXTRA;
 const VARIANTS: usize = 64;
 /// Evaluation flies at most this many different missions (one per episode).
 pub const EVAL_MISSIONS: usize = 100;
-/// Agents per rayon task.
-const CHUNK: usize = 16;
+/// Agents per parallel task (a multiple of the physics' lanes).
+pub(super) const CHUNK: usize = 16;
 pub use super::events::{GateEvent, GateEventKind};
 pub use super::task::gates::COURSE_BOUND_M;
 pub use super::task::hover::{HOVER_ALTITUDE_M, HOVER_SUCCESS_POS_M, HOVER_SUCCESS_SPEED_M_S};
@@ -182,6 +183,9 @@ pub(super) struct Ctx<'a> {
     pub(super) dt_phys_s: f64,
     pub(super) mode: ResetMode,
     pub(super) hover_action: f32,
+    /// The physics sub-step of the one body every agent flies (none when bodies are
+    /// randomised: each agent then steps its own with [`Quadcopter::step`]).
+    pub(super) fixed: Option<FixedStep>,
 }
 
 /// One agent's output rows.
@@ -216,6 +220,10 @@ pub struct VecEnv {
     pub done: Vec<bool>,
     /// The end was a time limit, not a failure (bootstrap its value).
     pub truncated: Vec<bool>,
+    /// See [`Ctx::fixed`].
+    fixed: Option<FixedStep>,
+    /// The threads that step chunks beside the caller ([`shards`]).
+    helpers: shards::Helpers,
 }
 
 /// The action that holds hover: the contract maps `a` to command `(a + 1) / 2`.
@@ -322,7 +330,11 @@ impl VecEnv {
                 domain: EpisodeDomain::new(seed ^ (0x9e37_79b9 * (i as u64 + 1))),
             })
             .collect();
+        let dt_phys_s = 1.0 / cfg.task.control_rate_hz / cfg.task.physics_substeps as f64;
+        let fixed = (quads.len() == 1).then(|| quads[0].fixed_step(dt_phys_s));
         let mut env = VecEnv {
+            fixed,
+            helpers: shards::Helpers::default(),
             hover_action: hover_action(&preset),
             cfg: cfg.clone(),
             quads,
@@ -392,15 +404,17 @@ impl VecEnv {
 
     /// Restarts every agent (as at the first episode) and writes the observations.
     pub fn reset_all(&mut self) {
+        let dt_ctrl_s = 1.0 / self.cfg.task.control_rate_hz;
         let ctx = Ctx {
             cfg: &self.cfg,
             task: task::of_kind(self.cfg.task.kind),
             quads: &self.quads,
             courses: &self.courses,
-            dt_ctrl_s: 1.0 / self.cfg.task.control_rate_hz,
-            dt_phys_s: 1.0 / self.cfg.task.control_rate_hz / self.cfg.task.physics_substeps as f64,
+            dt_ctrl_s,
+            dt_phys_s: dt_ctrl_s / self.cfg.task.physics_substeps as f64,
             mode: self.mode,
             hover_action: self.hover_action,
+            fixed: self.fixed,
         };
         let w = self.obs_width;
         for (i, a) in self.agents.iter_mut().enumerate() {
@@ -431,40 +445,22 @@ impl VecEnv {
             dt_phys_s: dt_ctrl_s / self.cfg.task.physics_substeps as f64,
             mode: self.mode,
             hover_action: self.hover_action,
+            fixed: self.fixed,
         };
         let n = self.agents.len();
-        let w = self.obs_width;
         assert!(actions.len() >= n * ACT_DIM);
-        self.agents
-            .par_chunks_mut(CHUNK)
-            .zip(actions[..n * ACT_DIM].par_chunks(CHUNK * ACT_DIM))
-            .zip(self.obs.par_chunks_mut(CHUNK * w))
-            .zip(self.cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
-            .zip(self.final_cobs.par_chunks_mut(CHUNK * CRITIC_DIM))
-            .zip(self.reward.par_chunks_mut(CHUNK))
-            .zip(self.done.par_chunks_mut(CHUNK))
-            .zip(self.truncated.par_chunks_mut(CHUNK))
-            .for_each(
-                |(((((((ag, act), obs), cobs), fcobs), rew), done), trunc)| {
-                    for k in 0..ag.len() {
-                        let a: [f32; ACT_DIM] = [
-                            act[k * ACT_DIM],
-                            act[k * ACT_DIM + 1],
-                            act[k * ACT_DIM + 2],
-                            act[k * ACT_DIM + 3],
-                        ];
-                        let mut rows = Rows {
-                            obs: &mut obs[k * w..(k + 1) * w],
-                            cobs: &mut cobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
-                            final_cobs: &mut fcobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
-                        };
-                        let (r, d, t) = step_agent(&ctx, &mut ag[k], &a, &mut rows);
-                        rew[k] = r;
-                        done[k] = d;
-                        trunc[k] = t;
-                    }
-                },
-            );
+        let shards = shards::Shards::new(
+            &mut self.agents,
+            &actions[..n * ACT_DIM],
+            self.obs_width,
+            &mut self.obs,
+            &mut self.cobs,
+            &mut self.final_cobs,
+            &mut self.reward,
+            &mut self.done,
+            &mut self.truncated,
+        );
+        shards.run(&self.helpers, |c| step_chunk(&ctx, c));
     }
 
     /// Moves the records of episodes that ended since the last call into `out`.
@@ -710,13 +706,96 @@ fn write_critic(ctx: &Ctx, a: &Agent, o: &[f32; OBS_DIM], cobs: &mut [f32]) {
     cobs[i + 1] = course_left as f32;
 }
 
-/// One control step of one agent: returns (reward, done, truncated).
-fn step_agent(
-    ctx: &Ctx,
-    a: &mut Agent,
-    raw: &[f32; ACT_DIM],
-    rows: &mut Rows,
-) -> (f32, bool, bool) {
+/// What a control step keeps of its start for after the physics.
+struct Before {
+    checked: autopilot::contract::CheckedAction,
+    /// The motor command of this period (after the battery).
+    cmd: [f64; 4],
+    p0: Vector3<f64>,
+    was_on_ground: bool,
+}
+
+/// The agents of a chunk as the batched physics sees them: their states, in place.
+struct AgentStates<'a>(&'a mut [Agent]);
+
+impl StateSlots for AgentStates<'_> {
+    #[inline(always)]
+    fn slots(&self) -> usize {
+        self.0.len()
+    }
+    #[inline(always)]
+    fn slot(&mut self, i: usize) -> &mut State {
+        &mut self.0[i].state
+    }
+}
+
+/// One control step of a chunk of agents: each agent's start, the physics sub-steps of all of
+/// them (side by side when they share one body), then each agent's rules, reward, reset and
+/// observation. Each agent gets the bits a step of it alone gives (the batch is bit-identical
+/// to the single step, and agents share nothing).
+fn step_chunk(ctx: &Ctx, c: shards::Chunk) {
+    let len = c.agents.len();
+    debug_assert!(len <= CHUNK);
+    let mut before: [Option<Before>; CHUNK] = [const { None }; CHUNK];
+    for (k, a) in c.agents.iter_mut().enumerate() {
+        let raw: [f32; ACT_DIM] = std::array::from_fn(|j| c.actions[k * ACT_DIM + j]);
+        before[k] = Some(begin_step(ctx, a, &raw));
+    }
+    let n_sub = ctx.cfg.task.physics_substeps;
+    let cmd_of = |a: &Agent, b: &Before, j: usize| -> [f64; 4] {
+        let e = &a.domain;
+        if e.latency_substeps == 0 {
+            b.cmd
+        } else {
+            // Sub-step j of this period still runs the command of ceil((L - j) / n) periods ago.
+            let l = e.latency_substeps;
+            let back = if l > j { (l - j).div_ceil(n_sub) } else { 0 };
+            e.cmd_hist[back.min(2)]
+        }
+    };
+    match &ctx.fixed {
+        Some(fixed) => {
+            let quad = &ctx.quads[0];
+            let mut cmds = [[0.0f64; 4]; CHUNK];
+            for j in 0..n_sub {
+                for (k, a) in c.agents.iter().enumerate() {
+                    if let Some(b) = &before[k] {
+                        cmds[k] = cmd_of(a, b, j);
+                    }
+                }
+                quad.step_slots(&mut AgentStates(c.agents), &cmds[..len], fixed);
+            }
+        }
+        None => {
+            for (k, a) in c.agents.iter_mut().enumerate() {
+                let quad = &ctx.quads[a.variant];
+                if let Some(b) = &before[k] {
+                    for j in 0..n_sub {
+                        let cmd = cmd_of(a, b, j);
+                        quad.step(&mut a.state, &cmd, ctx.dt_phys_s);
+                    }
+                }
+            }
+        }
+    }
+    let w = c.obs.len() / len.max(1);
+    for (k, a) in c.agents.iter_mut().enumerate() {
+        let Some(b) = before[k].take() else { continue };
+        let mut rows = Rows {
+            obs: &mut c.obs[k * w..(k + 1) * w],
+            cobs: &mut c.cobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
+            final_cobs: &mut c.final_cobs[k * CRITIC_DIM..(k + 1) * CRITIC_DIM],
+        };
+        let (r, d, t) = end_step(ctx, a, b, &mut rows);
+        c.reward[k] = r;
+        c.done[k] = d;
+        c.truncated[k] = t;
+    }
+}
+
+/// A control step's start: the contract's action check and mapping, the battery, the air, and
+/// the latency's command pipeline.
+fn begin_step(ctx: &Ctx, a: &mut Agent, raw: &[f32; ACT_DIM]) -> Before {
     let checked = action_to_motor_command(raw, &a.last_action);
     let cmd = checked.motor_command.map(f64::from);
     let quad = &ctx.quads[a.variant];
@@ -729,20 +808,26 @@ fn step_agent(
         cmd.map(|u| command_at_voltage(u, e.voltage, quad.preset()))
     };
     e.wind.update(&mut a.state, ctx.dt_ctrl_s);
-    let n_sub = ctx.cfg.task.physics_substeps;
-    if e.latency_substeps == 0 {
-        for _ in 0..n_sub {
-            quad.step(&mut a.state, &cmd, ctx.dt_phys_s);
-        }
-    } else {
-        // Sub-step j of this period still runs the command of ceil((L - j) / n) periods ago.
+    if e.latency_substeps != 0 {
         e.cmd_hist = [cmd, e.cmd_hist[0], e.cmd_hist[1]];
-        let l = e.latency_substeps;
-        for j in 0..n_sub {
-            let back = if l > j { (l - j).div_ceil(n_sub) } else { 0 };
-            quad.step(&mut a.state, &e.cmd_hist[back.min(2)], ctx.dt_phys_s);
-        }
     }
+    Before {
+        checked,
+        cmd,
+        p0,
+        was_on_ground,
+    }
+}
+
+/// A control step's end, after the physics: returns (reward, done, truncated).
+fn end_step(ctx: &Ctx, a: &mut Agent, b: Before, rows: &mut Rows) -> (f32, bool, bool) {
+    let Before {
+        checked,
+        p0,
+        was_on_ground,
+        ..
+    } = b;
+    let quad = &ctx.quads[a.variant];
     let p1 = a.state.pos_ned_m;
     a.t_s += ctx.dt_ctrl_s;
     a.steps += 1;
@@ -790,6 +875,8 @@ fn step_agent(
     push_frame(rows.obs, &o, v.done);
     (v.r as f32, v.done, v.truncated)
 }
+
+mod shards;
 
 #[cfg(test)]
 mod digest;
