@@ -103,10 +103,24 @@ impl GateView {
     /// Unit passing direction in local NED: `Rz(yaw) Ry(pitch) e_x` with pitch positive
     /// upwards, i.e. `(cos p cos y, cos p sin y, -sin p)`.
     pub fn normal_ned(&self) -> [f64; 3] {
-        let (sy, cy) = self.yaw_rad.sin_cos();
-        let (sp, cp) = self.pitch_rad.sin_cos();
-        [cp * cy, cp * sy, -sp]
+        normal_from(sin_cos(self.yaw_rad), self.pitch_rad)
     }
+}
+
+/// `x.sin_cos()`, with the answer for zero (every level gate's pitch, the hover target's yaw)
+/// given without the call: glibc's `sincos` saves and sets the rounding mode on every call, and
+/// at 256 hovering agents its five calls per observation were 13 % of a step (perf,
+/// 2026-12-24). The same bits: `sin(+-0) = +-0`, `cos(+-0) = 1`, exact in IEEE 754.
+#[inline]
+fn sin_cos(x: f64) -> (f64, f64) {
+    if x == 0.0 { (x, 1.0) } else { x.sin_cos() }
+}
+
+/// [`GateView::normal_ned`] of a gate whose yaw's sine and cosine are known.
+#[inline]
+fn normal_from((sy, cy): (f64, f64), pitch_rad: f64) -> [f64; 3] {
+    let (sp, cp) = sin_cos(pitch_rad);
+    [cp * cy, cp * sy, -sp]
 }
 
 /// Everything one observation is computed from.
@@ -226,7 +240,7 @@ pub fn write_observation(input: &ObservationInput, out: &mut [f32; OBS_DIM]) -> 
     let r_nb = rotation_from_quaternion(q);
 
     let gate_yaw = finite_or_zero(input.current.yaw_rad, &mut bad);
-    let (sy, cy) = gate_yaw.sin_cos();
+    let (sy, cy) = sin_cos(gate_yaw);
 
     // R_GB = Rz(yaw)^T R_NB: each column of R_NB (a body axis in NED) to G.
     let mut i = 0;
@@ -268,12 +282,15 @@ pub fn write_observation(input: &ObservationInput, out: &mut [f32; OBS_DIM]) -> 
             out[i] = c as f32;
             i += 1;
         }
-        let g = GateView {
-            yaw_rad: finite_or_zero(gate.yaw_rad, &mut bad),
-            pitch_rad: finite_or_zero(gate.pitch_rad, &mut bad),
-            ..*gate
+        let yaw = finite_or_zero(gate.yaw_rad, &mut bad);
+        let pitch = finite_or_zero(gate.pitch_rad, &mut bad);
+        // The current gate's yaw is the frame's: its sine and cosine are at hand.
+        let yaw_sc = if yaw.to_bits() == gate_yaw.to_bits() {
+            (sy, cy)
+        } else {
+            sin_cos(yaw)
         };
-        for c in to_heading_frame(g.normal_ned(), sy, cy) {
+        for c in to_heading_frame(normal_from(yaw_sc, pitch), sy, cy) {
             out[i] = c as f32;
             i += 1;
         }
@@ -303,6 +320,15 @@ mod tests {
     use super::super::OBS_SLOTS;
     use super::*;
     use proptest::prelude::*;
+
+    /// The shortcut for zero gives libm's own bits, signed zeros included.
+    #[test]
+    fn sin_cos_is_the_library_s_to_the_bit() {
+        for x in [0.0, -0.0, 1e-300, -5e-324, 0.3, -2.0, 3.0e9, f64::NAN, f64::INFINITY] {
+            let (a, b) = (sin_cos(x), x.sin_cos());
+            assert_eq!((a.0.to_bits(), a.1.to_bits()), (b.0.to_bits(), b.1.to_bits()), "{x}");
+        }
+    }
 
     fn slot(name: &str) -> usize {
         OBS_SLOTS.iter().position(|s| *s == name).expect(name)
