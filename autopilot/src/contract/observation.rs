@@ -162,6 +162,13 @@ fn finite3(v: [f64; 3], bad: &mut usize) -> [f64; 3] {
 #[inline]
 fn clip_norm(v: [f64; 3], max: f64) -> [f64; 3] {
     let m = v[0].abs().max(v[1].abs()).max(v[2].abs());
+    // Short for sure (the usual case): |v| <= sqrt(3) m, and 1.7321 > sqrt(3) by more than the
+    // test below could round (a few ulps of m * nu), so it would return `v` too; without its
+    // three divisions and a square root (write_observation 20 % -> 14 % of a hover step at 1024
+    // agents, perf, 2026-12-24). Infinite or NaN `m` fails this and takes the checks below.
+    if m * 1.7321 <= max {
+        return v;
+    }
     if !m.is_finite() {
         return [0.0; 3];
     }
@@ -321,12 +328,80 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
+    /// `clip_norm` without its shortcut for short vectors: what it must equal to the bit.
+    fn clip_norm_in_full(v: [f64; 3], max: f64) -> [f64; 3] {
+        let m = v[0].abs().max(v[1].abs()).max(v[2].abs());
+        if !m.is_finite() {
+            return [0.0; 3];
+        }
+        if m == 0.0 {
+            return v;
+        }
+        let u = [v[0] / m, v[1] / m, v[2] / m];
+        let nu = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+        if m * nu > max {
+            let s = max / nu;
+            [u[0] * s, u[1] * s, u[2] * s]
+        } else {
+            v
+        }
+    }
+
+    /// The shortcut's edge: vectors whose length is within a few ulps of the limit on either
+    /// side, in every direction the threshold is tight for (the diagonals), and at random.
+    #[test]
+    fn clip_norm_is_the_full_computation_to_the_bit() {
+        let bits = |v: [f64; 3]| v.map(f64::to_bits);
+        let mut rng = mission::rng::Pcg64::new(7, 0);
+        for max in [MAX_SPEED_M_S, MAX_REL_DISTANCE_M, 1.0] {
+            let edge = max / 3f64.sqrt();
+            for k in -2000i64..2000 {
+                let c = f64::from_bits((edge.to_bits() as i64 + k) as u64);
+                for v in [
+                    [c, c, c],
+                    [c, -c, c],
+                    [-c, -c, -c],
+                    [c * 1.7321 / 1.7320508, 0.0, 0.0],
+                ] {
+                    assert_eq!(
+                        bits(clip_norm(v, max)),
+                        bits(clip_norm_in_full(v, max)),
+                        "{v:?}"
+                    );
+                }
+            }
+            for _ in 0..100_000 {
+                let s = max * 2.0 * rng.uniform();
+                let v = [0, 1, 2].map(|_| s * rng.range(-1.0, 1.0));
+                assert_eq!(
+                    bits(clip_norm(v, max)),
+                    bits(clip_norm_in_full(v, max)),
+                    "{v:?}"
+                );
+            }
+        }
+    }
+
     /// The shortcut for zero gives libm's own bits, signed zeros included.
     #[test]
     fn sin_cos_is_the_library_s_to_the_bit() {
-        for x in [0.0, -0.0, 1e-300, -5e-324, 0.3, -2.0, 3.0e9, f64::NAN, f64::INFINITY] {
+        for x in [
+            0.0,
+            -0.0,
+            1e-300,
+            -5e-324,
+            0.3,
+            -2.0,
+            3.0e9,
+            f64::NAN,
+            f64::INFINITY,
+        ] {
             let (a, b) = (sin_cos(x), x.sin_cos());
-            assert_eq!((a.0.to_bits(), a.1.to_bits()), (b.0.to_bits(), b.1.to_bits()), "{x}");
+            assert_eq!(
+                (a.0.to_bits(), a.1.to_bits()),
+                (b.0.to_bits(), b.1.to_bits()),
+                "{x}"
+            );
         }
     }
 
