@@ -71,6 +71,15 @@ echo "# the tick as in flight: paced at the model's rate (asleep in between), wi
 "$bin/autopilot" --policy "$policy" --bench --bench-paced --no-warm-up --ticks 1500 | grep -E "_us:" | sed 's/^/paced_cold_/'
 "$bin/autopilot" --policy "$policy" --bench --bench-paced --ticks 1500 | grep -E "_us:" | sed 's/^/paced_warm_/'
 
+echo "# the tick in flight (issue 19: in-flight tick p99 <= 50 us): the shipped policy at its rate against sitl in real time, the default mission, 11 s"
+"$bin/sitl" --default-mission --auto-start --duration-s 13 --udp 24560 --autopilot-port 24562 >/dev/null 2>&1 &
+sitl_pid=$!
+sleep 1
+"$bin/autopilot" --policy "$policy" --connect udpout:127.0.0.1:24562 --duration-s 11 --quiet 2>/dev/null \
+  | grep -E "^(inference_p50_us|tick_p50_us|tick_p99_us|missed_deadlines):" | sed 's/^/inflight_/' || true
+kill -INT "$sitl_pid" 2>/dev/null || true
+wait "$sitl_pid" 2>/dev/null || true
+
 echo "# policy link in real time: 250 Hz over loopback for 30 s, SCHED_FIFO (goal < 0.1 % missed)"
 "$bin/sitl" --control-rate 250 --default-mission --udp 24552 --autopilot-port 24542 >/dev/null 2>&1 &
 sitl_pid=$!
@@ -88,6 +97,14 @@ echo "realtime_250hz_timer_slots: $slots"
 echo "realtime_250hz_missed_deadlines: $missed"
 awk -v m="$missed" -v s="$slots" 'BEGIN { if (s > 0) printf "realtime_250hz_missed_pct: %.3f %%\n", 100 * m / s }'
 grep -E "^tick_p99_us" <<<"$out" | sed 's/^/realtime_250hz_/'
+
+echo "# hover in a 2 s budget (issue 19: success >= 0.95 at B = 2 on an idle 2-core machine, seeds 1-4)"
+for seed in 1 2 3 4; do
+  "$bin/train" learn --config training/configs/hover.toml --time-budget-s 2 --seed "$seed" \
+    --out "$tmp/hover$seed.onnx" --no-tensorboard --quiet >/dev/null
+  "$bin/train" eval --config training/configs/hover.toml --policy "$tmp/hover$seed.onnx" \
+    --episodes 100 --seed 7 | sed -n "s/^success_rate: /hover2s_seed${seed}_success_rate: /p"
+done
 
 echo "# training loop: SB3 PPO reference 8606 env steps/s (goal 20x = 172120)"
 "$bin/train" bench --config training/configs/paper.toml --seconds 20 | grep -E "env_steps_per_s"
