@@ -224,8 +224,17 @@ impl Helpers {
         impl Drop for Close<'_> {
             fn drop(&mut self) {
                 self.0.word.fetch_and(!OPEN, Ordering::Relaxed);
+                // A helper inside is at most one chunk (a few us) from done, unless the OS took
+                // its core: after a short spin, give the core away between looks, so that a
+                // descheduled helper on this core can finish (a loaded or oversubscribed host).
+                let mut spins = 0u32;
                 while self.0.word.load(Ordering::Acquire) != 0 {
-                    std::hint::spin_loop();
+                    if spins < 256 {
+                        spins += 1;
+                        std::hint::spin_loop();
+                    } else {
+                        std::thread::yield_now();
+                    }
                 }
             }
         }
