@@ -17,6 +17,7 @@ use crate::swap::{Loaded, Stage, SwapCheck, SwapEvent, SwapRefusal};
 use mavlink::dialects::common::{MavMessage, MavResult};
 use mavlink::error::MessageReadError;
 use mavlink::{MAVLinkMessageRaw, MavConnection, MavHeader};
+use std::net::UdpSocket;
 use std::sync::Arc;
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::{Duration, Instant};
@@ -300,6 +301,29 @@ struct Ticker {
     /// The members whose command went out in the last tick.
     answered: Vec<usize>,
     recorder: Option<Recorder>,
+    /// A socket of this process's own, bound to loopback, that the warm-up sends one datagram
+    /// to (and reads it back): see [`Ticker::warm_up`]. None where it could not be opened.
+    sink: Option<UdpSocket>,
+}
+
+/// [`Ticker::sink`]: a non-blocking UDP socket on 127.0.0.1, connected to itself.
+fn warm_up_sink() -> Option<UdpSocket> {
+    let s = UdpSocket::bind((std::net::Ipv4Addr::LOCALHOST, 0)).ok()?;
+    s.connect(s.local_addr().ok()?).ok()?;
+    s.set_nonblocking(true).ok()?;
+    Some(s)
+}
+
+/// One datagram to `sink` and back; returns how many were read (1: loopback delivers within
+/// the send).
+fn warm_send(sink: &UdpSocket) -> usize {
+    let _ = sink.send(&[0u8; 64]);
+    let mut buf = [0u8; 64];
+    let mut got = 0;
+    while sink.recv(&mut buf).is_ok() {
+        got += 1;
+    }
+    got
 }
 
 impl Ticker {
@@ -317,6 +341,13 @@ impl Ticker {
         } else {
             policy.run_batch(&self.obs, n, &mut self.act)
         };
+        // The kernel's UDP send path goes cold too while the loop sleeps: in flight the
+        // command's send was most of a slow tick (tick_output_p99_us 54 us of tick_p99_us 70 us,
+        // 2026-12-24), and a send 200 us before it cut a test sender's p50 from 26-28 to 7-8 us.
+        // One datagram to our own socket (never to a vehicle), read back at once.
+        if let Some(s) = &self.sink {
+            warm_send(s);
+        }
         report.warm_ups += 1;
     }
 
@@ -365,7 +396,9 @@ impl Ticker {
         } else {
             policy.run_batch(&self.obs, n, &mut self.act)
         };
-        report.inference.record(t_inf.elapsed());
+        let t_out = Instant::now();
+        report.tick_prepare.record(t_inf - t0);
+        report.inference.record(t_out - t_inf);
         for &i in &self.members {
             let s = &mut slots[i];
             let raw = match &res {
@@ -390,6 +423,7 @@ impl Ticker {
         }
         let done = Instant::now();
         report.tick.record(done - t0);
+        report.tick_output.record(done - t_out);
         if let Some(r) = self.recorder.as_mut() {
             for &i in &self.members {
                 let link = &slots[i].link;
@@ -892,6 +926,7 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         act: vec![0.0; n * ACT_DIM],
         members: Vec::with_capacity(n),
         answered: Vec::with_capacity(n),
+        sink: warm_up_sink(),
         recorder: match &opts.record {
             Some(p) => Some(Recorder::create(p).map_err(|e| DriverError::Record {
                 path: p.display().to_string(),
@@ -941,6 +976,21 @@ mod tests {
     use super::*;
     use mavlink::Message;
     use mavlink::dialects::common::{HEARTBEAT_DATA, SYSTEM_TIME_DATA};
+
+    /// The warm-up's socket talks to itself on loopback only, and each warm-up's datagram is
+    /// read back, so nothing piles up in its buffer however long a run lasts.
+    #[test]
+    fn the_warm_up_sink_is_loopback_to_itself_and_drained() {
+        let s = warm_up_sink().expect("a loopback socket");
+        let addr = s.local_addr().unwrap();
+        assert!(addr.ip().is_loopback());
+        assert_eq!(s.peer_addr().unwrap(), addr);
+        for _ in 0..1000 {
+            assert_eq!(warm_send(&s), 1);
+        }
+        let mut buf = [0u8; 64];
+        assert!(s.recv(&mut buf).is_err(), "nothing left");
+    }
 
     fn frame(seq: u8, msg: &MavMessage) -> Vec<u8> {
         let h = MavHeader {

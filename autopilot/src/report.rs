@@ -53,6 +53,12 @@ pub struct RunReport {
     /// The control tick: observation, inference, checks, HIL_ACTUATOR_CONTROLS encoding (and,
     /// in a run, handing the datagram to the OS).
     pub tick: LatencyHistogram,
+    /// The tick's part before the inference: the observations (and stacks) of the links due.
+    pub tick_prepare: LatencyHistogram,
+    /// The tick's part after the inference: each output's checks, the command's encoding and
+    /// (in a run) its send to the OS. With [`Self::tick_prepare`] and [`Self::inference`] it
+    /// says where a slow tick spent its time.
+    pub tick_output: LatencyHistogram,
     /// Why the run ended (None for a bench).
     pub exit: Option<ExitReason>,
     /// Vehicles served (links).
@@ -88,6 +94,8 @@ impl RunReport {
             signing_refused: Default::default(),
             inference: LatencyHistogram::new(),
             tick: LatencyHistogram::new(),
+            tick_prepare: LatencyHistogram::new(),
+            tick_output: LatencyHistogram::new(),
             exit: None,
             links: 1,
             refused: 0,
@@ -124,6 +132,8 @@ impl RunReport {
         line("inference_p99_us", self.inference.figure(99.0));
         line("tick_p50_us", self.tick.figure(50.0));
         line("tick_p99_us", self.tick.figure(99.0));
+        line("tick_prepare_p99_us", self.tick_prepare.figure(99.0));
+        line("tick_output_p99_us", self.tick_output.figure(99.0));
         line("timer_slots", self.timer_slots.to_string());
         line("warm_ups", self.warm_ups.to_string());
         line("non_finite_outputs", c.non_finite.to_string());
