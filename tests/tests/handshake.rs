@@ -32,17 +32,23 @@ fn the_shipped_policy_is_refused_by_a_crazyflie_and_no_command_reaches_it() -> R
         &[],
     )?;
     let what = format!("sitl:\n{}\nautopilot:\n{}{}", r.sitl, r.ap_out, r.ap_err);
-    // The message names both sides: the policy's (from its metadata: preset, rotor limits,
-    // rate) and the vehicle's (from its parameters).
+    // The message names both sides: the policy's (from its metadata: preset, airframe, mass,
+    // rotor limits and thrust, rate) and the vehicle's (from its parameters).
     assert!(
         r.ap_err.contains(
-            "autopilot: error: vehicle 1 refused: policy trained for px4_quad: rotors 150-1000 rad/s, 50 Hz; vehicle 1 is: airframe 4901, 0.027 kg, rotors 0-2273 rad/s"
+            "autopilot: error: vehicle 1 refused: policy trained for px4_quad (airframe 4001): 2.064 kg, rotors 150-1000 rad/s, 8.549 N per rotor, 50 Hz; vehicle 1 is: airframe 4901, 0.027 kg, rotors 0-2273 rad/s, 0.1488 N per rotor, 50 Hz"
+        ),
+        "{what}"
+    );
+    assert!(
+        r.ap_err.contains(
+            "mismatch: airframe 4901 (policy 4001), mass 0.027 kg (policy 2.064 kg, -98.7 %)"
         ),
         "{what}"
     );
     assert!(
         r.ap_err
-            .contains("mismatch: rotor speed min 0 rad/s (policy 150 rad/s), rotor speed max 2273 rad/s (policy 1000 rad/s)"),
+            .contains("rotor speed min 0 rad/s (policy 150 rad/s), rotor speed max 2273 rad/s (policy 1000 rad/s)"),
         "{what}"
     );
     assert!(r.ap_err.contains("--allow-mismatch flies anyway"), "{what}");

@@ -323,7 +323,7 @@ fn mavproxy_ftp_put_and_list_reach_the_autopilot_through_the_vehicle() -> Result
             &format!("robust.onnx\t{size}"),
             Duration::from_secs(30),
         )?;
-        wait_for_text(&mp_out, "uav.onnx\t28003", Duration::from_secs(30))?;
+        wait_for_text(&mp_out, "uav.onnx\t28194", Duration::from_secs(30))?;
         Ok(())
     })();
     let _ = mp.kill();
