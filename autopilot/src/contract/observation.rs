@@ -162,13 +162,19 @@ fn finite3(v: [f64; 3], bad: &mut usize) -> [f64; 3] {
 #[inline]
 fn clip_norm(v: [f64; 3], max: f64) -> [f64; 3] {
     let m = v[0].abs().max(v[1].abs()).max(v[2].abs());
-    // Short for sure (the usual case): |v| <= sqrt(3) m, and 1.7321 > sqrt(3) by more than the
-    // test below could round (a few ulps of m * nu), so it would return `v` too; without its
-    // three divisions and a square root (write_observation 20 % -> 14 % of a hover step at 1024
-    // agents, perf, 2026-12-24). Infinite or NaN `m` fails this and takes the checks below.
+    // Short for sure (the usual case): |v| <= sqrt(3) m, and 1.7321 > sqrt(3) by more than
+    // `clip_norm_in_full`'s test could round (a few ulps of m * nu), so it would return `v` too;
+    // without its three divisions and a square root (write_observation 20 % -> 14 % of a hover
+    // step at 1024 agents, perf, 2026-12-24). Infinite or NaN `m` fails this.
     if m * 1.7321 <= max {
         return v;
     }
+    clip_norm_in_full(v, m, max)
+}
+
+/// [`clip_norm`] without its shortcut, `m` the largest absolute component of `v`.
+#[inline]
+fn clip_norm_in_full(v: [f64; 3], m: f64, max: f64) -> [f64; 3] {
     if !m.is_finite() {
         return [0.0; 3];
     }
@@ -328,30 +334,14 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// `clip_norm` without its shortcut for short vectors: what it must equal to the bit.
-    fn clip_norm_in_full(v: [f64; 3], max: f64) -> [f64; 3] {
-        let m = v[0].abs().max(v[1].abs()).max(v[2].abs());
-        if !m.is_finite() {
-            return [0.0; 3];
-        }
-        if m == 0.0 {
-            return v;
-        }
-        let u = [v[0] / m, v[1] / m, v[2] / m];
-        let nu = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
-        if m * nu > max {
-            let s = max / nu;
-            [u[0] * s, u[1] * s, u[2] * s]
-        } else {
-            v
-        }
-    }
-
     /// The shortcut's edge: vectors whose length is within a few ulps of the limit on either
     /// side, in every direction the threshold is tight for (the diagonals), and at random.
     #[test]
     fn clip_norm_is_the_full_computation_to_the_bit() {
         let bits = |v: [f64; 3]| v.map(f64::to_bits);
+        let clip_norm_full = |v: [f64; 3], max: f64| {
+            clip_norm_in_full(v, v[0].abs().max(v[1].abs()).max(v[2].abs()), max)
+        };
         let mut rng = mission::rng::Pcg64::new(7, 0);
         for max in [MAX_SPEED_M_S, MAX_REL_DISTANCE_M, 1.0] {
             let edge = max / 3f64.sqrt();
@@ -365,7 +355,7 @@ mod tests {
                 ] {
                     assert_eq!(
                         bits(clip_norm(v, max)),
-                        bits(clip_norm_in_full(v, max)),
+                        bits(clip_norm_full(v, max)),
                         "{v:?}"
                     );
                 }
@@ -375,7 +365,7 @@ mod tests {
                 let v = [0, 1, 2].map(|_| s * rng.range(-1.0, 1.0));
                 assert_eq!(
                     bits(clip_norm(v, max)),
-                    bits(clip_norm_in_full(v, max)),
+                    bits(clip_norm_full(v, max)),
                     "{v:?}"
                 );
             }
