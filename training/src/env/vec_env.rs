@@ -778,7 +778,7 @@ fn step_chunk(ctx: &Ctx, c: shards::Chunk) {
             }
         }
     }
-    let w = c.obs.len() / len.max(1);
+    let w = c.obs_width;
     for (k, a) in c.agents.iter_mut().enumerate() {
         let Some(b) = before[k].take() else { continue };
         let mut rows = Rows {

@@ -29,6 +29,8 @@ use std::sync::{Arc, Mutex};
 /// One chunk's agents, actions and output rows.
 pub(super) struct Chunk<'a> {
     pub(super) agents: &'a mut [Agent],
+    /// Floats per agent in `obs` (the observation stack's width).
+    pub(super) obs_width: usize,
     pub(super) actions: &'a [f32],
     pub(super) obs: &'a mut [f32],
     pub(super) cobs: &'a mut [f32],
@@ -143,6 +145,7 @@ impl<'a> Shards<'a> {
             use std::slice::{from_raw_parts, from_raw_parts_mut};
             Some(Chunk {
                 agents: from_raw_parts_mut(self.agents.add(lo), len),
+                obs_width: w,
                 actions: from_raw_parts(self.actions.add(lo * ACT_DIM), len * ACT_DIM),
                 obs: from_raw_parts_mut(self.obs.add(lo * w), len * w),
                 cobs: from_raw_parts_mut(self.cobs.add(lo * cd), len * cd),
@@ -299,36 +302,46 @@ mod tests {
     use crate::config::TrainConfig;
     use crate::env::vec_env::{ResetMode, VecEnv};
 
+    /// The hover task's environment of `n` agents.
+    fn env_of(n: usize) -> VecEnv {
+        let cfg =
+            TrainConfig::from_toml_str(include_str!("../../../configs/hover.toml"), "hover.toml")
+                .unwrap();
+        VecEnv::new(&cfg, n, 1, ResetMode::Train).unwrap()
+    }
+
+    /// The step's buffers of `env`, as `VecEnv::step` cuts them.
+    fn shards_of<'a>(env: &'a mut VecEnv, actions: &'a [f32]) -> Shards<'a> {
+        Shards::new(
+            &mut env.agents,
+            actions,
+            env.obs_width,
+            &mut env.obs,
+            &mut env.cobs,
+            &mut env.final_cobs,
+            &mut env.reward,
+            &mut env.done,
+            &mut env.truncated,
+        )
+    }
+
     /// Every agent's rows handed out exactly once, in chunks of at most CHUNK, whatever the
     /// number of agents (a last, shorter chunk included).
     #[test]
     fn every_row_is_handed_out_once() {
-        let cfg =
-            TrainConfig::from_toml_str(include_str!("../../../configs/hover.toml"), "hover.toml")
-                .unwrap();
         for n in [1, 15, 16, 17, 40, 64] {
-            let mut env = VecEnv::new(&cfg, n, 1, ResetMode::Train).unwrap();
+            let mut env = env_of(n);
             let w = env.obs_width;
             let actions = vec![0.0f32; n * ACT_DIM];
             let mut seen = vec![0u32; n];
             let seen_at = std::sync::Mutex::new(&mut seen);
-            let shards = Shards::new(
-                &mut env.agents,
-                &actions,
-                w,
-                &mut env.obs,
-                &mut env.cobs,
-                &mut env.final_cobs,
-                &mut env.reward,
-                &mut env.done,
-                &mut env.truncated,
-            );
+            let shards = shards_of(&mut env, &actions);
             let base = env_agents_base(&shards);
             shards.run(&Helpers::default(), |c| {
                 assert!(!c.agents.is_empty() && c.agents.len() <= CHUNK);
                 let len = c.agents.len();
                 assert_eq!(c.actions.len(), len * ACT_DIM);
-                assert_eq!(c.obs.len(), len * w);
+                assert_eq!((c.obs_width, c.obs.len()), (w, len * w));
                 assert_eq!(c.cobs.len(), len * CRITIC_DIM);
                 assert_eq!(c.final_cobs.len(), len * CRITIC_DIM);
                 assert_eq!(
@@ -349,24 +362,10 @@ mod tests {
     /// until they meet, each once.
     #[test]
     fn the_two_ends_meet_without_a_chunk_twice() {
-        let cfg =
-            TrainConfig::from_toml_str(include_str!("../../../configs/hover.toml"), "hover.toml")
-                .unwrap();
         let n = 5 * CHUNK + 3; // six chunks, the last short
-        let mut env = VecEnv::new(&cfg, n, 1, ResetMode::Train).unwrap();
-        let w = env.obs_width;
+        let mut env = env_of(n);
         let actions = vec![0.0f32; n * ACT_DIM];
-        let shards = Shards::new(
-            &mut env.agents,
-            &actions,
-            w,
-            &mut env.obs,
-            &mut env.cobs,
-            &mut env.final_cobs,
-            &mut env.reward,
-            &mut env.done,
-            &mut env.truncated,
-        );
+        let shards = shards_of(&mut env, &actions);
         let base = env_agents_base(&shards);
         let index =
             |c: &Chunk| (c.agents.as_ptr() as usize - base) / std::mem::size_of::<Agent>() / CHUNK;
@@ -394,26 +393,12 @@ mod tests {
     /// the work comes out of `run` (whichever thread hit it), and the next pass runs as before.
     #[test]
     fn passes_repeat_and_a_panic_comes_out_of_run() {
-        let cfg =
-            TrainConfig::from_toml_str(include_str!("../../../configs/hover.toml"), "hover.toml")
-                .unwrap();
         let n = 64 * CHUNK;
-        let mut env = VecEnv::new(&cfg, n, 1, ResetMode::Train).unwrap();
-        let w = env.obs_width;
+        let mut env = env_of(n);
         let actions = vec![0.0f32; n * ACT_DIM];
         let helpers = Helpers::default();
         for pass in 0..300u32 {
-            let shards = Shards::new(
-                &mut env.agents,
-                &actions,
-                w,
-                &mut env.obs,
-                &mut env.cobs,
-                &mut env.final_cobs,
-                &mut env.reward,
-                &mut env.done,
-                &mut env.truncated,
-            );
+            let shards = shards_of(&mut env, &actions);
             let boom = pass % 100 == 7;
             let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 shards.run(&helpers, |c| {
