@@ -117,6 +117,25 @@ impl Flight {
 }
 
 /// The models to refuse (tests/py/hot_swap_models.py, from the shipped robust policy).
+/// The lockstep flight of a swap test, from sitl's and the autopilot's reports: every gate by
+/// a policy, no crash, and no tick without an answer (the vehicle never waited out an answer
+/// nor refused one, the autopilot answered every state it received, with no fault). Returns
+/// the description of the flight for further checks.
+fn flown_through_by_policies(sitl: &str, ap: &str, ap_log: &str) -> String {
+    let what = format!("sitl:\n{sitl}\nautopilot:\n{ap}\n{ap_log}");
+    assert_eq!(figure(sitl, "gates_passed_by_policy"), Some(11.0), "{what}");
+    assert_eq!(figure(sitl, "crashes"), Some(0.0), "{what}");
+    assert_eq!(figure(sitl, "lockstep_timeouts"), Some(0.0), "{what}");
+    assert_eq!(
+        figure(sitl, "policy_commands_rejected"),
+        Some(0.0),
+        "{what}"
+    );
+    assert_eq!(figure(ap, "faults"), Some(0.0), "{what}");
+    assert_eq!(figure(ap, "ticks"), figure(ap, "states_received"), "{what}");
+    what
+}
+
 fn bad_models(dir: &Path) -> Result<PathBuf> {
     let out = dir.join("bad");
     run_py(
@@ -174,28 +193,8 @@ fn mid_mission_in_lockstep_a_new_policy_is_swapped_at_a_tick_boundary_and_bad_on
         );
     }
     let (sitl, ap, ap_log) = f.finish()?;
-    let what = format!("sitl:\n{sitl}\nautopilot:\n{ap}\n{ap_log}");
     // Every gate flown by a policy: the first ones by uav.onnx, the rest by uav_robust.onnx.
-    assert_eq!(
-        figure(&sitl, "gates_passed_by_policy"),
-        Some(11.0),
-        "{what}"
-    );
-    assert_eq!(figure(&sitl, "crashes"), Some(0.0), "{what}");
-    // No tick without an answer: the vehicle never waited out an answer nor refused one, and
-    // the autopilot answered every state it received.
-    assert_eq!(figure(&sitl, "lockstep_timeouts"), Some(0.0), "{what}");
-    assert_eq!(
-        figure(&sitl, "policy_commands_rejected"),
-        Some(0.0),
-        "{what}"
-    );
-    assert_eq!(figure(&ap, "faults"), Some(0.0), "{what}");
-    assert_eq!(
-        figure(&ap, "ticks"),
-        figure(&ap, "states_received"),
-        "{what}"
-    );
+    let what = flown_through_by_policies(&sitl, &ap, &ap_log);
     assert!(
         figure(&sitl, "routed_to_autopilot").unwrap_or(0.0) > 100.0,
         "{what}"
@@ -399,21 +398,8 @@ fn mid_mission_a_policy_of_one_observation_is_swapped_for_a_stacked_one() -> Res
         "{out}"
     );
     let (sitl, ap, ap_log) = f.finish()?;
-    let what = format!("sitl:\n{sitl}\nautopilot:\n{ap}\n{ap_log}");
-    assert_eq!(
-        figure(&sitl, "gates_passed_by_policy"),
-        Some(11.0),
-        "{what}"
-    );
-    assert_eq!(figure(&sitl, "crashes"), Some(0.0), "{what}");
-    assert_eq!(figure(&sitl, "lockstep_timeouts"), Some(0.0), "{what}");
-    assert_eq!(figure(&ap, "faults"), Some(0.0), "{what}");
+    let what = flown_through_by_policies(&sitl, &ap, &ap_log);
     assert_eq!(figure(&ap, "inference_errors"), Some(0.0), "{what}");
-    assert_eq!(
-        figure(&ap, "ticks"),
-        figure(&ap, "states_received"),
-        "{what}"
-    );
     assert_eq!(figure(&ap, "policy_swaps"), Some(1.0), "{what}");
     Ok(())
 }

@@ -270,47 +270,11 @@ fn a_rogue_process_on_the_policy_port_cannot_take_the_motors() -> Result<()> {
     Ok(())
 }
 
-/// The robust policy (`policies/uav_robust.onnx`, trained with `[task.domain]`, issue 17) flies
-/// the default open mission on a vehicle 20 % heavier and on one whose rotors give 15 % less
-/// thrust than the model the vehicle says it is, on the estimator's noisy output: every gate by
-/// the policy, no crash. The default policy does not: on the weaker vehicle it passes 3 gates
-/// of this mission in 300 s (`scripts/robustness.py`, policies/README.md).
-#[test]
-fn the_robust_policy_flies_a_heavier_and_a_weaker_vehicle_through_the_estimator() -> Result<()> {
-    for perturb in ["mass=1.2", "thrust=0.85"] {
-        let port = free_udp_port().to_string();
-        let connect = format!("udpout:127.0.0.1:{port}");
-        let sitl_args = [
-            "--autopilot-port",
-            &port,
-            "--world",
-            "open",
-            "--seed",
-            "1",
-            "--perturb",
-            perturb,
-        ];
-        let (out, ap) = flight_of(
-            "policies/uav_robust.onnx",
-            &format!("policy_flight_robust_{perturb}"),
-            &sitl_args,
-            &["--connect", &connect],
-        )?;
-        let what = format!("--perturb {perturb}:\n{out}\nautopilot:\n{ap}");
-        assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");
-        assert_eq!(figure(&out, "gates_passed_by_policy"), Some(11.0), "{what}");
-        assert_eq!(figure(&out, "missions_completed"), Some(1.0), "{what}");
-        // The handshake passed: the vehicle still says it is the nominal x500.
-        assert_eq!(figure(&ap, "refused"), Some(0.0), "{what}");
-    }
-    Ok(())
-}
-
-/// The stacked policy (`policies/uav_stack.onnx`, contract version 2: the last 6 observations)
-/// flies the default open mission on a vehicle 20 % heavier than it says, through the
-/// estimator: every gate by the policy, no crash, the handshake passed.
-#[test]
-fn the_stacked_policy_flies_a_heavier_vehicle_through_the_estimator() -> Result<()> {
+/// `policy` flies the default open mission (seed 1) on a vehicle perturbed by `perturb`
+/// (`sitl --perturb`) that still says it is the nominal x500, on the estimator's output: every
+/// gate by the policy, no crash, the mission completed, the handshake passed. Returns the
+/// autopilot's report and a description of the flight for further checks.
+fn flies_perturbed(policy: &str, test: &str, perturb: &str) -> Result<(String, String)> {
     let port = free_udp_port().to_string();
     let connect = format!("udpout:127.0.0.1:{port}");
     let sitl_args = [
@@ -321,19 +285,44 @@ fn the_stacked_policy_flies_a_heavier_vehicle_through_the_estimator() -> Result<
         "--seed",
         "1",
         "--perturb",
-        "mass=1.2",
+        perturb,
     ];
-    let (out, ap) = flight_of(
-        "policies/uav_stack.onnx",
-        "policy_flight_stack_mass",
-        &sitl_args,
-        &["--connect", &connect],
-    )?;
-    let what = format!("{out}\nautopilot:\n{ap}");
+    let (out, ap) = flight_of(policy, test, &sitl_args, &["--connect", &connect])?;
+    let what = format!("{policy} --perturb {perturb}:\n{out}\nautopilot:\n{ap}");
     assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");
     assert_eq!(figure(&out, "gates_passed_by_policy"), Some(11.0), "{what}");
     assert_eq!(figure(&out, "missions_completed"), Some(1.0), "{what}");
     assert_eq!(figure(&ap, "refused"), Some(0.0), "{what}");
+    Ok((ap, what))
+}
+
+/// The robust policy (`policies/uav_robust.onnx`, trained with `[task.domain]`, issue 17) flies
+/// the default open mission on a vehicle 20 % heavier and on one whose rotors give 15 % less
+/// thrust than the model the vehicle says it is, on the estimator's noisy output: every gate by
+/// the policy, no crash. The default policy does not: on the weaker vehicle it passes 3 gates
+/// of this mission in 300 s (`scripts/robustness.py`, policies/README.md).
+#[test]
+fn the_robust_policy_flies_a_heavier_and_a_weaker_vehicle_through_the_estimator() -> Result<()> {
+    for perturb in ["mass=1.2", "thrust=0.85"] {
+        flies_perturbed(
+            "policies/uav_robust.onnx",
+            &format!("policy_flight_robust_{perturb}"),
+            perturb,
+        )?;
+    }
+    Ok(())
+}
+
+/// The stacked policy (`policies/uav_stack.onnx`, contract version 2: the last 6 observations)
+/// flies the default open mission on a vehicle 20 % heavier than it says, through the
+/// estimator: every gate by the policy, no crash, the handshake passed, no fault.
+#[test]
+fn the_stacked_policy_flies_a_heavier_vehicle_through_the_estimator() -> Result<()> {
+    let (ap, what) = flies_perturbed(
+        "policies/uav_stack.onnx",
+        "policy_flight_stack_mass",
+        "mass=1.2",
+    )?;
     assert_eq!(figure(&ap, "faults"), Some(0.0), "{what}");
     Ok(())
 }
