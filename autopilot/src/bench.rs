@@ -150,7 +150,8 @@ fn ready_link(policy: &Policy, rate_hz: f64) -> Result<(PolicyLink, MavHeader, G
     Ok((link, vehicle, home))
 }
 
-/// `--bench-paced`: ticks one control period apart, the thread asleep in between.
+/// `--bench-paced`: ticks one control period apart, the thread asleep in between (with the
+/// warm-up: asleep until it, then awake until the tick).
 #[derive(Debug, Clone, Copy)]
 pub struct Pace {
     /// Warm up [`crate::scheduler::WARM_UP_LEAD`] before each tick, as the real-time loop does.
@@ -180,6 +181,11 @@ pub fn bench(policy: &mut Policy, ticks: u64, pace: Option<Pace>) -> Result<RunR
                 sleep_until(due - lead);
                 let _ = policy.run(link.policy_input());
                 report.warm_ups += 1;
+                // Awake until the slot, as the loop waits after a warm-up
+                // (`Scheduler::spin_until`).
+                while Instant::now() < due {
+                    std::hint::spin_loop();
+                }
             }
             sleep_until(due);
         }

@@ -652,7 +652,13 @@ impl Driver {
         if let Some(e) = self.end {
             wake = wake.min(e);
         }
-        let mut ev = match self.rx.recv_timeout(wake.saturating_duration_since(now)) {
+        let spin = self.sched.spin_until().is_some_and(|t| t <= wake);
+        let first = if spin {
+            self.spin_for_event(wake)
+        } else {
+            self.rx.recv_timeout(wake.saturating_duration_since(now))
+        };
+        let mut ev = match first {
             Ok(ev) => Some(ev),
             Err(RecvTimeoutError::Timeout) => None,
             Err(RecvTimeoutError::Disconnected) => return Some(ExitReason::Closed),
@@ -664,6 +670,23 @@ impl Driver {
             ev = self.rx.try_recv().ok();
         }
         None
+    }
+
+    /// Polls for an event until `until`, awake ([`Scheduler::spin_until`]).
+    fn spin_for_event(&self, until: Instant) -> Result<Event, RecvTimeoutError> {
+        loop {
+            match self.rx.try_recv() {
+                Ok(ev) => return Ok(ev),
+                Err(mpsc::TryRecvError::Disconnected) => {
+                    return Err(RecvTimeoutError::Disconnected);
+                }
+                Err(mpsc::TryRecvError::Empty) => {}
+            }
+            if Instant::now() >= until {
+                return Err(RecvTimeoutError::Timeout);
+            }
+            std::hint::spin_loop();
+        }
     }
 
     /// Runs a batch when the scheduler says so: in lockstep for every state that waits (a

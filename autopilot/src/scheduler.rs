@@ -141,6 +141,24 @@ impl Scheduler {
         }
     }
 
+    /// Real time, after the warm-up of the next slot: that slot, which the driver waits for
+    /// awake (polling for messages, not asleep) so that the tick starts on a running CPU.
+    /// Measured in flight (`sitl --default-mission --auto-start` + `autopilot --policy
+    /// policies/uav.onnx`, 11 s, 2026-12-24): after the warm-up the thread slept the rest of the
+    /// lead, and on this VM a send after even 100-200 us asleep was slow (output p99 34-55 us
+    /// of a 44-72 us tick p99). Costs at most the lead in CPU per slot (1 % at 50 Hz with 200
+    /// us). None otherwise (lockstep, no warm-up, or not yet warmed).
+    pub fn spin_until(&self) -> Option<Instant> {
+        match self.mode {
+            Mode::FixedRate {
+                next_slot,
+                warmed: true,
+                ..
+            } => Some(next_slot),
+            _ => None,
+        }
+    }
+
     /// What to do at `now`; `ready[i]`: link i has a command due (a state to answer).
     pub fn poll(&mut self, now: Instant, ready: &[bool]) -> Step<'_> {
         let n = self.expected.len();
@@ -368,11 +386,15 @@ mod tests {
         // The driver wakes for the warm-up first, then for the slot.
         assert_eq!(s.poll_timeout(), Some(t0 + p - lead));
         assert_eq!(s.poll(t0 + ms(10), &[true]), Step::Idle);
+        assert_eq!(s.spin_until(), None);
         assert_eq!(s.poll(t0 + p - lead, &[true]), Step::WarmUp);
         assert_eq!(s.poll_timeout(), Some(t0 + p));
+        // From the warm-up to the slot the driver stays awake, and only then.
+        assert_eq!(s.spin_until(), Some(t0 + p));
         // Once per slot, however often the driver polls before it.
         assert_eq!(s.poll(t0 + p - us(100), &[true]), Step::Idle);
         assert_eq!(s.poll(t0 + p, &[true]), Step::Run(&[0]));
+        assert_eq!(s.spin_until(), None);
         s.batch_done(Some(t0 + p + us(20)), &[0]);
         assert_eq!(s.poll_timeout(), Some(t0 + 2 * p - lead));
         // A driver that wakes late for the warm-up, still before the slot, warms up then.
@@ -390,6 +412,7 @@ mod tests {
         assert_eq!(fast.poll_timeout(), Some(t0 + us(1000)));
         let mut ls = Scheduler::lockstep(1).with_warm_up(lead);
         assert_eq!(ls.poll(t0, &[true]), Step::Run(&[0]));
+        assert_eq!(ls.spin_until(), None);
     }
 
     #[test]
