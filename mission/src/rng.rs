@@ -10,8 +10,13 @@
 //! - [`Pcg64`] (PCG-64, MCG variant, M. E. O'Neill, "PCG: A family of simple fast
 //!   space-efficient statistically good algorithms for random number generation", 2014, through
 //!   `rand_pcg`): training's streams (weights, minibatch order, episode starts).
-//! - [`BoxMuller`]: the one normal transform (G. E. P. Box, M. E. Muller, "A note on the
-//!   generation of random normal deviates", Ann. Math. Statist. 29, 1958), both values used.
+//! - [`BoxMuller`]: the normal transform of worlds and training (G. E. P. Box, M. E. Muller, "A
+//!   note on the generation of random normal deviates", Ann. Math. Statist. 29, 1958), both
+//!   values used.
+//! - [`SplitMix64::ziggurat_normal`]: the sensors' normals, by the ziggurat method without
+//!   `sin_cos` (J. A. Doornik, "An Improved Ziggurat Method to Generate Normal Random
+//!   Samples", 2005, its ZIGNOR with 128 blocks; G. Marsaglia, W. W. Tsang, "The Ziggurat
+//!   Method for Generating Random Variables", J. Stat. Software 5(8), 2000).
 //!
 //! Each generator keeps the draws it has always made, so worlds, sensor noise and trained
 //! policies are bit-identical to those of earlier versions.
@@ -44,6 +49,41 @@ impl BoxMuller {
         r * c
     }
 }
+
+/// Blocks of the ziggurat (Doornik's ZIGNOR: 128, with the R and V below).
+const ZIG_BLOCKS: usize = 128;
+/// Where the tail starts: the right edge of the base block (ZIGNOR_R).
+const ZIG_R: f64 = 3.442619855899;
+/// The area of each block, the tail included in the base one (ZIGNOR_V).
+const ZIG_V: f64 = 9.91256303526217e-3;
+
+/// The ziggurat's tables: `x[i]`, block i's right edge (x[0] = V / f(R), wider than R so the
+/// base block's rectangle has area V with the tail; x[128] = 0), and `r[i] = x[i+1] / x[i]`,
+/// the part of block i under the block above (a sample there is accepted at once).
+struct ZigTables {
+    x: [f64; ZIG_BLOCKS + 1],
+    r: [f64; ZIG_BLOCKS],
+}
+
+/// Doornik's `zigNorInit`: with f(x) = exp(-x^2 / 2), x[i] = sqrt(-2 ln(V / x[i-1] + f(x[i-1]))).
+fn zig_tables() -> ZigTables {
+    let mut x = [0.0; ZIG_BLOCKS + 1];
+    let mut f = (-0.5 * ZIG_R * ZIG_R).exp();
+    x[0] = ZIG_V / f;
+    x[1] = ZIG_R;
+    for i in 2..ZIG_BLOCKS {
+        x[i] = (-2.0 * (ZIG_V / x[i - 1] + f).ln()).sqrt();
+        f = (-0.5 * x[i] * x[i]).exp();
+    }
+    x[ZIG_BLOCKS] = 0.0;
+    let mut r = [0.0; ZIG_BLOCKS];
+    for i in 0..ZIG_BLOCKS {
+        r[i] = x[i + 1] / x[i];
+    }
+    ZigTables { x, r }
+}
+
+static ZIG: std::sync::LazyLock<ZigTables> = std::sync::LazyLock::new(zig_tables);
 
 /// SplitMix64 with the draws worlds, missions and sensor noise make.
 #[derive(Debug, Clone)]
@@ -98,7 +138,41 @@ impl SplitMix64 {
         self.unit() < p
     }
 
-    /// Standard normal; both uniforms from (0, 1] (the sensor noise stream).
+    /// Standard normal by the ziggurat (Doornik's `DRanNormalZig`): one draw gives the sign and
+    /// size (its top 53 bits, uniform in [-1, 1)) and the block (its low 7 bits); 98.8 % of
+    /// samples end there, with no `ln`, `exp` or `sin_cos` (glibc's `sincos` was 10 % of a
+    /// 255-vehicle sitl's time, the sensors' Box-Muller normals). The wedges and the tail
+    /// (Marsaglia's method beyond R) take more draws. The sensors' stream.
+    pub fn ziggurat_normal(&mut self) -> f64 {
+        let z = &*ZIG;
+        loop {
+            let bits = self.next_u64();
+            let u = 2.0 * unit_from(bits) - 1.0;
+            let i = (bits & 0x7F) as usize;
+            if u.abs() < z.r[i] {
+                return u * z.x[i];
+            }
+            if i == 0 {
+                // The tail beyond R: x = -ln(u1) / R, kept when -2 ln(u2) >= x^2.
+                loop {
+                    let x = self.unit_nonzero().ln() / ZIG_R;
+                    let y = self.unit_nonzero().ln();
+                    if -2.0 * y >= x * x {
+                        return if u < 0.0 { x - ZIG_R } else { ZIG_R - x };
+                    }
+                }
+            }
+            // A wedge: accept under the density between the block's two edges.
+            let x = u * z.x[i];
+            let f0 = (-0.5 * (z.x[i] * z.x[i] - x * x)).exp();
+            let f1 = (-0.5 * (z.x[i + 1] * z.x[i + 1] - x * x)).exp();
+            if f1 + self.unit() * (f0 - f1) < 1.0 {
+                return x;
+            }
+        }
+    }
+
+    /// Standard normal by Box-Muller; both uniforms from (0, 1] (worlds and tests).
     pub fn normal(&mut self) -> f64 {
         let mut normal = std::mem::take(&mut self.normal);
         let z = normal.sample(|| {
@@ -222,6 +296,53 @@ mod tests {
             assert!(mean.abs() < 0.01, "mean {mean}");
             assert!((var - 1.0).abs() < 0.02, "var {var}");
         }
+    }
+
+    #[test]
+    fn the_ziggurat_follows_the_normal_distribution() {
+        // The tables close: the top block ends at 0, each block is narrower than the one below.
+        let z = &*ZIG;
+        assert!(z.x[ZIG_BLOCKS - 1] > 0.0 && z.x[ZIG_BLOCKS - 1] < 0.3);
+        assert!(z.x.windows(2).all(|w| w[1] < w[0]));
+        let n = 2_000_000;
+        let mut g = SplitMix64::new(11);
+        let xs: Vec<f64> = (0..n).map(|_| g.ziggurat_normal()).collect();
+        let (mean, var) = moments(&xs);
+        // Standard errors: 1/sqrt(n) = 7e-4 for the mean, sqrt(2/n) = 1e-3 for the variance.
+        assert!(mean.abs() < 0.004, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.006, "var {var}");
+        // The CDF at points inside the blocks, across the wedges and in the tail, against
+        // Phi (Abramowitz and Stegun, table 26.1); standard error at most 3.5e-4.
+        for (at, phi) in [
+            (-3.0, 0.001_349_898),
+            (-2.0, 0.022_750_132),
+            (-1.0, 0.158_655_254),
+            (-0.5, 0.308_537_539),
+            (0.0, 0.5),
+            (0.5, 0.691_462_461),
+            (1.0, 0.841_344_746),
+            (1.5, 0.933_192_799),
+            (2.5, 0.993_790_335),
+            (3.0, 0.998_650_102),
+        ] {
+            let below = xs.iter().filter(|&&x| x < at).count() as f64 / n as f64;
+            assert!(
+                (below - phi).abs() < 0.0018,
+                "P(z < {at}) = {below}, Phi {phi}"
+            );
+        }
+        // The tail beyond R: P(|z| > 3.4426) = 5.76e-4, about 1,150 of 2 M (sd 34).
+        let tail = xs.iter().filter(|x| x.abs() > ZIG_R).count();
+        assert!((1_000..1_310).contains(&tail), "{tail} beyond R");
+        // Its shape: E[|z| | |z| > R] = phi(R) / (1 - Phi(R)) = 3.697 (sd about 0.25 each, so a
+        // standard error of 0.008 over ~1,150).
+        let beyond: Vec<f64> = xs.iter().map(|x| x.abs()).filter(|&x| x > ZIG_R).collect();
+        let m = beyond.iter().sum::<f64>() / beyond.len() as f64;
+        assert!((m - 3.697).abs() < 0.035, "mean beyond R {m}");
+        assert!(xs.iter().all(|x| x.is_finite()));
+        // Seeded.
+        let mut h = SplitMix64::new(11);
+        assert!(xs[..1000].iter().all(|&x| x == h.ziggurat_normal()));
     }
 
     #[test]

@@ -268,8 +268,11 @@ fn fly_with_policy() -> (u64, u64, u64) {
 /// the PARAM_VALUEs' count and indices changed, nothing else; the same steps, the same gates (0xa69d_35f8_b142_394f, 49,245 steps). The estimator (issue 17) then put
 /// sensor noise into the flight: the own controller, the navigator, the land detector and the
 /// telemetry read the estimate fused from noisy, biased, delayed sensors instead of the true
-/// state, so the flight itself changed: 49,102 steps, the same 11 gates.
-const GOLDEN: (u64, u64, u64) = (0xe640_8fe6_3ffc_2d11, 49_102, 11);
+/// state, so the flight itself changed: 49,102 steps, the same 11 gates
+/// (0xe640_8fe6_3ffc_2d11). The sensors then drew their normals by the ziggurat instead of
+/// Box-Muller (issue 19: `sincos` was 10 % of a 255-vehicle fleet's time): the same
+/// distribution, other values, so another noisy flight: 49,422 steps, the same 11 gates.
+const GOLDEN: (u64, u64, u64) = (0xc993_df9f_a7ba_a057, 49_422, 11);
 
 #[test]
 fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
@@ -284,8 +287,10 @@ fn lockstep_default_mission_flight_hashes_to_the_golden_digest() {
 /// bytes only: the same steps, flown by the policy (0xec1a_1120_dac9_87b4, 27,847 by the policy).
 /// Issue 17's battery sag slowed the own controller's full-throttle take-off: the policy takes
 /// over 8 steps later (0x2a23_c0ba_66d7_6fc5). The estimator (issue 17): HIL_STATE_QUATERNION carries
-/// the estimate and the own controller flies the climb on it: the policy takes over 32 steps later.
-const GOLDEN_POLICY: (u64, u64, u64) = (0x2e1e_fee7_8079_471f, 30_000, 27_807);
+/// the estimate and the own controller flies the climb on it: the policy takes over 32 steps later
+/// (0x2e1e_fee7_8079_471f). The sensors' ziggurat normals (see [`GOLDEN`]): another noisy
+/// climb, the policy takes over 104 steps later.
+const GOLDEN_POLICY: (u64, u64, u64) = (0xd4f5_f27b_bde7_22f2, 30_000, 27_703);
 
 #[test]
 fn lockstep_policy_flight_hashes_to_the_golden_digest() {

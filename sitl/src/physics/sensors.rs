@@ -191,14 +191,19 @@ pub fn earth_field_ned_gauss() -> Vector3<f64> {
 }
 
 /// The sensors' generator: the workspace's SplitMix64 (`mission::rng`) on a seed offset from the
-/// world's, both Box-Muller uniforms from (0, 1]; portable and bit-reproducible.
+/// world's, its normals by the ziggurat ([`Rng::ziggurat_normal`]); portable and
+/// bit-reproducible.
 fn sensor_rng(seed: u64) -> Rng {
     Rng::new(seed ^ 0x5EED_5E75_0A5E_5EED)
 }
 
 /// Three independent normals scaled by `sigma`.
 fn normal3(rng: &mut Rng, sigma: f64) -> Vector3<f64> {
-    Vector3::new(rng.normal(), rng.normal(), rng.normal()) * sigma
+    Vector3::new(
+        rng.ziggurat_normal(),
+        rng.ziggurat_normal(),
+        rng.ziggurat_normal(),
+    ) * sigma
 }
 
 /// First-order Gauss-Markov step of a bias b over dt: b' = b - b dt / tau + sigma_rw sqrt(dt) n
@@ -295,22 +300,22 @@ impl Sensors {
         let n = self.noise;
         let dt = dt_s.max(1e-6);
         let rw = Vector3::new(
-            n.gps_xy_random_walk * self.rng.normal(),
-            n.gps_xy_random_walk * self.rng.normal(),
-            n.gps_z_random_walk * self.rng.normal(),
+            n.gps_xy_random_walk * self.rng.ziggurat_normal(),
+            n.gps_xy_random_walk * self.rng.ziggurat_normal(),
+            n.gps_z_random_walk * self.rng.ziggurat_normal(),
         ) * dt.sqrt();
         let decay = (dt / n.gps_correlation_time_s.max(dt)).min(1.0);
         self.gps_error_m = self.gps_error_m * (1.0 - decay) + rw;
         let white = 1.0 / dt.sqrt();
         let pos_noise = Vector3::new(
-            n.gps_xy_noise_density * white * self.rng.normal(),
-            n.gps_xy_noise_density * white * self.rng.normal(),
-            n.gps_z_noise_density * white * self.rng.normal(),
+            n.gps_xy_noise_density * white * self.rng.ziggurat_normal(),
+            n.gps_xy_noise_density * white * self.rng.ziggurat_normal(),
+            n.gps_z_noise_density * white * self.rng.ziggurat_normal(),
         );
         let vel_noise = Vector3::new(
-            n.gps_vxy_noise_density * self.rng.normal(),
-            n.gps_vxy_noise_density * self.rng.normal(),
-            n.gps_vz_noise_density * self.rng.normal(),
+            n.gps_vxy_noise_density * self.rng.ziggurat_normal(),
+            n.gps_vxy_noise_density * self.rng.ziggurat_normal(),
+            n.gps_vz_noise_density * self.rng.ziggurat_normal(),
         );
         // Reported accuracy: the stationary sigma of the error process, at least PX4's
         // simulated receiver's 0.3 m / 0.4 m (SensorGpsSim).
@@ -328,7 +333,7 @@ impl Sensors {
     /// A barometer sample of `state`.
     pub fn baro(&mut self, state: &State) -> BaroSample {
         let alt = self.home_alt_amsl_m - state.pos_ned_m.z
-            + self.noise.baro_alt_noise_m * self.rng.normal();
+            + self.noise.baro_alt_noise_m * self.rng.ziggurat_normal();
         BaroSample {
             abs_pressure_pa: isa_pressure_pa(alt),
             pressure_alt_m: alt,

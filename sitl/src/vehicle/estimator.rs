@@ -850,6 +850,19 @@ mod tests {
         a.angle_to(b).to_degrees()
     }
 
+    /// The attitude of an estimate with PX4 SITL's noise in hover: the tilt within what the
+    /// accelerometer's turn-on bias hides (0.196 m/s^2 per axis: 1.15 deg per sigma, 3 sigma
+    /// 3.4 deg), the heading within 5 deg (hovering for a minute, seeds 1-60: at most 4.3 deg).
+    fn assert_attitude_close(e: &Estimate, s: &State, what: &str) {
+        let z = Vector3::z();
+        let tilt = (e.att * z).angle(&(s.att * z)).to_degrees();
+        let (_, _, yaw_e) = e.att.euler_angles();
+        let (_, _, yaw_s) = s.att.euler_angles();
+        let heading = (yaw_e - yaw_s).to_degrees().abs();
+        assert!(tilt < 3.4, "{what}: tilt error {tilt} deg");
+        assert!(heading < 5.0, "{what}: heading error {heading} deg");
+    }
+
     fn hovering() -> State {
         State::hovering(
             &Preset::builtin("px4_quad").unwrap(),
@@ -919,11 +932,12 @@ mod tests {
 
     #[test]
     fn converges_from_the_aligned_start_with_px4_noise() {
-        // Hover, default noise: the attitude within the tilt an accelerometer bias of
-        // 0.2 m/s^2 hides (1.2 deg) plus the heading noise, the position within the GPS error.
+        // Hover, default noise, 20 seeds: the attitude as `assert_attitude_close`, the position
+        // within the GPS error.
         let q = quad();
         let s = hovering();
-        for seed in 1..=5 {
+        let mut errors = Vec::new();
+        for seed in 1..=20 {
             let mut sens = Sensors::new(SensorNoise::default(), seed, HOME_ALT_M);
             let mut est = est();
             // Align (hovering still, the accelerometer reads one g), then hover for a minute.
@@ -949,14 +963,17 @@ mod tests {
                 Vector3::zeros(),
             );
             let e = est.estimate();
-            let att = att_err_deg(&e.att, &s.att);
             let pos = (e.pos_ned_m - s.pos_ned_m).norm();
-            assert!(att < 2.5, "seed {seed}: attitude error {att} deg");
+            assert_attitude_close(&e, &s, &format!("seed {seed}"));
+            errors.push(att_err_deg(&e.att, &s.att));
             assert!(pos < 2.0, "seed {seed}: position error {pos} m");
             // GPS velocity noise: 0.2 m/s horizontal, 0.4 m/s vertical per fix.
             assert!(e.vel_ned_m_s.norm() < 0.5, "seed {seed}: {e:?}");
             assert!(e.omega_frd_rad_s.norm() < 0.05, "seed {seed}: {e:?}");
         }
+        // Typically much closer: the median attitude error within 2 deg (1.5 over seeds 1-20).
+        errors.sort_by(f64::total_cmp);
+        assert!(errors[10] < 2.0, "median attitude error {} deg", errors[10]);
     }
 
     #[test]
@@ -1130,6 +1147,6 @@ mod tests {
         );
         let e = est.estimate();
         assert!((e.pos_ned_m - s.pos_ned_m).norm() < 2.0, "{e:?}");
-        assert!(att_err_deg(&e.att, &s.att) < 3.0, "{e:?}");
+        assert_attitude_close(&e, &s, "after the bad samples");
     }
 }
