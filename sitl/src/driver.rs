@@ -330,28 +330,103 @@ fn step_vehicles(
         Pacing::Lockstep { .. } | Pacing::Speed(_) => 20_000,
     };
     let max_steps = (chunk_us / step_us).max(1) as usize;
+    let may_step = |v: &mut Vehicle| {
+        target.is_none_or(|t| v.sim_us() + v.step_us() <= t)
+            && end_sim_us.is_none_or(|e| v.sim_us() < e)
+            && v.can_step(wall_us)
+    };
     let step_all = |v: &mut Vehicle| {
         for _ in 0..max_steps {
-            if let Some(t) = target
-                && v.sim_us() + v.step_us() > t
-            {
-                break;
-            }
-            if let Some(e) = end_sim_us
-                && v.sim_us() >= e
-            {
-                break;
-            }
-            if !v.can_step(wall_us) {
+            if !may_step(v) {
                 break;
             }
             v.step();
         }
     };
-    if vehicles.len() > 1 {
-        vehicles.par_iter_mut().for_each(step_all);
-    } else {
+    if vehicles.len() == 1 {
         vehicles.iter_mut().for_each(step_all);
+        return;
+    }
+    let same_body = vehicles
+        .windows(2)
+        .all(|w| w[0].physics() == w[1].physics());
+    if !same_body {
+        vehicles.par_iter_mut().for_each(step_all);
+        return;
+    }
+    // One body for all: the physics of each group's vehicles is stepped together, four
+    // vehicles side by side (`Quadcopter::step_slots`, the same bits as one at a time). perf of
+    // a 255-vehicle fleet: the one-vehicle RK4 step was a third of the time.
+    // Groups small enough for every thread to get several (a fleet of 16 in one group ran on
+    // one core: 324x -> 274x), large enough for the lanes.
+    let size = (vehicles.len() / (4 * rayon::current_num_threads())).clamp(4, BATCH_GROUP);
+    vehicles
+        .par_chunks_mut(size)
+        .for_each(|group| step_group(group, max_steps, &may_step));
+}
+
+/// The most vehicles of one [`step_vehicles`] task whose physics is stepped together.
+const BATCH_GROUP: usize = 16;
+
+/// Up to `max_steps` steps of each vehicle of `group` (all with one body), as far as
+/// `may_step` lets each: the vehicles in step, their physics in one batch per step. A vehicle
+/// that may not step stays out for the rest of the turn, as it would stepping alone.
+fn step_group(
+    group: &mut [Vehicle],
+    max_steps: usize,
+    may_step: &(impl Fn(&mut Vehicle) -> bool + Sync),
+) {
+    let Some(first) = group.first() else {
+        return;
+    };
+    let (quad, fixed) = first.physics();
+    let (quad, fixed) = (quad.clone(), *fixed);
+    let mut out = [false; BATCH_GROUP];
+    let mut members = [0usize; BATCH_GROUP];
+    let mut cmds = [[0.0f64; 4]; BATCH_GROUP];
+    for _ in 0..max_steps {
+        let mut n = 0;
+        for (i, v) in group.iter_mut().enumerate() {
+            if out[i] {
+                continue;
+            }
+            if !may_step(v) {
+                out[i] = true;
+                continue;
+            }
+            members[n] = i;
+            cmds[n] = v.step_begin();
+            n += 1;
+        }
+        if n == 0 {
+            return;
+        }
+        quad.step_slots(
+            &mut Members {
+                group: &mut *group,
+                members: &members[..n],
+            },
+            &cmds[..n],
+            &fixed,
+        );
+        for &i in &members[..n] {
+            group[i].step_end();
+        }
+    }
+}
+
+/// The states of a group's vehicles in step, for the batched physics.
+struct Members<'a> {
+    group: &'a mut [Vehicle],
+    members: &'a [usize],
+}
+
+impl crate::physics::StateSlots for Members<'_> {
+    fn slots(&self) -> usize {
+        self.members.len()
+    }
+    fn slot(&mut self, i: usize) -> &mut crate::physics::State {
+        self.group[self.members[i]].state_mut()
     }
 }
 
@@ -633,6 +708,80 @@ mod tests {
         // The partner talking is not a second entry.
         peers.heard(addr(14550), 9000);
         assert_eq!(peers.targets(9000).filter(|a| *a == addr(14550)).count(), 1);
+    }
+
+    /// A lockstep fleet of `n` on the default open mission, armed and started, with noise.
+    fn fleet(n: usize) -> Vec<Vehicle> {
+        use mission::{PX4_SITL_HOME, World, WorldKind};
+        let world = World::generate(WorldKind::Open, 1);
+        let mission = world.default_mission().unwrap();
+        let pads = crate::fleet::start_positions(&world, n).unwrap();
+        let preset = crate::physics::Preset::load(crate::physics::DEFAULT_PRESET).unwrap();
+        pads.iter()
+            .enumerate()
+            .map(|(i, pad)| {
+                let mut c = crate::vehicle::Config::new(
+                    u8::try_from(1 + i).unwrap(),
+                    preset.clone(),
+                    world.clone(),
+                    PX4_SITL_HOME,
+                );
+                c.start_ned_m = *pad;
+                c.seed = 1000 + i as u64;
+                c.mission = Some(mission.clone());
+                c.lockstep = true;
+                let mut v = Vehicle::new(c);
+                v.arm_and_start_mission().unwrap();
+                v
+            })
+            .collect()
+    }
+
+    fn bits(s: &crate::physics::State) -> Vec<u64> {
+        let mut b: Vec<u64> = s
+            .pos_ned_m
+            .iter()
+            .chain(s.vel_ned_m_s.iter())
+            .map(|x| x.to_bits())
+            .collect();
+        b.extend(
+            s.att
+                .coords
+                .iter()
+                .chain(s.omega_frd_rad_s.iter())
+                .map(|x| x.to_bits()),
+        );
+        b.extend(s.rotor_speed_rad_s.iter().map(|x| x.to_bits()));
+        b.push(u64::from(s.on_ground));
+        b.push(s.touchdown_speed_m_s.to_bits());
+        b
+    }
+
+    #[test]
+    fn a_fleet_stepped_in_batches_is_each_vehicle_stepped_alone_to_the_bit() {
+        // 21 vehicles: a full group of 16 and one of 5 (the batch's lanes, four at a time, and
+        // a remainder), on the ground then climbing (the batch steps vehicles on the ground one
+        // at a time).
+        let mut batched = fleet(21);
+        let mut alone = fleet(21);
+        let pacing = Pacing::Lockstep { max_speed: None };
+        let mut turns = 0;
+        while batched[0].sim_us() < 20_000_000 {
+            let wall = batched[0].sim_us();
+            step_vehicles(&mut batched, pacing, wall, 1000, Some(20_000_000));
+            for v in &mut alone {
+                while v.sim_us() < batched[0].sim_us() {
+                    v.step();
+                }
+            }
+            turns += 1;
+        }
+        assert!(turns > 100, "{turns} turns");
+        for (i, (a, b)) in batched.iter().zip(&alone).enumerate() {
+            assert_eq!(a.sim_us(), b.sim_us(), "vehicle {i}");
+            assert_eq!(bits(a.state()), bits(b.state()), "vehicle {i}");
+            assert!(a.state().pos_ned_m.z < -1.0, "vehicle {i} is flying");
+        }
     }
 
     #[test]

@@ -72,7 +72,7 @@ pub struct FixedStep {
 
 /// A simulated quadcopter. Immutable: all state lives in [`State`], so one `Quadcopter`
 /// steps any number of vehicles (see [`super::batch`]).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Quadcopter {
     preset: Preset,
     kind: ModelKind,

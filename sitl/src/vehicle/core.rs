@@ -209,6 +209,8 @@ pub struct Vehicle {
     fixed: crate::physics::FixedStep,
     state: State,
     prev_pos: Vector3<f64>,
+    /// On the ground before the step in progress (set by `step_begin`).
+    was_on_ground: bool,
     sensors: Sensors,
     /// The state estimator (`estimation`, `vehicle::estimator`) and its output as a state:
     /// what the controllers, the navigator, the land detector and the telemetry read.
@@ -350,6 +352,7 @@ impl Vehicle {
             fixed: quad.fixed_step(step_us as f64 * 1e-6),
             quad,
             prev_pos: state.pos_ned_m,
+            was_on_ground: state.on_ground,
             est_state: state,
             state,
             sensors,
@@ -738,6 +741,23 @@ impl Vehicle {
 
     /// Advances the simulation by one physics step (`step_us`).
     pub fn step(&mut self) {
+        let cmd = self.step_begin();
+        self.quad.step_fixed(&mut self.state, &cmd, &self.fixed);
+        self.step_end();
+    }
+
+    /// The vehicle's body and step: vehicles whose bodies and steps compare equal can have
+    /// their physics stepped together (the driver's batch, `Quadcopter::step_slots`).
+    pub(crate) fn physics(&self) -> (&Quadcopter, &crate::physics::FixedStep) {
+        (&self.quad, &self.fixed)
+    }
+
+    /// [`Self::step`] with the physics done by the caller: `step_begin` gives the motor command,
+    /// the caller steps [`Self::state_mut`] with `Quadcopter::step_fixed` (or a batch of
+    /// vehicles with `Quadcopter::step_slots`, which gives the same bits) with
+    /// [`Self::physics`], then calls [`Self::step_end`]. The fleet's driver batches the
+    /// physics of its vehicles this way.
+    pub(crate) fn step_begin(&mut self) -> [f64; 4] {
         let dt = self.step_us as f64 * 1e-6;
         let wall = self.wall_us;
 
@@ -763,10 +783,21 @@ impl Vehicle {
         let cmd = self.at_battery_voltage(cmd);
         self.wind.update(&mut self.state, dt);
 
-        // Physics.
+        // The physics follows (the caller's), from here.
         self.prev_pos = self.state.pos_ned_m;
-        let was_on_ground = self.state.on_ground;
-        self.quad.step_fixed(&mut self.state, &cmd, &self.fixed);
+        self.was_on_ground = self.state.on_ground;
+        cmd
+    }
+
+    /// The vehicle state the physics steps between [`Self::step_begin`] and
+    /// [`Self::step_end`].
+    pub(crate) fn state_mut(&mut self) -> &mut State {
+        &mut self.state
+    }
+
+    /// The rest of a step after its physics (see [`Self::step_begin`]).
+    pub(crate) fn step_end(&mut self) {
+        let was_on_ground = self.was_on_ground;
         self.sim_us += self.step_us;
         self.step_count += 1;
         self.stats.steps += 1;
