@@ -84,9 +84,26 @@ pub fn subscribe(msg_id: u16, name: &str) -> Vec<u8> {
 
 /// 'D', logged data of subscription `msg_id` (its fields in format order).
 pub fn data(msg_id: u16, fields: &[u8]) -> Vec<u8> {
-    let mut body = msg_id.to_le_bytes().to_vec();
-    body.extend_from_slice(fields);
-    message(b'D', &body)
+    let mut b = Vec::new();
+    data_into(&mut b, msg_id, &[fields]);
+    b
+}
+
+/// [`data`] appended to `out`, its fields given in parts (the logger's samples: no
+/// allocation once `out` has grown to a sample's size).
+pub fn data_into(out: &mut Vec<u8>, msg_id: u16, fields: &[&[u8]]) {
+    let len: usize = 2 + fields.iter().map(|f| f.len()).sum::<usize>();
+    // A data message is a few dozen bytes; never more than a message can say.
+    let len = u16::try_from(len).unwrap_or(u16::MAX);
+    out.extend_from_slice(&len.to_le_bytes());
+    out.push(b'D');
+    out.extend_from_slice(&msg_id.to_le_bytes());
+    let mut left = usize::from(len) - 2;
+    for f in fields {
+        let f = &f[..f.len().min(left)];
+        out.extend_from_slice(f);
+        left -= f.len();
+    }
 }
 
 /// 'L', a logged string: level ('0' emergency .. '7' debug, as the Linux kernel's), time (us).

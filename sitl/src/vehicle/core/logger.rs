@@ -90,6 +90,8 @@ const TOPICS: [Topic; 4] = [
 /// The log being written.
 struct Writer {
     out: BufWriter<File>,
+    /// A sample's bytes before they are written (kept to be reused).
+    scratch: Vec<u8>,
     path: PathBuf,
     next_sample_us: u64,
 }
@@ -252,8 +254,20 @@ impl Vehicle {
             .and_then(|l| l.writer.as_ref())
             .is_some_and(|w| self.sim_us >= w.next_sample_us);
         if due {
-            let bytes = self.log_sample();
+            // The writer's scratch, taken for the sample and given back (no allocation per
+            // sample: with 255 vehicles the samples' small vectors were 4 % of sitl's time).
+            let mut bytes = self
+                .flight_log
+                .as_mut()
+                .and_then(|l| l.writer.as_mut())
+                .map(|w| std::mem::take(&mut w.scratch))
+                .unwrap_or_default();
+            bytes.clear();
+            self.log_sample(&mut bytes);
             self.log_write(&bytes, SAMPLE_PERIOD_US);
+            if let Some(w) = self.flight_log.as_mut().and_then(|l| l.writer.as_mut()) {
+                w.scratch = bytes;
+            }
         }
         if !armed && let Some(w) = self.flight_log.as_mut().and_then(|l| l.writer.take()) {
             let mut out = w.out;
@@ -319,6 +333,7 @@ impl Vehicle {
         if let Some(log) = self.flight_log.as_mut() {
             log.writer = Some(Writer {
                 out: BufWriter::new(file),
+                scratch: Vec::new(),
                 path,
                 next_sample_us: self.sim_us,
             });
@@ -327,42 +342,40 @@ impl Vehicle {
         self.statustext(MavSeverity::MAV_SEVERITY_INFO, &format!("[logger] {name}"));
     }
 
-    /// One sample of every topic.
-    fn log_sample(&self) -> Vec<u8> {
+    /// One sample of every topic, appended to `b`.
+    fn log_sample(&self, b: &mut Vec<u8>) {
         let t = self.sim_us.to_le_bytes();
         let s = &self.est_state;
-        let mut b = Vec::new();
-        let mut lp = t.to_vec();
-        for x in [
+        let mut lp = [0u8; 24];
+        for (k, x) in [
             s.pos_ned_m.x,
             s.pos_ned_m.y,
             s.pos_ned_m.z,
             s.vel_ned_m_s.x,
             s.vel_ned_m_s.y,
             s.vel_ned_m_s.z,
-        ] {
-            lp.extend_from_slice(&(x as f32).to_le_bytes());
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            lp[4 * k..4 * k + 4].copy_from_slice(&(x as f32).to_le_bytes());
         }
-        b.extend(ulog::data(0, &lp));
+        ulog::data_into(b, 0, &[&t, &lp]);
         let q = s.att.quaternion();
-        let mut att = t.to_vec();
+        let mut att = [0u8; 16];
         // PX4's q: w, x, y, z, body FRD to NED, as `att`.
-        for x in [q.w, q.i, q.j, q.k] {
-            att.extend_from_slice(&(x as f32).to_le_bytes());
+        for (k, x) in [q.w, q.i, q.j, q.k].into_iter().enumerate() {
+            att[4 * k..4 * k + 4].copy_from_slice(&(x as f32).to_le_bytes());
         }
-        b.extend(ulog::data(1, &att));
+        ulog::data_into(b, 1, &[&t, &att]);
         // arming_state: PX4's vehicle_status ARMING_STATE_DISARMED 1, ARMED 2.
-        let mut st = t.to_vec();
-        st.push(if self.commander.armed { 2 } else { 1 });
         let (main, sub) = self.commander.mode.main_sub();
-        st.extend_from_slice(&[main, sub]);
-        b.extend(ulog::data(2, &st));
+        let st = [if self.commander.armed { 2 } else { 1 }, main, sub];
+        ulog::data_into(b, 2, &[&t, &st]);
         let bat = self.battery.last();
-        let mut bs = t.to_vec();
-        bs.extend_from_slice(&(bat.voltage_v as f32).to_le_bytes());
-        bs.extend_from_slice(&(bat.remaining as f32).to_le_bytes());
-        b.extend(ulog::data(3, &bs));
-        b
+        let v = (bat.voltage_v as f32).to_le_bytes();
+        let r = (bat.remaining as f32).to_le_bytes();
+        ulog::data_into(b, 3, &[&t, &v, &r]);
     }
 
     fn log_write(&mut self, bytes: &[u8], advance_us: u64) {
