@@ -11,6 +11,11 @@ and writes a Markdown table with --table FILE.
 Usage: scripts/robustness.py [--first 1] [--last 20] [--worlds open,urban]
        [--only stock,mass+20] [--policy policies/uav.onnx] [--jobs 2] [--table FILE]
 
+Each success rate comes with its 95 % Wilson score interval (`*_success_ci95_*` lines, and a
+column of the table): with 20 seeds one mission is 5 points and 19 of 20 is 0.76-0.99, so
+policies within a mission or two of each other are not told apart; seeds 1-100 narrow 95 of
+100 to 0.89-0.98.
+
 Every perturbation but `estimator-noise` flies with ideal sensors (`--no-noise`), so that each
 row shows one perturbation; `estimator-noise` is sitl's default sensors (PX4 SITL's noise)
 through the vehicle's estimator.
@@ -122,6 +127,19 @@ def pair(world, seed, name, policy):
     }
 
 
+def wilson(k, n, z=1.96):
+    """The Wilson score interval of k successes in n trials (E. B. Wilson, "Probable
+    inference, the law of succession, and statistical inference", JASA 22, 1927), z = 1.96 for
+    95 %: (lo, hi)."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * ((p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--first", type=int, default=1)
@@ -163,6 +181,9 @@ def main():
             key = f"{n}_{w}"
             print(f"policy_success_{key}: {len(po) / k:.2f}")
             print(f"baseline_success_{key}: {len(bo) / k:.2f}")
+            for who, ok in (("policy", len(po)), ("baseline", len(bo))):
+                lo, hi = wilson(ok, k)
+                print(f"{who}_success_ci95_{key}: {lo:.2f}-{hi:.2f}")
             print(f"policy_time_{key}: {pt:.2f} s")
             print(f"baseline_time_{key}: {bt:.2f} s")
             print(f"policy_crashes_{key}: {pc} of {k}")
@@ -171,12 +192,13 @@ def main():
     print(f"bench_wall_s: {time.time() - t0:.0f} s")
     if a.table:
         with open(a.table, "w") as f:
-            f.write(f"| perturbation | world | policy success | policy time | policy crashes "
-                    f"| baseline success | baseline time | baseline crashes |\n")
-            f.write("|---|---|---|---|---|---|---|---|\n")
+            f.write(f"| perturbation | world | policy success | policy 95 % interval | policy time "
+                    f"| policy crashes | baseline success | baseline time | baseline crashes |\n")
+            f.write("|---|---|---|---|---|---|---|---|---|\n")
             for (n, w, k, po, pt, pc, bo, bt, bc) in rows:
-                f.write(f"| {n} | {w} | {po}/{k} | {pt:.2f} s | {pc} | {bo}/{k} | {bt:.2f} s "
-                        f"| {bc} |\n")
+                lo, hi = wilson(po, k)
+                f.write(f"| {n} | {w} | {po}/{k} | {lo:.2f}-{hi:.2f} | {pt:.2f} s | {pc} "
+                        f"| {bo}/{k} | {bt:.2f} s | {bc} |\n")
 
 
 if __name__ == "__main__":
