@@ -163,10 +163,12 @@ fn one_autopilot_process_flies_a_fleet_with_batched_inference() -> Result<()> {
 /// and is flown by the policy; none is left on its pad. Counts only, no speed: the figures of
 /// this run are `make bench`'s (`fleet255_*`).
 ///
-/// Two vehicles of the outermost ring (sysids 236 and 244, 24 m from home) are put down by
-/// the shipped policy, which was trained from starts near home; the own controller flies all
-/// 255 (README, "Several vehicles"). The bound is that known count, so that any further crash
-/// fails.
+/// Four vehicles of the outer rings, all west of home (sysids 196, 221, 236 and 244, 21-28 m
+/// out; a `--tlog` of this run's STATUSTEXTs names them), are put down by the shipped policy,
+/// which was trained from starts near home; the own controller flies all 255 (README, "Several
+/// vehicles"). With the sensors' Box-Muller noise it was two of them (236 and 244); the
+/// ziggurat's other noise values put down 196 and 221 too. The bound is that known count, so
+/// that any further crash fails.
 #[test]
 fn one_autopilot_flies_255_vehicles_of_one_sitl() -> Result<()> {
     let n: u16 = 255;
@@ -205,7 +207,7 @@ fn one_autopilot_flies_255_vehicles_of_one_sitl() -> Result<()> {
     let airborne = figure(&out, "vehicles_airborne").unwrap_or(0.0);
     let crashes = figure(&out, "crashes").unwrap_or(f64::INFINITY);
     assert_eq!(airborne + crashes, n, "a vehicle stayed on its pad: {what}");
-    assert!(crashes <= 2.0, "{what}");
+    assert!(crashes <= 4.0, "{what}");
     // One inference served many vehicles.
     let ticks = figure(&ap_out, "ticks").unwrap_or(0.0);
     let inferences = figure(&ap_out, "inferences").unwrap_or(f64::INFINITY);
