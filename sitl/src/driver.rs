@@ -21,6 +21,7 @@ use rayon::prelude::*;
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
+use crate::physics::{FixedStep, Quadcopter};
 use crate::vehicle::{Link, Vehicle, VehicleStats};
 
 /// How the simulation is paced against the wall clock.
@@ -163,6 +164,9 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         .map(|d| d.as_micros() as u64)
         .unwrap_or(0);
     let step_us = vehicles.first().map(|v| v.step_us()).unwrap_or(1000);
+    // Bodies never change after the vehicles are built: whether the fleet's physics can be
+    // batched is decided once.
+    let body = shared_body(&vehicles);
     let end_sim_us = cfg.duration_s.map(|s| (s * 1e6) as u64);
     // SIGINT/SIGTERM set the flag and wake the wait. The flag is what a busy loop (lockstep
     // vehicles that can always step, which never reach the wait) sees: it stops within one
@@ -191,7 +195,14 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         }
 
         // Physics.
-        step_vehicles(&mut vehicles, cfg.pacing, wall_us, step_us, end_sim_us);
+        step_vehicles(
+            &mut vehicles,
+            body.as_ref(),
+            cfg.pacing,
+            wall_us,
+            step_us,
+            end_sim_us,
+        );
         for v in vehicles.iter_mut() {
             v.handle_wall_time(wall_us);
         }
@@ -308,10 +319,22 @@ async fn bind_links(
     Ok(socks)
 }
 
+/// The body and step every vehicle of a fleet shares (`Quadcopter: PartialEq`), with which
+/// [`step_vehicles`] steps their physics in batches; None for one vehicle, or bodies that
+/// differ.
+fn shared_body(vehicles: &[Vehicle]) -> Option<(Quadcopter, FixedStep)> {
+    let (first, rest) = vehicles.split_first()?;
+    let body = first.physics();
+    (!rest.is_empty() && rest.iter().all(|v| v.physics() == body))
+        .then(|| (body.0.clone(), *body.1))
+}
+
 /// Advances every vehicle by up to one chunk of steps, as far as the pacing, the duration and
-/// lockstep let it.
+/// lockstep let it. With `body` (every vehicle's, [`shared_body`]) their physics is stepped in
+/// batches.
 fn step_vehicles(
     vehicles: &mut [Vehicle],
+    body: Option<&(Quadcopter, FixedStep)>,
     pacing: Pacing,
     wall_us: u64,
     step_us: u64,
@@ -343,17 +366,14 @@ fn step_vehicles(
             v.step();
         }
     };
-    if vehicles.len() == 1 {
-        vehicles.iter_mut().for_each(step_all);
+    let Some((quad, fixed)) = body else {
+        if vehicles.len() > 1 {
+            vehicles.par_iter_mut().for_each(step_all);
+        } else {
+            vehicles.iter_mut().for_each(step_all);
+        }
         return;
-    }
-    let same_body = vehicles
-        .windows(2)
-        .all(|w| w[0].physics() == w[1].physics());
-    if !same_body {
-        vehicles.par_iter_mut().for_each(step_all);
-        return;
-    }
+    };
     // One body for all: the physics of each group's vehicles is stepped together, four
     // vehicles side by side (`Quadcopter::step_slots`, the same bits as one at a time). perf of
     // a 255-vehicle fleet: the one-vehicle RK4 step was a third of the time.
@@ -362,25 +382,23 @@ fn step_vehicles(
     let size = (vehicles.len() / (4 * rayon::current_num_threads())).clamp(4, BATCH_GROUP);
     vehicles
         .par_chunks_mut(size)
-        .for_each(|group| step_group(group, max_steps, &may_step));
+        .for_each(|group| step_group(group, quad, fixed, max_steps, &may_step));
 }
 
 /// The most vehicles of one [`step_vehicles`] task whose physics is stepped together.
 const BATCH_GROUP: usize = 16;
 
-/// Up to `max_steps` steps of each vehicle of `group` (all with one body), as far as
-/// `may_step` lets each: the vehicles in step, their physics in one batch per step. A vehicle
-/// that may not step stays out for the rest of the turn, as it would stepping alone.
+/// Up to `max_steps` steps of each vehicle of `group` (all with the body `quad` and the step
+/// `fixed`), as far as `may_step` lets each: the vehicles in step, their physics in one batch
+/// per step. A vehicle that may not step stays out for the rest of the turn, as it would
+/// stepping alone.
 fn step_group(
     group: &mut [Vehicle],
+    quad: &Quadcopter,
+    fixed: &FixedStep,
     max_steps: usize,
     may_step: &(impl Fn(&mut Vehicle) -> bool + Sync),
 ) {
-    let Some(first) = group.first() else {
-        return;
-    };
-    let (quad, fixed) = first.physics();
-    let (quad, fixed) = (quad.clone(), *fixed);
     let mut out = [false; BATCH_GROUP];
     let mut members = [0usize; BATCH_GROUP];
     let mut cmds = [[0.0f64; 4]; BATCH_GROUP];
@@ -407,7 +425,7 @@ fn step_group(
                 members: &members[..n],
             },
             &cmds[..n],
-            &fixed,
+            fixed,
         );
         for &i in &members[..n] {
             group[i].step_end();
@@ -765,10 +783,19 @@ mod tests {
         let mut batched = fleet(21);
         let mut alone = fleet(21);
         let pacing = Pacing::Lockstep { max_speed: None };
+        let body = shared_body(&batched);
+        assert!(body.is_some(), "one body for the whole fleet");
         let mut turns = 0;
         while batched[0].sim_us() < 20_000_000 {
             let wall = batched[0].sim_us();
-            step_vehicles(&mut batched, pacing, wall, 1000, Some(20_000_000));
+            step_vehicles(
+                &mut batched,
+                body.as_ref(),
+                pacing,
+                wall,
+                1000,
+                Some(20_000_000),
+            );
             for v in &mut alone {
                 while v.sim_us() < batched[0].sim_us() {
                     v.step();
