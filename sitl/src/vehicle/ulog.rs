@@ -82,15 +82,9 @@ pub fn subscribe(msg_id: u16, name: &str) -> Vec<u8> {
     message(b'A', &body)
 }
 
-/// 'D', logged data of subscription `msg_id` (its fields in format order).
-pub fn data(msg_id: u16, fields: &[u8]) -> Vec<u8> {
-    let mut b = Vec::new();
-    data_into(&mut b, msg_id, &[fields]);
-    b
-}
-
-/// [`data`] appended to `out`, its fields given in parts (the logger's samples: no
-/// allocation once `out` has grown to a sample's size).
+/// 'D', logged data of subscription `msg_id` (its fields in format order, given in parts),
+/// appended to `out` (the logger's samples: no allocation once `out` has grown to a sample's
+/// size).
 pub fn data_into(out: &mut Vec<u8>, msg_id: u16, fields: &[&[u8]]) {
     let len: usize = 2 + fields.iter().map(|f| f.len()).sum::<usize>();
     // A data message is a few dozen bytes; never more than a message can say.
@@ -134,8 +128,9 @@ mod tests {
         assert_eq!(&p[p.len() - 4..], &5.0f32.to_le_bytes());
         let a = subscribe(3, "att");
         assert_eq!(&a[3..], b"\x00\x03\x00att");
-        let d = data(3, &[1, 2]);
-        assert_eq!(d, vec![4, 0, b'D', 3, 0, 1, 2]);
+        let mut d = vec![9];
+        data_into(&mut d, 3, &[&[1], &[2]]);
+        assert_eq!(d, vec![9, 4, 0, b'D', 3, 0, 1, 2]);
         let l = logged_string(b'6', 9, "hi");
         assert_eq!(&l[3..5], &[b'6', 9]);
         assert_eq!(&l[l.len() - 2..], b"hi");

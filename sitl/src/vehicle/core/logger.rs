@@ -254,18 +254,17 @@ impl Vehicle {
             .and_then(|l| l.writer.as_ref())
             .is_some_and(|w| self.sim_us >= w.next_sample_us);
         if due {
-            // The writer's scratch, taken for the sample and given back (no allocation per
-            // sample: with 255 vehicles the samples' small vectors were 4 % of sitl's time).
+            // The sample goes through the writer's kept buffer, taken and given back: no
+            // allocation per sample (a dozen small vectors each were 4-5 % of a 64-vehicle
+            // fleet's time in realloc and finish_grow).
             let mut bytes = self
-                .flight_log
-                .as_mut()
-                .and_then(|l| l.writer.as_mut())
+                .log_writer()
                 .map(|w| std::mem::take(&mut w.scratch))
                 .unwrap_or_default();
             bytes.clear();
             self.log_sample(&mut bytes);
             self.log_write(&bytes, SAMPLE_PERIOD_US);
-            if let Some(w) = self.flight_log.as_mut().and_then(|l| l.writer.as_mut()) {
+            if let Some(w) = self.log_writer() {
                 w.scratch = bytes;
             }
         }
@@ -378,9 +377,14 @@ impl Vehicle {
         ulog::data_into(b, 3, &[&t, &v, &r]);
     }
 
+    /// The log being written.
+    fn log_writer(&mut self) -> Option<&mut Writer> {
+        self.flight_log.as_mut().and_then(|l| l.writer.as_mut())
+    }
+
     fn log_write(&mut self, bytes: &[u8], advance_us: u64) {
         let sim_us = self.sim_us;
-        let Some(w) = self.flight_log.as_mut().and_then(|l| l.writer.as_mut()) else {
+        let Some(w) = self.log_writer() else {
             return;
         };
         if advance_us > 0 {
