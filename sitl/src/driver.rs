@@ -8,6 +8,12 @@
 //! loopback), and its policy socket on 127.0.0.1:(`--autopilot-port` + i) (skipping the GCS
 //! port, see [`policy_port`]), answering the autopilot that talks to it. The policy link stays
 //! on loopback: it commands the motors.
+//!
+//! With `--fleet-port PORT` the vehicles share ONE policy socket instead, 127.0.0.1:PORT, for
+//! an autopilot that flies them all (`autopilot --shared-link`): inbound frames go to the
+//! vehicle of their source system id, and each turn's outbound frames of every vehicle are
+//! packed into as few datagrams as fit (`policy_wire::fleet`). Each vehicle still binds its
+//! policy link to the autopilot that first talked to it, by address and ids.
 
 use std::io::Write;
 use std::net::{IpAddr, SocketAddr};
@@ -48,6 +54,9 @@ pub struct DriverConfig {
     /// `mavlink start -t <partner IP>` (`src/modules/mavlink/mavlink_main.cpp`).
     pub gcs_partner: IpAddr,
     pub autopilot_port: u16,
+    /// One policy socket for every vehicle on 127.0.0.1:PORT (`--fleet-port`) instead of one
+    /// each from `autopilot_port`.
+    pub fleet_port: Option<u16>,
     pub pacing: Pacing,
     pub tlog: Option<PathBuf>,
     /// Stop after this much simulation time.
@@ -75,7 +84,8 @@ pub fn gcs_port_of(i: usize) -> u16 {
 }
 
 struct Inbound {
-    vehicle: usize,
+    /// The vehicle whose socket it came on; None: the shared fleet socket.
+    vehicle: Option<usize>,
     link: Link,
     from: SocketAddr,
     bytes: Vec<u8>,
@@ -137,7 +147,8 @@ impl GcsPeers {
 
 struct Sockets {
     gcs: Arc<UdpSocket>,
-    policy: Arc<UdpSocket>,
+    /// The vehicle's own policy socket; None with a shared fleet socket ([`Fleet`]).
+    policy: Option<Arc<UdpSocket>>,
     gcs_peers: GcsPeers,
     /// The GCS socket is bound beyond loopback: peers from other hosts are answered.
     gcs_open: bool,
@@ -147,7 +158,7 @@ struct Sockets {
 /// Runs until Ctrl-C, SIGTERM or the configured duration; returns the exit report lines.
 pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Result<Vec<String>> {
     let (tx, mut rx) = mpsc::unbounded_channel::<Inbound>();
-    let mut socks = bind_links(&vehicles, &cfg, tx).await?;
+    let (mut socks, mut fleet) = bind_links(&vehicles, &cfg, tx).await?;
 
     let mut tlog = match &cfg.tlog {
         Some(p) => Some(std::io::BufWriter::new(
@@ -191,7 +202,15 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
 
         // Inbound.
         while let Ok(m) = rx.try_recv() {
-            deliver(&mut vehicles, &mut socks, &mut tlog, epoch_us, wall_us, m);
+            inbound(
+                &mut vehicles,
+                &mut socks,
+                &mut fleet,
+                &mut tlog,
+                epoch_us,
+                wall_us,
+                m,
+            );
         }
 
         // Physics.
@@ -209,6 +228,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         flush(
             &mut vehicles,
             &mut socks,
+            fleet.as_mut(),
             &mut tlog,
             epoch_us,
             wall_us,
@@ -237,7 +257,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             m = rx.recv() => match m {
                 Some(m) => {
                     let now = start.elapsed().as_micros() as u64;
-                    deliver(&mut vehicles, &mut socks, &mut tlog, epoch_us, now, m);
+                    inbound(&mut vehicles, &mut socks, &mut fleet, &mut tlog, epoch_us, now, m);
                 }
                 None => break,
             },
@@ -248,7 +268,124 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
     if let Some(t) = tlog.as_mut() {
         t.flush().ok();
     }
-    Ok(report(&vehicles, start.elapsed().as_secs_f64()))
+    let mut lines = report(&vehicles, start.elapsed().as_secs_f64());
+    if let Some(f) = &fleet {
+        lines.extend(f.stats.lines());
+    }
+    Ok(lines)
+}
+
+/// The policy socket a fleet shares (`--fleet-port`) and what it needs to sort frames.
+struct Fleet {
+    socket: Arc<UdpSocket>,
+    /// `by_sysid[s]`: the vehicle of system id s.
+    by_sysid: Vec<Option<usize>>,
+    /// The datagram being packed, and the autopilot it goes to.
+    out: Vec<u8>,
+    out_peer: Option<SocketAddr>,
+    stats: FleetStats,
+}
+
+/// Counters of the shared fleet socket (the vehicles count their frames as on their own links).
+#[derive(Debug, Clone, Copy, Default)]
+struct FleetStats {
+    datagrams_received: u64,
+    datagrams_sent: u64,
+    /// Frames from a system id that is none of the fleet's vehicles.
+    foreign_frames: u64,
+    /// Datagrams with bytes that do not start a frame (the rest of it is dropped).
+    malformed_datagrams: u64,
+}
+
+impl FleetStats {
+    fn lines(&self) -> Vec<String> {
+        vec![
+            format!("fleet_datagrams_received: {}", self.datagrams_received),
+            format!("fleet_datagrams_sent: {}", self.datagrams_sent),
+            format!("fleet_foreign_frames: {}", self.foreign_frames),
+            format!("fleet_malformed_datagrams: {}", self.malformed_datagrams),
+        ]
+    }
+}
+
+impl Fleet {
+    /// Sends the packed datagram, if any.
+    fn send_packed(&mut self) {
+        if let (false, Some(p)) = (self.out.is_empty(), self.out_peer)
+            && self.socket.try_send_to(&self.out, p).is_ok()
+        {
+            self.stats.datagrams_sent += 1;
+        }
+        self.out.clear();
+    }
+
+    /// Packs `frame` for `peer`, sending first what was packed for another peer or what the
+    /// frame would take past the bound.
+    fn pack(&mut self, peer: SocketAddr, frame: &[u8]) {
+        if self.out_peer != Some(peer) {
+            self.send_packed();
+            self.out_peer = Some(peer);
+        }
+        let (socket, stats) = (&self.socket, &mut self.stats);
+        policy_wire::fleet::pack(&mut self.out, frame, |d| {
+            if socket.try_send_to(d, peer).is_ok() {
+                stats.datagrams_sent += 1;
+            }
+        });
+    }
+}
+
+/// Hands a datagram to its vehicle; one from the fleet socket is cut into runs of frames of one
+/// source system, each handed to that system's vehicle as if it came on its own link.
+fn inbound(
+    vehicles: &mut [Vehicle],
+    socks: &mut [Sockets],
+    fleet: &mut Option<Fleet>,
+    tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
+    epoch_us: u64,
+    wall_us: u64,
+    m: Inbound,
+) {
+    if let Some(i) = m.vehicle {
+        deliver(
+            vehicles, socks, tlog, epoch_us, wall_us, i, m.link, m.from, &m.bytes,
+        );
+        return;
+    }
+    let Some(f) = fleet.as_mut() else {
+        return;
+    };
+    f.stats.datagrams_received += 1;
+    let b = &m.bytes[..];
+    let mut at = 0;
+    while at < b.len() {
+        let Some((n, sys, _)) = policy_wire::fleet::frame_at(&b[at..]) else {
+            f.stats.malformed_datagrams += 1;
+            return;
+        };
+        let start = at;
+        at += n;
+        // The frames of one system that follow go with it.
+        while let Some((n, s, _)) = policy_wire::fleet::frame_at(&b[at..])
+            && s == sys
+        {
+            at += n;
+        }
+        match f.by_sysid[usize::from(sys)] {
+            Some(i) => deliver(
+                vehicles,
+                socks,
+                tlog,
+                epoch_us,
+                wall_us,
+                i,
+                Link::Policy,
+                m.from,
+                &b[start..at],
+            ),
+            None => f.stats.foreign_frames += 1,
+        }
+    }
 }
 
 /// Binds each vehicle's two sockets and spawns their receivers, which forward every datagram
@@ -257,12 +394,38 @@ async fn bind_links(
     vehicles: &[Vehicle],
     cfg: &DriverConfig,
     tx: mpsc::UnboundedSender<Inbound>,
-) -> anyhow::Result<Vec<Sockets>> {
+) -> anyhow::Result<(Vec<Sockets>, Option<Fleet>)> {
+    let fleet = match cfg.fleet_port {
+        Some(port) => {
+            let socket = Arc::new(
+                UdpSocket::bind(("127.0.0.1", port))
+                    .await
+                    .with_context(|| format!("cannot bind the fleet link 127.0.0.1:{port}"))?,
+            );
+            spawn_receiver(socket.clone(), None, Link::Policy, tx.clone());
+            let mut by_sysid = vec![None; 256];
+            for (i, v) in vehicles.iter().enumerate() {
+                by_sysid[usize::from(v.sysid())] = Some(i);
+            }
+            Some(Fleet {
+                socket,
+                by_sysid,
+                out: Vec::with_capacity(policy_wire::fleet::MAX_FLEET_DATAGRAM),
+                out_peer: None,
+                stats: FleetStats::default(),
+            })
+        }
+        None => None,
+    };
     // The policy sockets first: their ports are the layout the autopilot numbers by
     // (`autopilot --vehicles N`), while a GCS socket whose 18570 + i is taken (by another
     // vehicle's policy port of a base near 18570, or another program) takes an ephemeral one.
     let mut policies = Vec::with_capacity(vehicles.len());
     for (i, v) in vehicles.iter().enumerate() {
+        if fleet.is_some() {
+            policies.push(None);
+            continue;
+        }
         let pport =
             policy_port(cfg.autopilot_port, cfg.gcs_port, i).context("policy port overflow")?;
         let policy = UdpSocket::bind(("127.0.0.1", pport))
@@ -273,7 +436,7 @@ async fn bind_links(
                     v.sysid()
                 )
             })?;
-        policies.push(policy);
+        policies.push(Some(Arc::new(policy)));
     }
     let mut socks = Vec::with_capacity(vehicles.len());
     for (i, policy) in policies.into_iter().enumerate() {
@@ -284,29 +447,9 @@ async fn bind_links(
                 .with_context(|| format!("cannot bind the GCS link on {}", cfg.gcs_bind))?,
         };
         let gcs = Arc::new(gcs);
-        let policy = Arc::new(policy);
-        for (sock, link) in [(gcs.clone(), Link::Gcs), (policy.clone(), Link::Policy)] {
-            let tx = tx.clone();
-            tokio::spawn(async move {
-                let mut buf = vec![0u8; 65_536];
-                loop {
-                    match sock.recv_from(&mut buf).await {
-                        Ok((n, from)) => {
-                            let m = Inbound {
-                                vehicle: i,
-                                link,
-                                from,
-                                bytes: buf[..n].to_vec(),
-                            };
-                            if tx.send(m).is_err() {
-                                break;
-                            }
-                        }
-                        // ICMP port unreachable from a peer that went away: keep listening.
-                        Err(_) => tokio::time::sleep(Duration::from_millis(1)).await,
-                    }
-                }
-            });
+        spawn_receiver(gcs.clone(), Some(i), Link::Gcs, tx.clone());
+        if let Some(p) = &policy {
+            spawn_receiver(p.clone(), Some(i), Link::Policy, tx.clone());
         }
         socks.push(Sockets {
             gcs,
@@ -316,7 +459,36 @@ async fn bind_links(
             policy_peer: None,
         });
     }
-    Ok(socks)
+    Ok((socks, fleet))
+}
+
+/// Forwards every datagram of `sock` to `tx`, as from `vehicle`'s `link` (None: the fleet's).
+fn spawn_receiver(
+    sock: Arc<UdpSocket>,
+    vehicle: Option<usize>,
+    link: Link,
+    tx: mpsc::UnboundedSender<Inbound>,
+) {
+    tokio::spawn(async move {
+        let mut buf = vec![0u8; 65_536];
+        loop {
+            match sock.recv_from(&mut buf).await {
+                Ok((n, from)) => {
+                    let m = Inbound {
+                        vehicle,
+                        link,
+                        from,
+                        bytes: buf[..n].to_vec(),
+                    };
+                    if tx.send(m).is_err() {
+                        break;
+                    }
+                }
+                // ICMP port unreachable from a peer that went away: keep listening.
+                Err(_) => tokio::time::sleep(Duration::from_millis(1)).await,
+            }
+        }
+    });
 }
 
 /// The body and step every vehicle of a fleet shares (`Quadcopter: PartialEq`), with which
@@ -480,38 +652,43 @@ fn next_wake(vehicles: &mut [Vehicle], pacing: Pacing, wall_us: u64) -> (bool, u
     (busy, until)
 }
 
+// The datagram's parts, as `Inbound` has them, borrowed (a fleet datagram is handed on in runs).
+#[allow(clippy::too_many_arguments)]
 fn deliver(
     vehicles: &mut [Vehicle],
     socks: &mut [Sockets],
     tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
     epoch_us: u64,
     wall_us: u64,
-    m: Inbound,
+    vehicle: usize,
+    link: Link,
+    from: SocketAddr,
+    bytes: &[u8],
 ) {
-    let s = &mut socks[m.vehicle];
-    match m.link {
+    let s = &mut socks[vehicle];
+    match link {
         Link::Gcs => {
             // Bound to loopback (the default), only loopback peers; bound wider by the
             // operator (`--gcs-bind`), any peer that talks is answered, as PX4 SITL does.
-            if !m.from.ip().is_loopback() && !s.gcs_open {
+            if !from.ip().is_loopback() && !s.gcs_open {
                 return;
             }
         }
         Link::Policy => {}
     }
-    let v = &mut vehicles[m.vehicle];
+    let v = &mut vehicles[vehicle];
     let refused = v.signing_refused(Link::Gcs).total();
-    let raws = v.handle_datagram_from(m.link, m.from, wall_us, &m.bytes);
+    let raws = v.handle_datagram_from(link, from, wall_us, bytes);
     // A sender whose every frame the signing checks refused is no ground station: it is not
     // answered, and cannot push one out of the bounded peer list (the peer heard longest ago
     // goes), as nine unsigned senders did to a signed ground station.
     let all_refused = raws.is_empty() && v.signing_refused(Link::Gcs).total() > refused;
-    if m.link == Link::Gcs && !all_refused {
-        s.gcs_peers.heard(m.from, wall_us);
+    if link == Link::Gcs && !all_refused {
+        s.gcs_peers.heard(from, wall_us);
     }
     // Answer only the autopilot the vehicle bound its policy link to.
     s.policy_peer = v.policy_peer();
-    if m.link == Link::Gcs
+    if link == Link::Gcs
         && let Some(t) = tlog.as_mut()
     {
         for r in raws {
@@ -536,6 +713,7 @@ pub const MAX_POLICY_DATAGRAM: usize = 1400;
 fn flush(
     vehicles: &mut [Vehicle],
     socks: &mut [Sockets],
+    mut fleet: Option<&mut Fleet>,
     tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
     epoch_us: u64,
     wall_us: u64,
@@ -553,20 +731,25 @@ fn flush(
                         write_tlog(t, epoch_us + wall_us, &bytes);
                     }
                 }
-                Link::Policy => {
-                    if let Some(p) = s.policy_peer {
+                Link::Policy => match (s.policy_peer, &s.policy, fleet.as_deref_mut()) {
+                    (Some(p), Some(sock), _) => {
                         if !packed.is_empty() && packed.len() + bytes.len() > MAX_POLICY_DATAGRAM {
-                            let _ = s.policy.try_send_to(packed, p);
+                            let _ = sock.try_send_to(packed, p);
                             packed.clear();
                         }
                         packed.extend_from_slice(&bytes);
                     }
-                }
+                    (Some(p), None, Some(f)) => f.pack(p, &bytes),
+                    _ => {}
+                },
             }
         }
-        if let (false, Some(p)) = (packed.is_empty(), s.policy_peer) {
-            let _ = s.policy.try_send_to(packed, p);
+        if let (false, Some(p), Some(sock)) = (packed.is_empty(), s.policy_peer, &s.policy) {
+            let _ = sock.try_send_to(packed, p);
         }
+    }
+    if let Some(f) = fleet {
+        f.send_packed();
     }
 }
 

@@ -151,3 +151,48 @@ fn a_state_and_its_sensors_share_one_datagram() -> Result<()> {
     assert!(status.success(), "{status}");
     Ok(())
 }
+
+/// The fleet's shared policy link (`--fleet-port`), as a pretend autopilot of three vehicles
+/// sees it: frames go to the vehicle of their system id; the vehicles' states come back packed
+/// (datagrams with several vehicles' states), every frame whole; a frame of a system that is no
+/// vehicle of the fleet and a datagram of garbage are dropped and counted; and a second process
+/// speaking as one vehicle's autopilot is refused and never answered, as on a link of its own.
+#[test]
+fn a_fleet_shares_one_policy_socket_sorted_by_system_id_and_bound_per_vehicle() -> Result<()> {
+    let fleet = free_udp_port().to_string();
+    let dir = scratch_dir("sitl_fleet_link");
+    let mut c = Command::new(bin("sitl"));
+    c.args(["--udp", &free_udp_port().to_string()]).args([
+        "--vehicles",
+        "3",
+        "--fleet-port",
+        &fleet,
+    ]);
+    let mut sitl = Proc::spawn("sitl", c, &dir)?;
+    let out = run_py("fleet_link_probe.py", &[&fleet], Duration::from_secs(120))?;
+    assert_eq!(figure(&out, "systems_heard"), Some(3.0), "{out}");
+    assert!(
+        figure(&out, "mixed_datagrams").unwrap_or(0.0) >= 5.0,
+        "{out}"
+    );
+    assert_eq!(figure(&out, "bad_frames"), Some(0.0), "{out}");
+    assert_eq!(figure(&out, "rogue_received"), Some(0.0), "{out}");
+    let status = sitl.interrupt(Duration::from_secs(10))?;
+    assert!(status.success(), "{status}");
+    let report = std::fs::read_to_string(dir.join("sitl.stdout"))?;
+    let what = format!("{report}\nprobe:\n{out}");
+    assert!(
+        figure(&report, "fleet_foreign_frames").unwrap_or(0.0) >= 1.0,
+        "{what}"
+    );
+    assert_eq!(
+        figure(&report, "fleet_malformed_datagrams"),
+        Some(1.0),
+        "{what}"
+    );
+    assert!(
+        figure(&report, "policy_foreign_refused").unwrap_or(0.0) >= 1.0,
+        "{what}"
+    );
+    Ok(())
+}

@@ -44,6 +44,11 @@ struct RunArgs {
     /// GCS port (16 vehicles: 14540-14549 and 14551-14556).
     #[arg(long, default_value_t = 14540, value_parser = flags::port)]
     autopilot_port: u16,
+    /// Policy link of a fleet: every vehicle on ONE socket, 127.0.0.1:PORT, instead of a port
+    /// each, for one `autopilot --shared-link --vehicles N` that flies them all (frames sorted
+    /// by system id, packed several to a datagram: 255 vehicles' states in three).
+    #[arg(long, value_parser = flags::port, conflicts_with = "autopilot_port")]
+    fleet_port: Option<u16>,
     /// MAVLink system id of the first vehicle (the others follow).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=254))]
     sysid: u8,
@@ -328,7 +333,7 @@ fn main() -> anyhow::Result<()> {
     }
     let args = cli.run;
     let vehicles = build(&args)?;
-    if args.vehicles > 1 {
+    if args.vehicles > 1 && args.fleet_port.is_none() {
         let ports: Vec<String> = (0..usize::from(args.vehicles))
             .filter_map(|i| sitl::driver::policy_port(args.autopilot_port, args.udp, i))
             .map(|p| p.to_string())
@@ -344,6 +349,7 @@ fn main() -> anyhow::Result<()> {
         gcs_bind: args.gcs_bind,
         gcs_partner: args.gcs_partner,
         autopilot_port: args.autopilot_port,
+        fleet_port: args.fleet_port,
         pacing: if args.lockstep {
             Pacing::Lockstep {
                 max_speed: args.max_speed,
@@ -364,7 +370,7 @@ fn main() -> anyhow::Result<()> {
         if args.vehicles > 1 { "/<i>" } else { "" }
     );
     eprintln!(
-        "sitl: {} vehicle(s) ({}, {} world, seed {}), GCS link on {} -> {}:{}, policy link on 127.0.0.1:{}{}",
+        "sitl: {} vehicle(s) ({}, {} world, seed {}), GCS link on {} -> {}:{}, policy link on 127.0.0.1:{}",
         vehicles.len(),
         args.preset,
         args.world,
@@ -372,8 +378,11 @@ fn main() -> anyhow::Result<()> {
         args.gcs_bind,
         args.gcs_partner,
         args.udp,
-        args.autopilot_port,
-        if args.vehicles > 1 { "+i" } else { "" }
+        match args.fleet_port {
+            Some(p) => format!("{p} (shared by the fleet)"),
+            None if args.vehicles > 1 => format!("{}+i", args.autopilot_port),
+            None => args.autopilot_port.to_string(),
+        }
     );
     if let Some(p) = &args.signing_key {
         eprintln!(
