@@ -4,7 +4,9 @@
 # one batched inference per control step, in lockstep, all flying the world's default mission.
 # Prints sitl's fleet figures, then the autopilot's.
 # Usage: scripts/fleet.sh [N=16] [open|urban] [SEED=1]; POLICY=... to fly another model;
-# PER_VEHICLE=1 runs one autopilot process per vehicle instead.
+# PER_VEHICLE=1 runs one autopilot process per vehicle instead; PORTS=1 gives the one autopilot a
+# link (a port) per vehicle instead of the fleet's shared one (sitl --fleet-port, autopilot
+# --shared-link).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n=${1:-16}
@@ -30,9 +32,12 @@ cleanup() {
   rm -rf "$tmp"
 }
 trap cleanup EXIT
+shared=0
+if [[ "${PER_VEHICLE:-0}" != 1 && "${PORTS:-0}" != 1 ]]; then shared=1; fi
+if (( shared )); then policy_link=(--fleet-port "$base"); else policy_link=(--autopilot-port "$base"); fi
 "$bin/sitl" --vehicles "$n" --world "$world" --seed "$seed" --default-mission --lockstep \
   --wait-for-policy --auto-start --exit-when-done --duration-s 300 \
-  --udp "$gcs_port" --autopilot-port "$base" >"$tmp/sitl.out" 2>"$tmp/sitl.err" &
+  --udp "$gcs_port" "${policy_link[@]}" >"$tmp/sitl.out" 2>"$tmp/sitl.err" &
 sitl_pid=$!
 if [[ "${PER_VEHICLE:-0}" == 1 ]]; then
   for ((i = 0; i < n; i++)); do
@@ -40,6 +45,10 @@ if [[ "${PER_VEHICLE:-0}" == 1 ]]; then
       --connect "udpout:127.0.0.1:$(port_of "$i")" >"$tmp/ap$i.out" 2>&1 &
     pids+=($!)
   done
+elif (( shared )); then
+  "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid 1 --shared-link --vehicles "$n" \
+    --connect "udpout:127.0.0.1:$base" >"$tmp/ap0.out" 2>&1 &
+  pids+=($!)
 else
   # One --connect per vehicle (the ports as sitl numbers them for this GCS port).
   links=()

@@ -3,6 +3,11 @@
 //! the links and their commands out, Ctrl-C, and the latency figures. When to run a batch, and
 //! for whom, is the [`Scheduler`]'s decision; the driver passes it the time.
 //!
+//! With `--shared-link` ([`RunOptions::shared_link`]) every vehicle is on one UDP socket
+//! (`sitl --fleet-port`): one reader thread cuts each datagram into frames and hands each to
+//! its vehicle's link (`policy_wire::fleet::system_of`), and what the links send in one pass
+//! of the loop is packed into as few datagrams as fit.
+//!
 //! Time: the link gets milliseconds since the start of the run (a monotonic clock); latency is
 //! measured with `Instant` around the parts named in [`RunReport`].
 
@@ -78,6 +83,9 @@ pub struct RunOptions {
     /// its output dropped, so that the slot's inference runs on warm caches (`--no-warm-up`
     /// turns it off; `crate::scheduler::WARM_UP_LEAD` says what it is worth).
     pub warm_up: bool,
+    /// The `connect` addresses are one `udpout:` link that every vehicle shares
+    /// (`--shared-link`, `sitl --fleet-port`): opened once, its frames sorted by system id.
+    pub shared_link: bool,
 }
 
 // Messages are moved through the channel once each; boxing them would allocate per message.
@@ -86,6 +94,8 @@ enum Event {
     /// A message on link `.0`.
     Msg(usize, Instant, MavHeader, MavMessage),
     Malformed,
+    /// A frame of a shared link that names none of its vehicles.
+    Unroutable,
     /// A frame on link `.0` refused by the signing checks.
     Refused(usize, policy_wire::signing::Refusal),
     /// Link `.0` reached the end of its stream (TCP).
@@ -243,6 +253,16 @@ fn open(
     let Some(target) = address.strip_prefix("udpout:") else {
         return Ok((mavlink::connect::<MavMessage>(address)?, None));
     };
+    let socket = udpout_socket(target)?;
+    let handle = socket.try_clone()?;
+    let conn = mavlink::UdpConfig::from_socket(socket, mavlink::UdpMode::Udpout)?
+        .connect::<MavMessage>()?;
+    Ok((conn, Some(handle)))
+}
+
+/// The socket of `udpout:TARGET`: bound to loopback when TARGET is a loopback address (any
+/// address otherwise) and connected to TARGET.
+fn udpout_socket(target: &str) -> std::io::Result<UdpSocket> {
     let to: std::net::SocketAddr = std::net::ToSocketAddrs::to_socket_addrs(target)?
         .next()
         .ok_or_else(|| std::io::Error::from(std::io::ErrorKind::AddrNotAvailable))?;
@@ -254,10 +274,104 @@ fn open(
     };
     let socket = std::net::UdpSocket::bind(local)?;
     socket.connect(to)?;
-    let handle = socket.try_clone()?;
-    let conn = mavlink::UdpConfig::from_socket(socket, mavlink::UdpMode::Udpout)?
-        .connect::<MavMessage>()?;
-    Ok((conn, Some(handle)))
+    Ok(socket)
+}
+
+/// Reads a shared link (`--shared-link`) on a thread of its own: cuts each datagram into
+/// frames, checks each (CRC, decoding, signing) and hands it to its vehicle's link,
+/// `by_sysid[system]` (the system `policy_wire::fleet::system_of` names). Bounded work per
+/// datagram: one pass over its bytes; the rest of a datagram after bytes that start no frame
+/// is dropped and counted.
+fn spawn_shared_reader(
+    socket: UdpSocket,
+    by_sysid: Vec<Option<usize>>,
+    mut checker: Option<crate::signing::Reading>,
+    tx: mpsc::Sender<Event>,
+) -> std::io::Result<()> {
+    std::thread::Builder::new()
+        .name("shared-link".into())
+        .spawn(move || {
+            let mut buf = vec![0u8; 65_536];
+            loop {
+                let n = match socket.recv(&mut buf) {
+                    Ok(n) => n,
+                    // ICMP port unreachable while the vehicles are not up: read again later.
+                    Err(_) => {
+                        std::thread::sleep(Duration::from_millis(10));
+                        continue;
+                    }
+                };
+                let t = Instant::now();
+                let d = &buf[..n];
+                if d.is_empty() && tx.send(Event::Malformed).is_err() {
+                    return;
+                }
+                let mut at = 0;
+                while at < d.len() {
+                    let Some((len, sys, comp)) = policy_wire::fleet::frame_at(&d[at..]) else {
+                        if tx.send(Event::Malformed).is_err() {
+                            return;
+                        }
+                        break;
+                    };
+                    let frame = &d[at..at + len];
+                    at += len;
+                    let ev = shared_frame(frame, sys, comp, t, &by_sysid, checker.as_mut());
+                    if tx.send(ev).is_err() {
+                        return;
+                    }
+                }
+            }
+        })?;
+    Ok(())
+}
+
+/// The event of one whole frame of a shared link (see [`spawn_shared_reader`]).
+fn shared_frame(
+    frame: &[u8],
+    sys: u8,
+    comp: u8,
+    t: Instant,
+    by_sysid: &[Option<usize>],
+    checker: Option<&mut crate::signing::Reading>,
+) -> Event {
+    use mavlink::{MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavlinkVersion, Message};
+    // `frame_at` found a whole frame, at most a MAVLink 2 frame's size (the raw buffers').
+    let (seq, decoded) = if frame[0] == mavlink::MAV_STX_V2 {
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.as_mut_slice()[..frame.len()].copy_from_slice(frame);
+        let msg = raw
+            .has_valid_crc::<MavMessage>()
+            .then(|| MavMessage::parse(MavlinkVersion::V2, raw.message_id(), raw.payload()));
+        (raw.sequence(), msg)
+    } else {
+        let mut raw = MAVLinkV1MessageRaw::new();
+        raw.as_mut_slice()[..frame.len()].copy_from_slice(frame);
+        let id = u32::from(raw.message_id());
+        let msg = raw
+            .has_valid_crc::<MavMessage>()
+            .then(|| MavMessage::parse(MavlinkVersion::V1, id, raw.payload()));
+        (raw.sequence(), msg)
+    };
+    let Some(Ok(msg)) = decoded else {
+        return Event::Malformed;
+    };
+    let Some(link) = policy_wire::fleet::system_of(sys, comp, || msg.target_system_id())
+        .and_then(|s| by_sysid[usize::from(s)])
+    else {
+        return Event::Unroutable;
+    };
+    if let Some(c) = checker
+        && let policy_wire::signing::Verdict::Refused(r) = c.check(frame)
+    {
+        return Event::Refused(link, r);
+    }
+    let header = MavHeader {
+        system_id: sys.into(),
+        component_id: comp,
+        sequence: seq,
+    };
+    Event::Msg(link, t, header, msg)
 }
 
 fn ms_since(start: Instant, t: Instant) -> u64 {
@@ -266,7 +380,7 @@ fn ms_since(start: Instant, t: Instant) -> u64 {
 
 /// One vehicle the run serves: its connection, its link state machine, its frame encoder.
 struct Slot {
-    conn: Conn,
+    out: Outlet,
     link: PolicyLink,
     /// Our MAVLink component: parameters, commands, FTP, swaps (`crate::component`).
     component: Component,
@@ -276,14 +390,61 @@ struct Slot {
     closed: bool,
 }
 
+/// Where a slot's frames go.
+enum Outlet {
+    /// Its own connection, a frame per send.
+    Own(Conn),
+    /// Into `.0`, until [`Shared::send`] packs every slot's frames into the shared link's
+    /// datagrams.
+    Shared(Vec<u8>),
+}
+
 impl Slot {
     fn send(&mut self, report: &mut RunReport, msg: &MavMessage) {
         let mut raw = *self.enc.encode(msg);
         if let Some(s) = self.signer.as_mut() {
             raw = s.sign(&raw);
         }
-        if self.conn.send_raw(&MAVLinkMessageRaw::V2(raw)).is_err() {
-            report.send_errors += 1;
+        match &mut self.out {
+            Outlet::Own(conn) => {
+                if conn.send_raw(&MAVLinkMessageRaw::V2(raw)).is_err() {
+                    report.send_errors += 1;
+                }
+            }
+            Outlet::Shared(pending) => pending.extend_from_slice(raw.raw_bytes()),
+        }
+    }
+}
+
+/// The sending side of a shared link: its socket and the datagram being packed.
+struct Shared {
+    socket: UdpSocket,
+    buf: Vec<u8>,
+}
+
+impl Shared {
+    /// Sends every slot's pending frames, packed (`policy_wire::fleet::pack`), in slot order.
+    fn send(&mut self, slots: &mut [Slot], report: &mut RunReport) {
+        let socket = &self.socket;
+        let mut sent = |d: &[u8]| {
+            if socket.send(d).is_err() {
+                report.send_errors += 1;
+            }
+        };
+        for s in slots.iter_mut() {
+            let Outlet::Shared(pending) = &mut s.out else {
+                continue;
+            };
+            let mut at = 0;
+            while let Some((n, _, _)) = policy_wire::fleet::frame_at(&pending[at..]) {
+                policy_wire::fleet::pack(&mut self.buf, &pending[at..at + n], &mut sent);
+                at += n;
+            }
+            pending.clear();
+        }
+        if !self.buf.is_empty() {
+            sent(&self.buf);
+            self.buf.clear();
         }
     }
 }
@@ -301,6 +462,9 @@ struct Ticker {
     /// The members whose command went out in the last tick.
     answered: Vec<usize>,
     recorder: Option<Recorder>,
+    /// The shared link's sender (`--shared-link`): the tick's commands go out in its packed
+    /// datagrams when the batch's last one is built.
+    shared: Option<Shared>,
     /// A socket of this process's own, bound to loopback, that the warm-up sends one datagram
     /// to (and reads it back): see [`Ticker::warm_up`]. None where it could not be opened.
     sink: Option<UdpSocket>,
@@ -418,6 +582,9 @@ impl Ticker {
             s.send(report, &MavMessage::HIL_ACTUATOR_CONTROLS(out.command));
             self.answered.push(i);
         }
+        if let Some(sh) = self.shared.as_mut() {
+            sh.send(slots, report);
+        }
         if self.answered.is_empty() {
             return None;
         }
@@ -440,20 +607,17 @@ impl Ticker {
 
 /// Opens the links of `opts.connect` (link `k` has system id `opts.link.sysid + k`), read into
 /// `tx`: the `udpout:` links all by one poller thread, any other by a reader thread of its own.
-fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, DriverError> {
+fn open_links(
+    opts: &RunOptions,
+    tx: &mpsc::Sender<Event>,
+) -> Result<(Vec<Slot>, Option<Shared>), DriverError> {
+    if opts.shared_link {
+        return open_shared(opts, tx).map(|(slots, shared)| (slots, Some(shared)));
+    }
     let mut slots = Vec::with_capacity(opts.connect.len());
     let mut polled = Vec::new();
     for (k, address) in opts.connect.iter().enumerate() {
-        let sysid = u8::try_from(usize::from(opts.link.sysid) + k)
-            .ok()
-            .filter(|&id| id > 0)
-            .ok_or_else(|| DriverError::Connect {
-                address: address.clone(),
-                message: format!(
-                    "link {k} would have system id {} (over 255)",
-                    usize::from(opts.link.sysid) + k
-                ),
-            })?;
+        let sysid = link_sysid(opts, k, address)?;
         let (mut conn, socket) = open(address).map_err(|e| DriverError::Connect {
             address: address.clone(),
             message: e.to_string(),
@@ -479,28 +643,7 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
             }),
             None => spawn_reader(k, conn.clone(), datagrams, checker, tx.clone()),
         }
-        let link = PolicyLink::new(LinkConfig {
-            sysid,
-            ..opts.link.clone()
-        });
-        let enc = Encoder::new(link.header());
-        let component = Component::new(ComponentConfig {
-            sysid,
-            policies_dir: opts.policies_dir.clone(),
-            rate_hz: opts.link.rate_hz,
-            lockstep: opts.link.lockstep,
-            policy_name: opts.link.policy_name.clone(),
-            policy_crc32: opts.policy_crc32,
-            links: opts.connect.len(),
-        });
-        slots.push(Slot {
-            conn,
-            link,
-            component,
-            enc,
-            signer,
-            closed: false,
-        });
+        slots.push(new_slot(opts, sysid, Outlet::Own(conn), signer));
     }
     if !polled.is_empty() {
         spawn_poller(polled, tx.clone()).map_err(|e| DriverError::Connect {
@@ -508,7 +651,91 @@ fn open_links(opts: &RunOptions, tx: &mpsc::Sender<Event>) -> Result<Vec<Slot>, 
             message: format!("starting the UDP poller: {e}"),
         })?;
     }
-    Ok(slots)
+    Ok((slots, None))
+}
+
+/// The system id of link `k`: `opts.link.sysid + k`, 1 to 255.
+fn link_sysid(opts: &RunOptions, k: usize, address: &str) -> Result<u8, DriverError> {
+    u8::try_from(usize::from(opts.link.sysid) + k)
+        .ok()
+        .filter(|&id| id > 0)
+        .ok_or_else(|| DriverError::Connect {
+            address: address.to_string(),
+            message: format!(
+                "link {k} would have system id {} (over 255)",
+                usize::from(opts.link.sysid) + k
+            ),
+        })
+}
+
+fn new_slot(
+    opts: &RunOptions,
+    sysid: u8,
+    out: Outlet,
+    signer: Option<crate::signing::Sending>,
+) -> Slot {
+    let link = PolicyLink::new(LinkConfig {
+        sysid,
+        ..opts.link.clone()
+    });
+    let enc = Encoder::new(link.header());
+    let component = Component::new(ComponentConfig {
+        sysid,
+        policies_dir: opts.policies_dir.clone(),
+        rate_hz: opts.link.rate_hz,
+        lockstep: opts.link.lockstep,
+        policy_name: opts.link.policy_name.clone(),
+        policy_crc32: opts.policy_crc32,
+        links: opts.connect.len(),
+    });
+    Slot {
+        out,
+        link,
+        component,
+        enc,
+        signer,
+        closed: false,
+    }
+}
+
+/// Opens the one `udpout:` link every vehicle of `opts.connect` shares (`--shared-link`): its
+/// reader thread ([`spawn_shared_reader`]) and its sender.
+fn open_shared(
+    opts: &RunOptions,
+    tx: &mpsc::Sender<Event>,
+) -> Result<(Vec<Slot>, Shared), DriverError> {
+    let address = opts.connect.first().cloned().unwrap_or_default();
+    let fail = |message: String| DriverError::Connect {
+        address: address.clone(),
+        message,
+    };
+    let target = address
+        .strip_prefix("udpout:")
+        .ok_or_else(|| fail("a shared link is a udpout:HOST:PORT address".into()))?;
+    let socket = udpout_socket(target).map_err(|e| fail(e.to_string()))?;
+    let reader = socket.try_clone().map_err(|e| fail(e.to_string()))?;
+    let n = opts.connect.len();
+    let (checker, signers) = match opts.signing_key.clone() {
+        Some(key) => {
+            let (r, s) = crate::signing::shared(key, n);
+            (Some(r), s.into_iter().map(Some).collect())
+        }
+        None => (None, (0..n).map(|_| None).collect::<Vec<_>>()),
+    };
+    let mut by_sysid = vec![None; 256];
+    let mut slots = Vec::with_capacity(n);
+    for (k, signer) in signers.into_iter().enumerate() {
+        let sysid = link_sysid(opts, k, &address)?;
+        by_sysid[usize::from(sysid)] = Some(k);
+        slots.push(new_slot(opts, sysid, Outlet::Shared(Vec::new()), signer));
+    }
+    spawn_shared_reader(reader, by_sysid, checker, tx.clone())
+        .map_err(|e| fail(format!("starting the shared link's reader: {e}")))?;
+    let shared = Shared {
+        socket,
+        buf: Vec::with_capacity(policy_wire::fleet::MAX_FLEET_DATAGRAM),
+    };
+    Ok((slots, shared))
 }
 
 /// The state of a run: the links, the events from their readers, the schedule of the batches
@@ -559,6 +786,7 @@ impl Driver {
                 SwapEvent::Ready(l) => self.ready_swap = Some((i, l)),
             },
             Event::Malformed => self.report.malformed += 1,
+            Event::Unroutable => self.report.unroutable += 1,
             Event::Refused(i, r) => {
                 let n = self.report.signing_refused.count(r);
                 // Told on the 1st, 2nd, 4th... as the vehicle's STATUSTEXT does.
@@ -626,6 +854,9 @@ impl Driver {
                 }
                 _ => {}
             }
+        }
+        if let Some(sh) = self.ticker.shared.as_mut() {
+            sh.send(&mut self.slots, &mut self.report);
         }
     }
 
@@ -712,8 +943,16 @@ impl Driver {
                         .recv_timeout(until.saturating_duration_since(Instant::now()))
                     {
                         Ok(e) => {
-                            if let Some(x) = self.handle(e) {
-                                return Some(x);
+                            // And whatever else is queued, before the links are asked again
+                            // whether they wait: a fleet's states come in a burst (a shared
+                            // link's datagram holds a hundred), and asking all the links after
+                            // each one was 5.5 % of a 255-vehicle run (perf, 2026-12-24).
+                            let mut ev = Some(e);
+                            while let Some(e) = ev.take() {
+                                if let Some(x) = self.handle(e) {
+                                    return Some(x);
+                                }
+                                ev = self.rx.try_recv().ok();
                             }
                         }
                         Err(RecvTimeoutError::Timeout) => {}
@@ -905,6 +1144,9 @@ impl Driver {
                 Verdict::Pending | Verdict::Passed => {}
             }
         }
+        if let Some(sh) = self.ticker.shared.as_mut() {
+            sh.send(&mut self.slots, &mut self.report);
+        }
         self.report.missed_deadlines = self.sched.missed_deadlines();
         self.report.timer_slots = self.sched.timer_slots();
         self.report.links = self.slots.len();
@@ -940,7 +1182,7 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         let _ = interrupt.send(Event::Interrupt);
     })
     .map_err(|e| DriverError::Signal(e.to_string()))?;
-    let slots = open_links(opts, &tx)?;
+    let (slots, shared) = open_links(opts, &tx)?;
 
     let start = Instant::now();
     let ticker = Ticker {
@@ -949,6 +1191,7 @@ pub fn run(policy: &mut Policy, opts: &RunOptions) -> Result<RunReport, DriverEr
         act: vec![0.0; n * ACT_DIM],
         members: Vec::with_capacity(n),
         answered: Vec::with_capacity(n),
+        shared,
         sink: warm_up_sink(),
         recorder: match &opts.record {
             Some(p) => Some(Recorder::create(p).map_err(|e| DriverError::Record {
@@ -1081,5 +1324,150 @@ mod tests {
             Event::Msg(1, _, h, _) => assert_eq!(h.sequence, 5),
             _ => panic!("expected link 1's heartbeat"),
         }
+    }
+
+    fn frame_of(sys: u8, comp: u8, msg: &MavMessage) -> Vec<u8> {
+        let h = MavHeader {
+            system_id: sys.into(),
+            component_id: comp,
+            sequence: 0,
+        };
+        let mut b = Vec::new();
+        mavlink::write_v2_msg(&mut b, h, msg).unwrap();
+        b
+    }
+
+    fn shared_event(frame: &[u8], checker: Option<&mut crate::signing::Reading>) -> Event {
+        // Vehicles of system ids 3 and 4 on links 0 and 1.
+        let mut by_sysid = vec![None; 256];
+        by_sysid[3] = Some(0);
+        by_sysid[4] = Some(1);
+        let (_, sys, comp) = policy_wire::fleet::frame_at(frame).expect("a whole frame");
+        shared_frame(frame, sys, comp, Instant::now(), &by_sysid, checker)
+    }
+
+    fn command_to(target_system: u8) -> MavMessage {
+        MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+            target_system,
+            target_component: 191,
+            ..Default::default()
+        })
+    }
+
+    /// On a shared link a vehicle's own frame goes to its link, a ground station's frame routed
+    /// by a vehicle to the link its target system names; a broadcast, a frame of another system
+    /// and a corrupt one go nowhere, each counted as what it is.
+    #[test]
+    fn a_shared_link_sorts_frames_by_vehicle_and_target_and_counts_the_rest() {
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        assert!(matches!(
+            shared_event(&frame_of(4, 1, &hb), None),
+            Event::Msg(1, _, h, MavMessage::HEARTBEAT(_)) if h.system_id == 4
+        ));
+        assert!(matches!(
+            shared_event(&frame_of(255, 190, &command_to(3)), None),
+            Event::Msg(0, _, h, MavMessage::COMMAND_LONG(_)) if h.system_id == 255
+        ));
+        assert!(matches!(
+            shared_event(&frame_of(255, 190, &command_to(0)), None),
+            Event::Unroutable
+        ));
+        assert!(matches!(
+            shared_event(&frame_of(9, 1, &hb), None),
+            Event::Unroutable
+        ));
+        assert!(matches!(
+            shared_event(&frame_of(255, 190, &hb), None),
+            Event::Unroutable
+        ));
+        let mut bad = frame_of(3, 1, &hb);
+        let last = bad.len() - 1;
+        bad[last] ^= 0xFF;
+        assert!(matches!(shared_event(&bad, None), Event::Malformed));
+    }
+
+    /// A signed shared link refuses an unsigned frame, on the link of the vehicle it is for, and
+    /// takes a frame signed with the key.
+    #[test]
+    fn a_signed_shared_link_checks_every_frame() {
+        let key = policy_wire::signing::SecretKey::from_bytes([5; 32]);
+        let (mut reading, _senders) = crate::signing::shared(key.clone(), 2);
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        let unsigned = frame_of(4, 1, &hb);
+        assert!(matches!(
+            shared_event(&unsigned, Some(&mut reading)),
+            Event::Refused(1, policy_wire::signing::Refusal::Unsigned)
+        ));
+        let mut signer = policy_wire::signing::Signer::new(key, 0);
+        let signed = signer.sign(&unsigned).expect("a MAVLink 2 frame is signed");
+        let signed = &signed[..];
+        assert!(matches!(
+            shared_event(signed, Some(&mut reading)),
+            Event::Msg(1, _, _, MavMessage::HEARTBEAT(_))
+        ));
+    }
+
+    /// The slots' frames of one pass go out packed: 300 commands of three vehicles in three
+    /// datagrams of at most `MAX_FLEET_DATAGRAM` bytes, in order, nothing lost.
+    #[test]
+    fn a_shared_link_packs_every_slot_s_frames_into_few_datagrams() {
+        let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        rx.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        let tx = UdpSocket::bind("127.0.0.1:0").unwrap();
+        tx.connect(rx.local_addr().unwrap()).unwrap();
+        let mut shared = Shared {
+            socket: tx,
+            buf: Vec::new(),
+        };
+        let opts = RunOptions {
+            connect: vec!["udpout:127.0.0.1:9".into(); 3],
+            link: LinkConfig {
+                sysid: 1,
+                rate_hz: 50.0,
+                lockstep: true,
+                policy_name: "test".into(),
+                expect: None,
+                allow_mismatch: false,
+                obs_stack: 1,
+            },
+            duration: None,
+            verbose: false,
+            record: None,
+            signing_key: None,
+            policies_dir: None,
+            policy_crc32: 0,
+            warm_up: false,
+            shared_link: true,
+        };
+        let mut slots: Vec<Slot> = (1..=3)
+            .map(|id| new_slot(&opts, id, Outlet::Shared(Vec::new()), None))
+            .collect();
+        let mut report = RunReport::new();
+        let cmd = MavMessage::HIL_ACTUATOR_CONTROLS(Default::default());
+        for _ in 0..100 {
+            for s in slots.iter_mut() {
+                s.send(&mut report, &cmd);
+            }
+        }
+        shared.send(&mut slots, &mut report);
+        let mut buf = vec![0u8; 65_536];
+        let (mut frames, mut datagrams, mut order) = (0, 0, Vec::new());
+        while frames < 300 {
+            let n = rx.recv(&mut buf).expect("the packed datagrams");
+            assert!(n <= policy_wire::fleet::MAX_FLEET_DATAGRAM, "{n} bytes");
+            datagrams += 1;
+            let mut at = 0;
+            while let Some((len, sys, _)) = policy_wire::fleet::frame_at(&buf[at..n]) {
+                at += len;
+                frames += 1;
+                if order.last() != Some(&sys) {
+                    order.push(sys);
+                }
+            }
+            assert_eq!(at, n, "whole frames only");
+        }
+        assert_eq!(report.send_errors, 0);
+        assert_eq!(order, vec![1, 2, 3], "slot after slot");
+        assert!(datagrams <= 3, "{datagrams} datagrams for 300 frames");
     }
 }

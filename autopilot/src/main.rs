@@ -29,6 +29,11 @@ struct Cli {
     /// 24600 --vehicles 16`); system ids --sysid + i.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=255), conflicts_with = "record")]
     vehicles: Option<u16>,
+    /// With --vehicles N: the N vehicles share the one --connect link (`sitl --fleet-port`),
+    /// one UDP socket for all, their frames sorted by system id and packed several to a
+    /// datagram, instead of a port each.
+    #[arg(long, requires = "vehicles")]
+    shared_link: bool,
     /// Control rate, Hz [default: the model's control_rate_hz].
     #[arg(long, value_name = "HZ")]
     rate: Option<f64>,
@@ -149,7 +154,11 @@ fn real_main() -> Result<()> {
         print!("{}", report.bench_figures());
         return Ok(());
     }
-    let connect = links(&cli.connect, cli.vehicles)?;
+    let connect = if cli.shared_link {
+        shared_link(&cli.connect, cli.vehicles)?
+    } else {
+        links(&cli.connect, cli.vehicles)?
+    };
     let signing_key = match &cli.signing_key {
         Some(p) => Some(
             policy_wire::signing::SecretKey::load(p)
@@ -189,6 +198,8 @@ fn real_main() -> Result<()> {
         },
         if connect.len() == 1 {
             connect[0].clone()
+        } else if cli.shared_link {
+            format!("{} vehicles on {}", connect.len(), connect[0])
         } else {
             format!("{} links from {}", connect.len(), connect[0])
         }
@@ -211,6 +222,7 @@ fn real_main() -> Result<()> {
         policies_dir: Some(policies_dir),
         policy_crc32,
         warm_up: !cli.no_warm_up,
+        shared_link: cli.shared_link,
     };
     let report = driver::run(&mut policy, &opts)?;
     print!("{}", report.figures());
@@ -266,6 +278,21 @@ fn links(connect: &[String], vehicles: Option<u16>) -> Result<Vec<String>> {
         p += 1;
     }
     Ok(out)
+}
+
+/// With --shared-link: the one `udpout:` address, once per vehicle (the driver opens it once).
+fn shared_link(connect: &[String], vehicles: Option<u16>) -> Result<Vec<String>> {
+    let n = vehicles.unwrap_or(1);
+    match connect {
+        [one] if one.starts_with("udpout:") => {
+            links(connect, None)?;
+            Ok(vec![one.clone(); usize::from(n)])
+        }
+        _ => bail!(
+            "--shared-link: give one --connect udpout:HOST:PORT (sitl --fleet-port PORT), not {}",
+            connect.join(" ")
+        ),
+    }
 }
 
 /// `name: value` lines of the policy contract, for exporters outside this workspace.
@@ -337,5 +364,18 @@ mod tests {
         let high = vec!["udpout:127.0.0.1:65535".to_string()];
         let e = links(&high, Some(2)).unwrap_err().to_string();
         assert!(e.contains("65535"), "{e}");
+    }
+
+    #[test]
+    fn a_shared_link_is_one_udpout_address_for_every_vehicle() {
+        let one = vec!["udpout:127.0.0.1:24600".to_string()];
+        assert_eq!(shared_link(&one, Some(3)).unwrap(), vec![one[0].clone(); 3]);
+        let tcp = vec!["tcpout:127.0.0.1:5760".to_string()];
+        let e = shared_link(&tcp, Some(3)).unwrap_err().to_string();
+        assert!(e.contains("udpout"), "{e}");
+        let zero = vec!["udpout:127.0.0.1:0".to_string()];
+        assert!(shared_link(&zero, Some(3)).is_err());
+        let two = vec![one[0].clone(), "udpout:127.0.0.1:24601".to_string()];
+        assert!(shared_link(&two, Some(2)).is_err());
     }
 }

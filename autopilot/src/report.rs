@@ -44,6 +44,9 @@ pub struct RunReport {
     pub timer_slots: u64,
     /// Malformed frames dropped by the reader.
     pub malformed: u64,
+    /// Frames of a shared link (`--shared-link`) that named none of its vehicles (a broadcast
+    /// routed by a vehicle, another system's), dropped.
+    pub unroutable: u64,
     /// Messages that could not be sent.
     pub send_errors: u64,
     /// Frames refused by the signing checks (`--signing-key`), by reason.
@@ -90,6 +93,7 @@ impl RunReport {
             missed_deadlines: 0,
             timer_slots: 0,
             malformed: 0,
+            unroutable: 0,
             send_errors: 0,
             signing_refused: Default::default(),
             inference: LatencyHistogram::new(),
@@ -144,6 +148,7 @@ impl RunReport {
         line("sensors_received", c.sensors_received.to_string());
         line("missions_loaded", c.missions_loaded.to_string());
         line("malformed_frames", self.malformed.to_string());
+        line("unroutable_frames", self.unroutable.to_string());
         line("send_errors", self.send_errors.to_string());
         let r = &self.signing_refused;
         line(

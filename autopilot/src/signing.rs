@@ -67,6 +67,27 @@ pub fn link(key: SecretKey, link_id: u8) -> (Reading, Sending) {
     )
 }
 
+/// The signing of a link that `n` vehicles share (`--shared-link`): one reader, and a sender
+/// per vehicle, all of link id 0 (one channel; the vehicles' streams are told apart by their
+/// system ids, the spec's (system, component, link) stream key). They share the newest
+/// timestamp received, as [`link`]'s two parts do.
+pub fn shared(key: SecretKey, n: usize) -> (Reading, Vec<Sending>) {
+    let newest = Arc::new(AtomicU64::new(0));
+    let senders = (0..n)
+        .map(|_| Sending {
+            signer: Signer::new(key.clone(), 0),
+            newest: newest.clone(),
+        })
+        .collect();
+    (
+        Reading {
+            checker: Checker::new(key),
+            newest,
+        },
+        senders,
+    )
+}
+
 /// The reader thread's part of a link's signing.
 #[derive(Debug)]
 pub struct Reading {
@@ -84,6 +105,14 @@ impl Reading {
         self.newest
             .fetch_max(self.checker.newest(), Ordering::Relaxed);
         Ok(r)
+    }
+
+    /// Checks one whole frame's bytes (a shared link's reader cuts its datagrams itself).
+    pub fn check(&mut self, frame: &[u8]) -> Verdict {
+        let v = self.checker.check(frame);
+        self.newest
+            .fetch_max(self.checker.newest(), Ordering::Relaxed);
+        v
     }
 }
 

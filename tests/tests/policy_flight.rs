@@ -12,8 +12,7 @@
 
 use anyhow::{Context, Result};
 use integration_tests::{
-    Proc, bin, figure, free_udp_port, free_udp_port_block, free_udp_port_block_below_ephemeral,
-    lockstep_flight, repo_root, scratch_dir,
+    Proc, bin, figure, free_udp_port, free_udp_port_block, lockstep_flight, repo_root, scratch_dir,
 };
 use std::process::Command;
 use std::time::Duration;
@@ -158,10 +157,12 @@ fn one_autopilot_process_flies_a_fleet_with_batched_inference() -> Result<()> {
 }
 
 /// Issue 19: a whole MAVLink fleet, 255 vehicles (system ids 1-255) in one `sitl` and one
-/// `autopilot --vehicles 255` serving all of them with batched inference, in lockstep, on ports
-/// numbered from a free block. Six seconds of the default mission: every vehicle arms, climbs
-/// and is flown by the policy; none is left on its pad. Counts only, no speed: the figures of
-/// this run are `make bench`'s (`fleet255_*`).
+/// `autopilot --vehicles 255` serving all of them with batched inference, in lockstep, on the
+/// fleet's one shared policy link (`sitl --fleet-port`, `autopilot --shared-link`). Six seconds
+/// of the default mission: every vehicle arms, climbs and is flown by the policy; none is left
+/// on its pad; the link's datagrams carry many vehicles each and nothing on it is dropped.
+/// Counts only, no speed: the figures of this run are `make bench`'s (`fleet255_*`). The
+/// per-vehicle ports are flown by the nine-vehicle test above.
 ///
 /// Four vehicles of the outer rings, all west of home (sysids 196, 221, 236 and 244, 21-28 m
 /// out; a `--tlog` of this run's STATUSTEXTs names them), are put down by the shipped policy,
@@ -173,12 +174,10 @@ fn one_autopilot_process_flies_a_fleet_with_batched_inference() -> Result<()> {
 fn one_autopilot_flies_255_vehicles_of_one_sitl() -> Result<()> {
     let n: u16 = 255;
     let dir = scratch_dir("policy_flight_fleet_255");
-    // The block's last port is the GCS port: above every policy port, so none is skipped.
-    let first = free_udp_port_block_below_ephemeral(n + 1);
-    let (base, gcs) = (first.to_string(), (first + n).to_string());
+    let (fleet, gcs) = (free_udp_port().to_string(), free_udp_port().to_string());
     let mut s = Command::new(bin("sitl"));
     s.args(["--udp", &gcs])
-        .args(["--autopilot-port", &base, "--vehicles", &n.to_string()])
+        .args(["--fleet-port", &fleet, "--vehicles", &n.to_string()])
         .args(["--default-mission", "--lockstep", "--wait-for-policy"])
         .args(["--auto-start", "--duration-s", "6"]);
     let mut sitl = Proc::spawn("sitl", s, &dir)?;
@@ -186,8 +185,8 @@ fn one_autopilot_flies_255_vehicles_of_one_sitl() -> Result<()> {
     a.arg("--policy")
         .arg(repo_root().join("policies/uav.onnx"))
         .args(["--lockstep", "--quiet", "--sysid", "1"])
-        .args(["--vehicles", &n.to_string()])
-        .args(["--connect", &format!("udpout:127.0.0.1:{base}")]);
+        .args(["--vehicles", &n.to_string(), "--shared-link"])
+        .args(["--connect", &format!("udpout:127.0.0.1:{fleet}")]);
     let mut ap = Proc::spawn("autopilot", a, &dir)?;
     // A deadline for a hung run, not a speed goal.
     sitl.wait(
@@ -213,6 +212,18 @@ fn one_autopilot_flies_255_vehicles_of_one_sitl() -> Result<()> {
     let inferences = figure(&ap_out, "inferences").unwrap_or(f64::INFINITY);
     assert!(ticks >= 100.0 * n, "{what}");
     assert!(inferences * 10.0 < ticks, "{what}");
+    // Packed: each command datagram sitl received answered many vehicles (one per vehicle
+    // would be `ticks` datagrams).
+    let datagrams = figure(&out, "fleet_datagrams_received").unwrap_or(f64::INFINITY);
+    assert!(datagrams * 10.0 < ticks, "{what}");
+    for dropped in ["fleet_foreign_frames", "fleet_malformed_datagrams"] {
+        assert_eq!(figure(&out, dropped), Some(0.0), "{dropped}: {what}");
+    }
+    // (Not `send_errors`: the autopilot's last sends, after sitl exited, are refused by the
+    // closed port.)
+    for dropped in ["malformed_frames", "unroutable_frames"] {
+        assert_eq!(figure(&ap_out, dropped), Some(0.0), "{dropped}: {what}");
+    }
     Ok(())
 }
 
