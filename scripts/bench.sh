@@ -36,11 +36,13 @@ for model in uav uav_robust uav_stack; do
   fi
 done
 
-echo "# fleet: 16 vehicles fly the default open mission with the shipped policy, one autopilot process (batch inference)"
+echo "# fleet: 16 vehicles fly the default open mission with the shipped policy, one autopilot process (batch inference) on the fleet's shared link; fleet16_ports_: a port per vehicle, the reference"
 if [[ -f policies/uav.onnx ]]; then
   GCS_PORT=24554 POLICY_PORT=24600 scripts/fleet.sh 16 open 1 2>/dev/null \
     | grep -E "^(realtime_factor|missions_completed|crashes|gates_passed_by_policy|links|inferences|tick_p99_us):" \
     | sed 's/^/fleet16_/'
+  PORTS=1 GCS_PORT=24554 POLICY_PORT=24600 scripts/fleet.sh 16 open 1 2>/dev/null \
+    | sed -n -e 's/^realtime_factor: \(.*\)/fleet16_ports_realtime_factor: \1 x/p'
 fi
 
 echo "# fleets (issue 19): the own controller, lockstep, the default open mission flown to its end by 16, 64 and 255 vehicles in one sitl (goal: 255 at >= 100x real time)"
@@ -51,11 +53,13 @@ for n in 16 64 255; do
       -e "s/^missions_completed: \(.*\)/fleet_own${n}_missions_completed: \1 missions/p"
 done
 
-echo "# fleet (issue 19): 255 vehicles flown by one batched autopilot (one inference per tick for all the states waiting), lockstep, the default open mission (goal >= 20x real time)"
+echo "# fleet (issue 19): 255 vehicles flown by one batched autopilot (one inference per tick for all the states waiting) on the shared link, lockstep, the default open mission (goal >= 20x real time); fleet255_ports_: a port per vehicle, the reference"
 if [[ -f policies/uav.onnx ]]; then
   GCS_PORT=24558 POLICY_PORT=25000 scripts/fleet.sh 255 open 1 2>/dev/null \
     | sed -n -e 's/^realtime_factor: \(.*\)/fleet255_realtime_factor: \1 x/p' \
       -e 's/^\(missions_completed\|crashes\|links\|inferences\|ticks\): \(.*\)/fleet255_\1: \2/p'
+  PORTS=1 GCS_PORT=24558 POLICY_PORT=25000 scripts/fleet.sh 255 open 1 2>/dev/null \
+    | sed -n -e 's/^realtime_factor: \(.*\)/fleet255_ports_realtime_factor: \1 x/p'
 fi
 
 echo "# policy runtime: the control tick (goal tick_p99_us <= 50)"
