@@ -187,6 +187,46 @@ fn signed_sitl_and_autopilot_fly_the_default_mission_in_lockstep() -> Result<()>
     Ok(())
 }
 
+/// A signed fleet on its shared policy link (`sitl --fleet-port`, `autopilot --shared-link`):
+/// the three vehicles' streams share one socket and one link id, told apart by system id; every
+/// frame each way is signed and checked, none is refused, and the policy flies every gate of
+/// every vehicle's default mission in lockstep.
+#[test]
+fn a_signed_fleet_flies_on_its_shared_link() -> Result<()> {
+    let dir = scratch_dir("signing_fleet_shared");
+    let key = key_file(&dir, "fleet.key", &random_hex()?, 0o600)?;
+    let fleet = free_udp_port().to_string();
+    let mut s = Command::new(bin("sitl"));
+    s.args(["--udp", &free_udp_port().to_string()])
+        .args(["--fleet-port", &fleet, "--vehicles", "3"])
+        .arg("--signing-key")
+        .arg(&key)
+        .args(["--default-mission", "--auto-start", "--exit-when-done"])
+        .args(["--lockstep", "--wait-for-policy", "--duration-s", "300"]);
+    let mut sitl = Proc::spawn("sitl", s, &dir)?;
+    let mut a = Command::new(bin("autopilot"));
+    a.arg("--policy")
+        .arg(repo_root().join("policies/uav.onnx"))
+        .args(["--quiet", "--lockstep", "--shared-link", "--vehicles", "3"])
+        .args(["--connect", &format!("udpout:127.0.0.1:{fleet}")])
+        .arg("--signing-key")
+        .arg(&key);
+    let mut ap = Proc::spawn("autopilot", a, &dir)?;
+    // A deadline for a hung flight, not a speed goal.
+    sitl.wait("a signed fleet's flight", Duration::from_secs(600))?;
+    let _ = ap.interrupt(Duration::from_secs(10));
+    let out = std::fs::read_to_string(dir.join("sitl.stdout"))?;
+    let ap_out = std::fs::read_to_string(dir.join("autopilot.stdout"))?;
+    let what = format!("sitl:\n{out}\nautopilot:\n{ap_out}");
+    assert_eq!(figure(&out, "crashes"), Some(0.0), "{what}");
+    assert_eq!(figure(&out, "missions_completed"), Some(3.0), "{what}");
+    assert_eq!(figure(&out, "gates_passed_by_policy"), Some(33.0), "{what}");
+    assert_eq!(figure(&out, "policy_signing_refused"), Some(0.0), "{what}");
+    assert_eq!(figure(&ap_out, "signing_refused"), Some(0.0), "{what}");
+    assert_eq!(figure(&ap_out, "links"), Some(3.0), "{what}");
+    Ok(())
+}
+
 #[test]
 fn an_autopilot_with_another_key_is_refused_and_the_own_controller_flies() -> Result<()> {
     let dir = scratch_dir("signing_keys_differ");
