@@ -335,25 +335,10 @@ fn shared_frame(
     by_sysid: &[Option<usize>],
     checker: Option<&mut crate::signing::Reading>,
 ) -> Event {
-    use mavlink::{MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavlinkVersion, Message};
-    // `frame_at` found a whole frame, at most a MAVLink 2 frame's size (the raw buffers').
-    let (seq, decoded) = if frame[0] == mavlink::MAV_STX_V2 {
-        let mut raw = MAVLinkV2MessageRaw::new();
-        raw.as_mut_slice()[..frame.len()].copy_from_slice(frame);
-        let msg = raw
-            .has_valid_crc::<MavMessage>()
-            .then(|| MavMessage::parse(MavlinkVersion::V2, raw.message_id(), raw.payload()));
-        (raw.sequence(), msg)
-    } else {
-        let mut raw = MAVLinkV1MessageRaw::new();
-        raw.as_mut_slice()[..frame.len()].copy_from_slice(frame);
-        let id = u32::from(raw.message_id());
-        let msg = raw
-            .has_valid_crc::<MavMessage>()
-            .then(|| MavMessage::parse(MavlinkVersion::V1, id, raw.payload()));
-        (raw.sequence(), msg)
-    };
-    let Some(Ok(msg)) = decoded else {
+    use mavlink::Message;
+    let decoded = policy_wire::checksum::check(frame)
+        .map(|(version, id, seq, payload)| (seq, MavMessage::parse(version, id, payload)));
+    let Some((seq, Ok(msg))) = decoded else {
         return Event::Malformed;
     };
     let Some(link) = policy_wire::fleet::system_of(sys, comp, || msg.target_system_id())

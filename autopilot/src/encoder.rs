@@ -21,14 +21,18 @@ impl Encoder {
         }
     }
 
-    /// Encodes `msg` into the reused buffer and returns the frame.
+    /// Encodes `msg` into the reused buffer and returns the frame: the bytes of the crate's
+    /// `serialize_message`, with the checksum of `policy_wire::checksum` (the crate's bytewise
+    /// CRC was most of an encode).
     pub fn encode(&mut self, msg: &MavMessage) -> &MAVLinkV2MessageRaw {
-        let h = MavHeader {
-            sequence: self.seq,
-            ..self.header
-        };
+        let seq = self.seq;
         self.seq = self.seq.wrapping_add(1);
-        self.raw.serialize_message(h, msg);
+        let mut frame = [0u8; policy_wire::checksum::MAX_V2_FRAME];
+        // Our system ids are bytes (the link's `sysid`, MAVLink's range).
+        let sysid = u8::try_from(self.header.system_id).unwrap_or(u8::MAX);
+        let n =
+            policy_wire::checksum::encode_v2(&mut frame, sysid, self.header.component_id, seq, msg);
+        self.raw.as_mut_slice()[..n].copy_from_slice(&frame[..n]);
         &self.raw
     }
 }

@@ -8,7 +8,8 @@
 //! ([`units`]: degE7, mm, cm/s, mG), the component ids ([`ids`]) and the fault limits both ends
 //! count against ([`limits`]), and MAVLink 2 message signing ([`signing`]: keys, signing,
 //! checking, stripping for logs), which both ends of the link and the vehicle's ground-station
-//! link use, and the packing and sorting of a fleet's frames on one shared link ([`fleet`]).
+//! link use, the packing and sorting of a fleet's frames on one shared link ([`fleet`]), and the frame
+//! checksum computed fast, with the encoding and checking built on it ([`checksum`]).
 //! [`state::quantise`] runs a state through the wire's
 //! quantisation (encode then decode) for users that never touch a socket (training).
 //! Does not own: framing and transport (the mavlink crate, the binaries' drivers), what either
@@ -21,6 +22,7 @@
 
 pub mod actuator;
 pub mod airframe;
+pub mod checksum;
 pub mod fleet;
 pub mod heartbeat;
 pub mod home;

@@ -12,11 +12,11 @@
 //! candidate with a wrong CRC, an unknown message id or unknown incompatibility flags one byte
 //! at a time (`reject_candidate`) and tells its caller nothing, so the counts of dropped frames
 //! of this module (the exit report's `*_crc_errors`, `*_malformed_datagrams`) could not be
-//! kept. What is shared is the crate's part: CRC and payload decoding (`check_v2`, `check_v1`
-//! below call `has_valid_crc` and `MavMessage::parse`) and the encoder.
+//! kept. What is shared is the crate's part: payload decoding and encoding (`MavMessage::parse`
+//! and `ser`); the checksum is `policy_wire::checksum`'s, the crate's computed faster.
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
+use mavlink::{MavHeader, MavlinkVersion, Message};
 
 /// Start-of-frame markers (MAVLink serialization guide, "Packet Format").
 const STX_V1: u8 = 0xFE;
@@ -95,9 +95,7 @@ pub fn decode_datagram(bytes: &[u8], stats: &mut LinkStats) -> Vec<Frame> {
                     bad = true;
                     break;
                 }
-                let mut raw = MAVLinkV2MessageRaw::new();
-                raw.as_mut_slice()[..frame_len].copy_from_slice(&rest[..frame_len]);
-                match check_v2(&raw) {
+                match check_frame(&rest[..frame_len]) {
                     Ok(mut f) => {
                         f.raw = rest[..frame_len].to_vec();
                         stats.frames += 1;
@@ -123,9 +121,7 @@ pub fn decode_datagram(bytes: &[u8], stats: &mut LinkStats) -> Vec<Frame> {
                     bad = true;
                     break;
                 }
-                let mut raw = MAVLinkV1MessageRaw::new();
-                raw.as_mut_slice()[..frame_len].copy_from_slice(&rest[..frame_len]);
-                match check_v1(&raw) {
+                match check_frame(&rest[..frame_len]) {
                     Ok(mut f) => {
                         f.raw = rest[..frame_len].to_vec();
                         stats.frames += 1;
@@ -169,45 +165,31 @@ fn known(id: u32) -> bool {
     MavMessage::default_message_from_id(id).is_some()
 }
 
-fn check_v2(raw: &MAVLinkV2MessageRaw) -> Result<Frame, FrameError> {
-    let id = raw.message_id();
+/// One whole frame (v1 or v2, its length found by the caller) checked and decoded: a known
+/// message id, the checksum (`policy_wire::checksum`, the crate's `has_valid_crc` computed
+/// faster), a payload that decodes.
+fn check_frame(bytes: &[u8]) -> Result<Frame, FrameError> {
+    let (id, sys, comp) = if bytes[0] == STX_V2 {
+        (
+            u32::from_le_bytes([bytes[7], bytes[8], bytes[9], 0]),
+            bytes[5],
+            bytes[6],
+        )
+    } else {
+        (u32::from(bytes[5]), bytes[3], bytes[4])
+    };
     if !known(id) {
         return Err(FrameError::Unknown);
     }
-    if !raw.has_valid_crc::<MavMessage>() {
-        return Err(FrameError::Crc);
-    }
-    let msg = MavMessage::parse(MavlinkVersion::V2, id, raw.payload())
-        .map_err(|_| FrameError::Payload)?;
+    let (version, id, seq, payload) = policy_wire::checksum::check(bytes).ok_or(FrameError::Crc)?;
+    let msg = MavMessage::parse(version, id, payload).map_err(|_| FrameError::Payload)?;
     Ok(Frame {
         header: MavHeader {
-            system_id: raw.system_id(),
-            component_id: raw.component_id(),
-            sequence: raw.sequence(),
+            system_id: u32::from(sys),
+            component_id: comp,
+            sequence: seq,
         },
-        version: MavlinkVersion::V2,
-        msg,
-        raw: Vec::new(),
-    })
-}
-
-fn check_v1(raw: &MAVLinkV1MessageRaw) -> Result<Frame, FrameError> {
-    let id = u32::from(raw.message_id());
-    if !known(id) {
-        return Err(FrameError::Unknown);
-    }
-    if !raw.has_valid_crc::<MavMessage>() {
-        return Err(FrameError::Crc);
-    }
-    let msg = MavMessage::parse(MavlinkVersion::V1, id, raw.payload())
-        .map_err(|_| FrameError::Payload)?;
-    Ok(Frame {
-        header: MavHeader {
-            system_id: u32::from(raw.system_id()),
-            component_id: raw.component_id(),
-            sequence: raw.sequence(),
-        },
-        version: MavlinkVersion::V1,
+        version,
         msg,
         raw: Vec::new(),
     })
@@ -215,16 +197,9 @@ fn check_v1(raw: &MAVLinkV1MessageRaw) -> Result<Frame, FrameError> {
 
 /// Encodes `msg` as one MAVLink 2 frame from (`sysid`, `compid`) with sequence `seq`.
 pub fn encode_v2(sysid: u8, compid: u8, seq: u8, msg: &MavMessage) -> Vec<u8> {
-    let mut raw = MAVLinkV2MessageRaw::new();
-    raw.serialize_message(
-        MavHeader {
-            system_id: u32::from(sysid),
-            component_id: compid,
-            sequence: seq,
-        },
-        msg,
-    );
-    raw.raw_bytes().to_vec()
+    let mut out = [0u8; policy_wire::checksum::MAX_V2_FRAME];
+    let n = policy_wire::checksum::encode_v2(&mut out, sysid, compid, seq, msg);
+    out[..n].to_vec()
 }
 
 #[cfg(test)]
