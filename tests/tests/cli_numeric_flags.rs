@@ -66,7 +66,15 @@ fn sitl_physics_rate_zero_control_rate_zero_duration_nan_udp_zero_are_refused() 
     for v in ["0", "65536", "-1"] {
         refused("sitl", &["--udp", v], "--udp")?;
         refused("sitl", &["--autopilot-port", v], "--autopilot-port")?;
+        refused("sitl", &["--fleet-port", v], "--fleet-port")?;
     }
+    // The fleet's one policy port is neither the ground station's nor beside per-vehicle ones.
+    refused("sitl", &["--fleet-port", "14550"], "--fleet-port")?;
+    refused(
+        "sitl",
+        &["--fleet-port", "24600", "--autopilot-port", "14540"],
+        "--fleet-port",
+    )?;
     for v in ["nan", "0", "-1", "inf", "10001"] {
         refused("sitl", &["--speed", v], "--speed")?;
     }
@@ -119,6 +127,21 @@ fn autopilot_rate_duration_port_zero_are_refused() -> Result<()> {
             "--connect",
         )?;
     }
+    // A shared link is one udpout: address for --vehicles N.
+    refused("autopilot", &["--policy", p, "--shared-link"], "--vehicles")?;
+    refused(
+        "autopilot",
+        &[
+            "--policy",
+            p,
+            "--shared-link",
+            "--vehicles",
+            "2",
+            "--connect",
+            "tcpout:127.0.0.1:5760",
+        ],
+        "--shared-link",
+    )?;
     for v in ["0", "256"] {
         refused("autopilot", &["--policy", p, "--vehicles", v], "--vehicles")?;
         refused("autopilot", &["--policy", p, "--sysid", v], "--sysid")?;

@@ -332,6 +332,13 @@ fn main() -> anyhow::Result<()> {
         return Ok(());
     }
     let args = cli.run;
+    if args.fleet_port == Some(args.udp) {
+        // The vehicles would stream their ground-station telemetry into their own policy link.
+        bail!(
+            "--fleet-port {}: the same port as --udp (the ground station's); give another",
+            args.udp
+        );
+    }
     let vehicles = build(&args)?;
     if args.vehicles > 1 && args.fleet_port.is_none() {
         let ports: Vec<String> = (0..usize::from(args.vehicles))
