@@ -7,7 +7,7 @@
 //! Why: with a socket per vehicle, 255 vehicles cost 255 datagrams each way per control step,
 //! and on 2 cores the kernel's per-datagram work (send, wake-up, receive, about 6-7 us of CPU on
 //! each side, measured in issue 19) capped one autopilot flying 255 vehicles at 3.4-4.9x real
-//! time. Packed, a step's 255 states fit in three datagrams.
+//! time. Packed, a step's 255 states fit in one datagram.
 //!
 //! Whose a frame is ([`system_of`]):
 //! - towards the vehicles (sitl's side), the system of its source: only the vehicles'
@@ -21,11 +21,15 @@
 //! The frame layout is the MAVLink serialization guide's "Packet Format" (v1 and v2 headers,
 //! the 13-byte signature when the signed flag is set).
 
-/// Most bytes packed into one datagram of a shared link (design choice: the mavlink crate's
-/// default read-ahead, `mavlink-core` 0.21 `consts::DEFAULT_READ_BUFFER_CAPACITY`, 16 KiB, so
-/// that a reader built on it never cuts one; a loopback datagram could be 64 KiB). 255 vehicles'
-/// states (about 150 bytes each) go in three.
-pub const MAX_FLEET_DATAGRAM: usize = 16 * 1024;
+/// Most bytes packed into one datagram of a shared link (design choice: 60 KiB, under the
+/// 65,507-byte UDP payload of IPv4 and the loopback interface's 64 KiB MTU, so never
+/// fragmented: the link is loopback only, sitl binds it to 127.0.0.1). 255 vehicles' states
+/// (about 150 bytes each) go in one datagram, their commands (93 bytes) in one. 16 KiB (three
+/// datagrams of states a step) flew 255 vehicles at 12.0-12.3x against 12.6-13.6x (2026-12-24,
+/// alternating). A reader must take a whole datagram: pymavlink (`udp` reads 65,535 bytes),
+/// both ends here (64 KiB buffers); the mavlink crate's own UDP connection reads ahead only
+/// 16 KiB (`mavlink-core` 0.21 `consts::DEFAULT_READ_BUFFER_CAPACITY`) and would cut one.
+pub const MAX_FLEET_DATAGRAM: usize = 60 * 1024;
 
 const STX_V1: u8 = 0xFE;
 const STX_V2: u8 = 0xFD;
@@ -161,11 +165,12 @@ mod tests {
         let mut buf = Vec::new();
         let mut sent: Vec<usize> = Vec::new();
         let frame = vec![0u8; 1000];
-        for _ in 0..40 {
+        // As many whole frames of 1000 bytes as fit in the bound (61 in 60 KiB, 61,440 bytes).
+        let per = MAX_FLEET_DATAGRAM / 1000;
+        for _ in 0..2 * per + 8 {
             pack(&mut buf, &frame, |d| sent.push(d.len()));
         }
-        // 16 frames of 1000 bytes fit in 16 KiB (16,384), a 17th does not.
-        assert_eq!(sent, vec![16_000, 16_000]);
+        assert_eq!(sent, vec![per * 1000, per * 1000]);
         assert_eq!(buf.len(), 8_000);
         // A frame larger than the bound still goes, alone.
         let mut buf = Vec::new();
