@@ -6,7 +6,8 @@
 # Usage: scripts/fleet.sh [N=16] [open|urban] [SEED=1]; POLICY=... to fly another model;
 # PER_VEHICLE=1 runs one autopilot process per vehicle instead; PORTS=1 gives the one autopilot a
 # link (a port) per vehicle instead of the fleet's shared one (sitl --fleet-port, autopilot
-# --shared-link).
+# --shared-link); SPLIT=K shares the fleet's link among K autopilot processes, each flying a
+# run of system ids (their lockstep rounds can then overlap sitl's physics).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n=${1:-16}
@@ -46,9 +47,16 @@ if [[ "${PER_VEHICLE:-0}" == 1 ]]; then
     pids+=($!)
   done
 elif (( shared )); then
-  "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid 1 --shared-link --vehicles "$n" \
-    --connect "udpout:127.0.0.1:$base" >"$tmp/ap0.out" 2>&1 &
-  pids+=($!)
+  k=${SPLIT:-1}
+  (( k >= 1 && k <= n )) || { echo "fleet: SPLIT must be 1..N" >&2; exit 1; }
+  first=1
+  for ((j = 0; j < k; j++)); do
+    m=$(( (n - first + 1) / (k - j) ))
+    "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid "$first" --shared-link \
+      --vehicles "$m" --connect "udpout:127.0.0.1:$base" >"$tmp/ap$j.out" 2>&1 &
+    pids+=($!)
+    first=$((first + m))
+  done
 else
   # One --connect per vehicle (the ports as sitl numbers them for this GCS port).
   links=()
