@@ -17,6 +17,7 @@ pub const TARGETS: &[(&str, Target)] = &[
     ("plan_parser", plan_parser),
     ("onnx_metadata", onnx_metadata),
     ("world_file", world_file),
+    ("fleet_link", fleet_link),
 ];
 
 /// sitl's datagram decoder (`wire::decode_datagram`): any bytes give frames and counts;
@@ -281,4 +282,41 @@ pub fn world_file(data: &[u8]) {
         let again = WorldFile::parse(text.as_bytes(), "fuzz.world.json").expect("reads back");
         assert_eq!(again, world);
     }
+}
+
+/// A datagram of the shared fleet link as both ends cut it (`policy_wire::fleet`, the
+/// readers of `sitl --fleet-port` and `autopilot --shared-link`): the frames `frame_at` finds
+/// lie back to back from the start, within the datagram; a frame the checksum accepts either
+/// decodes or is refused, never panics; one that decodes is owned by one system or by none
+/// (`system_of`), and re-encoded (`checksum::encode_v2`) checks and decodes to the same message.
+pub fn fleet_link(data: &[u8]) {
+    use policy_wire::{checksum, fleet};
+    let mut at = 0;
+    while let Some((len, sys, comp)) = fleet::frame_at(&data[at..]) {
+        assert!(
+            len > 0 && at + len <= data.len(),
+            "a frame within the datagram"
+        );
+        let frame = &data[at..at + len];
+        assert_eq!(
+            (frame[if frame[0] == 0xFD { 5 } else { 3 }], len),
+            (sys, len)
+        );
+        at += len;
+        let Some((version, id, seq, payload)) = checksum::check(frame) else {
+            continue;
+        };
+        let Ok(msg) = MavMessage::parse(version, id, payload) else {
+            continue;
+        };
+        let owner = fleet::system_of(sys, comp, || msg.target_system_id());
+        assert!(owner != Some(0), "a broadcast belongs to no vehicle");
+        let mut out = [0u8; checksum::MAX_V2_FRAME];
+        let n = checksum::encode_v2(&mut out, sys, comp, seq, &msg);
+        let (v2, id2, seq2, payload2) = checksum::check(&out[..n]).expect("re-encoded checks");
+        assert_eq!((id2, seq2), (id, seq));
+        let again = MavMessage::parse(v2, id2, payload2).expect("re-encoded decodes");
+        assert_eq!(again, msg);
+    }
+    assert!(at <= data.len());
 }

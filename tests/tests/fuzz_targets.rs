@@ -119,6 +119,11 @@ fn fuzz_world_file() {
     run("world_file");
 }
 
+#[test]
+fn fuzz_fleet_link() {
+    run("fleet_link");
+}
+
 /// Every target has its libFuzzer file and a corpus folder.
 #[test]
 fn every_target_has_a_fuzz_file_and_a_corpus() {
@@ -143,4 +148,30 @@ fn the_seeds_reach_the_handlers() {
     let seed = std::fs::read(repo_root().join("fuzz/corpus/autopilot_link/session")).unwrap();
     let link = integration_tests::fuzz::link_after(&seed);
     assert!(link.counters().ticks > 0, "{:?}", link.counters());
+}
+
+/// The fleet link's seeds get past the checksum: a step's states of three vehicles decode to
+/// six messages of systems 1, 2 and 3, and the routed pair to a command for vehicle 3 and a
+/// broadcast that belongs to no vehicle.
+#[test]
+fn the_fleet_link_seeds_decode() {
+    use mavlink::Message;
+    use mavlink::dialects::common::MavMessage;
+    use policy_wire::{checksum, fleet};
+    let owners = |name: &str| {
+        let d = std::fs::read(repo_root().join("fuzz/corpus/fleet_link").join(name)).unwrap();
+        let mut at = 0;
+        let mut out = Vec::new();
+        while let Some((len, sys, comp)) = fleet::frame_at(&d[at..]) {
+            let (v, id, _, payload) = checksum::check(&d[at..at + len]).expect("a right checksum");
+            let msg = MavMessage::parse(v, id, payload).expect("a message");
+            out.push(fleet::system_of(sys, comp, || msg.target_system_id()));
+            at += len;
+        }
+        assert_eq!(at, d.len(), "{name}: whole frames");
+        out
+    };
+    let s = |x: u8| Some(x);
+    assert_eq!(owners("states"), vec![s(1), s(1), s(2), s(2), s(3), s(3)]);
+    assert_eq!(owners("routed"), vec![s(3), None]);
 }
