@@ -15,16 +15,15 @@ use mavlink::{MavlinkVersion, Message};
 const X25: crc::Crc<u16, crc::Table<16>> =
     crc::Crc::<u16, crc::Table<16>>::new(&crc::CRC_16_MCRF4XX);
 
-const STX_V1: u8 = 0xFE;
-const STX_V2: u8 = 0xFD;
-/// Bytes before the payload: STX and the header (v2: len, incompat, compat, seq, sysid,
-/// compid, msgid[3]; v1: len, seq, sysid, compid, msgid).
-const V2_PAYLOAD_AT: usize = 10;
-const V1_PAYLOAD_AT: usize = 6;
+use crate::frame::{CRC_LEN, STX_V1, STX_V2, V1_HEADER_LEN, V2_HEADER_LEN};
+
+/// Bytes before the payload: STX and the header.
+const V2_PAYLOAD_AT: usize = 1 + V2_HEADER_LEN;
+const V1_PAYLOAD_AT: usize = 1 + V1_HEADER_LEN;
 /// The longest payload (a length byte).
 pub const MAX_PAYLOAD: usize = 255;
 /// The longest unsigned MAVLink 2 frame: header, payload, checksum.
-pub const MAX_V2_FRAME: usize = V2_PAYLOAD_AT + MAX_PAYLOAD + 2;
+pub const MAX_V2_FRAME: usize = V2_PAYLOAD_AT + MAX_PAYLOAD + CRC_LEN;
 
 /// The checksum of `covered` (the frame after its STX, up to the checksum) and `extra`.
 pub fn checksum(covered: &[u8], extra: u8) -> u16 {
@@ -76,8 +75,8 @@ pub fn encode_v2(
     ]);
     let end = V2_PAYLOAD_AT + len;
     let ck = checksum(&out[1..end], MavMessage::extra_crc(msg.message_id()));
-    out[end..end + 2].copy_from_slice(&ck.to_le_bytes());
-    end + 2
+    out[end..end + CRC_LEN].copy_from_slice(&ck.to_le_bytes());
+    end + CRC_LEN
 }
 
 #[cfg(test)]

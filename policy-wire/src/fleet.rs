@@ -31,17 +31,9 @@
 /// 16 KiB (`mavlink-core` 0.21 `consts::DEFAULT_READ_BUFFER_CAPACITY`) and would cut one.
 pub const MAX_FLEET_DATAGRAM: usize = 60 * 1024;
 
-const STX_V1: u8 = 0xFE;
-const STX_V2: u8 = 0xFD;
-/// After the STX byte: len, incompat, compat, seq, sysid, compid, msgid[3].
-const V2_HEADER_LEN: usize = 9;
-/// After the STX byte: len, seq, sysid, compid, msgid.
-const V1_HEADER_LEN: usize = 5;
-const CRC_LEN: usize = 2;
-/// Link id (1), timestamp (6), signature (6).
-const SIGNATURE_LEN: usize = 13;
-/// MAVLINK_IFLAG_SIGNED, the only incompatibility flag of the standard.
-const IFLAG_SIGNED: u8 = 0x01;
+use crate::frame::{
+    CRC_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX_V1, STX_V2, V1_HEADER_LEN, V2_HEADER_LEN,
+};
 
 /// The frame at the start of `bytes`: its length and its source (system id, component id).
 /// None when `bytes` do not start with a whole frame of a known layout (a wrong STX, an
@@ -101,26 +93,24 @@ mod tests {
     use mavlink::MavHeader;
     use mavlink::dialects::common::MavMessage;
 
-    fn v2(sys: u8, comp: u8, msg: &MavMessage) -> Vec<u8> {
+    /// `msg` as a frame of MAVLink `version` from `sys`/`comp`.
+    fn frame(version: mavlink::MavlinkVersion, sys: u8, comp: u8, msg: &MavMessage) -> Vec<u8> {
         let mut b = Vec::new();
         let h = MavHeader {
             system_id: sys.into(),
             component_id: comp,
             sequence: 7,
         };
-        mavlink::write_v2_msg(&mut b, h, msg).unwrap();
+        mavlink::write_versioned_msg(&mut b, version, h, msg).unwrap();
         b
     }
 
+    fn v2(sys: u8, comp: u8, msg: &MavMessage) -> Vec<u8> {
+        frame(mavlink::MavlinkVersion::V2, sys, comp, msg)
+    }
+
     fn v1(sys: u8, comp: u8, msg: &MavMessage) -> Vec<u8> {
-        let mut b = Vec::new();
-        let h = MavHeader {
-            system_id: sys.into(),
-            component_id: comp,
-            sequence: 7,
-        };
-        mavlink::write_v1_msg(&mut b, h, msg).unwrap();
-        b
+        frame(mavlink::MavlinkVersion::V1, sys, comp, msg)
     }
 
     #[test]

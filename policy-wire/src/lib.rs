@@ -8,7 +8,7 @@
 //! ([`units`]: degE7, mm, cm/s, mG), the component ids ([`ids`]) and the fault limits both ends
 //! count against ([`limits`]), and MAVLink 2 message signing ([`signing`]: keys, signing,
 //! checking, stripping for logs), which both ends of the link and the vehicle's ground-station
-//! link use, the packing and sorting of a fleet's frames on one shared link ([`fleet`]), and the frame
+//! link use, the frame layout's constants ([`frame`]), the packing and sorting of a fleet's frames on one shared link ([`fleet`]), and the frame
 //! checksum computed fast, with the encoding and checking built on it ([`checksum`]).
 //! [`state::quantise`] runs a state through the wire's
 //! quantisation (encode then decode) for users that never touch a socket (training).
@@ -24,6 +24,7 @@ pub mod actuator;
 pub mod airframe;
 pub mod checksum;
 pub mod fleet;
+pub mod frame;
 pub mod heartbeat;
 pub mod home;
 pub mod ids;

@@ -35,11 +35,9 @@ pub const KEY_LEN: usize = 32;
 pub const IFLAG_SIGNED: u8 = 0x01;
 /// The signature block: link id (1) + timestamp (6) + signature (6).
 pub const SIGNATURE_LEN: usize = 13;
-/// MAVLink 2 magic byte (serialization guide, "Packet Format").
-const STX_V2: u8 = 0xFD;
-/// STX + len, incompat, compat, seq, sysid, compid, msgid[3].
-const HEADER_LEN: usize = 10;
-const CRC_LEN: usize = 2;
+use crate::frame::{CRC_LEN, STX_V2, V2_HEADER_LEN};
+/// STX and the MAVLink 2 header.
+const HEADER_LEN: usize = 1 + V2_HEADER_LEN;
 /// One minute in timestamp units of 10 us (spec, "Timestamp Handling": 6 million).
 pub const STALE_UNITS: u64 = 6_000_000;
 /// 2015-01-01 00:00:00 GMT in UNIX seconds (spec: "an offset in seconds of 1420070400").

@@ -18,18 +18,9 @@
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MavHeader, MavlinkVersion, Message};
 
-/// Start-of-frame markers (MAVLink serialization guide, "Packet Format").
-const STX_V1: u8 = 0xFE;
-const STX_V2: u8 = 0xFD;
-/// MAVLink 2 header after the STX byte: len, incompat, compat, seq, sysid, compid, msgid[3].
-const V2_HEADER_LEN: usize = 9;
-/// MAVLink 1 header after the STX byte: len, seq, sysid, compid, msgid.
-const V1_HEADER_LEN: usize = 5;
-const CRC_LEN: usize = 2;
-/// The signature block: link id (1), timestamp (6), signature (6).
-const SIGNATURE_LEN: usize = 13;
-/// The only incompatibility flag of the MAVLink 2 standard (MAVLINK_IFLAG_SIGNED).
-const IFLAG_SIGNED: u8 = 0x01;
+use policy_wire::frame::{
+    CRC_LEN, IFLAG_SIGNED, SIGNATURE_LEN, STX_V1, STX_V2, V1_HEADER_LEN, V2_HEADER_LEN,
+};
 
 /// Counters of what arrived on one link.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
