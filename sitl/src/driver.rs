@@ -365,11 +365,13 @@ fn inbound(
         };
         let start = at;
         at += n;
+        let mut frames = 1;
         // The frames of one system that follow go with it.
         while let Some((n, s, _)) = policy_wire::fleet::frame_at(&b[at..])
             && s == sys
         {
             at += n;
+            frames += 1;
         }
         match f.by_sysid[usize::from(sys)] {
             Some(i) => deliver(
@@ -383,7 +385,7 @@ fn inbound(
                 m.from,
                 &b[start..at],
             ),
-            None => f.stats.foreign_frames += 1,
+            None => f.stats.foreign_frames += frames,
         }
     }
 }
