@@ -1392,8 +1392,8 @@ mod tests {
         ));
     }
 
-    /// The slots' frames of one pass go out packed: 300 commands of three vehicles in three
-    /// datagrams of at most `MAX_FLEET_DATAGRAM` bytes, in order, nothing lost.
+    /// The slots' frames of one pass go out packed: 300 commands of three vehicles (about 28 KB,
+    /// under `MAX_FLEET_DATAGRAM`) in one datagram, slot after slot, nothing lost.
     #[test]
     fn a_shared_link_packs_every_slot_s_frames_into_few_datagrams() {
         let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
@@ -1453,6 +1453,6 @@ mod tests {
         }
         assert_eq!(report.send_errors, 0);
         assert_eq!(order, vec![1, 2, 3], "slot after slot");
-        assert!(datagrams <= 3, "{datagrams} datagrams for 300 frames");
+        assert_eq!(datagrams, 1, "{datagrams} datagrams for 300 frames");
     }
 }
