@@ -195,20 +195,17 @@ fn signed_sitl_and_autopilot_fly_the_default_mission_in_lockstep() -> Result<()>
 fn a_signed_fleet_flies_on_its_shared_link() -> Result<()> {
     let dir = scratch_dir("signing_fleet_shared");
     let key = key_file(&dir, "fleet.key", &random_hex()?, 0o600)?;
-    let fleet = free_udp_port().to_string();
+    let fleet = free_udp_port();
     let mut s = Command::new(bin("sitl"));
     s.args(["--udp", &free_udp_port().to_string()])
-        .args(["--fleet-port", &fleet, "--vehicles", "3"])
+        .args(["--fleet-port", &fleet.to_string(), "--vehicles", "3"])
         .arg("--signing-key")
         .arg(&key)
         .args(["--default-mission", "--auto-start", "--exit-when-done"])
         .args(["--lockstep", "--wait-for-policy", "--duration-s", "300"]);
     let mut sitl = Proc::spawn("sitl", s, &dir)?;
-    let mut a = Command::new(bin("autopilot"));
-    a.arg("--policy")
-        .arg(repo_root().join("policies/uav.onnx"))
-        .args(["--quiet", "--lockstep", "--shared-link", "--vehicles", "3"])
-        .args(["--connect", &format!("udpout:127.0.0.1:{fleet}")])
+    let mut a = autopilot_cmd(fleet);
+    a.args(["--lockstep", "--shared-link", "--vehicles", "3"])
         .arg("--signing-key")
         .arg(&key);
     let mut ap = Proc::spawn("autopilot", a, &dir)?;
