@@ -24,7 +24,7 @@
 /// Most bytes packed into one datagram of a shared link (design choice: 60 KiB, under the
 /// 65,507-byte UDP payload of IPv4 and the loopback interface's 64 KiB MTU, so never
 /// fragmented: the link is loopback only, sitl binds it to 127.0.0.1). 255 vehicles' states
-/// (about 150 bytes each) go in one datagram, their commands (93 bytes) in one. 16 KiB (three
+/// (about 150 bytes each) go in one datagram, their commands (92 bytes) in one. 16 KiB (three
 /// datagrams of states a step) flew 255 vehicles at 12.0-12.3x against 12.6-13.6x (2026-12-24,
 /// alternating). A reader must take a whole datagram: pymavlink (`udp` reads 65,535 bytes),
 /// both ends here (64 KiB buffers); the mavlink crate's own UDP connection reads ahead only

@@ -513,7 +513,16 @@ mod tests {
             })
             .collect();
         let mut report = RunReport::new();
-        let cmd = MavMessage::HIL_ACTUATOR_CONTROLS(Default::default());
+        // Controls MAVLink 2 cannot cut short: 92-byte frames as in flight (only the zero mode
+        // byte at the end goes).
+        let cmd = MavMessage::HIL_ACTUATOR_CONTROLS(
+            mavlink::dialects::common::HIL_ACTUATOR_CONTROLS_DATA {
+                time_usec: 1,
+                controls: [0.5; 16],
+                mode: mavlink::dialects::common::MavModeFlag::empty(),
+                flags: mavlink::dialects::common::HilActuatorControlsFlags::empty(),
+            },
+        );
         for _ in 0..100 {
             for (o, e) in outlets.iter_mut().zip(encoders.iter_mut()) {
                 o.send(*e.encode(&cmd), &mut report);
@@ -522,10 +531,12 @@ mod tests {
         shared.send(outlets.iter_mut(), &mut report);
         let mut buf = vec![0u8; 65_536];
         let (mut frames, mut datagrams, mut order) = (0, 0, Vec::new());
+        let mut bytes = 0;
         while frames < 300 {
             let n = rx.recv(&mut buf).expect("the packed datagrams");
             assert!(n <= policy_wire::fleet::MAX_FLEET_DATAGRAM, "{n} bytes");
             datagrams += 1;
+            bytes += n;
             let mut at = 0;
             while let Some((len, sys, _)) = policy_wire::fleet::frame_at(&buf[at..n]) {
                 at += len;
@@ -538,6 +549,7 @@ mod tests {
         }
         assert_eq!(report.send_errors, 0);
         assert_eq!(order, vec![1, 2, 3], "outlet after outlet");
+        assert_eq!(bytes, 300 * 92, "whole frames");
         assert_eq!(datagrams, 1, "{datagrams} datagrams for 300 frames");
     }
 }
