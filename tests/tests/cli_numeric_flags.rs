@@ -291,3 +291,41 @@ fn sitl_max_speed_and_autopilot_policies_dir_are_checked() -> Result<()> {
     }
     Ok(())
 }
+
+/// An error in a run (not a flag clap refuses) is one line, `NAME: error: ...`, that names what
+/// was wrong, and no stack backtrace, even where the environment sets RUST_BACKTRACE=1 (it did
+/// on the development machine: `sitl --mission` with a missing file printed anyhow's `Error:`
+/// and a backtrace).
+#[test]
+fn a_run_s_error_is_one_line_without_a_backtrace() -> Result<()> {
+    let dir = scratch_dir("error_line");
+    let missing = dir.join("missing.plan");
+    let missing = missing.to_string_lossy().to_string();
+    let cases: [(&str, Vec<&str>); 3] = [
+        ("sitl", vec!["--mission", &missing, "--duration-s", "0.1"]),
+        ("autopilot", vec!["--policy", &missing]),
+        ("mission", vec!["validate", &missing]),
+    ];
+    for (name, args) in cases {
+        let mut c = Command::new(bin(name));
+        c.args(&args)
+            .env("RUST_BACKTRACE", "1")
+            .env("XDG_DATA_HOME", &dir);
+        let out = run_with_timeout(c, Duration::from_secs(20))?;
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{name} {args:?} succeeded:\n{err}");
+        let line = err
+            .lines()
+            .find(|l| l.contains("missing.plan"))
+            .unwrap_or_else(|| panic!("{name} {args:?}: the error does not name the file:\n{err}"));
+        assert!(
+            line.starts_with(&format!("{name}: ")),
+            "{name} {args:?}: the error is not the tool's line:\n{err}"
+        );
+        assert!(
+            !err.contains("backtrace") && !err.contains("Error: "),
+            "{name} {args:?}: a backtrace or anyhow's report:\n{err}"
+        );
+    }
+    Ok(())
+}

@@ -323,7 +323,17 @@ fn build(args: &RunArgs) -> anyhow::Result<Vec<Vehicle>> {
     Ok(out)
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() {
+    // As the autopilot, train and mission do: the error and its causes on one line, exit code
+    // 1. Returning it from main printed anyhow's `Error: ...` and, with RUST_BACKTRACE set in
+    // the environment, a stack backtrace after a plain mistake such as a missing plan file.
+    if let Err(e) = real_main() {
+        eprintln!("sitl: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     if let Some(Command::Bench(args)) = cli.command {
         for line in bench::run(&args)? {
