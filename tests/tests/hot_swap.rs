@@ -297,6 +297,9 @@ fn mavproxy_ftp_put_and_list_reach_the_autopilot_through_the_vehicle() -> Result
     let mut mp = c.spawn().context("starting MAVProxy")?;
     let robust = repo_root().join("policies/uav_robust.onnx");
     let size = std::fs::metadata(&robust)?.len();
+    // The policy flying, as the fixture served it (its size, not a number that changes with
+    // every retraining).
+    let flying = std::fs::metadata(repo_root().join("policies/uav.onnx"))?.len();
     let run = (|| -> Result<()> {
         // The flight controller's parameters first (MAVProxy's own start), then the
         // autopilot's component is the target of what follows.
@@ -322,7 +325,11 @@ fn mavproxy_ftp_put_and_list_reach_the_autopilot_through_the_vehicle() -> Result
             &format!("robust.onnx\t{size}"),
             Duration::from_secs(30),
         )?;
-        wait_for_text(&mp_out, "uav.onnx\t28194", Duration::from_secs(30))?;
+        wait_for_text(
+            &mp_out,
+            &format!("uav.onnx\t{flying}"),
+            Duration::from_secs(30),
+        )?;
         Ok(())
     })();
     let _ = mp.kill();
