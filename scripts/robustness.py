@@ -2,6 +2,7 @@
 """The robustness bench (issue 17): the default missions of a seed range, in both worlds,
 flown in lockstep under each perturbation by the policy (`autopilot --policy`) and by the
 flight controller's own cascaded controller (the baseline), each perturbation on its own.
+Times are the mean and the longest of the completed missions.
 
 A policy flight counts as a success only when the policy flew all 11 gates itself with no
 crash; a baseline flight when the mission was completed with no crash. Prints a progress line
@@ -176,6 +177,11 @@ def main():
             bo = [r for r in rs if r["b_ok"]]
             pt = sum(r["p_t"] for r in po) / len(po) if po else float("nan")
             bt = sum(r["b_t"] for r in bo) / len(bo) if bo else float("nan")
+            # The longest completed mission: a mean hides a vehicle that hesitated for minutes
+            # in front of a gate and then went through (a success here, a miss under the
+            # paper's rule, whose clock gives each checkpoint 5 s).
+            pm = max((r["p_t"] for r in po), default=float("nan"))
+            bm = max((r["b_t"] for r in bo), default=float("nan"))
             pc = sum(1 for r in rs if r["p_crash"] > 0)
             bc = sum(1 for r in rs if r["b_crash"] > 0)
             key = f"{n}_{w}"
@@ -186,19 +192,22 @@ def main():
                 print(f"{who}_success_ci95_{key}: {lo:.2f}-{hi:.2f}")
             print(f"policy_time_{key}: {pt:.2f} s")
             print(f"baseline_time_{key}: {bt:.2f} s")
+            print(f"policy_time_max_{key}: {pm:.2f} s")
+            print(f"baseline_time_max_{key}: {bm:.2f} s")
             print(f"policy_crashes_{key}: {pc} of {k}")
             print(f"baseline_crashes_{key}: {bc} of {k}")
-            rows.append((n, w, k, len(po), pt, pc, len(bo), bt, bc))
+            rows.append((n, w, k, len(po), pt, pm, pc, len(bo), bt, bm, bc))
     print(f"bench_wall_s: {time.time() - t0:.0f} s")
     if a.table:
         with open(a.table, "w") as f:
             f.write(f"| perturbation | world | policy success | policy 95 % interval | policy time "
-                    f"| policy crashes | baseline success | baseline time | baseline crashes |\n")
+                    f"(longest) | policy crashes | baseline success | baseline time (longest) "
+                    f"| baseline crashes |\n")
             f.write("|---|---|---|---|---|---|---|---|---|\n")
-            for (n, w, k, po, pt, pc, bo, bt, bc) in rows:
+            for (n, w, k, po, pt, pm, pc, bo, bt, bm, bc) in rows:
                 lo, hi = wilson(po, k)
-                f.write(f"| {n} | {w} | {po}/{k} | {lo:.2f}-{hi:.2f} | {pt:.2f} s | {pc} "
-                        f"| {bo}/{k} | {bt:.2f} s | {bc} |\n")
+                f.write(f"| {n} | {w} | {po}/{k} | {lo:.2f}-{hi:.2f} | {pt:.2f} s ({pm:.2f} s) "
+                        f"| {pc} | {bo}/{k} | {bt:.2f} s ({bm:.2f} s) | {bc} |\n")
 
 
 if __name__ == "__main__":
