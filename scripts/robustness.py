@@ -177,8 +177,8 @@ def main():
             bo = [r for r in rs if r["b_ok"]]
             pt = sum(r["p_t"] for r in po) / len(po) if po else float("nan")
             bt = sum(r["b_t"] for r in bo) / len(bo) if bo else float("nan")
-            # The longest completed mission: a mean hides a vehicle that hesitated for minutes
-            # in front of a gate and then went through (a success here, a miss under the
+            # The longest completed mission: a mean hides a vehicle that missed a gate, looped
+            # behind it for minutes and then went through (a success here, a miss under the
             # paper's rule, whose clock gives each checkpoint 5 s).
             pm = max((r["p_t"] for r in po), default=float("nan"))
             bm = max((r["b_t"] for r in bo), default=float("nan"))
