@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Upload a policy to the autopilot of a flying vehicle and swap it in, from the ground station.
 
-    python examples/upload_policy.py policies/uav_robust.onnx [--connect udpin:127.0.0.1:14550]
+    python examples/upload_policy.py policies/uav_nominal.onnx [--connect udpin:127.0.0.1:14550]
 
 What it does, over the vehicle's GCS link only (the vehicle routes to the autopilot, MAVLink
 component 191, by target; see the README's "Swap the policy in flight"):

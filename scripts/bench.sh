@@ -28,8 +28,8 @@ else
   echo "# (no policies/uav.onnx: nothing to compare)"
 fi
 
-echo "# robustness (issue 17): the shipped policies (default and robust) and the baseline under each perturbation, default missions of seeds 1-20 per world, lockstep (goal: policy >= 0.95 everywhere, no more crashes than the baseline, faster)"
-for model in uav uav_robust uav_stack; do
+echo "# robustness (issue 17): the shipped policies (the default uav of the robust curriculum, uav_nominal and uav_stack) and the baseline under each perturbation, default missions of seeds 1-20 per world, lockstep (goal: policy >= 0.95 everywhere, no more crashes than the baseline, faster)"
+for model in uav uav_nominal uav_stack; do
   if [[ -f "policies/$model.onnx" ]]; then
     .venv/bin/python scripts/robustness.py --first 1 --last 20 --jobs 2 \
       --policy "policies/$model.onnx" 2>/dev/null | sed "s/^/${model}_/"

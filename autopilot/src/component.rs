@@ -138,7 +138,7 @@ pub fn valid_name(name: &str) -> Result<(), String> {
     }
     if name.contains('/') || name.contains('\0') || name == "." || name == ".." {
         return Err(format!(
-            "{name:?} is not a plain file name (expected e.g. uav_robust.onnx)"
+            "{name:?} is not a plain file name (expected e.g. uav_nominal.onnx)"
         ));
     }
     Ok(())

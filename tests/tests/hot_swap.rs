@@ -116,7 +116,7 @@ impl Flight {
     }
 }
 
-/// The models to refuse (tests/py/hot_swap_models.py, from the shipped robust policy).
+/// The models to refuse (tests/py/hot_swap_models.py, from the shipped nominal policy).
 /// The lockstep flight of a swap test, from sitl's and the autopilot's reports: every gate by
 /// a policy, no crash, and no tick without an answer (the vehicle never waited out an answer
 /// nor refused one, the autopilot answered every state it received, with no fault). Returns
@@ -142,7 +142,7 @@ fn bad_models(dir: &Path) -> Result<PathBuf> {
         "hot_swap_models.py",
         &[
             repo_root()
-                .join("policies/uav_robust.onnx")
+                .join("policies/uav_nominal.onnx")
                 .to_str()
                 .context("path")?,
             out.to_str().context("path")?,
@@ -158,20 +158,20 @@ fn mid_mission_in_lockstep_a_new_policy_is_swapped_at_a_tick_boundary_and_bad_on
     let f = start("hot_swap_lockstep", true, true)?;
     let bad = bad_models(&f.dir)?;
     f.wait_mid_mission()?;
-    let (out, ok) = f.upload(&repo_root().join("policies/uav_robust.onnx"), &[])?;
+    let (out, ok) = f.upload(&repo_root().join("policies/uav_nominal.onnx"), &[])?;
     assert!(ok, "{out}");
     assert!(out.contains("swap_result: MAV_RESULT_ACCEPTED"), "{out}");
     assert!(out.contains("swap_progress: 50 %"), "{out}");
     assert!(
-        out.contains("policy uav_robust.onnx flying from tick"),
+        out.contains("policy uav_nominal.onnx flying from tick"),
         "{out}"
     );
     // The file that flies is the one uploaded.
     assert_eq!(
-        std::fs::read(f.policies.join("uav_robust.onnx"))?,
-        std::fs::read(repo_root().join("policies/uav_robust.onnx"))?
+        std::fs::read(f.policies.join("uav_nominal.onnx"))?,
+        std::fs::read(repo_root().join("policies/uav_nominal.onnx"))?
     );
-    // Each refused, with its reason, at its check; the robust policy keeps flying.
+    // Each refused, with its reason, at its check; the nominal policy keeps flying.
     for (name, stage, why) in [
         ("corrupt.onnx", 2, "not a valid ONNX model"),
         ("crazyflie.onnx", 3, "not for this vehicle"),
@@ -188,12 +188,12 @@ fn mid_mission_in_lockstep_a_new_policy_is_swapped_at_a_tick_boundary_and_bad_on
             "{name}: {out}"
         );
         assert!(
-            out.contains("uav_robust.onnx keeps flying") && out.contains(why),
+            out.contains("uav_nominal.onnx keeps flying") && out.contains(why),
             "{name}: {out}"
         );
     }
     let (sitl, ap, ap_log) = f.finish()?;
-    // Every gate flown by a policy: the first ones by uav.onnx, the rest by uav_robust.onnx.
+    // Every gate flown by a policy: the first ones by uav.onnx, the rest by uav_nominal.onnx.
     let what = flown_through_by_policies(&sitl, &ap, &ap_log);
     assert!(
         figure(&sitl, "routed_to_autopilot").unwrap_or(0.0) > 100.0,
@@ -219,7 +219,7 @@ fn mid_mission_in_lockstep_a_new_policy_is_swapped_at_a_tick_boundary_and_bad_on
 fn in_real_time_a_swap_misses_no_deadline() -> Result<()> {
     let f = start("hot_swap_realtime", false, true)?;
     f.wait_mid_mission()?;
-    let (out, ok) = f.upload(&repo_root().join("policies/uav_robust.onnx"), &[])?;
+    let (out, ok) = f.upload(&repo_root().join("policies/uav_nominal.onnx"), &[])?;
     assert!(
         ok && out.contains("swap_result: MAV_RESULT_ACCEPTED"),
         "{out}"
@@ -295,8 +295,8 @@ fn mavproxy_ftp_put_and_list_reach_the_autopilot_through_the_vehicle() -> Result
         .stdout(std::fs::File::create(&mp_out)?)
         .stderr(std::fs::File::create(f.dir.join("mavproxy.stderr"))?);
     let mut mp = c.spawn().context("starting MAVProxy")?;
-    let robust = repo_root().join("policies/uav_robust.onnx");
-    let size = std::fs::metadata(&robust)?.len();
+    let nominal = repo_root().join("policies/uav_nominal.onnx");
+    let size = std::fs::metadata(&nominal)?.len();
     // The policy flying, as the fixture served it (its size, not a number that changes with
     // every retraining).
     let flying = std::fs::metadata(repo_root().join("policies/uav.onnx"))?.len();
@@ -312,7 +312,7 @@ fn mavproxy_ftp_put_and_list_reach_the_autopilot_through_the_vehicle() -> Result
         type_line(&mut mp, "set target_component 191")?;
         type_line(
             &mut mp,
-            &format!("ftp put {} /robust.onnx", robust.display()),
+            &format!("ftp put {} /nominal.onnx", nominal.display()),
         )?;
         wait_for_text(
             &mp_out,
@@ -322,7 +322,7 @@ fn mavproxy_ftp_put_and_list_reach_the_autopilot_through_the_vehicle() -> Result
         type_line(&mut mp, "ftp list /")?;
         wait_for_text(
             &mp_out,
-            &format!("robust.onnx\t{size}"),
+            &format!("nominal.onnx\t{size}"),
             Duration::from_secs(30),
         )?;
         wait_for_text(
@@ -341,8 +341,8 @@ fn mavproxy_ftp_put_and_list_reach_the_autopilot_through_the_vehicle() -> Result
         return Err(e.context(format!("MAVProxy said:\n{text}")));
     }
     assert_eq!(
-        std::fs::read(f.policies.join("robust.onnx"))?,
-        std::fs::read(&robust)?,
+        std::fs::read(f.policies.join("nominal.onnx"))?,
+        std::fs::read(&nominal)?,
         "MAVProxy's upload differs from the file"
     );
     Ok(())

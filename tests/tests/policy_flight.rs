@@ -309,16 +309,17 @@ fn flies_perturbed(policy: &str, test: &str, perturb: &str) -> Result<(String, S
     Ok((ap, what))
 }
 
-/// The robust policy (`policies/uav_robust.onnx`, trained with `[task.domain]`, issue 17) flies
-/// the default open mission on a vehicle 20 % heavier and on one whose rotors give 15 % less
-/// thrust than the model the vehicle says it is, on the estimator's noisy output: every gate by
-/// the policy, no crash. The default policy does not: on the weaker vehicle it passes 3 gates
-/// of this mission in 300 s (`scripts/robustness.py`, policies/README.md).
+/// The shipped policy (`policies/uav.onnx`, the robust curriculum: trained with `[task.domain]`,
+/// issue 17) flies the default open mission on a vehicle 20 % heavier and on one whose rotors
+/// give 15 % less thrust than the model the vehicle says it is, on the estimator's noisy output:
+/// every gate by the policy, no crash. The nominal policy (`policies/uav_nominal.onnx`, trained
+/// on the nominal model) does not: on the weaker vehicle it passes 3 gates of this mission in
+/// 300 s (`scripts/robustness.py`, policies/README.md).
 #[test]
-fn the_robust_policy_flies_a_heavier_and_a_weaker_vehicle_through_the_estimator() -> Result<()> {
+fn the_shipped_policy_flies_a_heavier_and_a_weaker_vehicle_through_the_estimator() -> Result<()> {
     for perturb in ["mass=1.2", "thrust=0.85"] {
         flies_perturbed(
-            "policies/uav_robust.onnx",
+            "policies/uav.onnx",
             &format!("policy_flight_robust_{perturb}"),
             perturb,
         )?;
