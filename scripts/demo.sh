@@ -46,7 +46,14 @@ status=0
 
 cleanup
 trap - EXIT
-echo "--- autopilot"; tail -n 20 "$out/autopilot.log"
+# The autopilot's whole report (from its first figure, `links:`), whose tick and inference
+# percentiles are the figures the README quotes; its log's lines before that are the flight's.
+echo "--- autopilot"
+if grep -q '^links: ' "$out/autopilot.log"; then
+  sed -n '/^links: /,$p' "$out/autopilot.log"
+else
+  tail -n 20 "$out/autopilot.log"
+fi
 echo "--- sitl"; tail -n 20 "$out/sitl.log"
 "$bin/mission" show "$out/mission.plan" --track "$out/track.csv" --png "$out/flight.png" >/dev/null
 echo "wrote: $out/gcs.tlog $out/sitl.tlog $out/flight.png $out/summary.txt"
