@@ -86,7 +86,7 @@ wait "$sitl_pid" 2>/dev/null || true
 
 echo "# where the in-flight tick's output goes (issue 19): one 64-byte loopback send per 20 ms, the receiver blocked in recv (as sitl is) or spinning, the sender asleep, warmed 200 us before, spinning, or back to back (no Rust of ours in the path)"
 cargo build --release --quiet -p autopilot --example send_cost
-target/release/examples/send_cost 250 20000 | grep -E "^send_"
+target/release/examples/send_cost 250 20000 | grep -E "^(send_|stalls_)"
 
 echo "# policy link in real time: 250 Hz over loopback for 30 s, SCHED_FIFO (goal < 0.1 % missed)"
 "$bin/sitl" --control-rate 250 --default-mission --udp 24552 --autopilot-port 24542 >/dev/null 2>&1 &
