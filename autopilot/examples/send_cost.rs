@@ -10,6 +10,8 @@
 //!
 //! `cargo run --release -p autopilot --example send_cost [-- SENDS PERIOD_US]`
 
+use autopilot::driver::{warm_send, warm_up_sink};
+use autopilot::latency::LatencyHistogram;
 use std::net::UdpSocket;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -43,11 +45,6 @@ fn spin_until(t: Instant) {
     }
 }
 
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    let i = ((sorted.len() as f64 - 1.0) * p / 100.0).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
-
 fn run(
     sends: usize,
     period: Duration,
@@ -71,12 +68,11 @@ fn run(
     });
     let tx = UdpSocket::bind("127.0.0.1:0")?;
     tx.connect(to)?;
-    let warm = UdpSocket::bind("127.0.0.1:0")?;
-    warm.set_nonblocking(true)?;
-    let warm_to = warm.local_addr()?;
+    // The autopilot's own warm-up socket and send (driver.rs).
+    let warm = warm_up_sink().ok_or_else(|| std::io::Error::other("no loopback socket"))?;
     let msg = [1u8; 64];
-    let mut scratch = [0u8; 64];
-    let mut costs = Vec::with_capacity(sends);
+    // The percentiles of the autopilot's report (nearest rank, 0.1 us buckets).
+    let mut costs = LatencyHistogram::new();
     thread::sleep(Duration::from_millis(50));
     let mut slot = Instant::now() + period;
     for _ in 0..sends {
@@ -84,8 +80,7 @@ fn run(
             Sender::Sleeps => thread::sleep(slot.saturating_duration_since(Instant::now())),
             Sender::WarmsThenSpins => {
                 thread::sleep(slot.saturating_duration_since(Instant::now() + WARM_LEAD));
-                warm.send_to(&msg, warm_to)?;
-                let _ = warm.recv(&mut scratch);
+                warm_send(&warm);
                 spin_until(slot);
             }
             Sender::Spins => spin_until(slot),
@@ -93,12 +88,11 @@ fn run(
         }
         let t = Instant::now();
         tx.send(&msg)?;
-        costs.push(t.elapsed().as_secs_f64() * 1e6);
+        costs.record(t.elapsed());
         slot += period;
     }
     stop.store(true, Ordering::Relaxed);
     let _ = receiver.join();
-    costs.sort_by(f64::total_cmp);
     let name = format!(
         "send_receiver_{}_sender_{}",
         if receiver_spins {
@@ -108,8 +102,8 @@ fn run(
         },
         sender.name()
     );
-    println!("{name}_p50: {:.1} us", percentile(&costs, 50.0));
-    println!("{name}_p99: {:.1} us", percentile(&costs, 99.0));
+    println!("{name}_p50: {} us", costs.figure(50.0));
+    println!("{name}_p99: {} us", costs.figure(99.0));
     Ok(())
 }
 

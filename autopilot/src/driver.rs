@@ -152,8 +152,9 @@ struct Ticker {
     sink: Option<UdpSocket>,
 }
 
-/// [`Ticker::sink`]: a non-blocking UDP socket on 127.0.0.1, connected to itself.
-fn warm_up_sink() -> Option<UdpSocket> {
+/// [`Ticker::sink`]: a non-blocking UDP socket on 127.0.0.1, connected to itself (public for
+/// `examples/send_cost.rs`, which times the send this warm-up is for).
+pub fn warm_up_sink() -> Option<UdpSocket> {
     let s = UdpSocket::bind((std::net::Ipv4Addr::LOCALHOST, 0)).ok()?;
     s.connect(s.local_addr().ok()?).ok()?;
     s.set_nonblocking(true).ok()?;
@@ -162,7 +163,7 @@ fn warm_up_sink() -> Option<UdpSocket> {
 
 /// One datagram to `sink` and back; returns how many were read (1: loopback delivers within
 /// the send).
-fn warm_send(sink: &UdpSocket) -> usize {
+pub fn warm_send(sink: &UdpSocket) -> usize {
     let _ = sink.send(&[0u8; 64]);
     let mut buf = [0u8; 64];
     let mut got = 0;
