@@ -151,7 +151,7 @@ fn ready_link(policy: &Policy, rate_hz: f64) -> Result<(PolicyLink, MavHeader, G
 }
 
 /// `--bench-paced`: ticks one control period apart, the thread asleep in between (with the
-/// warm-up: asleep until it, then awake until the tick).
+/// warm-up: asleep until the wake margin before it, then awake until the tick).
 #[derive(Debug, Clone, Copy)]
 pub struct Pace {
     /// Warm up [`crate::scheduler::WARM_UP_LEAD`] before each tick, as the real-time loop does.
@@ -178,7 +178,12 @@ pub fn bench(policy: &mut Policy, ticks: u64, pace: Option<Pace>) -> Result<RunR
             let due = start + period.mul_f64(k as f64);
             let lead = crate::scheduler::WARM_UP_LEAD;
             if p.warm_up && period >= crate::scheduler::WARM_UP_MIN_PERIOD && period > lead {
-                sleep_until(due - lead);
+                // Asleep until the wake margin before the warm-up, awake from then on, as the
+                // loop waits (`Scheduler::poll_timeout`, `Scheduler::spin_until`).
+                sleep_until(due - lead - crate::scheduler::wake_margin(period, lead));
+                while Instant::now() < due - lead {
+                    std::hint::spin_loop();
+                }
                 let _ = policy.run(link.policy_input());
                 report.warm_ups += 1;
                 // Awake until the slot, as the loop waits after a warm-up

@@ -57,10 +57,11 @@ struct Cli {
     /// asleep in between as in flight, instead of back to back (the hot loop).
     #[arg(long, requires = "bench")]
     bench_paced: bool,
-    /// Real time (and --bench-paced): no warm-up inference half a millisecond before each
-    /// control slot. The warm-up (its output dropped) brings ONNX Runtime's code and the
-    /// model's weights back into the caches after the loop slept, so the slot's inference is
-    /// not a cold one (70-120 us instead of 6-16 us at 50 Hz on a 2-core VM).
+    /// Real time (and --bench-paced): no warm-up inference 200 us before each control slot,
+    /// and no waking 400 us before that to wait awake. The warm-up (its output dropped)
+    /// brings ONNX Runtime's code and the model's weights back into the caches after the loop
+    /// slept, so the slot's inference is not a cold one (70-120 us instead of 6-16 us at 50 Hz
+    /// on a 2-core VM).
     #[arg(long)]
     no_warm_up: bool,
     /// Print the policy contract a model must follow (names, shapes, metadata keys) and exit.

@@ -28,6 +28,29 @@ pub const BATCH_GATHER: Duration = Duration::from_millis(1);
 /// choice).
 pub const WARM_UP_LEAD: Duration = Duration::from_micros(200);
 
+/// Real time: how long before the warm-up the driver wakes, to spend it awake (polling for
+/// messages) rather than asleep, so that a wake-up that comes late still finds the warm-up to
+/// do before the slot. Measured in flight (`sitl --world open --seed 1` + `autopilot --policy
+/// policies/uav.onnx`, the default mission through `examples/fly_mission.py`, 2026-12-24
+/// 21:1x, 2 runs each, alternating): with the driver asleep until the warm-up 200 us before the
+/// slot, 4 % and 17 % of the slots found no warm-up done (the thread woke after the slot
+/// began) and ran cold: inference p99 196-240 us, tick p99 325-361 us. Asleep until 600 us
+/// before the slot, every slot was warmed: inference p99 65-96 us, tick p99 154-220 us. A
+/// warm-up that far ahead leaves the caches longer to go cold (inference p50 18-20 us
+/// against 15-18 us; 32-33 us with 1 ms), hence a margin awake before a warm-up that stays
+/// at [`WARM_UP_LEAD`]. At most [`AWAKE_SHARE`] of the period is spent awake (design choice).
+pub const WAKE_MARGIN: Duration = Duration::from_micros(400);
+
+/// The most of each period the driver spends awake before a slot (warm-up lead and wake
+/// margin): 3 % of a core at 50 Hz with the defaults (design choice).
+pub const AWAKE_SHARE: f64 = 0.05;
+
+/// How long before a slot's warm-up the driver wakes when the period is `period` and the
+/// warm-up lead `lead`: [`WAKE_MARGIN`], less what [`AWAKE_SHARE`] does not leave.
+pub fn wake_margin(period: Duration, lead: Duration) -> Duration {
+    WAKE_MARGIN.min(period.mul_f64(AWAKE_SHARE).saturating_sub(lead))
+}
+
 /// Periods below this get no warm-up: ticks come often enough to keep the caches warm, and a
 /// warm-up would be a large share of the CPU (design choice; at 500 Hz and up).
 pub const WARM_UP_MIN_PERIOD: Duration = Duration::from_millis(2);
@@ -66,6 +89,10 @@ enum Mode {
         warm_lead: Option<Duration>,
         /// The warm-up of `next_slot` was asked for.
         warmed: bool,
+        /// How long before the warm-up the driver wakes ([`wake_margin`]).
+        margin: Duration,
+        /// The driver is awake for `next_slot`'s warm-up (within `margin` of it).
+        awake: bool,
     },
 }
 
@@ -98,20 +125,27 @@ impl Scheduler {
                 slot_end: None,
                 warm_lead: None,
                 warmed: false,
+                margin: Duration::ZERO,
+                awake: false,
             },
         )
     }
 
     /// Real time: a [`Step::WarmUp`] `lead` before every slot, when the period is at least
-    /// [`WARM_UP_MIN_PERIOD`] and longer than `lead` (else none). No effect in lockstep.
+    /// [`WARM_UP_MIN_PERIOD`] and longer than `lead` (else none), the driver awake from
+    /// [`wake_margin`] before it. No effect in lockstep.
     pub fn with_warm_up(mut self, lead: Duration) -> Self {
         if let Mode::FixedRate {
-            period, warm_lead, ..
+            period,
+            warm_lead,
+            margin,
+            ..
         } = &mut self.mode
             && *period >= WARM_UP_MIN_PERIOD
             && *period > lead
         {
             *warm_lead = Some(lead);
+            *margin = wake_margin(*period, lead);
         }
         self
     }
@@ -135,8 +169,14 @@ impl Scheduler {
                 next_slot,
                 warm_lead: Some(lead),
                 warmed: false,
+                margin,
+                awake,
                 ..
-            } => Some(next_slot - lead),
+            } => Some(if awake {
+                next_slot - lead
+            } else {
+                next_slot - lead - margin
+            }),
             Mode::FixedRate { next_slot, .. } => Some(next_slot),
         }
     }
@@ -146,8 +186,9 @@ impl Scheduler {
     /// Measured in flight (`sitl --default-mission --auto-start` + `autopilot --policy
     /// policies/uav.onnx`, 11 s, 2026-12-24): after the warm-up the thread slept the rest of the
     /// lead, and on this VM a send after even 100-200 us asleep was slow (output p99 34-55 us
-    /// of a 44-72 us tick p99). Costs at most the lead in CPU per slot (1 % at 50 Hz with 200
-    /// us). None otherwise (lockstep, no warm-up, or not yet warmed).
+    /// of a 44-72 us tick p99). Before the warm-up, once woken within [`wake_margin`] of it:
+    /// the warm-up's time. Costs at most the lead and the margin in CPU per slot (3 % at 50 Hz
+    /// with 200 + 400 us). None otherwise (lockstep, no warm-up, or not yet woken for it).
     pub fn spin_until(&self) -> Option<Instant> {
         match self.mode {
             Mode::FixedRate {
@@ -155,6 +196,13 @@ impl Scheduler {
                 warmed: true,
                 ..
             } => Some(next_slot),
+            // Woken within the margin: awake until the warm-up ([`WAKE_MARGIN`]).
+            Mode::FixedRate {
+                next_slot,
+                warm_lead: Some(lead),
+                awake: true,
+                ..
+            } => Some(next_slot - lead),
             _ => None,
         }
     }
@@ -189,18 +237,25 @@ impl Scheduler {
                 slot_end,
                 warm_lead,
                 warmed,
+                margin,
+                awake,
             } => {
                 if now < *next_slot {
                     if let Some(lead) = *warm_lead
                         && !*warmed
-                        && now + lead >= *next_slot
                     {
-                        *warmed = true;
-                        return Step::WarmUp;
+                        if now + lead >= *next_slot {
+                            *warmed = true;
+                            return Step::WarmUp;
+                        }
+                        if now + lead + *margin >= *next_slot {
+                            *awake = true;
+                        }
                     }
                     return Step::Idle;
                 }
                 *warmed = false;
+                *awake = false;
                 // Slots that ended while we were not ticking count as missed.
                 let behind = now.saturating_duration_since(*next_slot);
                 let skipped = (behind.as_nanos() / period.as_nanos().max(1)) as u64;
@@ -383,10 +438,18 @@ mod tests {
         let p = ms(20);
         let lead = us(500);
         let mut s = Scheduler::fixed_rate(1, t0, p).with_warm_up(lead);
-        // The driver wakes for the warm-up first, then for the slot.
-        assert_eq!(s.poll_timeout(), Some(t0 + p - lead));
+        let margin = wake_margin(p, lead);
+        assert_eq!(margin, WAKE_MARGIN);
+        // The driver wakes a margin before the warm-up, stays awake until it, then until the
+        // slot.
+        assert_eq!(s.poll_timeout(), Some(t0 + p - lead - margin));
         assert_eq!(s.poll(t0 + ms(10), &[true]), Step::Idle);
         assert_eq!(s.spin_until(), None);
+        assert_eq!(s.poll_timeout(), Some(t0 + p - lead - margin));
+        assert_eq!(s.poll(t0 + p - lead - margin, &[true]), Step::Idle);
+        assert_eq!(s.poll_timeout(), Some(t0 + p - lead));
+        assert_eq!(s.spin_until(), Some(t0 + p - lead));
+        assert_eq!(s.poll(t0 + p - lead - us(1), &[true]), Step::Idle);
         assert_eq!(s.poll(t0 + p - lead, &[true]), Step::WarmUp);
         assert_eq!(s.poll_timeout(), Some(t0 + p));
         // From the warm-up to the slot the driver stays awake, and only then.
@@ -396,7 +459,8 @@ mod tests {
         assert_eq!(s.poll(t0 + p, &[true]), Step::Run(&[0]));
         assert_eq!(s.spin_until(), None);
         s.batch_done(Some(t0 + p + us(20)), &[0]);
-        assert_eq!(s.poll_timeout(), Some(t0 + 2 * p - lead));
+        assert_eq!(s.poll_timeout(), Some(t0 + 2 * p - lead - margin));
+        assert_eq!(s.spin_until(), None);
         // A driver that wakes late for the warm-up, still before the slot, warms up then.
         assert_eq!(s.poll(t0 + 2 * p - us(50), &[true]), Step::WarmUp);
         assert_eq!(s.poll(t0 + 2 * p, &[true]), Step::Run(&[0]));
@@ -409,6 +473,12 @@ mod tests {
         assert_eq!(s.missed_deadlines(), 0);
         // Short periods and lockstep get none.
         let fast = Scheduler::fixed_rate(1, t0, us(1000)).with_warm_up(lead);
+        // A period too short for the margin gets the warm-up alone (250 Hz: 5 % is the lead).
+        let p = us(4000);
+        let mut s = Scheduler::fixed_rate(1, t0, p).with_warm_up(us(200));
+        assert_eq!(wake_margin(p, us(200)), Duration::ZERO);
+        assert_eq!(s.poll_timeout(), Some(t0 + p - us(200)));
+        assert_eq!(s.poll(t0 + p - us(200), &[true]), Step::WarmUp);
         assert_eq!(fast.poll_timeout(), Some(t0 + us(1000)));
         let mut ls = Scheduler::lockstep(1).with_warm_up(lead);
         assert_eq!(ls.poll(t0, &[true]), Step::Run(&[0]));
