@@ -38,3 +38,53 @@ pub use rigid_body::RigidBody;
 pub use sensors::{BaroSample, GpsSample, ImuSample, SensorNoise, Sensors};
 pub use state::{State, StateSlots};
 pub use wind::{Turbulence, Wind, WindConfig};
+
+/// Whether every value of `xs` is finite, as `xs.iter().all(|v| v.is_finite())` says, without
+/// a branch per value, so that the compiler vectorises it: a value is NaN or infinite exactly
+/// when its exponent bits are all ones (IEEE 754-2019, 3.4). perf of a 255-vehicle fleet
+/// (2026-12-24): the short-circuiting check of the estimator's 16 x 16 covariance was 60 % of
+/// its covariance prediction, a tenth of the whole run.
+#[inline]
+pub fn all_finite(xs: &[f64]) -> bool {
+    const EXP: u64 = 0x7ff0_0000_0000_0000;
+    !xs.iter()
+        .fold(false, |bad, v| bad | (v.to_bits() & EXP == EXP))
+}
+
+#[cfg(test)]
+mod all_finite_tests {
+    use super::all_finite;
+
+    #[test]
+    fn all_finite_says_what_is_finite_says() {
+        let specials = [
+            0.0,
+            -0.0,
+            1.0,
+            -2.5e300,
+            f64::MIN_POSITIVE,
+            f64::MIN_POSITIVE / 2.0, // subnormal
+            f64::MAX,
+            f64::MIN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            -f64::NAN,
+            f64::from_bits(0x7ff0_0000_0000_0001), // a signalling NaN
+        ];
+        for &a in &specials {
+            assert_eq!(all_finite(&[a]), a.is_finite(), "{a:e}");
+            for &b in &specials {
+                let mut xs = [1.0; 37];
+                xs[5] = a;
+                xs[31] = b;
+                assert_eq!(
+                    all_finite(&xs),
+                    a.is_finite() && b.is_finite(),
+                    "{a:e} {b:e}"
+                );
+            }
+        }
+        assert!(all_finite(&[]));
+    }
+}

@@ -90,11 +90,13 @@ impl State {
 
     /// True when every number of the state is finite.
     pub fn is_finite(&self) -> bool {
-        self.pos_ned_m.iter().all(|v| v.is_finite())
-            && self.vel_ned_m_s.iter().all(|v| v.is_finite())
-            && self.att.coords.iter().all(|v| v.is_finite())
-            && self.omega_frd_rad_s.iter().all(|v| v.is_finite())
-            && self.rotor_speed_rad_s.iter().all(|v| v.is_finite())
+        // Not short-circuiting: every vehicle's state is checked every step, and all are
+        // finite but for a fault ([`super::all_finite`]).
+        super::all_finite(self.pos_ned_m.as_slice())
+            & super::all_finite(self.vel_ned_m_s.as_slice())
+            & super::all_finite(self.att.coords.as_slice())
+            & super::all_finite(self.omega_frd_rad_s.as_slice())
+            & super::all_finite(&self.rotor_speed_rad_s[..])
     }
 }
 

@@ -37,7 +37,7 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, UnitQuaternion, Vector3};
 
-use crate::physics::GRAVITY_M_S2;
+use crate::physics::{GRAVITY_M_S2, all_finite};
 
 /// Error-state dimension: position (3), velocity (3), attitude (3), gyro bias (3),
 /// accelerometer bias (3), GPS height bias (1).
@@ -489,7 +489,7 @@ impl Estimator {
             c[(IBA + i, IBA + i)] += qba;
         }
         c[(IBH, IBH)] += self.p.gps_hgt_bias_nsd.powi(2) * dt;
-        if !c.iter().all(|v| v.is_finite()) {
+        if !all_finite(c.as_slice()) {
             // Never keep a poisoned covariance: back to the initial uncertainties.
             self.reset_covariance();
         }
@@ -745,7 +745,7 @@ impl Estimator {
         }
         let k = ph / s;
         let dx = k * innov;
-        if !dx.iter().all(|v| v.is_finite()) || !k.iter().all(|v| v.is_finite()) {
+        if !all_finite(dx.as_slice()) || !all_finite(k.as_slice()) {
             return None;
         }
         self.cov.ger(-1.0, &k, &ph, 1.0);
