@@ -80,7 +80,7 @@ echo "# the tick in flight (issue 19: in-flight tick p99 <= 50 us): the shipped 
 sitl_pid=$!
 sleep 1
 "$bin/autopilot" --policy "$policy" --connect udpout:127.0.0.1:24562 --duration-s 11 --quiet 2>/dev/null \
-  | grep -E "^(inference_p50_us|tick_p50_us|tick_p99_us|missed_deadlines):" | sed 's/^/inflight_/' || true
+  | grep -E "^(inference_p50_us|inference_p99_us|tick_p50_us|tick_p99_us|missed_deadlines|timer_slots|warm_ups):" | sed 's/^/inflight_/' || true
 kill -INT "$sitl_pid" 2>/dev/null || true
 wait "$sitl_pid" 2>/dev/null || true
 
