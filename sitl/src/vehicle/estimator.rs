@@ -437,6 +437,27 @@ impl Estimator {
     /// d(dth) = -R dbg (Sola eq. 269 with a global angle error, as derivation.py's
     /// `predict_covariance`). F is sparse: its blocks are applied to rows, then to columns.
     fn predict_covariance(&mut self, r: &Matrix3<f64>, rf: &Vector3<f64>) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (detected just above), all that the function needs.
+            unsafe { self.predict_covariance_avx2(r, rf) };
+            return;
+        }
+        self.predict_covariance_portable(r, rf);
+    }
+
+    /// [`Self::predict_covariance`] compiled for AVX2, as the batched physics is
+    /// (`Quadcopter::step_many`): four f64 per instruction instead of SSE2's two, no fused
+    /// multiply-add, so every operation rounds as before and the covariance keeps its bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn predict_covariance_avx2(&mut self, r: &Matrix3<f64>, rf: &Vector3<f64>) {
+        self.predict_covariance_portable(r, rf);
+    }
+
+    /// [`Self::predict_covariance`] for any CPU.
+    #[inline(always)]
+    fn predict_covariance_portable(&mut self, r: &Matrix3<f64>, rf: &Vector3<f64>) {
         let dt = self.cov_dt;
         self.cov_dt = 0.0;
         if dt <= 0.0 {
