@@ -12,6 +12,7 @@
 
 use autopilot::driver::{warm_send, warm_up_sink};
 use autopilot::latency::LatencyHistogram;
+use autopilot::scheduler::WARM_UP_LEAD;
 use std::net::UdpSocket;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -36,8 +37,6 @@ impl Sender {
         }
     }
 }
-
-const WARM_LEAD: Duration = Duration::from_micros(200);
 
 fn spin_until(t: Instant) {
     while Instant::now() < t {
@@ -79,7 +78,7 @@ fn run(
         match sender {
             Sender::Sleeps => thread::sleep(slot.saturating_duration_since(Instant::now())),
             Sender::WarmsThenSpins => {
-                thread::sleep(slot.saturating_duration_since(Instant::now() + WARM_LEAD));
+                thread::sleep(slot.saturating_duration_since(Instant::now() + WARM_UP_LEAD));
                 warm_send(&warm);
                 spin_until(slot);
             }

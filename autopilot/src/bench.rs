@@ -46,6 +46,13 @@ fn sleep_until(t: Instant) {
     }
 }
 
+/// Awake (polling the clock) until `t`.
+fn spin_until(t: Instant) {
+    while Instant::now() < t {
+        std::hint::spin_loop();
+    }
+}
+
 /// A synthetic vehicle state at tick `k` of a bench: a slow climbing circle around home with a
 /// rocking, turning attitude, so every observation differs.
 fn synthetic_state(home: &Geo, k: u64, rate_hz: f64) -> HIL_STATE_QUATERNION_DATA {
@@ -177,20 +184,17 @@ pub fn bench(policy: &mut Policy, ticks: u64, pace: Option<Pace>) -> Result<RunR
         if let Some(p) = pace {
             let due = start + period.mul_f64(k as f64);
             let lead = crate::scheduler::WARM_UP_LEAD;
-            if p.warm_up && period >= crate::scheduler::WARM_UP_MIN_PERIOD && period > lead {
-                // Asleep until the wake margin before the warm-up, awake from then on, as the
-                // loop waits (`Scheduler::poll_timeout`, `Scheduler::spin_until`).
-                sleep_until(due - lead - crate::scheduler::wake_margin(period, lead));
-                while Instant::now() < due - lead {
-                    std::hint::spin_loop();
-                }
+            if p.warm_up
+                && let Some(margin) = crate::scheduler::warm_up_margin(period, lead)
+            {
+                // Asleep until the wake margin before the warm-up, awake from then on until
+                // the slot, as the loop waits (`Scheduler::poll_timeout`,
+                // `Scheduler::spin_until`).
+                sleep_until(due - lead - margin);
+                spin_until(due - lead);
                 let _ = policy.run(link.policy_input());
                 report.warm_ups += 1;
-                // Awake until the slot, as the loop waits after a warm-up
-                // (`Scheduler::spin_until`).
-                while Instant::now() < due {
-                    std::hint::spin_loop();
-                }
+                spin_until(due);
             }
             sleep_until(due);
         }

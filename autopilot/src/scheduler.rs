@@ -51,6 +51,13 @@ pub fn wake_margin(period: Duration, lead: Duration) -> Duration {
     WAKE_MARGIN.min(period.mul_f64(AWAKE_SHARE).saturating_sub(lead))
 }
 
+/// Whether slots of `period` get a warm-up `lead` before them (a period of at least
+/// [`WARM_UP_MIN_PERIOD`] and longer than the lead), and if so the [`wake_margin`] before it.
+/// The one rule of the real-time loop ([`Scheduler::with_warm_up`]) and the paced bench.
+pub fn warm_up_margin(period: Duration, lead: Duration) -> Option<Duration> {
+    (period >= WARM_UP_MIN_PERIOD && period > lead).then(|| wake_margin(period, lead))
+}
+
 /// Periods below this get no warm-up: ticks come often enough to keep the caches warm, and a
 /// warm-up would be a large share of the CPU (design choice; at 500 Hz and up).
 pub const WARM_UP_MIN_PERIOD: Duration = Duration::from_millis(2);
@@ -141,11 +148,10 @@ impl Scheduler {
             margin,
             ..
         } = &mut self.mode
-            && *period >= WARM_UP_MIN_PERIOD
-            && *period > lead
+            && let Some(m) = warm_up_margin(*period, lead)
         {
             *warm_lead = Some(lead);
-            *margin = wake_margin(*period, lead);
+            *margin = m;
         }
         self
     }
@@ -471,14 +477,15 @@ mod tests {
         // The warm-up counts as nothing: no slot, no deadline.
         assert_eq!(s.timer_slots(), 3);
         assert_eq!(s.missed_deadlines(), 0);
-        // Short periods and lockstep get none.
-        let fast = Scheduler::fixed_rate(1, t0, us(1000)).with_warm_up(lead);
         // A period too short for the margin gets the warm-up alone (250 Hz: 5 % is the lead).
         let p = us(4000);
         let mut s = Scheduler::fixed_rate(1, t0, p).with_warm_up(us(200));
-        assert_eq!(wake_margin(p, us(200)), Duration::ZERO);
+        assert_eq!(warm_up_margin(p, us(200)), Some(Duration::ZERO));
         assert_eq!(s.poll_timeout(), Some(t0 + p - us(200)));
         assert_eq!(s.poll(t0 + p - us(200), &[true]), Step::WarmUp);
+        // Short periods and lockstep get none.
+        assert_eq!(warm_up_margin(us(1000), lead), None);
+        let fast = Scheduler::fixed_rate(1, t0, us(1000)).with_warm_up(lead);
         assert_eq!(fast.poll_timeout(), Some(t0 + us(1000)));
         let mut ls = Scheduler::lockstep(1).with_warm_up(lead);
         assert_eq!(ls.poll(t0, &[true]), Step::Run(&[0]));

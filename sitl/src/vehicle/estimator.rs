@@ -801,7 +801,7 @@ fn skew(a: &Vector3<f64>) -> Matrix3<f64> {
 }
 
 fn finite3(v: &Vector3<f64>) -> bool {
-    v.iter().all(|x| x.is_finite())
+    all_finite(v.as_slice())
 }
 
 #[cfg(test)]
