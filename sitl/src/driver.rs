@@ -194,6 +194,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         });
     }
 
+    let mut times = LoopTimes::default();
     loop {
         if stopping.load(Ordering::SeqCst) {
             break;
@@ -214,6 +215,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         }
 
         // Physics.
+        let t = Instant::now();
         step_vehicles(
             &mut vehicles,
             body.as_ref(),
@@ -222,9 +224,11 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             step_us,
             end_sim_us,
         );
+        times.stepping += t.elapsed();
         for v in vehicles.iter_mut() {
             v.handle_wall_time(wall_us);
         }
+        let t = Instant::now();
         flush(
             &mut vehicles,
             &mut socks,
@@ -234,6 +238,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             wall_us,
             &mut packed,
         );
+        times.sending += t.elapsed();
 
         if let Some(e) = end_sim_us
             && vehicles.iter().all(|v| v.sim_us() >= e)
@@ -251,17 +256,21 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             continue;
         }
         let sleep = Duration::from_micros((until - wall_us).min(50_000));
+        let waiting = Instant::now();
         tokio::select! {
             biased;
             _ = woken.notified() => break,
-            m = rx.recv() => match m {
-                Some(m) => {
-                    let now = start.elapsed().as_micros() as u64;
-                    inbound(&mut vehicles, &mut socks, &mut fleet, &mut tlog, epoch_us, now, m);
+            m = rx.recv() => {
+                times.waiting += waiting.elapsed();
+                match m {
+                    Some(m) => {
+                        let now = start.elapsed().as_micros() as u64;
+                        inbound(&mut vehicles, &mut socks, &mut fleet, &mut tlog, epoch_us, now, m);
+                    }
+                    None => break,
                 }
-                None => break,
-            },
-            _ = tokio::time::sleep(sleep) => {}
+            }
+            _ = tokio::time::sleep(sleep) => times.waiting += waiting.elapsed(),
         }
     }
 
@@ -269,10 +278,38 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         t.flush().ok();
     }
     let mut lines = report(&vehicles, start.elapsed().as_secs_f64());
+    // After `realtime_factor`, the figure they explain.
+    let at = lines
+        .iter()
+        .position(|l| l.starts_with("realtime_factor:"))
+        .map_or(lines.len(), |i| i + 1);
+    lines.splice(at..at, times.lines());
     if let Some(f) = &fleet {
         lines.extend(f.stats.lines());
     }
     Ok(lines)
+}
+
+/// Where the loop's wall time went: stepping the vehicles (physics, sensors, estimators,
+/// controllers, the links' state machines), sending what they queued, and waiting (for a
+/// datagram, a deadline or, paced, the next step's time). The rest of `wall_time_s` is
+/// handing in datagrams and the wall-clock work. In lockstep with autopilots, the waiting is
+/// theirs: how long the vehicles wait for their commands.
+#[derive(Debug, Default)]
+struct LoopTimes {
+    stepping: Duration,
+    sending: Duration,
+    waiting: Duration,
+}
+
+impl LoopTimes {
+    fn lines(&self) -> Vec<String> {
+        vec![
+            format!("wall_stepping_s: {:.3}", self.stepping.as_secs_f64()),
+            format!("wall_sending_s: {:.3}", self.sending.as_secs_f64()),
+            format!("wall_waiting_s: {:.3}", self.waiting.as_secs_f64()),
+        ]
+    }
 }
 
 /// The policy socket a fleet shares (`--fleet-port`) and what it needs to sort frames.

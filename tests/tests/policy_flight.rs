@@ -219,6 +219,16 @@ fn one_autopilot_flies_255_vehicles_of_one_sitl() -> Result<()> {
     for dropped in ["fleet_foreign_frames", "fleet_malformed_datagrams"] {
         assert_eq!(figure(&out, dropped), Some(0.0), "{dropped}: {what}");
     }
+    // Where the wall time went: parts of it, none missing (each rounded to 1 ms).
+    let parts = ["wall_stepping_s", "wall_sending_s", "wall_waiting_s"].map(|k| figure(&out, k));
+    assert!(parts.iter().all(|p| p.is_some_and(|p| p >= 0.0)), "{what}");
+    let parts: f64 = parts.iter().flatten().sum();
+    let wall = figure(&out, "wall_time_s").unwrap_or(0.0);
+    assert!(parts > 0.0 && parts <= wall + 0.003, "{what}");
+    assert!(
+        figure(&out, "wall_waiting_s") > Some(0.0),
+        "lockstep waits for the autopilot: {what}"
+    );
     // (Not `send_errors`: the autopilot's last sends, after sitl exited, are refused by the
     // closed port.)
     for dropped in ["malformed_frames", "unroutable_frames"] {
