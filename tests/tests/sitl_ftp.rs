@@ -155,6 +155,13 @@ fn mavproxy_ftp_put_list_crc_get_rm_log_download_and_its_parameters_at_connect()
         wait_for_text(&mp_out, &crc, Duration::from_secs(30))?;
         type_line(&mut mp, &format!("ftp get /up.bin {}", down.display()))?;
         wait_for_text(&mp_out, "Wrote 50000 bytes", Duration::from_secs(60))?;
+        // MAVProxy prints "Wrote" (`check_read_finished`) before it drops, and so closes, the
+        // file (`terminate_session`: `self.fh = None`): its last write can still be in Python's
+        // buffer then (a CI run read 49,951 of the 50,000 bytes). `ftp status` is handled after
+        // that in MAVProxy's main loop and says "No transfer in progress" once the transfer's
+        // worker is gone and its file closed.
+        type_line(&mut mp, "ftp status")?;
+        wait_for_text(&mp_out, "No transfer in progress", Duration::from_secs(30))?;
         assert_eq!(std::fs::read(&down)?, data, "ftp get gave other bytes");
         type_line(&mut mp, "ftp rm /up.bin")?;
         wait_for("ftp rm to remove the file", Duration::from_secs(30), || {
