@@ -53,12 +53,12 @@ for n in 16 64 255; do
       -e "s/^missions_completed: \(.*\)/fleet_own${n}_missions_completed: \1 missions/p"
 done
 
-echo "# fleet (issue 19): 255 vehicles flown by one batched autopilot (one inference per tick for all the states waiting) on the shared link, lockstep, the default open mission (goal >= 20x real time); fleet255_wall_*: where sitl's wall time went (stepping the vehicles, sending, waiting for the autopilot's commands); fleet255_ports_: a port per vehicle, the reference"
+echo "# fleet (issue 19): 255 vehicles flown by one batched autopilot (one inference per tick for all the states waiting) on the shared link, lockstep, the default open mission (goal >= 20x real time); fleet255_wall_*: where sitl's wall time went (starting: until the autopilot was heard; stepping the vehicles, sending, waiting for the autopilot's commands); fleet255_ports_: a port per vehicle, the reference"
 if [[ -f policies/uav.onnx ]]; then
   GCS_PORT=24558 POLICY_PORT=25000 scripts/fleet.sh 255 open 1 2>/dev/null \
     | sed -n -e 's/^realtime_factor: \(.*\)/fleet255_realtime_factor: \1 x/p' \
       -e 's/^\(missions_completed\|crashes\|links\|inferences\|ticks\): \(.*\)/fleet255_\1: \2/p' \
-      -e 's/^wall_\(stepping\|sending\|waiting\)_s: \(.*\)/fleet255_wall_\1: \2 s/p'
+      -e 's/^wall_\(starting\|stepping\|sending\|waiting\)_s: \(.*\)/fleet255_wall_\1: \2 s/p'
   PORTS=1 GCS_PORT=24558 POLICY_PORT=25000 scripts/fleet.sh 255 open 1 2>/dev/null \
     | sed -n -e 's/^realtime_factor: \(.*\)/fleet255_ports_realtime_factor: \1 x/p'
 fi

@@ -159,6 +159,9 @@ struct Sockets {
 pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Result<Vec<String>> {
     let (tx, mut rx) = mpsc::unbounded_channel::<Inbound>();
     let (mut socks, mut fleet) = bind_links(&vehicles, &cfg, tx).await?;
+    // Every socket is bound: what a script waits for before it starts the autopilots (one
+    // started earlier has its first datagrams refused and tries again a second later).
+    eprintln!("sitl: links bound, running");
 
     let mut tlog = match &cfg.tlog {
         Some(p) => Some(std::io::BufWriter::new(
@@ -224,7 +227,10 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             step_us,
             end_sim_us,
         );
-        times.stepping += t.elapsed();
+        if times.started.is_none() && vehicles.iter().any(|v| v.sim_us() > 0) {
+            times.started = Some(t - start);
+        }
+        times.count(Part::Stepping, t.elapsed());
         for v in vehicles.iter_mut() {
             v.handle_wall_time(wall_us);
         }
@@ -238,7 +244,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             wall_us,
             &mut packed,
         );
-        times.sending += t.elapsed();
+        times.count(Part::Sending, t.elapsed());
 
         if let Some(e) = end_sim_us
             && vehicles.iter().all(|v| v.sim_us() >= e)
@@ -261,7 +267,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             biased;
             _ = woken.notified() => break,
             m = rx.recv() => {
-                times.waiting += waiting.elapsed();
+                times.count(Part::Waiting, waiting.elapsed());
                 match m {
                     Some(m) => {
                         let now = start.elapsed().as_micros() as u64;
@@ -270,46 +276,75 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
                     None => break,
                 }
             }
-            _ = tokio::time::sleep(sleep) => times.waiting += waiting.elapsed(),
+            _ = tokio::time::sleep(sleep) => times.count(Part::Waiting, waiting.elapsed()),
         }
     }
 
     if let Some(t) = tlog.as_mut() {
         t.flush().ok();
     }
-    let mut lines = report(&vehicles, start.elapsed().as_secs_f64());
+    let wall = start.elapsed();
+    let mut lines = report(&vehicles, wall.as_secs_f64());
     // After `realtime_factor`, the figure they explain.
     let at = lines
         .iter()
         .position(|l| l.starts_with("realtime_factor:"))
         .map_or(lines.len(), |i| i + 1);
-    lines.splice(at..at, times.lines());
+    lines.splice(at..at, times.lines(wall));
     if let Some(f) = &fleet {
         lines.extend(f.stats.lines());
     }
     Ok(lines)
 }
 
-/// Where the loop's wall time went: stepping the vehicles (physics, sensors, estimators,
-/// controllers, the links' state machines), sending what they queued, and waiting (for a
-/// datagram, a deadline or, paced, the next step's time). The rest of `wall_time_s` is
-/// handing in datagrams and the wall-clock work. In lockstep with autopilots, the waiting is
-/// theirs: how long the vehicles wait for their commands.
+/// Where the loop's wall time went: the start (until the first vehicle's first step: with
+/// `--wait-for-policy`, until an autopilot was heard), then stepping the vehicles (physics,
+/// sensors, estimators, controllers, the links' state machines), sending what they queued, and
+/// waiting (for a datagram, a deadline or, paced, the next step's time). The rest of
+/// `wall_time_s` is handing in datagrams and the wall-clock work. In lockstep with autopilots,
+/// the waiting is theirs: how long the vehicles wait for their commands.
 #[derive(Debug, Default)]
 struct LoopTimes {
+    /// Since the loop's start, when a vehicle first stepped.
+    started: Option<Duration>,
     stepping: Duration,
     sending: Duration,
     waiting: Duration,
 }
 
 impl LoopTimes {
-    fn lines(&self) -> Vec<String> {
+    /// `d` more of `part`, counted once the simulation runs (before, it is the start's).
+    fn count(&mut self, part: Part, d: Duration) {
+        if self.started.is_none() {
+            return;
+        }
+        *match part {
+            Part::Stepping => &mut self.stepping,
+            Part::Sending => &mut self.sending,
+            Part::Waiting => &mut self.waiting,
+        } += d;
+    }
+
+    /// The lines, for a run of `wall` in all.
+    fn lines(&self, wall: Duration) -> Vec<String> {
         vec![
+            format!(
+                "wall_starting_s: {:.3}",
+                self.started.unwrap_or(wall).as_secs_f64()
+            ),
             format!("wall_stepping_s: {:.3}", self.stepping.as_secs_f64()),
             format!("wall_sending_s: {:.3}", self.sending.as_secs_f64()),
             format!("wall_waiting_s: {:.3}", self.waiting.as_secs_f64()),
         ]
     }
+}
+
+/// The parts of [`LoopTimes`] after the start.
+#[derive(Debug, Clone, Copy)]
+enum Part {
+    Stepping,
+    Sending,
+    Waiting,
 }
 
 /// The policy socket a fleet shares (`--fleet-port`) and what it needs to sort frames.

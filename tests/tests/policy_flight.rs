@@ -220,7 +220,13 @@ fn one_autopilot_flies_255_vehicles_of_one_sitl() -> Result<()> {
         assert_eq!(figure(&out, dropped), Some(0.0), "{dropped}: {what}");
     }
     // Where the wall time went: parts of it, none missing (each rounded to 1 ms).
-    let parts = ["wall_stepping_s", "wall_sending_s", "wall_waiting_s"].map(|k| figure(&out, k));
+    let parts = [
+        "wall_starting_s",
+        "wall_stepping_s",
+        "wall_sending_s",
+        "wall_waiting_s",
+    ]
+    .map(|k| figure(&out, k));
     assert!(parts.iter().all(|p| p.is_some_and(|p| p >= 0.0)), "{what}");
     let parts: f64 = parts.iter().flatten().sum();
     let wall = figure(&out, "wall_time_s").unwrap_or(0.0);
