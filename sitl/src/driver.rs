@@ -170,8 +170,11 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         None => None,
     };
 
-    // The policy datagram being packed (`flush`), kept from turn to turn.
-    let mut packed = Vec::with_capacity(MAX_POLICY_DATAGRAM);
+    // What `flush` keeps from turn to turn.
+    let mut outbox = Outbox {
+        packed: Vec::with_capacity(MAX_POLICY_DATAGRAM),
+        gathered: Vec::new(),
+    };
     let start = Instant::now();
     let epoch_us = SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -242,7 +245,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
             &mut tlog,
             epoch_us,
             wall_us,
-            &mut packed,
+            &mut outbox,
         );
         times.count(Part::Sending, t.elapsed());
 
@@ -791,6 +794,94 @@ fn flush(
     tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
     epoch_us: u64,
     wall_us: u64,
+    out: &mut Outbox,
+) {
+    if tlog.is_some() || vehicles.len() < PARALLEL_FLUSH_MIN {
+        flush_serial(
+            vehicles,
+            socks,
+            fleet,
+            tlog,
+            epoch_us,
+            wall_us,
+            &mut out.packed,
+        );
+        return;
+    }
+    // A fleet: each vehicle's ground-station frames sent from the fleet's threads, as its
+    // steps are (a socket each); its policy frames gathered, then sent one vehicle after the
+    // other as before: packed in vehicle order on a shared fleet link, a vehicle's datagrams on
+    // its own (sent from two threads to the one autopilot's poller they were slower: 255
+    // vehicles on their own ports, sending 5.0 -> 7.0 s).
+    out.gathered.resize_with(vehicles.len(), Vec::new);
+    vehicles
+        .par_iter_mut()
+        .zip(socks.par_iter())
+        .zip(out.gathered.par_iter_mut())
+        .for_each(|((v, s), buf)| {
+            buf.clear();
+            while let Some((link, bytes)) = v.poll_transmit() {
+                match link {
+                    Link::Gcs => {
+                        for peer in s.gcs_peers.targets(wall_us) {
+                            let _ = s.gcs.try_send_to(&bytes, peer);
+                        }
+                    }
+                    Link::Policy if s.policy_peer.is_some() => buf.extend_from_slice(&bytes),
+                    Link::Policy => {}
+                }
+            }
+        });
+    for (s, buf) in socks.iter().zip(out.gathered.iter()) {
+        let Some(p) = s.policy_peer else { continue };
+        let packed = &mut out.packed;
+        packed.clear();
+        let mut at = 0;
+        while let Some((n, _, _)) = policy_wire::fleet::frame_at(&buf[at..]) {
+            let frame = &buf[at..at + n];
+            at += n;
+            match (&s.policy, fleet.as_deref_mut()) {
+                (Some(sock), _) => {
+                    if !packed.is_empty() && packed.len() + frame.len() > MAX_POLICY_DATAGRAM {
+                        let _ = sock.try_send_to(packed, p);
+                        packed.clear();
+                    }
+                    packed.extend_from_slice(frame);
+                }
+                (None, Some(f)) => f.pack(p, frame),
+                (None, None) => {}
+            }
+        }
+        if let (false, Some(sock)) = (packed.is_empty(), &s.policy) {
+            let _ = sock.try_send_to(packed, p);
+        }
+    }
+    if let Some(f) = fleet {
+        f.send_packed();
+    }
+}
+
+/// Fewer vehicles than this flush one after the other: the threads' hand-over costs about what
+/// it saves at 32 and 64 vehicles (sending 9 -> 13-15 ms and 21 -> 23-28 ms of their lockstep
+/// missions), against 0.20-0.23 -> 0.11-0.17 s at 255 (2026-12-25, 3 runs each alternating).
+const PARALLEL_FLUSH_MIN: usize = 128;
+
+/// What [`flush`] keeps from turn to turn: the policy datagram being packed, and with a fleet
+/// each vehicle's shared-link frames of the turn.
+#[derive(Default)]
+struct Outbox {
+    packed: Vec<u8>,
+    gathered: Vec<Vec<u8>>,
+}
+
+/// [`flush`] one vehicle after the other (and the `.tlog` in the order sent).
+fn flush_serial(
+    vehicles: &mut [Vehicle],
+    socks: &mut [Sockets],
+    mut fleet: Option<&mut Fleet>,
+    tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
+    epoch_us: u64,
+    wall_us: u64,
     packed: &mut Vec<u8>,
 ) {
     for (v, s) in vehicles.iter_mut().zip(socks.iter()) {
@@ -1010,6 +1101,86 @@ mod tests {
                 v
             })
             .collect()
+    }
+
+    /// A fleet's flush from its threads sends what one after the other sends: every vehicle's
+    /// ground-station frames, each in its own datagram from its own socket, in its order.
+    #[test]
+    fn a_fleet_flushed_in_parallel_sends_what_one_after_the_other_sends() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let n = PARALLEL_FLUSH_MIN;
+            // Per vehicle (by the source port), the message ids of the datagrams `flush` sends.
+            async fn sent(n: usize, parallel: bool) -> Vec<Vec<u32>> {
+                // A ground station per vehicle (one would overflow its socket's buffer): loopback
+                // delivers a datagram into the receiver's queue before the send returns.
+                let stations: Vec<_> = (0..n)
+                    .map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap())
+                    .collect();
+                let mut vehicles = fleet(n);
+                let mut socks = Vec::new();
+                for station in &stations {
+                    let gcs = Arc::new(UdpSocket::bind("127.0.0.1:0").await.unwrap());
+                    gcs.writable().await.unwrap();
+                    socks.push(Sockets {
+                        gcs,
+                        policy: None,
+                        gcs_peers: GcsPeers::new(station.local_addr().unwrap()),
+                        gcs_open: false,
+                        policy_peer: None,
+                    });
+                }
+                let mut out = Outbox::default();
+                let mut tlog = None;
+                for k in 0..3u64 {
+                    let wall_us = 1_000_000 * k;
+                    for v in vehicles.iter_mut() {
+                        for _ in 0..20 {
+                            v.step();
+                        }
+                        v.handle_wall_time(wall_us);
+                    }
+                    if parallel {
+                        flush(
+                            &mut vehicles,
+                            &mut socks,
+                            None,
+                            &mut tlog,
+                            0,
+                            wall_us,
+                            &mut out,
+                        );
+                    } else {
+                        flush_serial(
+                            &mut vehicles,
+                            &mut socks,
+                            None,
+                            &mut tlog,
+                            0,
+                            wall_us,
+                            &mut out.packed,
+                        );
+                    }
+                }
+                let mut buf = [0u8; 2048];
+                let mut ids = vec![Vec::new(); n];
+                for (station, ids) in stations.iter().zip(ids.iter_mut()) {
+                    station.set_nonblocking(true).unwrap();
+                    while let Ok(len) = station.recv(&mut buf) {
+                        let (_, id, _, _) = policy_wire::checksum::check(&buf[..len]).unwrap();
+                        ids.push(id);
+                    }
+                }
+                ids
+            }
+            let parallel = sent(n, true).await;
+            let serial = sent(n, false).await;
+            assert!(parallel.iter().all(|v| !v.is_empty()), "{parallel:?}");
+            assert_eq!(parallel, serial);
+        });
     }
 
     fn bits(s: &crate::physics::State) -> Vec<u64> {
