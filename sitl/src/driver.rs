@@ -28,7 +28,15 @@ use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
 use crate::physics::{FixedStep, Quadcopter};
-use crate::vehicle::{Link, Vehicle, VehicleStats};
+use crate::vehicle::{Link, Vehicle};
+
+mod report;
+mod send;
+
+pub use report::report;
+use report::{LoopTimes, Part};
+pub use send::MAX_POLICY_DATAGRAM;
+use send::{Outbox, flush, write_tlog};
 
 /// How the simulation is paced against the wall clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -171,10 +179,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
     };
 
     // What `flush` keeps from turn to turn.
-    let mut outbox = Outbox {
-        packed: Vec::with_capacity(MAX_POLICY_DATAGRAM),
-        gathered: Vec::new(),
-    };
+    let mut outbox = Outbox::default();
     let start = Instant::now();
     let epoch_us = SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -240,7 +245,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         let t = Instant::now();
         flush(
             &mut vehicles,
-            &mut socks,
+            &socks,
             fleet.as_mut(),
             &mut tlog,
             epoch_us,
@@ -298,56 +303,6 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
         lines.extend(f.stats.lines());
     }
     Ok(lines)
-}
-
-/// Where the loop's wall time went: the start (until the first vehicle's first step: with
-/// `--wait-for-policy`, until an autopilot was heard), then stepping the vehicles (physics,
-/// sensors, estimators, controllers, the links' state machines), sending what they queued, and
-/// waiting (for a datagram, a deadline or, paced, the next step's time). The rest of
-/// `wall_time_s` is handing in datagrams and the wall-clock work. In lockstep with autopilots,
-/// the waiting is theirs: how long the vehicles wait for their commands.
-#[derive(Debug, Default)]
-struct LoopTimes {
-    /// Since the loop's start, when a vehicle first stepped.
-    started: Option<Duration>,
-    stepping: Duration,
-    sending: Duration,
-    waiting: Duration,
-}
-
-impl LoopTimes {
-    /// `d` more of `part`, counted once the simulation runs (before, it is the start's).
-    fn count(&mut self, part: Part, d: Duration) {
-        if self.started.is_none() {
-            return;
-        }
-        *match part {
-            Part::Stepping => &mut self.stepping,
-            Part::Sending => &mut self.sending,
-            Part::Waiting => &mut self.waiting,
-        } += d;
-    }
-
-    /// The lines, for a run of `wall` in all.
-    fn lines(&self, wall: Duration) -> Vec<String> {
-        vec![
-            format!(
-                "wall_starting_s: {:.3}",
-                self.started.unwrap_or(wall).as_secs_f64()
-            ),
-            format!("wall_stepping_s: {:.3}", self.stepping.as_secs_f64()),
-            format!("wall_sending_s: {:.3}", self.sending.as_secs_f64()),
-            format!("wall_waiting_s: {:.3}", self.waiting.as_secs_f64()),
-        ]
-    }
-}
-
-/// The parts of [`LoopTimes`] after the start.
-#[derive(Debug, Clone, Copy)]
-enum Part {
-    Stepping,
-    Sending,
-    Waiting,
 }
 
 /// The policy socket a fleet shares (`--fleet-port`) and what it needs to sort frames.
@@ -774,158 +729,6 @@ fn deliver(
     }
 }
 
-/// Most bytes of policy-link frames packed into one datagram (design choice: an Ethernet
-/// MTU's UDP payload, 1472 bytes, less margin; the link is loopback, where a datagram could be
-/// far larger, but a state and its sensors, about 150 bytes, are what is sent).
-pub const MAX_POLICY_DATAGRAM: usize = 1400;
-
-/// Sends what the vehicles queued. Ground-station frames go one per datagram, as PX4's
-/// `Mavlink::send_finish` sends each message (`src/modules/mavlink/mavlink_main.cpp`). The
-/// policy link's frames of one vehicle and one turn (a state: HIL_STATE_QUATERNION and
-/// HIL_SENSOR) share a datagram up to [`MAX_POLICY_DATAGRAM`]: MAVLink over UDP is a byte
-/// stream cut into datagrams, and the autopilot's reader (the mavlink crate's, which buffers
-/// a datagram and parses frame after frame from it) and pymavlink's `parse_buffer` read
-/// several frames from one. Issue 19: with 255 vehicles sendto was 43 % of sitl's time, most
-/// of it the receiver's side of loopback delivery (a wakeup per datagram).
-fn flush(
-    vehicles: &mut [Vehicle],
-    socks: &mut [Sockets],
-    mut fleet: Option<&mut Fleet>,
-    tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
-    epoch_us: u64,
-    wall_us: u64,
-    out: &mut Outbox,
-) {
-    if tlog.is_some() || vehicles.len() < PARALLEL_FLUSH_MIN {
-        flush_serial(
-            vehicles,
-            socks,
-            fleet,
-            tlog,
-            epoch_us,
-            wall_us,
-            &mut out.packed,
-        );
-        return;
-    }
-    // A fleet: each vehicle's ground-station frames sent from the fleet's threads, as its
-    // steps are (a socket each); its policy frames gathered, then sent one vehicle after the
-    // other as before: packed in vehicle order on a shared fleet link, a vehicle's datagrams on
-    // its own (sent from two threads to the one autopilot's poller they were slower: 255
-    // vehicles on their own ports, sending 5.0 -> 7.0 s).
-    out.gathered.resize_with(vehicles.len(), Vec::new);
-    vehicles
-        .par_iter_mut()
-        .zip(socks.par_iter())
-        .zip(out.gathered.par_iter_mut())
-        .for_each(|((v, s), buf)| {
-            buf.clear();
-            while let Some((link, bytes)) = v.poll_transmit() {
-                match link {
-                    Link::Gcs => {
-                        for peer in s.gcs_peers.targets(wall_us) {
-                            let _ = s.gcs.try_send_to(&bytes, peer);
-                        }
-                    }
-                    Link::Policy if s.policy_peer.is_some() => buf.extend_from_slice(&bytes),
-                    Link::Policy => {}
-                }
-            }
-        });
-    for (s, buf) in socks.iter().zip(out.gathered.iter()) {
-        let Some(p) = s.policy_peer else { continue };
-        let packed = &mut out.packed;
-        packed.clear();
-        let mut at = 0;
-        while let Some((n, _, _)) = policy_wire::fleet::frame_at(&buf[at..]) {
-            let frame = &buf[at..at + n];
-            at += n;
-            match (&s.policy, fleet.as_deref_mut()) {
-                (Some(sock), _) => {
-                    if !packed.is_empty() && packed.len() + frame.len() > MAX_POLICY_DATAGRAM {
-                        let _ = sock.try_send_to(packed, p);
-                        packed.clear();
-                    }
-                    packed.extend_from_slice(frame);
-                }
-                (None, Some(f)) => f.pack(p, frame),
-                (None, None) => {}
-            }
-        }
-        if let (false, Some(sock)) = (packed.is_empty(), &s.policy) {
-            let _ = sock.try_send_to(packed, p);
-        }
-    }
-    if let Some(f) = fleet {
-        f.send_packed();
-    }
-}
-
-/// Fewer vehicles than this flush one after the other: the threads' hand-over costs about what
-/// it saves at 32 and 64 vehicles (sending 9 -> 13-15 ms and 21 -> 23-28 ms of their lockstep
-/// missions), against 0.20-0.23 -> 0.11-0.17 s at 255 (2026-12-25, 3 runs each alternating).
-const PARALLEL_FLUSH_MIN: usize = 128;
-
-/// What [`flush`] keeps from turn to turn: the policy datagram being packed, and with a fleet
-/// each vehicle's shared-link frames of the turn.
-#[derive(Default)]
-struct Outbox {
-    packed: Vec<u8>,
-    gathered: Vec<Vec<u8>>,
-}
-
-/// [`flush`] one vehicle after the other (and the `.tlog` in the order sent).
-fn flush_serial(
-    vehicles: &mut [Vehicle],
-    socks: &mut [Sockets],
-    mut fleet: Option<&mut Fleet>,
-    tlog: &mut Option<std::io::BufWriter<std::fs::File>>,
-    epoch_us: u64,
-    wall_us: u64,
-    packed: &mut Vec<u8>,
-) {
-    for (v, s) in vehicles.iter_mut().zip(socks.iter()) {
-        packed.clear();
-        while let Some((link, bytes)) = v.poll_transmit() {
-            match link {
-                Link::Gcs => {
-                    for peer in s.gcs_peers.targets(wall_us) {
-                        let _ = s.gcs.try_send_to(&bytes, peer);
-                    }
-                    if let Some(t) = tlog.as_mut() {
-                        write_tlog(t, epoch_us + wall_us, &bytes);
-                    }
-                }
-                Link::Policy => match (s.policy_peer, &s.policy, fleet.as_deref_mut()) {
-                    (Some(p), Some(sock), _) => {
-                        if !packed.is_empty() && packed.len() + bytes.len() > MAX_POLICY_DATAGRAM {
-                            let _ = sock.try_send_to(packed, p);
-                            packed.clear();
-                        }
-                        packed.extend_from_slice(&bytes);
-                    }
-                    (Some(p), None, Some(f)) => f.pack(p, &bytes),
-                    _ => {}
-                },
-            }
-        }
-        if let (false, Some(p), Some(sock)) = (packed.is_empty(), s.policy_peer, &s.policy) {
-            let _ = sock.try_send_to(packed, p);
-        }
-    }
-    if let Some(f) = fleet {
-        f.send_packed();
-    }
-}
-
-/// A `.tlog` record: the 64-bit big-endian UNIX time in microseconds, then the frame (the
-/// format pymavlink's `mavlogfile`, MAVExplorer and QGroundControl's replay read). A signed
-/// frame is logged unsigned (the spec, "Logging": no signatures for an attacker to collect).
-fn write_tlog(w: &mut impl Write, t_us: u64, frame: &[u8]) {
-    let _ = w.write_all(&t_us.to_be_bytes());
-    let _ = w.write_all(&policy_wire::signing::strip_signature(frame));
-}
-
 /// SIGINT (Ctrl-C) and SIGTERM, registered when this is called, before the run loop sends its
 /// first datagram: a client that has heard from the vehicle can stop it with its exit report
 /// at once (the handlers of an `async fn` would only be installed on its first poll).
@@ -958,96 +761,6 @@ fn shutdown_signal() -> impl std::future::Future<Output = ()> {
             let _ = tokio::signal::ctrl_c().await;
         }
     }
-}
-
-/// The exit report: `name: value` lines, totals over the fleet.
-pub fn report(vehicles: &[Vehicle], wall_s: f64) -> Vec<String> {
-    let mut tot = VehicleStats::default();
-    let mut signing = [policy_wire::signing::RefusalCounts::default(); 2];
-    let mut routed = crate::vehicle::RouteStats::default();
-    for v in vehicles {
-        let r = v.route_stats();
-        routed.to_autopilot += r.to_autopilot;
-        routed.to_gcs += r.to_gcs;
-        routed.dropped += r.dropped;
-        signing[0].add(&v.signing_refused(Link::Gcs));
-        signing[1].add(&v.signing_refused(Link::Policy));
-        let s = v.stats();
-        tot.gcs.datagrams += s.gcs.datagrams;
-        tot.gcs.malformed_datagrams += s.gcs.malformed_datagrams;
-        tot.gcs.crc_errors += s.gcs.crc_errors;
-        tot.gcs.sent_frames += s.gcs.sent_frames;
-        tot.policy.datagrams += s.policy.datagrams;
-        tot.policy.malformed_datagrams += s.policy.malformed_datagrams;
-        tot.policy_accepted += s.policy_accepted;
-        tot.policy_rejected += s.policy_rejected;
-        tot.policy_foreign_refused += s.policy_foreign_refused;
-        tot.steps += s.steps;
-        tot.steps_flown_by_policy += s.steps_flown_by_policy;
-        tot.gates_passed += s.gates_passed;
-        tot.gates_passed_by_policy += s.gates_passed_by_policy;
-        tot.crashes += s.crashes;
-        tot.lockstep_timeouts += s.lockstep_timeouts;
-        tot.missions_completed += s.missions_completed;
-        tot.last_mission_time_s += s.last_mission_time_s;
-    }
-    // Per-vehicle counts, so that a fleet run shows that every vehicle took part (the totals
-    // above hide one vehicle left on its pad).
-    let flown_by_policy = vehicles
-        .iter()
-        .filter(|v| v.stats().steps_flown_by_policy > 0)
-        .count();
-    let airborne = vehicles
-        .iter()
-        .filter(|v| v.armed() && !v.state().on_ground)
-        .count();
-    let done = tot.missions_completed.max(1) as f64;
-    let sim_s = vehicles.iter().map(|v| v.sim_us()).min().unwrap_or(0) as f64 * 1e-6;
-    vec![
-        format!("vehicles: {}", vehicles.len()),
-        format!("sim_time_s: {sim_s:.3}"),
-        format!("wall_time_s: {wall_s:.3}"),
-        format!("realtime_factor: {:.1}", sim_s / wall_s.max(1e-9)),
-        format!("vehicle_steps: {}", tot.steps),
-        format!("gcs_datagrams_received: {}", tot.gcs.datagrams),
-        format!("gcs_malformed_datagrams: {}", tot.gcs.malformed_datagrams),
-        format!("gcs_crc_errors: {}", tot.gcs.crc_errors),
-        format!("gcs_frames_sent: {}", tot.gcs.sent_frames),
-        format!("policy_datagrams_received: {}", tot.policy.datagrams),
-        format!(
-            "policy_malformed_datagrams: {}",
-            tot.policy.malformed_datagrams
-        ),
-        format!("policy_commands_accepted: {}", tot.policy_accepted),
-        format!("policy_commands_rejected: {}", tot.policy_rejected),
-        format!("policy_foreign_refused: {}", tot.policy_foreign_refused),
-        format!("routed_to_autopilot: {}", routed.to_autopilot),
-        format!("routed_to_gcs: {}", routed.to_gcs),
-        format!("routed_dropped: {}", routed.dropped),
-        signing_line("gcs", &signing[0]),
-        signing_line("policy", &signing[1]),
-        format!("steps_flown_by_policy: {}", tot.steps_flown_by_policy),
-        format!("vehicles_flown_by_policy: {flown_by_policy}"),
-        format!("vehicles_airborne: {airborne}"),
-        format!("gates_passed: {}", tot.gates_passed),
-        format!("gates_passed_by_policy: {}", tot.gates_passed_by_policy),
-        format!("crashes: {}", tot.crashes),
-        format!("lockstep_timeouts: {}", tot.lockstep_timeouts),
-        format!("missions_completed: {}", tot.missions_completed),
-        format!("mission_time_s: {:.2}", tot.last_mission_time_s / done),
-    ]
-}
-
-/// `<link>_signing_refused: total (unsigned U, bad signature B, replayed R, stale S)`.
-fn signing_line(link: &str, c: &policy_wire::signing::RefusalCounts) -> String {
-    format!(
-        "{link}_signing_refused: {} (unsigned {}, bad_signature {}, replayed {}, stale {})",
-        c.total(),
-        c.unsigned,
-        c.bad_signature,
-        c.replay,
-        c.stale
-    )
 }
 
 #[cfg(test)]
@@ -1112,7 +825,7 @@ mod tests {
             .build()
             .unwrap();
         rt.block_on(async {
-            let n = PARALLEL_FLUSH_MIN;
+            let n = send::PARALLEL_FLUSH_MIN;
             // Per vehicle (by the source port), the message ids of the datagrams `flush` sends.
             async fn sent(n: usize, parallel: bool) -> Vec<Vec<u32>> {
                 // A ground station per vehicle (one would overflow its socket's buffer): loopback
@@ -1143,27 +856,16 @@ mod tests {
                         }
                         v.handle_wall_time(wall_us);
                     }
-                    if parallel {
-                        flush(
-                            &mut vehicles,
-                            &mut socks,
-                            None,
-                            &mut tlog,
-                            0,
-                            wall_us,
-                            &mut out,
-                        );
-                    } else {
-                        flush_serial(
-                            &mut vehicles,
-                            &mut socks,
-                            None,
-                            &mut tlog,
-                            0,
-                            wall_us,
-                            &mut out.packed,
-                        );
-                    }
+                    send::flush_with(
+                        &mut vehicles,
+                        &socks,
+                        None,
+                        &mut tlog,
+                        0,
+                        wall_us,
+                        &mut out,
+                        parallel,
+                    );
                 }
                 let mut buf = [0u8; 2048];
                 let mut ids = vec![Vec::new(); n];
