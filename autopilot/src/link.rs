@@ -69,6 +69,13 @@ pub const VEHICLE_TIMEOUT_MS: u64 = 3000;
 /// `MAV_CMD_SET_MESSAGE_INTERVAL` is sent again after this long without its COMMAND_ACK (or,
 /// once acknowledged, without states: the vehicle may have restarted), ms.
 pub const INTERVAL_RETRY_MS: u64 = 1000;
+/// Until the vehicle was first heard the request goes out this often instead, ms: a vehicle
+/// started just after the autopilot (its port not bound yet, the first datagrams refused)
+/// then starts within this long, not a whole [`INTERVAL_RETRY_MS`] later. Bounded: one
+/// COMMAND_LONG of 33 bytes per period per link, and only while nothing was heard (MAVSDK
+/// retries an unanswered command after 0.5 s, `src/mavsdk/core/mavlink_command_sender.h`,
+/// `timeout_s`, but only to a system it has discovered; ours asks first).
+pub const FIRST_CONTACT_RETRY_MS: u64 = 100;
 /// A failed mission download is tried again after this long, ms.
 pub const MISSION_RETRY_MS: u64 = 2000;
 /// Consecutive faulty ticks that stop the command stream (`policy_wire::limits`).
@@ -638,7 +645,12 @@ impl PolicyLink {
             if !self.interval_acked || (self.vehicle_seen() && states_stale) {
                 self.tx.push_back(self.set_interval());
             }
-            self.next_interval_ms = now_ms + INTERVAL_RETRY_MS;
+            self.next_interval_ms = now_ms
+                + if self.vehicle_seen() {
+                    INTERVAL_RETRY_MS
+                } else {
+                    FIRST_CONTACT_RETRY_MS
+                };
         }
         if now_ms >= self.next_heartbeat_ms {
             self.tx.push_back(self.heartbeat());

@@ -250,29 +250,38 @@ fn start_sends_interval_request_then_heartbeat_and_greets_the_vehicle() {
 fn heartbeat_at_1_hz_and_interval_retried_until_acked() {
     let mut link = PolicyLink::new(cfg(false));
     let mut heartbeats = 0;
-    let mut requests = 0;
+    let mut requests = Vec::new();
     let mut t = 0;
     while t <= 5000 {
         link.handle_timeout(t);
         while let Some(m) = link.poll_transmit() {
             match m {
                 MavMessage::HEARTBEAT(_) => heartbeats += 1,
-                MavMessage::COMMAND_LONG(_) => requests += 1,
+                MavMessage::COMMAND_LONG(_) => requests.push(t),
                 _ => {}
             }
         }
-        if t == 2500 {
+        if t == 450 {
+            // The vehicle is heard, but does not answer the request yet.
+            link.handle_message(t, &vehicle_header(), &vehicle_heartbeat());
+        }
+        if t == 2200 {
             link.handle_message(t, &vehicle_header(), &interval_ack());
             // States flow from now on.
             link.handle_message(t, &vehicle_header(), &state_msg(1, [0.0; 3]));
         }
-        if t > 2500 && t % 100 == 0 {
+        if t > 2200 && t % 100 == 0 {
             link.handle_message(t, &vehicle_header(), &state_msg(t * 1000, [0.0; 3]));
         }
         t += 10;
     }
     assert_eq!(heartbeats, 6, "0, 1, ..., 5 s");
-    assert_eq!(requests, 3, "0, 1, 2 s; acked at 2.5 s, states flowing");
+    assert_eq!(
+        requests,
+        [0, 100, 200, 300, 400, 500, 1500],
+        "every {FIRST_CONTACT_RETRY_MS} ms until the vehicle is heard (450 ms; the timer set \
+         before it runs out at 500), then every {INTERVAL_RETRY_MS} ms; acked at 2.2 s"
+    );
 }
 
 #[test]
