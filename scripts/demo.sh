@@ -22,18 +22,37 @@ cleanup() {
   for p in "${pids[@]}"; do wait "$p" 2>/dev/null || true; done
 }
 trap cleanup EXIT
+# Waits until file $1 has a line matching $2, at most 30 s and not past process $3's exit.
+wait_for_line() {
+  local end=$((SECONDS + 30))
+  while ((SECONDS < end)); do
+    grep -q "$2" "$1" 2>/dev/null && return 0
+    kill -0 "$3" 2>/dev/null || break
+    sleep 0.01
+  done
+  grep -q "$2" "$1" 2>/dev/null
+}
 
 "$bin/sitl" --udp "$gcs_port" --autopilot-port "$policy_port" --world "$world" --seed "$seed" \
   --speed "$speed" --tlog "$out/sitl.tlog" >"$out/sitl.log" 2>&1 &
 pids+=($!)
+# The autopilot starts once sitl's links are bound (sitl's stderr line), and the mission once
+# the autopilot has the state stream, home and the airframe check and waits only for gates
+# (it commands from the upload on; the vehicle hands it the gates once its stream is steady).
+if ! wait_for_line "$out/sitl.log" '^sitl: links bound' "${pids[0]}"; then
+  echo "demo: sitl did not start; its log:" >&2; tail -n 20 "$out/sitl.log" >&2; exit 1
+fi
 policy=${POLICY:-policies/uav.onnx}
 if [[ -f "$policy" ]]; then
   "$bin/autopilot" --policy "$policy" --connect "udpout:127.0.0.1:$policy_port" \
     >"$out/autopilot.log" 2>&1 &
   pids+=($!)
-  # Let the policy stream become steady before the mission starts (the vehicle hands control
-  # only to a steady stream).
-  sleep 2
+  if ! wait_for_line "$out/autopilot.log" \
+    '^autopilot: \(no gate at the current mission item\|waiting for the mission\|commanding\)' \
+    "${pids[1]}"; then
+    echo "demo: the autopilot is not linked to the vehicle; its log:" >&2
+    tail -n 20 "$out/autopilot.log" >&2; exit 1
+  fi
 else
   echo "demo: no $policy (no policy ships yet, see the README): the flight controller's own" \
        "cascaded controller flies the mission" | tee "$out/autopilot.log"
