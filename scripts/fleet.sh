@@ -41,8 +41,8 @@ if (( shared )); then policy_link=(--fleet-port "$base"); else policy_link=(--au
   --udp "$gcs_port" "${policy_link[@]}" >"$tmp/sitl.out" 2>"$tmp/sitl.err" &
 sitl_pid=$!
 # The autopilots start once sitl's links are bound: one started before has its first datagrams
-# refused and speaks again only a second later, a second of this run's wall time (sitl's
-# `wall_starting_s`). At most 30 s, and not past a sitl that exited.
+# refused and asks again only 100 ms later (a second before 2026-12-25), time that counts in
+# this run's wall time (sitl's `wall_starting_s`). At most 30 s, and not past a sitl that exited.
 for ((t = 0; t < 3000; t++)); do
   grep -q '^sitl: links bound' "$tmp/sitl.err" 2>/dev/null && break
   kill -0 "$sitl_pid" 2>/dev/null || break

@@ -136,7 +136,9 @@ impl RunReport {
         line("inference_p99_us", self.inference.figure(99.0));
         line("tick_p50_us", self.tick.figure(50.0));
         line("tick_p99_us", self.tick.figure(99.0));
+        line("tick_prepare_p50_us", self.tick_prepare.figure(50.0));
         line("tick_prepare_p99_us", self.tick_prepare.figure(99.0));
+        line("tick_output_p50_us", self.tick_output.figure(50.0));
         line("tick_output_p99_us", self.tick_output.figure(99.0));
         line("timer_slots", self.timer_slots.to_string());
         line("warm_ups", self.warm_ups.to_string());

@@ -168,7 +168,7 @@ pub async fn run(mut vehicles: Vec<Vehicle>, cfg: DriverConfig) -> anyhow::Resul
     let (tx, mut rx) = mpsc::unbounded_channel::<Inbound>();
     let (mut socks, mut fleet) = bind_links(&vehicles, &cfg, tx).await?;
     // Every socket is bound: what a script waits for before it starts the autopilots (one
-    // started earlier has its first datagrams refused and tries again a second later).
+    // started earlier has its first datagrams refused and asks again only 100 ms later).
     eprintln!("sitl: links bound, running");
 
     let mut tlog = match &cfg.tlog {
