@@ -680,6 +680,14 @@ fn bench(config: &Path, seconds: f64) -> Result<()> {
         .fold((0.0, 0.0), |(a, b), r| (a + r.rollout_s, b + r.update_s));
     println!("rollout_s: {roll:.2}");
     println!("update_s: {upd:.2}");
+    // The products' work of the updates (Mlp::train_flops_per_row), and its rate: what the
+    // update would take with every product at the dense kernels' own speed is this work over
+    // theirs (`cargo bench -p training --bench mlp`).
+    let ac = &t.ppo.ac;
+    let flops = t.ppo.samples_trained as f64
+        * (ac.actor.train_flops_per_row() + ac.critic.train_flops_per_row()) as f64;
+    println!("update_gflop: {:.1}", flops / 1e9);
+    println!("update_gflop_per_s: {:.1}", flops / 1e9 / upd.max(1e-9));
     println!(
         "env_steps_per_s: {:.0}",
         t.env_steps as f64 / wall.max(1e-9)

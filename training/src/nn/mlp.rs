@@ -236,6 +236,18 @@ impl Mlp {
         *self.sizes.last().unwrap_or(&0)
     }
 
+    /// Floating-point operations of one row through [`Mlp::forward`] and [`Mlp::backward`]:
+    /// a multiply and an add per weight in the forward product, in the weight gradient, and in
+    /// the input gradient of every layer but the first (which `backward` does not form). The
+    /// bias adds and the activations are not counted: this is the products' work, the part the
+    /// dense kernels run (`train bench` divides it by the update's time).
+    pub fn train_flops_per_row(&self) -> u64 {
+        let product = |l: &LayerAt| 2 * (l.fan_in * l.fan_out) as u64;
+        let all: u64 = self.layers.iter().map(product).sum();
+        let first = self.layers.first().map_or(0, product);
+        2 * all + (all - first)
+    }
+
     /// Number of layers (weight matrices).
     pub fn num_layers(&self) -> usize {
         self.layers.len()
@@ -481,6 +493,20 @@ mod tests {
             .zip(target)
             .map(|(a, b)| 0.5 * ((a - b) as f64).powi(2))
             .sum()
+    }
+
+    #[test]
+    fn train_flops_count_the_products_of_both_passes() {
+        let mut rng = Pcg64::new(1, 0);
+        // The paper config's actor (33 -> 64 -> 64 -> 4) and critic (42 -> 64 -> 64 -> 1):
+        // forward 2 (33*64 + 64*64 + 64*4) = 12,928, weight gradients the same, input
+        // gradients of the upper two layers 2 (64*64 + 64*4) = 8,704.
+        let actor = Mlp::new(&[33, 64, 64, 4], 0.01, &mut rng);
+        assert_eq!(actor.train_flops_per_row(), 12_928 + 12_928 + 8_704);
+        let critic = Mlp::new(&[42, 64, 64, 1], 1.0, &mut rng);
+        assert_eq!(critic.train_flops_per_row(), 13_696 + 13_696 + 8_320);
+        let single = Mlp::new(&[5, 3], 1.0, &mut rng);
+        assert_eq!(single.train_flops_per_row(), 30 + 30, "no input gradient");
     }
 
     #[test]

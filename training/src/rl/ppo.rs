@@ -270,6 +270,9 @@ pub struct Ppo {
     idx: Vec<u32>,
     /// Sampling and shuffling stream.
     pub rng: Pcg64,
+    /// Rows through the updates' gradient passes so far (each minibatch step's rows; `train
+    /// bench` counts the products' work from it).
+    pub samples_trained: u64,
 }
 
 /// Everything a checkpoint needs to continue training bit-for-bit.
@@ -350,6 +353,7 @@ impl Ppo {
             mu: vec![0.0; n * s.act_dim],
             idx: (0..tn as u32).collect(),
             rng: Pcg64::new(seed, 2),
+            samples_trained: 0,
             cfg,
             ac,
             opt,
@@ -639,6 +643,7 @@ impl Ppo {
             while start + mbs <= total {
                 let rows = &self.idx[start..start + mbs];
                 start += mbs;
+                self.samples_trained += mbs as u64;
                 let b = &self.buf;
                 // Advantage normalisation over the minibatch (SB3's `normalize_advantage`).
                 let n = mbs as f32;
