@@ -45,6 +45,10 @@ if [[ -f policies/uav.onnx ]]; then
     | sed -n -e 's/^realtime_factor: \(.*\)/fleet16_ports_realtime_factor: \1 x/p'
 fi
 
+echo "# fleets (issue 19): the physics alone at a fleet's rate (px4_quad, 1 kHz, 256 vehicles, all cores); 255 vehicles at 100x real time need 25500000 vehicle-steps/s of it"
+"$bin/sitl" bench --preset px4_quad --vehicles 256 --dt 0.001 --seconds 3 \
+  | sed -n -e 's/^steps_per_s: /physics_fleet_rate_steps_per_s: /p' \
+    -e 's/^ns_per_vehicle_step: /physics_fleet_rate_ns_per_vehicle_step: /p'
 echo "# fleets (issue 19): the own controller, lockstep, the default open mission flown to its end by 16, 64 and 255 vehicles in one sitl (goal: 255 at >= 100x real time)"
 for n in 16 64 255; do
   "$bin/sitl" --vehicles "$n" --lockstep --default-mission --auto-start --exit-when-done \
@@ -115,8 +119,9 @@ for seed in 1 2 3 4; do
     --episodes 100 --seed 7 | sed -n "s/^success_rate: /hover2s_seed${seed}_success_rate: /p"
 done
 
-echo "# training loop: SB3 PPO reference 8606 env steps/s (goal 20x = 172120)"
-"$bin/train" bench --config training/configs/paper.toml --seconds 20 | grep -E "env_steps_per_s"
+echo "# training loop: SB3 PPO reference 8606 env steps/s (goal 20x = 172120); rollout_s and update_s, and the updates' dense products (update_gflop, update_gflop_per_s: against the kernels' rate a core in cargo bench -p training --bench mlp)"
+"$bin/train" bench --config training/configs/paper.toml --seconds 20 \
+  | grep -E "^(env_steps_per_s|rollout_s|update_s|update_gflop|update_gflop_per_s):"
 
 echo "# the environment from Python (issue 20): uav_policy's Gymnasium VectorEnv against L2F's Python vector env, random actions, 1 to 1024 agents (goal >= 1x at every size, >= 1 M steps/s at 256); training on Ray with 1 and 2 rollout actors against train learn, same config and steps"
 .venv/bin/python scripts/pyenv_bench.py
