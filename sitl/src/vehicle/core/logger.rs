@@ -39,6 +39,62 @@ const LAST_SESSION: u32 = 999;
 /// PX4 does at start with SDLOG_DIRS_MAX (whose default, 0, keeps all; the default storage is
 /// shared by every run on the machine, tests included, so it must not fill up).
 pub const SESSIONS_KEPT: usize = 100;
+/// Free space the logger keeps on the storage: at the first log of a run the oldest session
+/// directories are deleted while less than this is free, or a tenth of the file system if that
+/// is less (PX4 v1.15, `src/modules/logger/util.cpp`, `check_free_space`, run as its logger
+/// starts).
+const MIN_FREE_BYTES: u64 = 300 * MIB;
+/// With less than this free after those deletions the run is not logged (the same function:
+/// "[logger] Not logging; SD almost full").
+const NO_LOG_BELOW_BYTES: u64 = 50 * MIB;
+const MIB: u64 = 1024 * 1024;
+
+/// The storage file system's available and total bytes; None when they cannot be asked.
+type SpaceFn = fn(&Path) -> Option<(u64, u64)>;
+
+/// [`SpaceFn`] of the real file system: `statvfs`, blocks available to an unprivileged user
+/// (PX4 reads `statfs`'s `f_bavail`).
+#[cfg(unix)]
+// The fields are u64 on 64-bit Linux, narrower elsewhere (`c_ulong`, `fsblkcnt_t`).
+#[allow(clippy::unnecessary_cast)]
+fn storage_space(dir: &Path) -> Option<(u64, u64)> {
+    use std::os::unix::ffi::OsStrExt;
+    let path = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+    let mut st = std::mem::MaybeUninit::<libc::statvfs>::uninit();
+    // SAFETY: `path` is a NUL-terminated string that outlives the call, and `st` is a buffer of
+    // the struct's size that statvfs fills when it returns 0, the only case read below.
+    if unsafe { libc::statvfs(path.as_ptr(), st.as_mut_ptr()) } != 0 {
+        return None;
+    }
+    // SAFETY: statvfs returned 0, so it initialised the struct.
+    let st = unsafe { st.assume_init() };
+    let block = st.f_frsize as u64;
+    Some((
+        (st.f_bavail as u64).saturating_mul(block),
+        (st.f_blocks as u64).saturating_mul(block),
+    ))
+}
+
+#[cfg(not(unix))]
+fn storage_space(_: &Path) -> Option<(u64, u64)> {
+    None
+}
+
+/// Why no log file was created.
+#[derive(Debug)]
+enum CreateError {
+    Io(std::io::Error),
+    /// Less than [`NO_LOG_BELOW_BYTES`] free after deleting the old sessions.
+    StorageFull {
+        free_mib: u64,
+    },
+}
+
+impl From<std::io::Error> for CreateError {
+    fn from(e: std::io::Error) -> Self {
+        CreateError::Io(e)
+    }
+}
 
 /// One topic: its ULog format name and fields.
 struct Topic {
@@ -117,10 +173,16 @@ pub(super) struct FlightLog {
     listing: Option<(usize, usize)>,
     download: Option<Download>,
     requester: (u8, u8),
+    space: SpaceFn,
 }
 
 impl FlightLog {
     fn new(storage: &Path) -> FlightLog {
+        FlightLog::with_space(storage, storage_space)
+    }
+
+    /// A log whose free-space figures come from `space` (tests give a file system of their own).
+    fn with_space(storage: &Path, space: SpaceFn) -> FlightLog {
         FlightLog {
             log_dir: storage.join("log"),
             session_dir: None,
@@ -131,6 +193,7 @@ impl FlightLog {
             listing: None,
             download: None,
             requester: (0, 0),
+            space,
         }
     }
 
@@ -139,11 +202,18 @@ impl FlightLog {
         self.listing.is_some() || self.download.is_some()
     }
 
-    /// A new log file: the first free `sessNNN` of this run, then `logNNN.ulg` in it.
-    fn create(&mut self) -> std::io::Result<(File, PathBuf)> {
+    /// A new log file: the first free `sessNNN` of this run, then `logNNN.ulg` in it. The
+    /// run's first makes room on the storage first ([`Self::make_room`]).
+    fn create(&mut self) -> Result<(File, PathBuf), CreateError> {
         if self.session_dir.is_none() {
             fs::create_dir_all(&self.log_dir)?;
-            self.remove_old_sessions();
+            if let Some(free) = self.make_room()
+                && free < NO_LOG_BELOW_BYTES
+            {
+                return Err(CreateError::StorageFull {
+                    free_mib: free / MIB,
+                });
+            }
             let mut n = FIRST_NUMBER;
             loop {
                 let d = self.log_dir.join(format!("sess{n:03}"));
@@ -155,7 +225,7 @@ impl FlightLog {
                     Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && n < LAST_SESSION => {
                         n += 1
                     }
-                    Err(e) => return Err(e),
+                    Err(e) => return Err(e.into()),
                 }
             }
         }
@@ -166,10 +236,12 @@ impl FlightLog {
     }
 
     /// Deletes the oldest `sessNNN` directories (by modification time) so that a new one
-    /// leaves at most [`SESSIONS_KEPT`].
-    fn remove_old_sessions(&self) {
+    /// leaves at most [`SESSIONS_KEPT`], then more of the oldest while the storage has less
+    /// than [`MIN_FREE_BYTES`] (or a tenth of it) free. Returns the bytes free after it, None
+    /// when the file system cannot say.
+    fn make_room(&self) -> Option<u64> {
         let Ok(dirs) = fs::read_dir(&self.log_dir) else {
-            return;
+            return (self.space)(&self.log_dir).map(|(free, _)| free);
         };
         let mut sessions: Vec<(std::time::SystemTime, PathBuf)> = dirs
             .flatten()
@@ -187,9 +259,22 @@ impl FlightLog {
             .collect();
         sessions.sort();
         let excess = (sessions.len() + 1).saturating_sub(SESSIONS_KEPT);
-        for (_, d) in sessions.into_iter().take(excess) {
+        let mut oldest_first = sessions.into_iter();
+        for (_, d) in oldest_first.by_ref().take(excess) {
             let _ = fs::remove_dir_all(d);
         }
+        let (mut free, total) = (self.space)(&self.log_dir)?;
+        let min_free = MIN_FREE_BYTES.min(total / 10);
+        while free < min_free {
+            let Some((_, d)) = oldest_first.next() else {
+                break;
+            };
+            if fs::remove_dir_all(&d).is_err() {
+                break;
+            }
+            free = (self.space)(&self.log_dir)?.0;
+        }
+        Some(free)
     }
 
     /// Every `.ulg` under `log/` (one level of session or date directories, as PX4's
@@ -293,9 +378,18 @@ impl Vehicle {
         };
         let (file, path) = match log.create() {
             Ok(f) => f,
-            Err(e) => {
+            Err(CreateError::Io(e)) => {
                 let dir = log.log_dir.display().to_string();
                 self.log_failed(&format!("cannot create a flight log in {dir}: {e}"));
+                return;
+            }
+            Err(CreateError::StorageFull { free_mib }) => {
+                // PX4's words and severity (`mavlink_log_critical`), the storage named as ours.
+                log.failed = true;
+                self.statustext(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    &format!("[logger] Not logging; storage almost full: {free_mib} MiB"),
+                );
                 return;
             }
         };
@@ -651,6 +745,77 @@ mod tests {
             target_component: 1,
         }));
         assert!(!path.exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A file system of 1000 MiB (so the logger keeps 100 MiB free, a tenth) on which other
+    /// files take 100 MiB and each session directory 150 MiB: six sessions leave nothing
+    /// free, five leave 150 MiB.
+    fn crowded(log_dir: &Path) -> Option<(u64, u64)> {
+        let sessions = std::fs::read_dir(log_dir)
+            .ok()?
+            .flatten()
+            .filter(|d| d.file_name().to_string_lossy().starts_with("sess"))
+            .count() as u64;
+        Some(((900 * MIB).saturating_sub(sessions * 150 * MIB), 1000 * MIB))
+    }
+
+    /// 30 MiB free of 1000 MiB, whatever is deleted.
+    fn almost_full(_: &Path) -> Option<(u64, u64)> {
+        Some((30 * MIB, 1000 * MIB))
+    }
+
+    #[test]
+    fn the_oldest_sessions_go_while_the_storage_is_short_of_space() {
+        let dir = std::env::temp_dir().join(format!("sitl-logger-space-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // Created oldest first (sessions of equal times go by name, sess001 first).
+        for n in 1..=6 {
+            std::fs::create_dir_all(dir.join(format!("log/sess{n:03}"))).unwrap();
+        }
+        let mut log = FlightLog::with_space(&dir, crowded);
+        let (_f, path) = log.create().unwrap();
+        let mut left: Vec<String> = std::fs::read_dir(dir.join("log"))
+            .unwrap()
+            .flatten()
+            .map(|d| d.file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        // sess001 (the oldest) was deleted and its number taken by this run's session.
+        assert_eq!(
+            left,
+            [
+                "sess001", "sess002", "sess003", "sess004", "sess005", "sess006"
+            ]
+        );
+        assert!(path.ends_with("sess001/log001.ulg"), "{}", path.display());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_storage_almost_full_is_not_logged_and_the_operator_is_told() {
+        let dir = std::env::temp_dir().join(format!("sitl-logger-full-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut s = Sim::new();
+        s.v.flight_log = Some(FlightLog::with_space(&dir, almost_full));
+        assert_eq!(
+            s.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm_args()),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        s.run(1.0);
+        assert!(s.v.current_log().is_none());
+        assert!(
+            s.texts()
+                .iter()
+                .any(|t| t == "[logger] Not logging; storage almost full: 30 MiB"),
+            "{:?}",
+            s.texts()
+        );
+        let sessions = std::fs::read_dir(dir.join("log")).unwrap().count();
+        assert_eq!(
+            sessions, 0,
+            "no session directory for a run that is not logged"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 
