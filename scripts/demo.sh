@@ -12,6 +12,16 @@ mkdir -p "$out"
 gcs_port=${GCS_PORT:-14550}
 policy_port=${POLICY_PORT:-14540}
 speed=${SPEED:-1}
+policy=${POLICY:-policies/uav.onnx}
+# SPEED (sitl --speed) is for the own controller alone: the autopilot runs in real time, and
+# against a faster vehicle it would answer a fraction of its states (lockstep at a speed factor
+# flies, but the ground station's track and times are the wall clock's; scripts/fleet.sh 1 flies
+# a policy in lockstep).
+if [[ -f "$policy" && "$speed" != 1 ]]; then
+  echo "demo: SPEED=$speed needs a flight without the autopilot (POLICY=none);" \
+       "a policy flies the demo in real time" >&2
+  exit 2
+fi
 
 "$bin/mission" generate --world "$world" --checkpoints 11 --seed "$seed" --out "$out/mission.plan"
 "$bin/mission" show "$out/mission.plan"
@@ -42,7 +52,6 @@ pids+=($!)
 if ! wait_for_line "$out/sitl.log" '^sitl: links bound' "${pids[0]}"; then
   echo "demo: sitl did not start; its log:" >&2; tail -n 20 "$out/sitl.log" >&2; exit 1
 fi
-policy=${POLICY:-policies/uav.onnx}
 if [[ -f "$policy" ]]; then
   "$bin/autopilot" --policy "$policy" --connect "udpout:127.0.0.1:$policy_port" \
     >"$out/autopilot.log" 2>&1 &
@@ -54,8 +63,8 @@ if [[ -f "$policy" ]]; then
     tail -n 20 "$out/autopilot.log" >&2; exit 1
   fi
 else
-  echo "demo: no $policy (no policy ships yet, see the README): the flight controller's own" \
-       "cascaded controller flies the mission" | tee "$out/autopilot.log"
+  echo "demo: no policy file $policy: the flight controller's own cascaded controller flies" \
+       "the mission" | tee "$out/autopilot.log"
 fi
 
 status=0
