@@ -356,7 +356,10 @@ impl Vehicle {
         if !armed && let Some(w) = self.flight_log.as_mut().and_then(|l| l.writer.take()) {
             let mut out = w.out;
             if out.flush().is_err() {
-                self.log_failed("cannot write the flight log");
+                self.log_failed(
+                    MavSeverity::MAV_SEVERITY_ERROR,
+                    "cannot write the flight log",
+                );
             }
         }
     }
@@ -380,15 +383,17 @@ impl Vehicle {
             Ok(f) => f,
             Err(CreateError::Io(e)) => {
                 let dir = log.log_dir.display().to_string();
-                self.log_failed(&format!("cannot create a flight log in {dir}: {e}"));
+                self.log_failed(
+                    MavSeverity::MAV_SEVERITY_ERROR,
+                    &format!("cannot create a flight log in {dir}: {e}"),
+                );
                 return;
             }
             Err(CreateError::StorageFull { free_mib }) => {
                 // PX4's words and severity (`mavlink_log_critical`), the storage named as ours.
-                log.failed = true;
-                self.statustext(
+                self.log_failed(
                     MavSeverity::MAV_SEVERITY_CRITICAL,
-                    &format!("[logger] Not logging; storage almost full: {free_mib} MiB"),
+                    &format!("Not logging; storage almost full: {free_mib} MiB"),
                 );
                 return;
             }
@@ -488,16 +493,19 @@ impl Vehicle {
             if let Some(l) = self.flight_log.as_mut() {
                 l.writer = None;
             }
-            self.log_failed("cannot write the flight log");
+            self.log_failed(
+                MavSeverity::MAV_SEVERITY_ERROR,
+                "cannot write the flight log",
+            );
         }
     }
 
-    /// Logging stops for this run; the operator is told once.
-    fn log_failed(&mut self, why: &str) {
+    /// Logging stops for this run; the operator is told once, at `severity`.
+    fn log_failed(&mut self, severity: MavSeverity, why: &str) {
         if let Some(l) = self.flight_log.as_mut() {
             l.failed = true;
         }
-        self.statustext(MavSeverity::MAV_SEVERITY_ERROR, &format!("[logger] {why}"));
+        self.statustext(severity, &format!("[logger] {why}"));
     }
 
     // ------------------------------------------------------------------------------
