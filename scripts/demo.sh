@@ -32,16 +32,7 @@ cleanup() {
   for p in "${pids[@]}"; do wait "$p" 2>/dev/null || true; done
 }
 trap cleanup EXIT
-# Waits until file $1 has a line matching $2, at most 30 s and not past process $3's exit.
-wait_for_line() {
-  local end=$((SECONDS + 30))
-  while ((SECONDS < end)); do
-    grep -q "$2" "$1" 2>/dev/null && return 0
-    kill -0 "$3" 2>/dev/null || break
-    sleep 0.01
-  done
-  grep -q "$2" "$1" 2>/dev/null
-}
+source scripts/wait_for_line.sh
 
 "$bin/sitl" --udp "$gcs_port" --autopilot-port "$policy_port" --world "$world" --seed "$seed" \
   --speed "$speed" --tlog "$out/sitl.tlog" >"$out/sitl.log" 2>&1 &

@@ -43,11 +43,8 @@ sitl_pid=$!
 # The autopilots start once sitl's links are bound: one started before has its first datagrams
 # refused and asks again only 100 ms later (a second before 2026-12-25), time that counts in
 # this run's wall time (sitl's `wall_starting_s`). At most 30 s, and not past a sitl that exited.
-for ((t = 0; t < 3000; t++)); do
-  grep -q '^sitl: links bound' "$tmp/sitl.err" 2>/dev/null && break
-  kill -0 "$sitl_pid" 2>/dev/null || break
-  sleep 0.01
-done
+source scripts/wait_for_line.sh
+wait_for_line "$tmp/sitl.err" '^sitl: links bound' "$sitl_pid" || true
 if [[ "${PER_VEHICLE:-0}" == 1 ]]; then
   for ((i = 0; i < n; i++)); do
     "$bin/autopilot" --policy "$policy" --lockstep --quiet --sysid $((1 + i)) \
