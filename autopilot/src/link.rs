@@ -50,10 +50,10 @@ use crate::runtime::RuntimeError;
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
     COMMAND_LONG_DATA, HEARTBEAT_DATA, HIL_ACTUATOR_CONTROLS_DATA, HIL_STATE_QUATERNION_DATA,
-    MavCmd, MavMessage, MavMissionType, MavResult, MavSeverity, STATUSTEXT_DATA,
+    MavCmd, MavMessage, MavResult, MavSeverity, STATUSTEXT_DATA,
 };
 use mission::Geo;
-use mission::protocol::{ClientEvent, Completed, MissionClient};
+use mission::protocol::MissionClient;
 use policy_wire::ActuatorCommand;
 use std::collections::VecDeque;
 
@@ -480,28 +480,6 @@ impl PolicyLink {
         self.home
     }
 
-    /// Number of gates of the followed mission, once loaded.
-    pub fn gate_count(&self) -> Option<usize> {
-        self.mission.as_ref().map(|m| m.gates.len())
-    }
-
-    /// The gate the policy flies to now (index into the mission's gates).
-    pub fn current_gate(&self) -> Option<usize> {
-        self.gate_of_item(self.current_item?)
-    }
-
-    /// The gate the newest state is answered for: the current item when that state arrived
-    /// (so that the answer does not depend on which later messages a tick read first, and a
-    /// lockstep flight is the same flight every time), else the current item now.
-    fn state_gate(&self) -> Option<usize> {
-        let item = self.newest.as_ref().and_then(|s| s.item);
-        self.gate_of_item(item.or(self.current_item)?)
-    }
-
-    fn gate_of_item(&self, seq: u16) -> Option<usize> {
-        self.mission.as_ref()?.gate_of_item(seq)
-    }
-
     /// Whether a state waits for its answer (lockstep mode: tick now).
     pub fn state_pending(&self) -> bool {
         match (&self.newest, self.last_answered_time_usec) {
@@ -663,78 +641,6 @@ impl PolicyLink {
             self.start_download(now_ms);
         }
         self.drain_client(now_ms);
-    }
-
-    fn start_download(&mut self, now_ms: u64) {
-        if self.client.is_busy() {
-            // An operation is running; try when it is done.
-            self.download_due_ms = Some(now_ms + MISSION_RETRY_MS);
-            return;
-        }
-        match self
-            .client
-            .start_download(now_ms, MavMissionType::MAV_MISSION_TYPE_MISSION)
-        {
-            Ok(()) => self.download_due_ms = None,
-            Err(_) => self.download_due_ms = Some(now_ms + MISSION_RETRY_MS),
-        }
-    }
-
-    fn drain_client(&mut self, now_ms: u64) {
-        while let Some(m) = self.client.poll_transmit() {
-            self.tx.push_back(m);
-        }
-        while let Some(ev) = self.client.poll_event() {
-            match ev {
-                ClientEvent::Done(Ok(Completed::Downloaded { items, .. })) => {
-                    self.raw_items = Some(items);
-                    self.rebuild_mission(true);
-                }
-                ClientEvent::Done(Ok(_)) => {}
-                ClientEvent::Done(Err(e)) => {
-                    self.say(
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        &format!("autopilot: mission download failed: {e}"),
-                    );
-                    self.download_due_ms = Some(now_ms + MISSION_RETRY_MS);
-                }
-                ClientEvent::Current { .. } | ClientEvent::ItemReached(_) => {}
-            }
-        }
-        while let Some(m) = self.client.poll_transmit() {
-            self.tx.push_back(m);
-        }
-    }
-
-    /// Converts the downloaded items to gates around home (when both are there).
-    fn rebuild_mission(&mut self, announce: bool) {
-        let (Some(home), Some(items)) = (self.home, self.raw_items.as_ref()) else {
-            return;
-        };
-        match mission::items_to_mission(home, items) {
-            Ok(m) => {
-                let followed = FollowedMission::new(&m, items);
-                if announce {
-                    self.counters.missions_loaded += 1;
-                    self.say(
-                        MavSeverity::MAV_SEVERITY_INFO,
-                        &format!(
-                            "autopilot: mission of {} items, {} gates",
-                            items.len(),
-                            followed.gates.len()
-                        ),
-                    );
-                }
-                self.mission = Some(followed);
-            }
-            Err(e) => {
-                self.mission = None;
-                self.say(
-                    MavSeverity::MAV_SEVERITY_WARNING,
-                    &format!("autopilot: mission refused: {e}"),
-                );
-            }
-        }
     }
 
     /// Feeds one message received at `now_ms`. Only the vehicle `(S, 1)` is listened to.

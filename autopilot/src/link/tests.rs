@@ -5,7 +5,7 @@ use super::*;
 
 use crate::contract::OBS_SLOTS;
 use mavlink::dialects::common::{
-    COMMAND_ACK_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MissionState,
+    COMMAND_ACK_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MavMissionType, MissionState,
 };
 use mavlink::dialects::common::{
     HilActuatorControlsFlags, MavAutopilot, MavModeFlag, MavState, MavType,
